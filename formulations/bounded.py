@@ -1,0 +1,116 @@
+"""``noise`` plus box constraints on the states: a QP with inequalities.
+
+Every state of the window satisfies |φ1|, |φ2| ≤ ω_max (rad/s, electrical) and
+|i_α|, |i_β| ≤ i_max (A): physical limits that keep a poorly excited window from producing
+an absurd estimate. The bounds are parameters (last two entries of ``w``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import casadi as ca
+import numpy as np
+
+from formulations.noise import noise_problem
+from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols, check_positive
+from mhe_qp.motor import MotorParams
+
+__all__ = ["BoundedWeights", "build"]
+
+
+@dataclass(frozen=True)
+class BoundedWeights:
+    """Covariances of ``noise`` plus the state bounds.
+
+    Parameters
+    ----------
+    r, q_i, q_phi, p_i, p_phi : float
+        As in :class:`formulations.noise.NoiseWeights`.
+    omega_max : float
+        Bound on |φ1|, |φ2| (electrical rad/s).
+    i_max : float
+        Bound on |i_α|, |i_β| (A).
+    """
+
+    r: float = 1e-4
+    q_i: float = 1e-4
+    q_phi: float = 1e-2
+    p_i: float = 1e-4
+    p_phi: float = 1.0
+    omega_max: float = 1500.0
+    i_max: float = 20.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            check_positive(f.name, getattr(self, f.name))
+
+    def to_vector(self) -> np.ndarray:
+        """[r, q_i, q_φ, p_i, p_φ, ω_max, i_max]."""
+        return np.array([getattr(self, f.name) for f in fields(self)], dtype=float)
+
+
+def _build(s: Symbols) -> Built:
+    z, J, g, rhs, X = noise_problem(s)
+    omega_max, i_max = s.w[5], s.w[6]
+    N = s.horizon
+    box = ca.vec(X)  # i_α, i_β, φ1, φ2 per sample
+    lim = ca.repmat(ca.vertcat(i_max, i_max, omega_max, omega_max), N + 1, 1)
+    return Built(
+        z,
+        J,
+        ca.vertcat(g, box),
+        ca.vertcat(rhs, -lim),
+        ca.vertcat(rhs, lim),
+        X[:, 0],
+        X[:, N],
+    )
+
+
+def build(
+    horizon: int,
+    *,
+    motor: MotorParams | None = None,
+    ts: float = 1e-4,
+    discretisation: str = "exact",
+    r: float = 1e-4,
+    q_i: float = 1e-4,
+    q_phi: float = 1e-2,
+    p_i: float = 1e-4,
+    p_phi: float = 1.0,
+    omega_max: float = 1500.0,
+    i_max: float = 20.0,
+) -> CasadiQpFormulation:
+    """Build the bounded formulation.
+
+    Parameters
+    ----------
+    horizon : int
+        N (1 … 500).
+    motor : MotorParams, optional
+        Estimator model (default: the paper's motor).
+    ts : float
+        Sample time (s).
+    discretisation : {"euler", "exact"}
+        Model discretisation.
+    r, q_i, q_phi, p_i, p_phi : float
+        Covariances, see :class:`formulations.noise.NoiseWeights`.
+    omega_max : float
+        Bound on |φ1|, |φ2| (rad/s); default 1500, 1.8× the rated 838 rad/s.
+    i_max : float
+        Bound on |i_α|, |i_β| (A).
+
+    Returns
+    -------
+    CasadiQpFormulation
+        QP with 8N + 4 variables, 4N equalities and 4(N+1) two-sided inequalities.
+    """
+    return CasadiQpFormulation(
+        "bounded",
+        horizon,
+        motor or MotorParams(),
+        ts,
+        discretisation,
+        BoundedWeights(r, q_i, q_phi, p_i, p_phi, omega_max, i_max),
+        _build,
+    )

@@ -1,0 +1,70 @@
+"""Condensed MHE: x_{k−N} is the only unknown.
+
+With no process noise the window's states are x_i = A_d^{i} x_{k−N} + Σ A_d^{i−1−j} B_d u_j
+(A_d(ω) is the same over the window), so the ``fullspace`` problem reduces exactly to a dense
+4×4 unconstrained QP in z = x_{k−N}, whatever N is. Same cost and weights as ``fullspace``;
+x_k = A_d^N z + Σ A_d^{N−1−j} B_d u_j.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+from formulations.fullspace import ArrivalWeights, arrival_cost
+from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols
+from mhe_qp.motor import MotorParams
+
+__all__ = ["build"]
+
+
+def _build(s: Symbols) -> Built:
+    z = ca.SX.sym("x0", 4)
+    J = arrival_cost(s, z)
+    x = z
+    for i in range(s.horizon + 1):
+        e = s.Y[:, i] - x[0:2]
+        J += ca.dot(e, e)
+        if i < s.horizon:
+            x = s.A_d @ x + s.B_d @ s.U[:, i]
+    empty = ca.SX(0, 1)
+    return Built(z, J, empty, empty, empty, z, x)
+
+
+def build(
+    horizon: int,
+    *,
+    motor: MotorParams | None = None,
+    ts: float = 1e-4,
+    discretisation: str = "exact",
+    eta_i: float = 1.0,
+    eta_phi: float = 1e-4,
+) -> CasadiQpFormulation:
+    """Build the condensed formulation.
+
+    Parameters
+    ----------
+    horizon : int
+        N (1 … 500).
+    motor : MotorParams, optional
+        Estimator model (default: the paper's motor).
+    ts : float
+        Sample time (s).
+    discretisation : {"euler", "exact"}
+        Model discretisation.
+    eta_i, eta_phi : float
+        Arrival weights on the currents and on φ (as in ``fullspace``).
+
+    Returns
+    -------
+    CasadiQpFormulation
+        Unconstrained QP with 4 variables (dense P).
+    """
+    return CasadiQpFormulation(
+        "condensed",
+        horizon,
+        motor or MotorParams(),
+        ts,
+        discretisation,
+        ArrivalWeights(eta_i, eta_phi),
+        _build,
+    )

@@ -1,0 +1,48 @@
+"""The ``mhe-qp`` command line: the composition root that wires every package together.
+
+Each sub-command lives in its own module exposing ``register(app)``. Errors a user can
+cause (:class:`mhe_qp.errors.MheQpError`) become one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import typer
+
+from mhe_qp.errors import MheQpError
+
+__all__ = ["app", "main"]
+
+app = typer.Typer(
+    name="mhe-qp",
+    help="Moving horizon estimation of PMSM rotor position and speed: "
+    "formulation and QP solver study, C code generation, drive simulation.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+#: Sub-command modules, in help order.
+COMMAND_MODULES: tuple[str, ...] = ()
+
+for _name in COMMAND_MODULES:
+    importlib.import_module(f"mhe_qp.cli.{_name}").register(app)
+
+
+def fail(message: str) -> None:
+    """Print one error line on stderr and exit with code 2."""
+    typer.echo(f"mhe-qp: error: {message}", err=True)
+    raise SystemExit(2)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point."""
+    try:
+        app(args=argv, standalone_mode=True)
+    except MheQpError as exc:
+        fail(str(exc))
+    except KeyboardInterrupt:
+        typer.echo("mhe-qp: interrupted", err=True)
+        sys.exit(130)

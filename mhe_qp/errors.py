@@ -1,0 +1,41 @@
+"""Named exceptions of mhe-qp.
+
+Every error a user can cause raises a subclass of :class:`MheQpError`; the CLI turns
+them into one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+
+class MheQpError(Exception):
+    """Base class of every error mhe-qp raises on purpose."""
+
+
+class InvalidParameterError(MheQpError, ValueError):
+    """A parameter (horizon, weight, motor constant, option) is out of its valid range."""
+
+
+class InvalidDataError(MheQpError, ValueError):
+    """Measured or applied data (currents, voltages, speed) is malformed or non-finite."""
+
+
+class MotorFileError(MheQpError, ValueError):
+    """A motor TOML file is missing, unreadable, or has unknown or invalid keys."""
+
+
+class SolverNotFoundError(MheQpError, KeyError):
+    """A solver name is not in the registry; the message lists the available ones."""
+
+    def __str__(self) -> str:  # KeyError quotes its message otherwise
+        return str(self.args[0]) if self.args else ""
+
+
+class FormulationNotFoundError(MheQpError, KeyError):
+    """A formulation name is not in the registry; the message lists the available ones."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
+class UnsupportedProblemError(MheQpError, ValueError):
+    """A solver was given a QP of a kind it does not accept (e.g. inequalities for a closed form)."""

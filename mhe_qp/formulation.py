@@ -1,0 +1,394 @@
+"""What an MHE formulation is, seen from the core: the Protocol, the window, the CasADi machinery.
+
+A formulation turns one estimation window into a numeric :class:`~mhe_qp.qp.Qp`. It is
+written symbolically once (in ``formulations/``): a cost J(z; p) quadratic in the decision
+z and linear constraints l(p) ≤ g(z; p) ≤ u(p), with parameters p = (y window, u window,
+ω, x_prior, weights). :class:`CasadiQpFormulation` derives P = ∇²J, q = ∇J(0),
+A = ∂g/∂z once, wraps them in CasADi Functions, and evaluates those through a CasADi
+function buffer on every window (about a microsecond; no expression is rebuilt per window).
+
+Window convention (DESIGN §3, §5): the window ending at sample k holds
+y_{k−N}, …, y_k (currents, A, shape (N+1, 2)) and u_{k−N}, …, u_{k−1} (voltages, V,
+shape (N, 2)), where u_i is the average voltage over [t_i, t_i + T_s); the dynamics are
+x_{i+1} = A_d(ω) x_i + B_d u_i with ω the latest electrical speed estimate (rad/s);
+x_prior is x̃_{k−N} = A_d x̂_{k−N−1|k−1} + B_d u_{k−N−1} (paper eq. 6).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import casadi as ca
+import numpy as np
+
+from mhe_qp.errors import InvalidDataError, InvalidParameterError
+from mhe_qp.model import check_discretisation, check_ts, discretise_sx
+from mhe_qp.motor import MotorParams
+from mhe_qp.qp import Ccs, Qp
+
+__all__ = [
+    "MAX_HORIZON",
+    "CasadiQpFormulation",
+    "QpFormulation",
+    "Symbols",
+    "Weights",
+    "Window",
+    "check_horizon",
+]
+
+#: Largest horizon accepted anywhere.
+MAX_HORIZON = 500
+
+
+def check_horizon(horizon: int) -> int:
+    """Return ``horizon`` if it is an integer in [1, MAX_HORIZON], else raise.
+
+    Raises
+    ------
+    InvalidParameterError
+        If the horizon is not an integer between 1 and 500.
+    """
+    if isinstance(horizon, bool) or int(horizon) != horizon or not 1 <= horizon <= MAX_HORIZON:
+        raise InvalidParameterError(
+            f"horizon must be an integer between 1 and {MAX_HORIZON}, got {horizon!r}"
+        )
+    return int(horizon)
+
+
+def check_positive(name: str, value: float) -> float:
+    """Return ``value`` as float if it is finite and > 0, else raise InvalidParameterError."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InvalidParameterError(f"{name} must be a positive number, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0.0):
+        raise InvalidParameterError(f"{name} must be positive and finite, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class Window:
+    """Data of one estimation window.
+
+    Parameters
+    ----------
+    y : ndarray, shape (N+1, 2)
+        Measured currents i_{α,β} at samples k−N … k (A).
+    u : ndarray, shape (N, 2)
+        Applied average voltages u_{α,β} over samples k−N … k−1 (V).
+    omega_e : float
+        Electrical speed used inside A_d (rad/s).
+    x_prior : ndarray, shape (4,)
+        Arrival prior x̃_{k−N} = [i_α, i_β, φ1, φ2] (A, A, rad/s, rad/s).
+    """
+
+    y: np.ndarray
+    u: np.ndarray
+    omega_e: float
+    x_prior: np.ndarray
+
+    def __post_init__(self) -> None:
+        y = np.asarray(self.y, dtype=float)
+        u = np.asarray(self.u, dtype=float)
+        xp = np.asarray(self.x_prior, dtype=float).ravel()
+        if y.ndim != 2 or y.shape[1] != 2 or y.shape[0] < 2:
+            raise InvalidDataError(f"window y must have shape (N+1, 2) with N >= 1, got {y.shape}")
+        if u.shape != (y.shape[0] - 1, 2):
+            raise InvalidDataError(
+                f"window u must have shape ({y.shape[0] - 1}, 2) to match y, got {u.shape}"
+            )
+        if xp.shape != (4,):
+            raise InvalidDataError(f"x_prior must have 4 entries, got {xp.shape}")
+        for name, arr in (("y (currents)", y), ("u (voltages)", u), ("x_prior", xp)):
+            if not np.all(np.isfinite(arr)):
+                raise InvalidDataError(f"window {name} contains NaN or Inf")
+        if not math.isfinite(float(self.omega_e)):
+            raise InvalidDataError(f"omega_e must be finite, got {self.omega_e!r}")
+        object.__setattr__(self, "y", y)
+        object.__setattr__(self, "u", u)
+        object.__setattr__(self, "x_prior", xp)
+        object.__setattr__(self, "omega_e", float(self.omega_e))
+
+    @property
+    def horizon(self) -> int:
+        """N, the number of dynamics steps in the window."""
+        return self.u.shape[0]
+
+
+class Weights(Protocol):
+    """A formulation's weights: a frozen dataclass that flattens to the Function's ``w`` input."""
+
+    def to_vector(self) -> np.ndarray:
+        """Weights in the order of the formulation's ``w`` parameter."""
+        ...
+
+
+@runtime_checkable
+class QpFormulation(Protocol):
+    """What the estimator, the harness and the code generator need of a formulation."""
+
+    name: str
+    horizon: int
+    motor: MotorParams
+    ts: float
+    discretisation: str
+    weights: Weights
+    n_z: int
+    qp_function: ca.Function
+    state_function: ca.Function
+
+    def pack(self, window: Window, weights: Weights | None = None) -> np.ndarray:
+        """Flat parameter vector p of one window."""
+        ...
+
+    def qp(self, window: Window, weights: Weights | None = None) -> Qp:
+        """The numeric QP of one window."""
+        ...
+
+    def states(
+        self, z: np.ndarray, window: Window, weights: Weights | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(x_{k−N}, x_k) from a solution z of the window's QP."""
+        ...
+
+
+@dataclass(frozen=True)
+class Symbols:
+    """Symbolic parameters handed to a formulation's ``build`` callback.
+
+    Attributes
+    ----------
+    Y : ca.SX, 2×(N+1)
+        Measured currents, column i = sample k−N+i.
+    U : ca.SX, 2×N
+        Applied voltages, column i = sample k−N+i.
+    omega : ca.SX, scalar
+        Electrical speed inside A_d (rad/s).
+    x_prior : ca.SX, 4×1
+        Arrival prior.
+    w : ca.SX, n_w×1
+        Weights, in the order of the formulation's weights ``to_vector()``.
+    A_d : ca.SX, 4×4
+        Discrete state matrix, symbolic in ``omega``.
+    B_d : ca.DM, 4×2
+        Discrete input matrix.
+    horizon : int
+        N.
+    """
+
+    Y: ca.SX
+    U: ca.SX
+    omega: ca.SX
+    x_prior: ca.SX
+    w: ca.SX
+    A_d: ca.SX
+    B_d: ca.DM
+    horizon: int
+
+
+@dataclass(frozen=True)
+class Built:
+    """What a formulation's ``build`` callback returns (all SX).
+
+    Attributes
+    ----------
+    z : decision vector; J : scalar cost, quadratic in z; g : linear constraint
+    expressions (possibly empty); lbg, ubg : their bounds (may depend on parameters,
+    ±inf allowed); x_first, x_last : x_{k−N} and x_k as affine functions of z.
+    """
+
+    z: ca.SX
+    J: ca.SX
+    g: ca.SX
+    lbg: ca.SX
+    ubg: ca.SX
+    x_first: ca.SX
+    x_last: ca.SX
+
+
+def _ccs_pattern(sp: ca.Sparsity) -> tuple[tuple[int, int], np.ndarray, np.ndarray]:
+    return (
+        (sp.size1(), sp.size2()),
+        np.asarray(sp.colind(), dtype=np.int64),
+        np.asarray(sp.row(), dtype=np.int64),
+    )
+
+
+class CasadiQpFormulation:
+    """A formulation made from a symbolic cost and constraints (see module docstring).
+
+    Parameters
+    ----------
+    name : str
+        Formulation name (``"paper"``, ``"condensed"``, …).
+    horizon : int
+        N, 1 … 500.
+    motor : MotorParams
+        Estimator model parameters.
+    ts : float
+        Sample time T_s (s).
+    discretisation : {"euler", "exact"}
+        Discretisation of the model.
+    weights : Weights
+        Default weights, used when a call passes none.
+    build : callable
+        ``build(Symbols) -> Built``, the formulation's mathematics.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        horizon: int,
+        motor: MotorParams,
+        ts: float,
+        discretisation: str,
+        weights: Weights,
+        build: Callable[[Symbols], Built],
+    ) -> None:
+        self.name = name
+        self.horizon = N = check_horizon(horizon)
+        self.motor = motor
+        self.ts = check_ts(ts)
+        self.discretisation = check_discretisation(discretisation)
+        self.weights = weights
+        w0 = np.asarray(weights.to_vector(), dtype=float)
+        self.n_w = w0.shape[0]
+
+        Y = ca.SX.sym("y", 2, N + 1)
+        U = ca.SX.sym("u", 2, N)
+        omega = ca.SX.sym("omega")
+        x_prior = ca.SX.sym("x_prior", 4)
+        w = ca.SX.sym("w", self.n_w)
+        A_d, B_d = discretise_sx(motor, self.ts, omega, self.discretisation)
+        b = build(Symbols(Y, U, omega, x_prior, w, A_d, B_d, N))
+        z = b.z
+        self.n_z = z.numel()
+        zero = ca.DM.zeros(self.n_z)
+        P = ca.hessian(b.J, z)[0]
+        q = ca.substitute(ca.gradient(b.J, z), z, zero)
+        if b.g.numel():
+            Ag = ca.jacobian(b.g, z)
+            g0 = ca.substitute(b.g, z, zero)
+            lo, up = b.lbg - g0, b.ubg - g0
+        else:
+            Ag, lo, up = ca.SX(0, self.n_z), ca.SX(0, 1), ca.SX(0, 1)
+        self.n_con = Ag.size1()
+
+        params = [Y, U, omega, x_prior, w]
+        pnames = ["y", "u", "omega", "x_prior", "w"]
+        self.qp_function = ca.Function(
+            f"{name}_qp", params, [P, q, Ag, lo, up], pnames, ["P", "q", "A", "lba", "uba"]
+        )
+        self.state_function = ca.Function(
+            f"{name}_states",
+            [z, *params],
+            [b.x_first, b.x_last],
+            ["z", *pnames],
+            ["x_first", "x_last"],
+        )
+        self._P_pattern = _ccs_pattern(P.sparsity())
+        self._A_pattern = _ccs_pattern(Ag.sparsity())
+
+        # flat single-input versions, evaluated through buffers on every window
+        p = ca.vertcat(*(ca.vec(s) for s in params))
+        self.n_p = p.numel()
+        flat = ca.Function(
+            f"{name}_qp_flat",
+            [p],
+            [_nz(P), ca.densify(q), _nz(Ag), ca.densify(lo), ca.densify(up)],
+        )
+        self._qp_flat = flat
+        self._qp_buf = _Buffer(flat)
+        zs = ca.SX.sym("z", self.n_z)
+        xs = ca.substitute([b.x_first, b.x_last], [z], [zs])
+        pst = ca.vertcat(zs, *(ca.vec(s) for s in params))
+        self._state_buf = _Buffer(
+            ca.Function(f"{name}_states_flat", [pst], [ca.densify(x) for x in xs])
+        )
+        self._w_default = w0
+
+    # ------------------------------------------------------------------ numeric use
+    def pack(self, window: Window, weights: Weights | None = None) -> np.ndarray:
+        """Flat parameter vector p = [vec y, vec u, ω, x_prior, w] of one window.
+
+        Raises
+        ------
+        InvalidDataError
+            If the window's horizon differs from the formulation's.
+        """
+        if window.horizon != self.horizon:
+            raise InvalidDataError(
+                f"window has horizon {window.horizon}, formulation {self.name!r} was built for "
+                f"{self.horizon}"
+            )
+        w = self._w_default if weights is None else np.asarray(weights.to_vector(), dtype=float)
+        return np.concatenate(
+            [window.y.ravel(), window.u.ravel(), [window.omega_e], window.x_prior, w]
+        )
+
+    def qp(self, window: Window, weights: Weights | None = None) -> Qp:
+        """The numeric QP of one window (P and A on fixed sparsity patterns).
+
+        Parameters
+        ----------
+        window : Window
+            Measurements, inputs, speed and prior.
+        weights : Weights, optional
+            Overrides the formulation's default weights.
+        """
+        return self.qp_from_vector(self.pack(window, weights))
+
+    def qp_from_vector(self, p: np.ndarray) -> Qp:
+        """The numeric QP for a flat parameter vector (see :meth:`pack`)."""
+        Pd, q, Ad, lo, up = self._qp_buf(p)
+        return Qp(
+            Ccs(self._P_pattern[0], self._P_pattern[1], self._P_pattern[2], Pd),
+            q,
+            Ccs(self._A_pattern[0], self._A_pattern[1], self._A_pattern[2], Ad),
+            lo,
+            up,
+            {"formulation": self.name, "horizon": self.horizon},
+        )
+
+    def states(
+        self, z: np.ndarray, window: Window, weights: Weights | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(x_{k−N}, x_k), each [i_α, i_β, φ1, φ2], from a solution z of the window's QP."""
+        return self.states_from_vector(z, self.pack(window, weights))
+
+    def states_from_vector(self, z: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x_{k−N}, x_k) for a solution z and a flat parameter vector p."""
+        x0, xN = self._state_buf(np.concatenate([np.asarray(z, dtype=float), p]))
+        return x0, xN
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}({self.name!r}, horizon={self.horizon}, "
+            f"discretisation={self.discretisation!r}, n_z={self.n_z}, n_con={self.n_con})"
+        )
+
+
+def _nz(M: ca.SX) -> ca.SX:
+    """Structural nonzeros of M, column by column, as a dense column."""
+    return ca.vertcat(*M.nonzeros()) if M.nnz() else ca.SX(0, 1)
+
+
+class _Buffer:
+    """Evaluate a one-input CasADi Function through a preallocated buffer (≈1 µs a call)."""
+
+    def __init__(self, f: ca.Function) -> None:
+        self.f = f
+        self._buf, self._eval = f.buffer()
+        self._inp = np.zeros(f.nnz_in(0))
+        self._buf.set_arg(0, memoryview(self._inp))
+        self._outs = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        for i, o in enumerate(self._outs):
+            self._buf.set_res(i, memoryview(o))
+
+    def __call__(self, x: np.ndarray) -> list[np.ndarray]:
+        self._inp[:] = x
+        self._eval()
+        return [o.copy() for o in self._outs]

@@ -1,0 +1,70 @@
+"""Types shared by the solver backends."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+from mhe_qp.qp import Qp, QpKind, Solution
+
+__all__ = ["ALL_KINDS", "CLOSED_FORM_KINDS", "Backend", "SolveFn", "SolverSettings"]
+
+ALL_KINDS = frozenset(QpKind)
+CLOSED_FORM_KINDS = frozenset({QpKind.UNCONSTRAINED, QpKind.EQUALITY})
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Accuracy and limits handed to every backend.
+
+    Parameters
+    ----------
+    eps_abs : float
+        Absolute tolerance on primal and dual residuals (qpbenchmark "high accuracy": 1e-9).
+    eps_rel : float
+        Relative tolerance (high accuracy: 0).
+    max_iter : int
+        Iteration cap of iterative solvers.
+    time_limit_s : float
+        Per-solve time cap (s); backends that support it stop there, and the registry
+        marks any slower solve ``TIME_LIMIT``.
+    verbose : bool
+        Let the solver print.
+    """
+
+    eps_abs: float = 1e-9
+    eps_rel: float = 0.0
+    max_iter: int = 20_000
+    time_limit_s: float = 0.05
+    verbose: bool = False
+
+
+class SolveFn(Protocol):
+    """Signature of a backend: solve one QP; ``solve_time_s`` is filled in by the registry."""
+
+    def __call__(self, qp: Qp, settings: SolverSettings) -> Solution: ...
+
+
+@dataclass(frozen=True)
+class Backend:
+    """One registry entry.
+
+    Parameters
+    ----------
+    name : str
+        Registry name, e.g. ``"kkt"``, ``"qpsolvers:daqp"``, ``"casadi:qrqp"``.
+    solve : SolveFn
+        The solve function.
+    accepts : frozenset of QpKind
+        Problem kinds the backend handles (closed forms: unconstrained and equality only).
+    family : str
+        ``"closed-form"``, ``"active-set"``, ``"interior-point"`` or ``"first-order"``.
+    description : str
+        One line for listings.
+    """
+
+    name: str
+    solve: SolveFn
+    accepts: frozenset
+    family: str
+    description: str = ""
