@@ -3,7 +3,8 @@
 Decision z = [X; Ξ], X = [x_{k−N}; …; x_k] ∈ R^{4(N+1)}, Ξ = [ξ_{k−N}; …; ξ_{k−1}] ∈ R^{4N};
 constraints x_{i+1} − A_d x_i − ξ_i = B_d u_i; cost (a maximum-a-posteriori estimate)
 
-    J = (x_{k−N} − x̃)ᵀ P₀⁻¹ (x_{k−N} − x̃) + Σ_i (y_i − C x_i)ᵀ R⁻¹ (y_i − C x_i) + Σ_i ξ_iᵀ Q_ξ⁻¹ ξ_i
+    J = (x_{k−N} − x̃)ᵀ P₀⁻¹ (x_{k−N} − x̃)
+        + Σ_i (y_i − C x_i)ᵀ R⁻¹ (y_i − C x_i) + Σ_i ξ_iᵀ Q_ξ⁻¹ ξ_i
 
 with diagonal covariances R = r I₂, Q_ξ = diag(q_i, q_i, q_φ, q_φ), P₀ = diag(p_i, p_i, p_φ, p_φ).
 As Q_ξ → 0 this tends to ``fullspace`` with η_i = r/p_i, η_φ = r/p_φ.

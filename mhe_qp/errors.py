@@ -38,4 +38,4 @@ class FormulationNotFoundError(MheQpError, KeyError):
 
 
 class UnsupportedProblemError(MheQpError, ValueError):
-    """A solver was given a QP of a kind it does not accept (e.g. inequalities for a closed form)."""
+    """A solver was given a QP of a kind it does not accept (inequalities for a closed form)."""

@@ -30,8 +30,8 @@ from mhe_qp.errors import InvalidParameterError
 from mhe_qp.motor import MotorParams
 
 __all__ = [
-    "DISCRETISATIONS",
     "C_OUT",
+    "DISCRETISATIONS",
     "Discretisation",
     "check_discretisation",
     "continuous_ab",

@@ -16,7 +16,7 @@ import time
 
 from mhe_qp.errors import SolverNotFoundError
 from mhe_qp.qp import Qp, Solution, Status
-from mhe_qp.solvers._base import Backend, SolverSettings, SolveFn
+from mhe_qp.solvers._base import Backend, SolveFn, SolverSettings
 
 __all__ = [
     "SOLVERS",
