@@ -21,9 +21,16 @@ from collections.abc import Callable
 
 from formulations import bounded, condensed, fullspace, noise, paper
 from mhe_qp.errors import FormulationNotFoundError
+from mhe_qp.estimator import MheEstimator
 from mhe_qp.formulation import CasadiQpFormulation
 
-__all__ = ["FORMULATIONS", "available_formulations", "build_formulation", "get_builder"]
+__all__ = [
+    "FORMULATIONS",
+    "available_formulations",
+    "build_formulation",
+    "get_builder",
+    "make_estimator",
+]
 
 #: Builder of every formulation, by name.
 FORMULATIONS: dict[str, Callable[..., CasadiQpFormulation]] = {
@@ -67,3 +74,28 @@ def build_formulation(name: str, horizon: int, **kwargs) -> CasadiQpFormulation:
         On a keyword the builder does not take.
     """
     return get_builder(name)(horizon, **kwargs)
+
+
+def make_estimator(
+    name: str = "condensed", solver: str = "condensed-chol", horizon: int = 2, **kwargs
+) -> MheEstimator:
+    """A streaming :class:`~mhe_qp.estimator.MheEstimator` of formulation ``name``.
+
+    Parameters
+    ----------
+    name : str
+        Formulation name.
+    solver : str
+        Backend registry name.
+    horizon : int
+        N.
+    **kwargs
+        Passed to :class:`~mhe_qp.estimator.MheEstimator` (motor, ts, weights,
+        discretisation, speed_bandwidth_hz, settings).
+
+    Raises
+    ------
+    FormulationNotFoundError
+        If ``name`` is unknown.
+    """
+    return MheEstimator(get_builder(name), solver, horizon, **kwargs)

@@ -1,0 +1,247 @@
+"""Streaming MHE: one call per control period, θ and ω out.
+
+Timing (DESIGN §5): ``step`` is called at t_k with the current i_k sampled at t_k and the
+average voltage u_{k−1} applied over [t_{k−1}, t_k). The estimator keeps the window
+y_{k−N..k}, u_{k−N..k−1} (and u_{k−N−1} for the prior), and per step:
+
+1. prior x̃_{k−N} = A_d(ω̂) x̂_{k−N−1|k−1} + B_d u_{k−N−1} (paper eq. 6);
+2. QP of the window from the formulation's CasADi Function, solved by the chosen backend;
+3. the newest state x̂_k = [i_α, i_β, φ1, φ2] and the angle of φ, ψ = atan2(φ2, φ1);
+4. a type-2 PLL on ψ gives the signed speed ω̂ (φ turns at the signed speed even when it
+   points at θ + π for ω < 0), with natural frequency ``speed_bandwidth_hz`` and ζ = 1;
+5. θ̂ = ψ + π·[ω̂ < 0], wrapped to (−π, π]; ω̂ goes into A_d of the next window.
+
+Status codes: 0 valid; > 0 while the window fills (the number of samples still missing);
+−1 invalid (non-finite) input, the state untouched and the last valid θ̂, ω̂ returned;
+−2 the solver failed, the estimate is propagated by the model and the PLL.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from mhe_qp.errors import InvalidParameterError
+from mhe_qp.formulation import QpFormulation, check_horizon, check_positive
+from mhe_qp.model import discretise
+from mhe_qp.motor import MotorParams
+from mhe_qp.solvers import SolverSettings, get_backend, solve
+
+__all__ = [
+    "DEFAULT_SPEED_BANDWIDTH_HZ",
+    "STATUS_INVALID_INPUT",
+    "STATUS_SOLVER_FAILED",
+    "Estimator",
+    "MheEstimator",
+    "wrap_angle",
+]
+
+#: Default natural frequency of the speed PLL (Hz).
+DEFAULT_SPEED_BANDWIDTH_HZ = 40.0
+STATUS_INVALID_INPUT = -1
+STATUS_SOLVER_FAILED = -2
+
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(a: float) -> float:
+    """Wrap an angle to (−π, π] (rad)."""
+    w = math.fmod(a + math.pi, _TWO_PI)
+    if w <= 0.0:
+        w += _TWO_PI
+    return w - math.pi
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """A streaming position/speed estimator (MHE, EKF, compiled C …)."""
+
+    def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
+        """Forget the past; start from electrical angle θ0 (rad) and speed ω0 (rad/s)."""
+        ...
+
+    def step(self, i_ab, u_ab_prev) -> tuple[float, float, int]:
+        """Take i_k (A) and u_{k−1} (V); return (θ̂_e rad, ω̂_e rad/s, status)."""
+        ...
+
+
+class MheEstimator:
+    """Moving horizon estimator of θ_e and ω_e running one window per sample.
+
+    Parameters
+    ----------
+    formulation : QpFormulation or callable
+        A built formulation, or a builder
+        ``build(horizon, motor=, ts=, discretisation=, **weights)``
+        such as ``formulations.condensed.build``.
+    solver : str
+        Registry name of the QP backend (``"condensed-chol"``, ``"kkt-ldl"``, ``"osqp"``, …).
+    horizon : int
+        N (used only when ``formulation`` is a builder).
+    motor : MotorParams, optional
+        Estimator model (default: the paper's motor).
+    ts : float
+        Sample time (s).
+    weights : mapping, optional
+        Keyword weights for the builder (e.g. ``{"eta_phi": 1e-4}``).
+    discretisation : {"euler", "exact"}
+        Model discretisation (used only with a builder).
+    speed_bandwidth_hz : float
+        Natural frequency of the speed PLL (Hz), damping 1.
+    settings : SolverSettings, optional
+        Solver settings (default: high accuracy).
+
+    Raises
+    ------
+    InvalidParameterError
+        On a bad horizon, bandwidth, or a formulation built for another T_s.
+    SolverNotFoundError
+        On an unknown solver.
+    """
+
+    def __init__(
+        self,
+        formulation: QpFormulation | Callable[..., QpFormulation],
+        solver: str = "condensed-chol",
+        horizon: int = 2,
+        motor: MotorParams | None = None,
+        ts: float = 1e-4,
+        weights: Mapping[str, float] | None = None,
+        discretisation: str = "exact",
+        *,
+        speed_bandwidth_hz: float = DEFAULT_SPEED_BANDWIDTH_HZ,
+        settings: SolverSettings | None = None,
+    ) -> None:
+        if isinstance(formulation, QpFormulation):
+            if weights:
+                raise InvalidParameterError(
+                    "weights apply to a formulation builder; this formulation is already built"
+                )
+            form = formulation
+        elif callable(formulation):
+            form = formulation(
+                check_horizon(horizon),
+                motor=motor or MotorParams(),
+                ts=ts,
+                discretisation=discretisation,
+                **dict(weights or {}),
+            )
+        else:
+            raise InvalidParameterError(
+                f"formulation must be a built formulation or a builder, got {formulation!r}"
+            )
+        self.formulation = form
+        self.motor = form.motor
+        self.ts = form.ts
+        self.horizon = N = form.horizon
+        self.backend = get_backend(solver)
+        self.settings = settings or SolverSettings()
+        self.speed_bandwidth_hz = check_positive("speed_bandwidth_hz", speed_bandwidth_hz)
+        wn = _TWO_PI * self.speed_bandwidth_hz
+        self._kp, self._ki = 2.0 * wn, wn * wn
+        # layout of the formulation's flat parameter vector (CasadiQpFormulation.pack)
+        self._iy, self._iu = 0, 2 * (N + 1)
+        self._iw = self._iu + 2 * N
+        self._ix = self._iw + 1
+        w = np.asarray(form.weights.to_vector(), dtype=float)
+        self._p = np.concatenate([np.zeros(self._ix + 4), w])
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
+        """Forget the window; θ0 (rad) and ω0 (rad/s) are the state at the next sample."""
+        self._p[: self._ix + 4] = 0.0
+        self._u_old = np.zeros(2)  # u_{k−N−1}
+        self._count = 0
+        self._theta0, self._omega0 = float(theta0), float(omega0)
+        self._x_first: np.ndarray | None = None
+        self._psi = wrap_angle(theta0 if omega0 >= 0 else theta0 + math.pi)
+        self._omega = float(omega0)
+        self.theta_e = wrap_angle(float(theta0))
+        self.omega_e = float(omega0)
+        self.x_k = np.array([0.0, 0.0, omega0 * math.cos(theta0), omega0 * math.sin(theta0)])
+        self.last_solution = None
+
+    def step(self, i_ab, u_ab_prev) -> tuple[float, float, int]:
+        """Process one sample.
+
+        Parameters
+        ----------
+        i_ab : sequence of 2 floats
+            Currents i_α, i_β sampled at t_k (A).
+        u_ab_prev : sequence of 2 floats
+            Average voltages u_α, u_β over [t_{k−1}, t_k) (V); ignored on the first call
+            after :meth:`reset`.
+
+        Returns
+        -------
+        theta_e : float
+            Electrical angle estimate, wrapped to (−π, π] (rad).
+        omega_e : float
+            Electrical speed estimate (rad/s).
+        status : int
+            See the module docstring.
+        """
+        ia, ib = float(i_ab[0]), float(i_ab[1])
+        ua, ub = float(u_ab_prev[0]), float(u_ab_prev[1])
+        if not all(map(math.isfinite, (ia, ib, ua, ub))):
+            return self.theta_e, self.omega_e, STATUS_INVALID_INPUT
+        N, p = self.horizon, self._p
+        iy, iu, iw = self._iy, self._iu, self._iw
+        first = self._count == 0
+        if not first:
+            # shift the voltage window; the oldest leaves as u_{k−N−1}
+            self._u_old[:] = p[iu : iu + 2]
+            p[iu : iw - 2] = p[iu + 2 : iw]
+            p[iw - 2], p[iw - 1] = ua, ub
+        # shift the current window
+        p[iy : iu - 2] = p[iy + 2 : iu]
+        p[iu - 2], p[iu - 1] = ia, ib
+        self._count += 1
+        if self._count <= N:
+            self._advance_pll(None)
+            if first:
+                self._y0 = (ia, ib)
+            return self.theta_e, self.omega_e, N + 1 - self._count
+
+        A_d, B_d = discretise(self.motor, self.ts, self._omega, self.formulation.discretisation)
+        if self._x_first is None:  # first full window: prior from reset() and y_{k−N}
+            th, w0 = self._theta0, self._omega0
+            prior = np.array([self._y0[0], self._y0[1], w0 * math.cos(th), w0 * math.sin(th)])
+        else:
+            prior = A_d @ self._x_first + B_d @ self._u_old
+        p[iw] = self._omega
+        p[self._ix : self._ix + 4] = prior
+        sol = solve(self.formulation.qp_from_vector(p), self.backend, self.settings)
+        self.last_solution = sol
+        if not sol.found or not np.all(np.isfinite(sol.x)):
+            # propagate: prior becomes the first state, the newest state is predicted
+            self._x_first = prior
+            self.x_k = A_d @ self.x_k + B_d @ np.array([ua, ub])
+            self._advance_pll(None)
+            return self.theta_e, self.omega_e, STATUS_SOLVER_FAILED
+        x_first, x_k = self.formulation.states_from_vector(sol.x, p)
+        self._x_first = x_first
+        self.x_k = x_k
+        self._advance_pll(math.atan2(x_k[3], x_k[2]))
+        return self.theta_e, self.omega_e, 0
+
+    def _advance_pll(self, psi_meas: float | None) -> None:
+        """Type-2 PLL on the angle of φ; ``None`` coasts at the current speed."""
+        ts = self.ts
+        if psi_meas is None:
+            self._psi = wrap_angle(self._psi + ts * self._omega)
+        else:
+            e = wrap_angle(psi_meas - self._psi)
+            self._omega += ts * self._ki * e
+            self._psi = wrap_angle(self._psi + ts * (self._omega + self._kp * e))
+            # the output angle is the MHE's own, flipped by π when turning backwards
+            psi_out = psi_meas
+            self.theta_e = wrap_angle(psi_out + (math.pi if self._omega < 0.0 else 0.0))
+            self.omega_e = self._omega
+            return
+        self.theta_e = wrap_angle(self._psi + (math.pi if self._omega < 0.0 else 0.0))
+        self.omega_e = self._omega
