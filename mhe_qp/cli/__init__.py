@@ -24,8 +24,14 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+
+@app.callback()
+def _root() -> None:
+    """Moving horizon estimation of PMSM rotor position and speed."""
+
+
 #: Sub-command modules, in help order.
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("compare",)
 
 for _name in COMMAND_MODULES:
     importlib.import_module(f"mhe_qp.cli.{_name}").register(app)

@@ -1,57 +1,20 @@
 """Cholesky solve of an unconstrained QP: the ``condensed`` formulation's 4×4 system.
 
 With the dynamics eliminated the MHE is min ½ zᵀ P z + qᵀ z over z = x_{k−N} ∈ R⁴, so
-z = −P⁻¹ q with P = L Lᵀ. Written out by hand for the 4×4 case that every condensed window
-has (a handful of flops, no LAPACK call overhead); larger P falls back to LAPACK's ``potrf``.
+z = −P⁻¹ q with P = L Lᵀ. LAPACK's ``dposv`` is called directly (a Python-level loop or
+``scipy.linalg.cho_solve`` costs more than the flops at 4×4); the generated C code carries
+its own unrolled 4×4 Cholesky.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-import scipy.linalg as sla
+from scipy.linalg import lapack
 
 from mhe_qp.qp import Qp, QpKind, Solution, Status
 from mhe_qp.solvers._base import Backend, SolverSettings
 
-__all__ = ["backends", "chol_solve", "condensed_chol_solve_problem"]
-
-
-def chol_solve(P: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
-    """Solve P z = rhs for a small symmetric positive definite P by Cholesky.
-
-    Parameters
-    ----------
-    P : ndarray, shape (n, n)
-        Symmetric positive definite matrix.
-    rhs : ndarray, shape (n,)
-        Right-hand side.
-
-    Returns
-    -------
-    ndarray or None
-        The solution, or None when P is not positive definite.
-    """
-    n = P.shape[0]
-    Lm = [[0.0] * n for _ in range(n)]
-    Pl = P.tolist()
-    for j in range(n):
-        s = Pl[j][j] - sum(Lm[j][k] * Lm[j][k] for k in range(j))
-        if not s > 0.0:
-            return None
-        d = math.sqrt(s)
-        Lm[j][j] = d
-        for i in range(j + 1, n):
-            Lm[i][j] = (Pl[i][j] - sum(Lm[i][k] * Lm[j][k] for k in range(j))) / d
-    b = rhs.tolist()
-    w = [0.0] * n
-    for i in range(n):
-        w[i] = (b[i] - sum(Lm[i][k] * w[k] for k in range(i))) / Lm[i][i]
-    z = [0.0] * n
-    for i in reversed(range(n)):
-        z[i] = (w[i] - sum(Lm[k][i] * z[k] for k in range(i + 1, n))) / Lm[i][i]
-    return np.array(z)
+__all__ = ["backends", "condensed_chol_solve_problem"]
 
 
 def condensed_chol_solve_problem(qp: Qp, settings: SolverSettings) -> Solution:
@@ -69,16 +32,11 @@ def condensed_chol_solve_problem(qp: Qp, settings: SolverSettings) -> Solution:
     Solution
         ``SINGULAR`` when P is not positive definite.
     """
-    P = qp.P.dense
-    if qp.n <= 6:
-        z = chol_solve(P, -qp.q)
-    else:
-        try:
-            z = sla.cho_solve(sla.cho_factor(P, check_finite=False), -qp.q, check_finite=False)
-        except np.linalg.LinAlgError:
-            z = None
-    if z is None or not np.all(np.isfinite(z)):
-        return Solution(qp, "condensed-chol", Status.SINGULAR, extras={"reason": "P not PD"})
+    _, z, info = lapack.dposv(qp.P.dense, -qp.q, lower=1)
+    if info != 0 or not np.all(np.isfinite(z)):
+        return Solution(
+            qp, "condensed-chol", Status.SINGULAR, extras={"reason": f"P not PD (info={info})"}
+        )
     return Solution(qp, "condensed-chol", Status.OPTIMAL, x=z, y=np.zeros(0))
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg as sla
+from scipy.linalg import lapack
 
 from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import CLOSED_FORM_KINDS, Backend, SolverSettings
@@ -63,12 +64,12 @@ def kkt_solve_problem(qp: Qp, settings: SolverSettings) -> Solution:
     A = qp.A.dense
     b = qp.l
     QiAt = qinv_apply(A.T)
-    S = A @ QiAt
-    try:
-        lam = sla.solve(S, A @ qinv_apply(c) + b, assume_a="pos", check_finite=False)
-    except np.linalg.LinAlgError:
-        return Solution(qp, "kkt", Status.SINGULAR, extras={"reason": "A Q⁻¹ Aᵀ singular"})
-    x = QiAt @ lam - qinv_apply(c)
+    Qic = qinv_apply(c)
+    # Schur complement A Q⁻¹ Aᵀ is symmetric positive definite: Cholesky (LAPACK dposv)
+    _, lam, info = lapack.dposv(A @ QiAt, A @ Qic + b, lower=1)
+    if info != 0:
+        return Solution(qp, "kkt", Status.SINGULAR, extras={"reason": "A Q⁻¹ Aᵀ not PD"})
+    x = QiAt @ lam - Qic
     if not np.all(np.isfinite(x)):
         return Solution(qp, "kkt", Status.SINGULAR, extras={"reason": "non-finite solution"})
     return Solution(qp, "kkt", Status.OPTIMAL, x=x, y=-lam)

@@ -1,18 +1,17 @@
 """LDLᵀ of the full KKT matrix, no perturbation needed.
 
 Solves [[P, Aᵀ], [A, 0]] [z; y] = [−q; b] with LAPACK's symmetric-indefinite
-Bunch–Kaufman factorisation (``?sysv`` through ``scipy.linalg.solve(assume_a="sym")``).
-The KKT matrix is nonsingular whenever A has full row rank and P is positive definite on
-the null space of A, which holds for an observable MHE window even when P itself is
-singular (the ``fullspace`` formulation without ε).
+Bunch–Kaufman factorisation, called directly (``dsysv``): ``scipy.linalg.solve`` adds
+~60 µs of checks and workspace queries per call at this size. The KKT matrix is
+nonsingular whenever A has full row rank and P is positive definite on the null space
+of A, which holds for an observable MHE window even when P itself is singular (the
+``fullspace`` formulation without ε).
 """
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
-import scipy.linalg as sla
+from scipy.linalg import lapack
 
 from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import CLOSED_FORM_KINDS, Backend, SolverSettings
@@ -36,19 +35,17 @@ def kkt_ldl_solve_problem(qp: Qp, settings: SolverSettings) -> Solution:
         ``SINGULAR`` when the KKT matrix is (numerically) singular.
     """
     n, m = qp.n, qp.m
-    K = np.zeros((n + m, n + m))
-    K[:n, :n] = qp.P.dense
+    K = np.zeros((n + m, n + m), order="F")
+    P, A = qp.P, qp.A
+    K[P.indices, np.repeat(np.arange(n), np.diff(P.indptr))] = P.data
     if m:
-        A = qp.A.dense
-        K[n:, :n] = A
-        K[:n, n:] = A.T
+        # only the lower triangle is read: A below P
+        K[n + A.indices, np.repeat(np.arange(n), np.diff(A.indptr))] = A.data
     rhs = np.concatenate([-qp.q, qp.l])
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", sla.LinAlgWarning)
-            sol = sla.solve(K, rhs, assume_a="sym", check_finite=False)
-    except (np.linalg.LinAlgError, sla.LinAlgWarning) as exc:
-        return Solution(qp, "kkt-ldl", Status.SINGULAR, extras={"reason": str(exc)})
+    _, _, sol, info = lapack.dsysv(K, rhs, lower=1, overwrite_a=1)
+    if info != 0 or not np.all(np.isfinite(sol)):
+        reason = f"dsysv info={info}" + (" (exactly singular pivot)" if info > 0 else "")
+        return Solution(qp, "kkt-ldl", Status.SINGULAR, extras={"reason": reason})
     return Solution(qp, "kkt-ldl", Status.OPTIMAL, x=sol[:n], y=sol[n:])
 
 

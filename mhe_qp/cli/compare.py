@@ -1,0 +1,98 @@
+"""``mhe-qp compare``: every formulation × solver × horizon, timed and cross-checked."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from mhe_qp.errors import InvalidParameterError
+
+__all__ = ["compare", "register"]
+
+
+def _parse_horizons(spec: str) -> list[int]:
+    try:
+        values = [int(s) for s in spec.split(",") if s.strip()]
+    except ValueError:
+        raise InvalidParameterError(
+            f"--horizons must be comma-separated integers, got {spec!r}"
+        ) from None
+    if not values:
+        raise InvalidParameterError("--horizons is empty")
+    return values
+
+
+def compare(
+    horizons: str = typer.Option("1,2,5,10,20", help="Comma-separated horizons N (1 … 500)."),
+    solvers: str = typer.Option("all", help="'all' or comma-separated solver names."),
+    formulations: str = typer.Option("all", help="'all' or comma-separated formulations."),
+    windows: int = typer.Option(200, help="Distinct windows per horizon."),
+    rpm: float = typer.Option(1000.0, help="Speed of the simulated run (mechanical rpm)."),
+    repeats: int = typer.Option(3, help="Timed solves per window."),
+    seed: int = typer.Option(0, help="Seed of the simulation and the priors."),
+    budget: float = typer.Option(
+        1.5, help="Time budget of one (formulation, solver, horizon) sweep (s)."
+    ),
+    json_path: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
+    plot: Path | None = typer.Option(None, help="Write solve time vs N as a PNG."),
+    list_solvers: bool = typer.Option(False, "--list", help="List solvers and formulations."),
+) -> None:
+    """Compare QP solvers on every MHE formulation at each horizon: time, success, agreement."""
+    from formulations import available_formulations
+    from mhe_qp.solvers import SOLVERS, available_solvers
+    from solvers_compare.harness import CompareConfig, parse_names, run_compare
+    from solvers_compare.report import make_table, write_json, write_plot
+
+    console = Console()
+    if not console.is_terminal:  # files and pipes get the whole table, not 80 columns
+        console = Console(width=170)
+    if list_solvers:
+        for name, b in SOLVERS.items():
+            kinds = ",".join(sorted(k.value for k in b.accepts))
+            console.print(f"{name:24s} {b.family:15s} {kinds:35s} {b.description}")
+        console.print("formulations: " + ", ".join(available_formulations()))
+        return
+    if plot is not None and plot.suffix.lower() != ".png":
+        raise InvalidParameterError(f"--plot must name a .png file, got {str(plot)!r}")
+    config = CompareConfig(
+        horizons=_parse_horizons(horizons),
+        solvers=parse_names(solvers, available_solvers(), "solver"),
+        formulations=parse_names(formulations, available_formulations(), "formulation"),
+        windows=windows,
+        rpm=rpm,
+        repeats=repeats,
+        seed=seed,
+        budget_s=budget,
+    )
+    total = len(config.horizons) * len(config.formulations) * (len(config.solvers) + 1)
+    with Progress(
+        TextColumn("[progress.description]{task.description:<40}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    ) as bar:
+        task = bar.add_task("compare", total=total)
+        result = run_compare(
+            config, progress=lambda d, a: bar.update(task, description=d[:40], advance=a)
+        )
+    console.print(make_table(result))
+    console.print(
+        f"{len(result.results)} combinations in {result.elapsed_s:.1f} s; "
+        f"{len(result.skipped)} skipped (solver does not accept the QP kind)"
+    )
+    if json_path is not None:
+        write_json(result, json_path)
+        console.print(f"wrote {json_path}")
+    if plot is not None:
+        write_plot(result, plot)
+        console.print(f"wrote {plot}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``compare`` to the CLI."""
+    app.command("compare")(compare)

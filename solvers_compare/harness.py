@@ -1,0 +1,329 @@
+"""The solver study: formulations × solvers × horizons on windows of a simulated run.
+
+Method (also in the README):
+
+* Data: one open-loop run of the paper's motor at ``rpm`` (current noise 0.01 A, random
+  voltage excitation, seeded), cut into ``windows`` consecutive distinct windows per
+  horizon; priors are the true x_{k−N} plus seeded errors. Every formulation and solver
+  sees the same windows at a given horizon.
+* Reference: the same formulation's QP on the same window solved by
+  :func:`solvers_compare.tolerances.reference_solve`.
+* Timing: one untimed warm-up solve, then ``repeats`` solves of every window; the
+  registry times the backend call alone with ``time.perf_counter_ns`` (QP data are built
+  before, and timed separately as the build time); a window's time is the median of its
+  repeats; medians / p95 / max are over windows.
+* Accuracy settings: qpbenchmark's "high accuracy" (eps_abs = 1e-9, eps_rel = 0).
+* Success: status optimal AND our primal residual ≤ ``residual_tol`` · max(1, ‖l, u‖∞).
+  "Correct" (for the fastest-solver mark) additionally needs every window's deviation
+  ‖x − x_ref‖∞ / max(1, ‖x_ref‖∞) within the solver's tolerance of the one table.
+* A per-solve time cap (``time_limit_s``) and a time budget per (formulation, solver,
+  horizon) keep slow backends from stalling the sweep; a cut-short sweep reports the
+  number of windows it reached.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from formulations import available_formulations, build_formulation, get_builder
+from mhe_qp.errors import InvalidParameterError
+from mhe_qp.formulation import Window, check_horizon
+from mhe_qp.motor import MotorParams
+from mhe_qp.qp import Qp, Status
+from mhe_qp.simulate import simulate_open_loop, windows_from_trace
+from mhe_qp.solvers import SOLVERS, SolverSettings, available_solvers, get_backend, solve
+from solvers_compare.tolerances import reference_solve, tolerance
+
+__all__ = ["ComboResult", "CompareConfig", "CompareResult", "parse_names", "run_compare"]
+
+DEFAULT_HORIZONS = (1, 2, 5, 10, 20)
+
+
+def parse_names(spec: str, available: Sequence[str], what: str) -> list[str]:
+    """Turn ``"all"`` or ``"a,b"`` into a list of names, checking each exists.
+
+    Raises
+    ------
+    InvalidParameterError
+        If a name is unknown; the message lists what exists.
+    """
+    spec = spec.strip()
+    if spec == "all":
+        return list(available)
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    if not names:
+        raise InvalidParameterError(f"no {what} given; available: {', '.join(available)}")
+    unknown = [n for n in names if n not in available]
+    if unknown:
+        raise InvalidParameterError(
+            f"unknown {what} {', '.join(map(repr, unknown))}; available: {', '.join(available)}"
+        )
+    return names
+
+
+@dataclass(frozen=True)
+class CompareConfig:
+    """What to sweep and how.
+
+    Parameters
+    ----------
+    horizons : sequence of int
+        Horizons N.
+    solvers, formulations : sequence of str
+        Registry names.
+    windows : int
+        Distinct windows per horizon.
+    rpm : float
+        Mechanical speed of the simulated run (rpm).
+    repeats : int
+        Timed solves per window.
+    seed : int
+        Seed of the simulation and of the priors.
+    time_limit_s : float
+        Per-solve time cap (s).
+    budget_s : float
+        Time budget of one (formulation, solver, horizon) sweep (s).
+    residual_tol : float
+        Primal residual tolerance of a success (relative to max(1, ‖bounds‖∞)).
+    motor : MotorParams
+        The simulated motor, also the estimator model.
+    ts : float
+        Sample time (s).
+    """
+
+    horizons: Sequence[int] = DEFAULT_HORIZONS
+    solvers: Sequence[str] = field(default_factory=available_solvers)
+    formulations: Sequence[str] = field(default_factory=available_formulations)
+    windows: int = 200
+    rpm: float = 1000.0
+    repeats: int = 3
+    seed: int = 0
+    time_limit_s: float = 0.02
+    budget_s: float = 1.5
+    residual_tol: float = 1e-6
+    motor: MotorParams = field(default_factory=MotorParams)
+    ts: float = 1e-4
+
+    def __post_init__(self) -> None:
+        for n in self.horizons:
+            check_horizon(n)
+        if not self.horizons:
+            raise InvalidParameterError("no horizon given")
+        if not (isinstance(self.windows, int) and 1 <= self.windows <= 100_000):
+            raise InvalidParameterError(f"windows must be 1 … 100000, got {self.windows!r}")
+        if not (isinstance(self.repeats, int) and self.repeats >= 1):
+            raise InvalidParameterError(f"repeats must be >= 1, got {self.repeats!r}")
+        if not math.isfinite(self.rpm):
+            raise InvalidParameterError(f"rpm must be finite, got {self.rpm!r}")
+        for s in self.solvers:
+            get_backend(s)
+        for f in self.formulations:
+            get_builder(f)
+
+
+@dataclass
+class ComboResult:
+    """Figures of one (formulation, solver, horizon)."""
+
+    formulation: str
+    solver: str
+    horizon: int
+    windows: int
+    success_rate: float
+    time_us: dict[str, float]
+    build_time_us: dict[str, float]
+    max_deviation: float
+    max_primal_residual: float
+    tolerance: float
+    correct: bool
+    fastest: bool = False
+    fastest_in_formulation: bool = False
+    note: str = ""
+
+    def to_json(self) -> dict:
+        """The JSON record (the schema of the README)."""
+        d = asdict(self)
+        for k in ("max_deviation", "max_primal_residual"):
+            d[k] = _finite_or_none(d[k])
+        d["time_us"] = {k: _finite_or_none(v) for k, v in d["time_us"].items()}
+        return d
+
+
+@dataclass
+class CompareResult:
+    """All figures of a sweep, plus what was skipped (unsupported kinds)."""
+
+    config: CompareConfig
+    results: list[ComboResult]
+    skipped: list[dict]
+    elapsed_s: float
+
+
+def _finite_or_none(v: float) -> float | None:
+    return float(v) if v is not None and math.isfinite(v) else None
+
+
+def _stats(values: Sequence[float]) -> dict[str, float]:
+    if not values:
+        return {"median": math.nan, "p95": math.nan, "max": math.nan}
+    a = np.asarray(values) * 1e6
+    return {
+        "median": float(np.median(a)),
+        "p95": float(np.percentile(a, 95)),
+        "max": float(np.max(a)),
+    }
+
+
+def _deviation(x: np.ndarray | None, x_ref: np.ndarray) -> float:
+    if x is None or x.shape != x_ref.shape or not np.all(np.isfinite(x)):
+        return math.inf
+    return float(np.max(np.abs(x - x_ref)) / max(1.0, float(np.max(np.abs(x_ref)))))
+
+
+def _bound_scale(qp: Qp) -> float:
+    b = np.concatenate([qp.l[np.isfinite(qp.l)], qp.u[np.isfinite(qp.u)], [1.0]])
+    return max(1.0, float(np.max(np.abs(b))))
+
+
+def make_windows(config: CompareConfig, horizon: int) -> list[Window]:
+    """The windows of one horizon (same for every formulation and solver)."""
+    trace = simulate_open_loop(
+        config.motor, config.rpm, horizon + config.windows, ts=config.ts, seed=config.seed
+    )
+    return windows_from_trace(trace, horizon, config.windows, seed=config.seed + 1)
+
+
+def run_compare(
+    config: CompareConfig,
+    progress: Callable[[str, int], None] | None = None,
+) -> CompareResult:
+    """Run the sweep.
+
+    Parameters
+    ----------
+    config : CompareConfig
+        What to run.
+    progress : callable, optional
+        ``progress(description, advance)`` called as work proceeds (for a progress bar);
+        the total is ``len(horizons) * len(formulations) * (len(solvers) + 1)``.
+
+    Returns
+    -------
+    CompareResult
+    """
+    t_start = time.perf_counter()
+    settings = SolverSettings(time_limit_s=config.time_limit_s)
+    results: list[ComboResult] = []
+    skipped: list[dict] = []
+    tick = progress or (lambda desc, adv: None)
+    for N in config.horizons:
+        windows = make_windows(config, N)
+        for fname in config.formulations:
+            tick(f"N={N} {fname}: build + reference", 0)
+            form = build_formulation(fname, N, motor=config.motor, ts=config.ts)
+            form.qp(windows[0])  # warm-up
+            qps, build_t = [], []
+            for w in windows:
+                t0 = time.perf_counter_ns()
+                qps.append(form.qp(w))
+                build_t.append((time.perf_counter_ns() - t0) * 1e-9)
+            refs = [reference_solve(qp) for qp in qps]
+            build_stats = {"median": float(np.median(build_t) * 1e6)}
+            tick(f"N={N} {fname}", 1)
+            for sname in config.solvers:
+                backend = SOLVERS[sname]
+                if qps[0].kind not in backend.accepts:
+                    skipped.append(
+                        {
+                            "formulation": fname,
+                            "solver": sname,
+                            "horizon": N,
+                            "reason": f"does not accept {qps[0].kind.value} QPs",
+                        }
+                    )
+                    tick(f"N={N} {fname} {sname}", 1)
+                    continue
+                tick(f"N={N} {fname} {sname}", 0)
+                results.append(
+                    _sweep_one(fname, sname, N, qps, refs, build_stats, settings, config)
+                )
+                tick(f"N={N} {fname} {sname}", 1)
+    _mark_fastest(results)
+    return CompareResult(config, results, skipped, time.perf_counter() - t_start)
+
+
+def _sweep_one(
+    fname: str,
+    sname: str,
+    N: int,
+    qps: list[Qp],
+    refs: list,
+    build_stats: dict[str, float],
+    settings: SolverSettings,
+    config: CompareConfig,
+) -> ComboResult:
+    backend = SOLVERS[sname]
+    tol = tolerance(sname)
+    solve(qps[0], backend, settings)  # warm-up, untimed
+    times: list[float] = []
+    n_ok = 0
+    max_dev = 0.0
+    max_res = 0.0
+    n_done = 0
+    note = ""
+    t_budget = time.perf_counter() + config.budget_s
+    for qp, ref in zip(qps, refs, strict=True):
+        per = []
+        sol = None
+        for _ in range(config.repeats):
+            sol = solve(qp, backend, settings)
+            per.append(sol.solve_time_s)
+        n_done += 1
+        times.append(float(np.median(per)))
+        res = sol.primal_residual()
+        ok = sol.status is Status.OPTIMAL and res <= config.residual_tol * _bound_scale(qp)
+        n_ok += ok
+        max_res = max(max_res, res)
+        ref_x = ref.x if ref.found else None
+        if ref_x is not None:
+            max_dev = max(max_dev, _deviation(sol.x, ref_x))
+        if time.perf_counter() > t_budget and n_done < len(qps):
+            note = f"budget: {n_done} windows"
+            break
+    rate = n_ok / n_done
+    return ComboResult(
+        fname,
+        sname,
+        N,
+        n_done,
+        rate,
+        _stats(times),
+        build_stats,
+        max_dev,
+        max_res,
+        tol,
+        correct=bool(rate == 1.0 and max_dev <= tol),
+        note=note,
+    )
+
+
+def _mark_fastest(results: list[ComboResult]) -> None:
+    """Mark the fastest correct combination per horizon, and per (formulation, horizon)."""
+    best_n: dict[int, ComboResult] = {}
+    best_fn: dict[tuple[str, int], ComboResult] = {}
+    for r in results:
+        if not r.correct:
+            continue
+        for table, key in ((best_n, r.horizon), (best_fn, (r.formulation, r.horizon))):
+            best = table.get(key)
+            if best is None or r.time_us["median"] < best.time_us["median"]:
+                table[key] = r
+    for r in best_n.values():
+        r.fastest = True
+    for r in best_fn.values():
+        r.fastest_in_formulation = True
