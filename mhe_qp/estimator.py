@@ -7,9 +7,15 @@ y_{k−N..k}, u_{k−N..k−1} (and u_{k−N−1} for the prior), and per step:
 1. prior x̃_{k−N} = A_d(ω̂) x̂_{k−N−1|k−1} + B_d u_{k−N−1} (paper eq. 6);
 2. QP of the window from the formulation's CasADi Function, solved by the chosen backend;
 3. the newest state x̂_k = [i_α, i_β, φ1, φ2] and the angle of φ, ψ = atan2(φ2, φ1);
-4. a type-2 PLL on ψ gives the signed speed ω̂ (φ turns at the signed speed even when it
-   points at θ + π for ω < 0), with natural frequency ``speed_bandwidth_hz`` and ζ = 1;
-5. θ̂ = ψ + π·[ω̂ < 0], wrapped to (−π, π]; ω̂ goes into A_d of the next window.
+4. the branch: φ = ω (cos θ, sin θ) points at θ + π when ω < 0, so θ is ψ or ψ + π.
+   Outside the band |ω̂| ≤ ``sign_band`` the sign decides, θ_m = ψ + π·[ω̂ < 0]; inside it
+   (near a speed reversal, where φ passes through zero and ψ jumps by π) the branch closest
+   to the PLL's prediction is kept, so the angle stays continuous through the reversal;
+5. a type-2 PLL on θ_m gives the signed speed ω̂ (the rate of turn of either branch is the
+   signed speed), natural frequency ``speed_bandwidth_hz``, damping 1; when the sign rule
+   moves θ_m to the other branch, the PLL angle moves by π with it (no speed kick);
+6. θ̂ = θ_m wrapped to (−π, π] (the MHE's own angle, not the PLL's); ω̂ goes into A_d of
+   the next window.
 
 Status codes: 0 valid; > 0 while the window fills (the number of samples still missing);
 −1 invalid (non-finite) input, the state untouched and the last valid θ̂, ω̂ returned;
@@ -41,6 +47,9 @@ __all__ = [
 
 #: Default natural frequency of the speed PLL (Hz).
 DEFAULT_SPEED_BANDWIDTH_HZ = 40.0
+#: Default half-width of the speed band where the angle branch is kept by continuity
+#: (electrical rad/s; 15 rad/s = 36 rpm for the paper's 4 pole pairs).
+DEFAULT_SIGN_BAND = 15.0
 STATUS_INVALID_INPUT = -1
 STATUS_SOLVER_FAILED = -2
 
@@ -91,6 +100,9 @@ class MheEstimator:
         Model discretisation (used only with a builder).
     speed_bandwidth_hz : float
         Natural frequency of the speed PLL (Hz), damping 1.
+    sign_band : float
+        Half-width of the speed band around zero (electrical rad/s) in which the angle
+        branch θ ∈ {ψ, ψ + π} is kept by continuity instead of by the sign of ω̂.
     settings : SolverSettings, optional
         Solver settings (default: high accuracy).
 
@@ -113,6 +125,7 @@ class MheEstimator:
         discretisation: str = "exact",
         *,
         speed_bandwidth_hz: float = DEFAULT_SPEED_BANDWIDTH_HZ,
+        sign_band: float = DEFAULT_SIGN_BAND,
         settings: SolverSettings | None = None,
     ) -> None:
         if isinstance(formulation, QpFormulation):
@@ -142,6 +155,7 @@ class MheEstimator:
         self.speed_bandwidth_hz = check_positive("speed_bandwidth_hz", speed_bandwidth_hz)
         wn = _TWO_PI * self.speed_bandwidth_hz
         self._kp, self._ki = 2.0 * wn, wn * wn
+        self.sign_band = check_positive("sign_band", sign_band)
         # layout of the formulation's flat parameter vector (CasadiQpFormulation.pack)
         self._iy, self._iu = 0, 2 * (N + 1)
         self._iw = self._iu + 2 * N
@@ -158,7 +172,7 @@ class MheEstimator:
         self._count = 0
         self._theta0, self._omega0 = float(theta0), float(omega0)
         self._x_first: np.ndarray | None = None
-        self._psi = wrap_angle(theta0 if omega0 >= 0 else theta0 + math.pi)
+        self._theta_pll = wrap_angle(float(theta0))
         self._omega = float(omega0)
         self.theta_e = wrap_angle(float(theta0))
         self.omega_e = float(omega0)
@@ -229,19 +243,28 @@ class MheEstimator:
         self._advance_pll(math.atan2(x_k[3], x_k[2]))
         return self.theta_e, self.omega_e, 0
 
-    def _advance_pll(self, psi_meas: float | None) -> None:
-        """Type-2 PLL on the angle of φ; ``None`` coasts at the current speed."""
-        ts = self.ts
-        if psi_meas is None:
-            self._psi = wrap_angle(self._psi + ts * self._omega)
-        else:
-            e = wrap_angle(psi_meas - self._psi)
-            self._omega += ts * self._ki * e
-            self._psi = wrap_angle(self._psi + ts * (self._omega + self._kp * e))
-            # the output angle is the MHE's own, flipped by π when turning backwards
-            psi_out = psi_meas
-            self.theta_e = wrap_angle(psi_out + (math.pi if self._omega < 0.0 else 0.0))
-            self.omega_e = self._omega
+    def _advance_pll(self, psi: float | None) -> None:
+        """Branch choice and type-2 PLL on θ (see the module docstring); None coasts."""
+        ts, w = self.ts, self._omega
+        pred = self._theta_pll + ts * w
+        if psi is None:
+            self._theta_pll = wrap_angle(pred)
+            self.theta_e = self._theta_pll
+            self.omega_e = w
             return
-        self.theta_e = wrap_angle(self._psi + (math.pi if self._omega < 0.0 else 0.0))
+        if abs(w) > self.sign_band:
+            theta_m = psi + math.pi if w < 0.0 else psi
+            e = wrap_angle(theta_m - pred)
+            if abs(e) > 0.5 * math.pi:  # the sign moved the branch: move the PLL with it
+                pred += math.pi
+                e = wrap_angle(theta_m - pred)
+        else:
+            e = wrap_angle(psi - pred)
+            if abs(e) > 0.5 * math.pi:  # keep the branch closest to the prediction
+                psi += math.pi
+                e = wrap_angle(psi - pred)
+            theta_m = psi
+        self._omega = w + ts * self._ki * e
+        self._theta_pll = wrap_angle(pred + ts * self._kp * e)
+        self.theta_e = wrap_angle(theta_m)
         self.omega_e = self._omega

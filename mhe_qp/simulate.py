@@ -14,6 +14,7 @@ Sample convention (DESIGN §5): i_k is sampled at t_k = k T_s; u_k is applied ov
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,8 +42,8 @@ class OpenLoopTrace:
         True state [i_α, i_β, φ1, φ2] at t_k (A, A, rad/s, rad/s).
     theta_e : ndarray (n,)
         True electrical angle at t_k (rad, wrapped to (−π, π]).
-    omega_e : float
-        True electrical speed (rad/s).
+    omega_e : ndarray (n,)
+        True electrical speed at t_k (rad/s).
     ts : float
         Sample time (s).
     """
@@ -52,13 +53,13 @@ class OpenLoopTrace:
     u: np.ndarray
     x: np.ndarray
     theta_e: np.ndarray
-    omega_e: float
+    omega_e: np.ndarray
     ts: float
 
 
 def simulate_open_loop(
     motor: MotorParams,
-    rpm: float,
+    rpm: float | Callable[[float], float],
     n_samples: int,
     *,
     ts: float = 1e-4,
@@ -75,8 +76,9 @@ def simulate_open_loop(
     ----------
     motor : MotorParams
         The simulated motor.
-    rpm : float
-        Mechanical speed (rpm); negative turns backwards.
+    rpm : float or callable
+        Mechanical speed (rpm), constant or a function of time t (s) — e.g. a speed
+        reversal; negative turns backwards.
     n_samples : int
         Number of samples.
     ts : float
@@ -100,37 +102,46 @@ def simulate_open_loop(
     """
     ts = check_ts(ts)
     rng = np.random.default_rng(seed)
-    w = rpm_to_omega_e(rpm, motor.pole_pairs)
+    p = motor.pole_pairs
+    speed = rpm if callable(rpm) else (lambda _t, r=float(rpm): r)
     R, L, psi = motor.R, motor.L, motor.psi_f
     i_d, i_q = i_dq
-    u_d = R * i_d - w * L * i_q
-    u_q = R * i_q + w * L * i_d + w * psi
     n = int(n_samples)
+    h = ts / substeps
+    # speed on the sub-step grid, angle by the trapezoidal rule (exact for piecewise-linear ω)
+    t_fine = np.arange(n * substeps + 1) * h
+    w_fine = np.array([rpm_to_omega_e(speed(tf), p) for tf in t_fine])
+    th_fine = theta0 + np.concatenate([[0.0], np.cumsum(0.5 * h * (w_fine[1:] + w_fine[:-1]))])
     t = np.arange(n) * ts
-    theta = theta0 + w * t
+    w = w_fine[::substeps][:n]
+    theta = th_fine[::substeps][:n]
     # steady-state dq voltage rotated at mid-period, plus excitation held over the period
-    th_mid = theta + 0.5 * w * ts
-    c, s = np.cos(th_mid), np.sin(th_mid)
+    mid = th_fine[substeps // 2 :: substeps][:n]
+    w_mid = w_fine[substeps // 2 :: substeps][:n]
+    u_d = R * i_d - w_mid * L * i_q
+    u_q = R * i_q + w_mid * L * i_d + w_mid * psi
+    c, s = np.cos(mid), np.sin(mid)
     u = np.column_stack([c * u_d - s * u_q, s * u_d + c * u_q])
     u += rng.uniform(-excitation_v, excitation_v, size=(n, 2))
 
-    def f(i: np.ndarray, th: float, v: np.ndarray) -> np.ndarray:
-        return (-R * i + psi * w * np.array([np.sin(th), -np.cos(th)]) + v) / L
+    def f(i: np.ndarray, j: int, frac: float, v: np.ndarray) -> np.ndarray:
+        # back-EMF at sub-step j + frac (frac ∈ {0, ½, 1}), interpolated on the fine grid
+        th = th_fine[j] + frac * (th_fine[j + 1] - th_fine[j])
+        we = w_fine[j] + frac * (w_fine[j + 1] - w_fine[j])
+        return (-R * i + psi * we * np.array([np.sin(th), -np.cos(th)]) + v) / L
 
     c0, s0 = np.cos(theta0), np.sin(theta0)
     i = np.array([c0 * i_d - s0 * i_q, s0 * i_d + c0 * i_q])
     cur = np.zeros((n, 2))
-    h = ts / substeps
     for k in range(n):
         cur[k] = i
-        th = theta[k]
-        for _ in range(substeps):
-            k1 = f(i, th, u[k])
-            k2 = f(i + 0.5 * h * k1, th + 0.5 * h * w, u[k])
-            k3 = f(i + 0.5 * h * k2, th + 0.5 * h * w, u[k])
-            k4 = f(i + h * k3, th + h * w, u[k])
+        for m in range(substeps):
+            j = k * substeps + m
+            k1 = f(i, j, 0.0, u[k])
+            k2 = f(i + 0.5 * h * k1, j, 0.5, u[k])
+            k3 = f(i + 0.5 * h * k2, j, 0.5, u[k])
+            k4 = f(i + h * k3, j, 1.0, u[k])
             i = i + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-            th += h * w
     x = np.column_stack([cur, w * np.cos(theta), w * np.sin(theta)])
     y = cur + rng.normal(0.0, noise_std, size=cur.shape)
     wrapped = np.angle(np.exp(1j * theta))
@@ -189,7 +200,7 @@ def windows_from_trace(
             Window(
                 trace.y[k - N : k + 1],
                 trace.u[k - N : k],
-                trace.omega_e * (1.0 + omega_rel_err),
+                trace.omega_e[k] * (1.0 + omega_rel_err),
                 prior,
             )
         )
