@@ -39,3 +39,11 @@ class FormulationNotFoundError(MheQpError, KeyError):
 
 class UnsupportedProblemError(MheQpError, ValueError):
     """A solver was given a QP of a kind it does not accept (inequalities for a closed form)."""
+
+
+class ScenarioError(MheQpError, ValueError):
+    """A drive scenario file is missing, unreadable, or has unknown or invalid keys."""
+
+
+class EstimatorBackendError(MheQpError, RuntimeError):
+    """An estimator backend (e.g. the compiled C MHE) is not available on this machine."""
