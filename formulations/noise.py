@@ -7,7 +7,10 @@ constraints x_{i+1} − A_d x_i − ξ_i = B_d u_i; cost (a maximum-a-posteriori
         + Σ_i (y_i − C x_i)ᵀ R⁻¹ (y_i − C x_i) + Σ_i ξ_iᵀ Q_ξ⁻¹ ξ_i
 
 with diagonal covariances R = r I₂, Q_ξ = diag(q_i, q_i, q_φ, q_φ), P₀ = diag(p_i, p_i, p_φ, p_φ).
-As Q_ξ → 0 this tends to ``fullspace`` with η_i = r/p_i, η_φ = r/p_φ.
+The QP carries r·J (same minimiser): a unit weight on each current residual, as in
+``fullspace``, instead of 1/r = 10⁴ everywhere, which first-order solvers' absolute
+tolerances would otherwise feel. As Q_ξ → 0 this tends to ``fullspace`` with
+η_i = r/p_i, η_φ = r/p_φ.
 """
 
 from __future__ import annotations
@@ -63,12 +66,14 @@ def noise_problem(s: Symbols) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX]:
     Xi = ca.SX.sym("xi", 4, N)
     r, q_i, q_phi, p_i, p_phi = (s.w[j] for j in range(5))
     d0 = X[:, 0] - s.x_prior
-    J = ca.dot(d0[0:2], d0[0:2]) / p_i + ca.dot(d0[2:4], d0[2:4]) / p_phi
+    # r·J: unit weight on the current residuals (see the module docstring)
+    J = (r / p_i) * ca.dot(d0[0:2], d0[0:2]) + (r / p_phi) * ca.dot(d0[2:4], d0[2:4])
     for i in range(N + 1):
         e = s.Y[:, i] - X[0:2, i]
-        J += ca.dot(e, e) / r
+        J += ca.dot(e, e)
     for i in range(N):
-        J += ca.dot(Xi[0:2, i], Xi[0:2, i]) / q_i + ca.dot(Xi[2:4, i], Xi[2:4, i]) / q_phi
+        J += (r / q_i) * ca.dot(Xi[0:2, i], Xi[0:2, i])
+        J += (r / q_phi) * ca.dot(Xi[2:4, i], Xi[2:4, i])
     g = ca.vertcat(*(X[:, i + 1] - s.A_d @ X[:, i] - Xi[:, i] for i in range(N)))
     rhs = ca.vertcat(*(s.B_d @ s.U[:, i] for i in range(N)))
     return ca.vertcat(ca.vec(X), ca.vec(Xi)), J, g, rhs, X

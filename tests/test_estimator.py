@@ -1,0 +1,115 @@
+"""Streaming MHE: convergence, speed sign through a reversal, status codes, any formulation."""
+
+import math
+
+import numpy as np
+import pytest
+
+import formulations
+from formulations import condensed
+from mhe_qp.errors import InvalidParameterError, SolverNotFoundError
+from mhe_qp.estimator import STATUS_INVALID_INPUT, MheEstimator, wrap_angle
+from mhe_qp.motor import MotorParams
+from mhe_qp.simulate import simulate_open_loop
+
+
+def run(est, trace, theta0=0.0, omega0=0.0):
+    est.reset(theta0, omega0)
+    n = trace.y.shape[0]
+    th, om, st = np.zeros(n), np.zeros(n), np.zeros(n, dtype=int)
+    for k in range(n):
+        th[k], om[k], st[k] = est.step(trace.y[k], trace.u[k - 1] if k else trace.u[0])
+    err = np.degrees(np.angle(np.exp(1j * (th - trace.theta_e))))
+    return th, om, st, err
+
+
+@pytest.fixture(scope="module")
+def trace_1000():
+    return simulate_open_loop(MotorParams(), 1000.0, 2000, seed=3)
+
+
+def test_wrap_angle():
+    assert wrap_angle(math.pi) == pytest.approx(math.pi)
+    assert wrap_angle(-math.pi) == pytest.approx(math.pi)
+    assert wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+
+
+def test_converges_from_standstill_guess(trace_1000):
+    est = MheEstimator(condensed.build, "condensed-chol", 2)
+    _, om, st, err = run(est, trace_1000)
+    assert list(st[:2]) == [2, 1] and np.all(st[2:] == 0)
+    steady = err[1000:]
+    assert np.sqrt(np.mean(steady**2)) < 0.5
+    assert om[-1] == pytest.approx(trace_1000.omega_e[-1], rel=0.01)
+
+
+def test_speed_reversal_keeps_sign_and_angle():
+    # +300 rpm, ramp through zero in 0.2 s, -300 rpm
+    def prof(t):
+        return 300.0 if t < 0.1 else (300.0 - 3000.0 * (t - 0.1) if t < 0.3 else -300.0)
+
+    trace = simulate_open_loop(MotorParams(), prof, 5000, seed=2)
+    est = MheEstimator(condensed.build, "condensed-chol", 2)
+    _, om, _, err = run(est, trace, 0.3, 0.0)
+    assert np.all(om[500:1000] > 0) and np.all(om[3200:] < 0)
+    assert np.sqrt(np.mean(err[3200:] ** 2)) < 1.0
+    # over the whole reversal (issue 5's figure of merit)
+    assert np.sqrt(np.mean(err[1000:3000] ** 2)) < 5.0
+
+
+def test_invalid_input_leaves_state_untouched(trace_1000):
+    est = MheEstimator(condensed.build, "condensed-chol", 2)
+    est.reset(0.0, 0.0)
+    for k in range(50):
+        est.step(trace_1000.y[k], trace_1000.u[k - 1] if k else trace_1000.u[0])
+    ref = MheEstimator(condensed.build, "condensed-chol", 2)
+    ref.reset(0.0, 0.0)
+    for k in range(50):
+        ref.step(trace_1000.y[k], trace_1000.u[k - 1] if k else trace_1000.u[0])
+    before = (est.theta_e, est.omega_e)
+    assert est.step([math.nan, 0.0], [0.0, 0.0]) == (*before, STATUS_INVALID_INPUT)
+    assert est.step([0.0, 0.0], [math.inf, 0.0])[2] == STATUS_INVALID_INPUT
+    for k in range(50, 60):
+        a = est.step(trace_1000.y[k], trace_1000.u[k - 1])
+        b = ref.step(trace_1000.y[k], trace_1000.u[k - 1])
+        assert a == b
+
+
+@pytest.mark.parametrize(
+    ("name", "solver"),
+    [
+        ("condensed", "kkt"),
+        ("fullspace", "kkt-ldl"),
+        ("paper", "kkt"),
+        ("noise", "kkt-ldl"),
+        ("bounded", "osqp"),
+        ("fullspace", "proxqp"),
+    ],
+)
+def test_any_formulation_and_solver_tracks(trace_1000, name, solver):
+    est = formulations.make_estimator(name, solver, 2)
+    tr = simulate_open_loop(MotorParams(), 1000.0, 800, seed=4)
+    _, _, st, err = run(est, tr, tr.theta_e[0], tr.omega_e[0])
+    assert np.all(st[2:] == 0)
+    assert np.sqrt(np.mean(err[400:] ** 2)) < 2.0
+
+
+def test_condensed_and_fullspace_estimators_agree(trace_1000):
+    a = formulations.make_estimator("condensed", "condensed-chol", 5)
+    b = formulations.make_estimator("fullspace", "kkt-ldl", 5)
+    tha = run(a, trace_1000)[0]
+    thb = run(b, trace_1000)[0]
+    assert np.max(np.abs(np.angle(np.exp(1j * (tha - thb))))) < 1e-8
+
+
+def test_bad_arguments():
+    with pytest.raises(SolverNotFoundError, match="available"):
+        MheEstimator(condensed.build, "nope", 2)
+    with pytest.raises(InvalidParameterError, match="horizon"):
+        MheEstimator(condensed.build, "condensed-chol", 0)
+    with pytest.raises(InvalidParameterError, match="speed_bandwidth_hz"):
+        MheEstimator(condensed.build, "condensed-chol", 2, speed_bandwidth_hz=-1.0)
+    with pytest.raises(InvalidParameterError, match="eta_phi"):
+        MheEstimator(condensed.build, "condensed-chol", 2, weights={"eta_phi": 0.0})
+    with pytest.raises(TypeError):
+        MheEstimator(condensed.build, "condensed-chol", 2, weights={"bogus": 1.0})
