@@ -1,0 +1,91 @@
+"""``mhe-qp run``: simulate a drive scenario (TOML) and write traces, plots and metrics."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+__all__ = ["register"]
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``run`` command to ``app``."""
+
+    @app.command("run")
+    def run(
+        scenario: str = typer.Argument(
+            ..., help="Scenario TOML file, or a shipped scenario name (fig3 … fig9)."
+        ),
+        out: Path | None = typer.Option(
+            None, "--out", help="Directory for traces (NPZ), plots (PNG) and metrics JSON."
+        ),
+        json_path: Path | None = typer.Option(None, "--json", help="Write the metrics JSON here."),
+        quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    ) -> None:
+        """Run a closed-loop drive scenario: MHE vs EKF, PI or FCS-MPC, V/f start-up."""
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+        from rich.table import Table
+
+        from scenarios.runner import load_scenario, run_scenario, write_outputs
+
+        sc = load_scenario(scenario)
+        console = Console(stderr=True)
+        if quiet:
+            outcome = run_scenario(sc)
+        else:
+            with Progress(
+                TextColumn(f"[bold]{sc.name}"),
+                BarColumn(),
+                TextColumn("{task.percentage:>3.0f}%"),
+                TimeElapsedColumn(),
+                console=console,
+            ) as bar:
+                task = bar.add_task("run", total=1.0)
+                outcome = run_scenario(sc, progress=lambda f: bar.update(task, completed=f))
+        written = write_outputs(outcome, out, json_path)
+        m = outcome.metrics
+        table = Table(
+            title=f"{sc.name}: errors over t = {m['window_s'][0]:g} … {m['window_s'][1]:g} s"
+        )
+        for col in (
+            "estimator",
+            "closing",
+            "θ mean (°e)",
+            "θ rms (°e)",
+            "θ max (°e)",
+            "speed rms (rpm)",
+            "lost",
+            "lowest rpm",
+            "step (µs)",
+        ):
+            table.add_column(col)
+
+        def f(v: float | None, fmt: str = ".3f") -> str:
+            return "—" if v is None else format(v, fmt)
+
+        for nm, e in m["estimators"].items():
+            th = e["theta_err_deg"]
+            table.add_row(
+                nm,
+                e["closing"],
+                f(th["mean"]),
+                f(th["rms"]),
+                f(th["max"]),
+                f(e["speed_err_rpm"]["rms"], ".2f"),
+                "yes" if e["lost_control"] else "no",
+                f(e["lowest_stable_rpm"], ".0f"),
+                f(e["step_us"]["median"], ".1f"),
+            )
+        Console().print(table)
+        for r in m["runs"]:
+            console.print(
+                f"run closed by {r['closing']}: switch at {r['switch_time_s']} s, "
+                f"lost at {r['lost_time_s']} s, real-time factor {r['real_time_factor']:.3f}"
+            )
+        for p in written:
+            console.print(f"wrote {p}")
+        if out is None and json_path is None:
+            typer.echo(json.dumps(m, indent=2))
