@@ -1,0 +1,193 @@
+"""Every registered backend on reference QPs whose KKT solution is known by construction.
+
+Problems are factories returning ``(problem, reference_solution)``: x*, y* are drawn first
+and q, b, the bounds are made so that (x*, y*) satisfy the KKT conditions exactly.
+Tolerances come from the one table (``solvers_compare.tolerances``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mhe_qp.qp import Qp, QpKind, Solution, Status
+from mhe_qp.solvers import SOLVERS, SolverSettings, solve
+from solvers_compare.tolerances import (
+    NEEDS_POSITIVE_DEFINITE,
+    deviation,
+    reference_solve,
+    tolerance,
+)
+
+SETTINGS = SolverSettings(time_limit_s=2.0)  # no spurious TIME_LIMIT on a loaded CI machine
+
+
+def _spd(rng: np.random.Generator, n: int) -> np.ndarray:
+    M = rng.normal(size=(n, n))
+    return M @ M.T + 0.5 * np.eye(n)
+
+
+def unconstrained(seed: int) -> tuple[Qp, Solution]:
+    rng = np.random.default_rng(seed)
+    n = 6
+    P = _spd(rng, n)
+    x = rng.normal(size=n)
+    qp = Qp.from_matrices(P, -P @ x)
+    return qp, Solution(qp, "known", Status.OPTIMAL, x=x, y=np.zeros(0))
+
+
+def equality(seed: int) -> tuple[Qp, Solution]:
+    rng = np.random.default_rng(seed)
+    n, m = 8, 3
+    P = _spd(rng, n)
+    A = rng.normal(size=(m, n))
+    x, y = rng.normal(size=n), rng.normal(size=m)
+    b = A @ x
+    qp = Qp.from_matrices(P, -P @ x - A.T @ y, A, b, b)
+    return qp, Solution(qp, "known", Status.OPTIMAL, x=x, y=y)
+
+
+def inequality(seed: int) -> tuple[Qp, Solution]:
+    """2 equalities, 3 active upper, 1 active lower, 2 inactive two-sided, 1 one-sided row."""
+    rng = np.random.default_rng(seed)
+    n = 8
+    P = _spd(rng, n)
+    A = rng.normal(size=(9, n))
+    x = rng.normal(size=n)
+    ax = A @ x
+    y = np.zeros(9)
+    l, u = ax.copy(), ax.copy()
+    y[0:2] = rng.normal(size=2)  # equalities
+    y[2:5] = rng.uniform(0.5, 2.0, 3)  # active upper bounds
+    l[2:5] = ax[2:5] - rng.uniform(0.5, 2.0, 3)
+    y[5] = -rng.uniform(0.5, 2.0)  # active lower bound
+    u[5] = ax[5] + 1.0
+    l[6:8] -= rng.uniform(0.5, 2.0, 2)  # inactive
+    u[6:8] += rng.uniform(0.5, 2.0, 2)
+    l[8], u[8] = -np.inf, ax[8] + 0.7  # inactive, one-sided
+    qp = Qp.from_matrices(P, -P @ x - A.T @ y, A, l, u)
+    return qp, Solution(qp, "known", Status.OPTIMAL, x=x, y=y)
+
+
+CASES = {
+    "unconstrained-0": lambda: unconstrained(0),
+    "unconstrained-1": lambda: unconstrained(1),
+    "equality-0": lambda: equality(0),
+    "equality-1": lambda: equality(1),
+    "inequality-0": lambda: inequality(0),
+    "inequality-1": lambda: inequality(1),
+    "inequality-2": lambda: inequality(2),
+}
+
+
+def _residuals(qp: Qp, x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Primal and dual residuals, recomputed here from dense matrices."""
+    P, A = qp.P.dense, qp.A.dense
+    ax = A @ x
+    rp = float(np.max(np.abs(ax - np.clip(ax, qp.l, qp.u)), initial=0.0))
+    rd = float(np.max(np.abs(P @ x + qp.q + A.T @ y)))
+    return rp, rd
+
+
+def test_registry_has_the_expected_backends() -> None:
+    names = set(SOLVERS)
+    assert {"kkt", "kkt-ldl", "condensed-chol", "osqp", "proxqp", "proxqp-sparse"} <= names
+    assert any(n.startswith("qpsolvers:") for n in names)
+    assert any(n.startswith("casadi:") for n in names)
+    assert len(names) >= 8
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_reference_solve_recovers_the_known_solution(case: str) -> None:
+    qp, known = CASES[case]()
+    ref = reference_solve(qp)
+    assert ref.found, ref.extras
+    assert deviation(ref.x, known.x) <= tolerance("kkt-ldl")
+    rp, rd = _residuals(qp, ref.x, ref.y)
+    assert rp <= 1e-9 and rd <= 1e-9 * max(1.0, np.max(np.abs(qp.q)))
+
+
+@pytest.mark.parametrize("solver", list(SOLVERS))
+@pytest.mark.parametrize("case", CASES)
+def test_backend_on_known_qp(solver: str, case: str) -> None:
+    qp, known = CASES[case]()
+    backend = SOLVERS[solver]
+    sol = solve(qp, solver, SETTINGS)
+    assert sol.solver == solver
+    if qp.kind not in backend.accepts:
+        assert sol.status is Status.UNSUPPORTED
+        assert sol.x is None
+        return
+    assert sol.found, (sol.status, sol.extras)
+    dev = deviation(sol.x, known.x)
+    assert dev <= tolerance(solver), f"{solver}: deviation {dev:.2e} > {tolerance(solver):.0e}"
+    assert sol.y is not None and sol.y.shape == (qp.m,)
+    rp, rd = _residuals(qp, sol.x, sol.y)
+    scale = max(1.0, float(np.max(np.abs(qp.q))))
+    # the residuals of Solution agree with the independent ones
+    assert sol.primal_residual() == pytest.approx(rp, abs=1e-12)
+    assert sol.dual_residual() == pytest.approx(rd, rel=1e-6, abs=1e-12)
+    assert rp <= 1e3 * tolerance(solver) and rd <= 1e3 * tolerance(solver) * scale
+    # multipliers in OSQP's convention, sign and value
+    ydev = deviation(sol.y, known.y) if qp.m else 0.0
+    assert ydev <= 1e3 * tolerance(solver), f"{solver}: multipliers off by {ydev:.2e}"
+    assert sol.iterations is None or sol.iterations >= 0
+    assert sol.solve_time_s > 0
+
+
+@pytest.mark.parametrize(
+    "solver", [s for s, b in SOLVERS.items() if QpKind.INEQUALITY in b.accepts]
+)
+def test_infeasible_problem_is_flagged_not_raised(solver: str) -> None:
+    # x1 ≥ 1 and x1 ≤ 0
+    qp = Qp.from_matrices(
+        np.eye(2), [1.0, 1.0], np.array([[1.0, 0.0], [1.0, 0.0]]), [1.0, -np.inf], [np.inf, 0.0]
+    )
+    sol = solve(qp, solver, SETTINGS)
+    assert isinstance(sol, Solution)
+    assert not sol.is_optimal(1e-6), (sol.status, sol.x)
+
+
+@pytest.mark.parametrize("solver", [s for s, b in SOLVERS.items() if b.family == "closed-form"])
+def test_closed_forms_flag_singular_problems(solver: str) -> None:
+    # P = 0 and an inconsistent, rank-deficient A: no closed form can factor this
+    zero = np.zeros((2, 2))
+    A = np.array([[1.0, 1.0], [1.0, 1.0]])
+    qp = Qp.from_matrices(zero, [1.0, 0.0], A, [1.0, 2.0], [1.0, 2.0])
+    if QpKind.EQUALITY not in SOLVERS[solver].accepts:
+        qp = Qp.from_matrices(zero, [1.0, 0.0])
+    sol = solve(qp, solver, SETTINGS)
+    assert sol.status in (Status.SINGULAR, Status.FAILED), sol.status
+    assert not sol.found
+
+
+@pytest.mark.parametrize("solver", sorted(NEEDS_POSITIVE_DEFINITE & set(SOLVERS)))
+def test_positive_definite_solvers_flag_singular_p(solver: str) -> None:
+    # P singular but the KKT matrix is not: kkt-ldl solves it, these do not pretend to
+    P = np.diag([2.0, 0.0])
+    A = np.array([[1.0, 1.0]])
+    qp = Qp.from_matrices(P, [1.0, 1.0], A, [1.0], [1.0])
+    assert reference_solve(qp).found
+    sol = solve(qp, solver, SETTINGS)
+    assert sol.status is not Status.OPTIMAL or deviation(sol.x, reference_solve(qp).x) <= tolerance(
+        solver
+    )
+
+
+def test_closed_forms_reject_inequalities() -> None:
+    qp, _ = inequality(0)
+    for name in ("kkt", "kkt-ldl", "condensed-chol"):
+        sol = solve(qp, name, SETTINGS)
+        assert sol.status is Status.UNSUPPORTED
+        assert "inequality" in sol.extras["reason"]
+
+
+def test_casadi_multiplier_convention_matches_osqp() -> None:
+    casadi = [s for s in SOLVERS if s.startswith("casadi:")]
+    assert casadi
+    qp, _ = inequality(3)
+    for name in casadi:
+        sol = solve(qp, name, SETTINGS)
+        assert sol.found, name
+        # active upper bounds carry positive multipliers, the active lower one a negative one
+        assert np.all(sol.y[2:5] > 0) and sol.y[5] < 0, name
