@@ -122,6 +122,6 @@ def solve(qp: Qp, solver: str | Backend, settings: SolverSettings | None = None)
             extras={"error": f"{type(exc).__name__}: {exc}"},
         )
     elapsed = (time.perf_counter_ns() - t0) * 1e-9
-    if elapsed > settings.time_limit_s and sol.status is Status.OPTIMAL:
+    if 0.0 < settings.time_limit_s < elapsed and sol.status is Status.OPTIMAL:
         sol = dataclasses.replace(sol, status=Status.TIME_LIMIT)
     return dataclasses.replace(sol, solve_time_s=elapsed)

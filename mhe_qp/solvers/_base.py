@@ -27,7 +27,7 @@ class SolverSettings:
         Iteration cap of iterative solvers.
     time_limit_s : float
         Per-solve time cap (s); backends that support it stop there, and the registry
-        marks any slower solve ``TIME_LIMIT``.
+        marks any slower solve ``TIME_LIMIT``; 0 or less means no cap.
     verbose : bool
         Let the solver print.
     """
