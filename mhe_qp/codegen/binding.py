@@ -1,0 +1,356 @@
+"""ctypes binding of the generated C estimator, compiled at run time and cached.
+
+:func:`make_c_estimator` generates the C of a formulation (:func:`~mhe_qp.codegen.generate_c`),
+compiles it with the system C compiler into ``$MHE_QP_CACHE`` (default ``~/.cache/mhe-qp``)
+under a folder named by a hash of the options, the compiler flags and the generator's own
+source, and loads it. A second call with the same options only loads the library.
+
+:class:`CEstimator` has the :class:`mhe_qp.estimator.Estimator` interface (``reset``,
+``step``) and a vectorised :meth:`CEstimator.run` that loops in C.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+import numpy as np
+
+from mhe_qp.codegen.generator import (
+    CodegenError,
+    estimator_defaults,
+    generate_c,
+    generation_meta,
+    options_key,
+)
+from mhe_qp.errors import InvalidParameterError
+from mhe_qp.formulation import QpFormulation, check_horizon
+from mhe_qp.motor import MotorParams
+
+__all__ = ["CEstimator", "CompileError", "cache_dir", "compile_shared", "make_c_estimator"]
+
+#: Flags of the run-time build: ISO C, no FMA contraction, so double results match Python's.
+DEFAULT_CFLAGS: tuple[str, ...] = ("-std=c99", "-O2", "-fPIC", "-ffp-contract=off")
+
+
+class CompileError(CodegenError, RuntimeError):
+    """The system C compiler is missing or rejected the generated code."""
+
+
+def cache_dir() -> Path:
+    """Root of the compiled-estimator cache: ``$MHE_QP_CACHE`` or ``~/.cache/mhe-qp``."""
+    env = os.environ.get("MHE_QP_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "mhe-qp"
+
+
+def find_compiler() -> str:
+    """The C compiler: ``$CC``, else ``cc``, ``gcc`` or ``clang`` on the PATH.
+
+    Raises
+    ------
+    CompileError
+        If none is found.
+    """
+    for cand in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if cand and shutil.which(cand):
+            return cand
+    raise CompileError("no C compiler found (set $CC or install gcc/clang)")
+
+
+def compile_shared(
+    src_dir: Path, sources: tuple[str, ...], output: Path, cflags: tuple[str, ...] = DEFAULT_CFLAGS
+) -> Path:
+    """Compile ``sources`` in ``src_dir`` into the shared library ``output``.
+
+    Raises
+    ------
+    CompileError
+        If the compiler fails (its stderr is in the message).
+    """
+    cmd = [find_compiler(), *cflags, "-shared", *(str(src_dir / s) for s in sources)]
+    cmd += ["-o", str(output), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise CompileError(f"compiling the generated estimator failed: {proc.stderr.strip()}")
+    return output
+
+
+class CEstimator:
+    """The generated C estimator behind the :class:`~mhe_qp.estimator.Estimator` interface.
+
+    Parameters
+    ----------
+    library : Path
+        Shared library compiled from the generated code.
+    prefix : str
+        C prefix used at generation.
+    float32 : bool
+        Whether the code is single precision.
+    meta : dict
+        Generation metadata (``<prefix>_meta.json``).
+    """
+
+    def __init__(self, library: Path, prefix: str, float32: bool, meta: dict) -> None:
+        self.library = Path(library)
+        self.prefix = prefix
+        self.float32 = float32
+        self.meta = meta
+        self.horizon = int(meta["horizon"])
+        self.ts = float(meta["ts"])
+        self.dtype = np.float32 if float32 else np.float64
+        real = ctypes.c_float if float32 else ctypes.c_double
+        self._real = real
+        lib = ctypes.CDLL(str(self.library))
+        self._lib = lib
+        size_fn = getattr(lib, f"{prefix}_state_size")
+        size_fn.restype = ctypes.c_size_t
+        self._state = ctypes.create_string_buffer(int(size_fn()))
+        self._init = getattr(lib, f"{prefix}_init")
+        self._init.argtypes = [ctypes.c_void_p, real, real]
+        self._init.restype = None
+        self._step = getattr(lib, f"{prefix}_step")
+        rp = ctypes.POINTER(real)
+        self._step.argtypes = [ctypes.c_void_p, rp, rp, rp, rp]
+        self._step.restype = ctypes.c_int
+        self._run = getattr(lib, f"{prefix}_run")
+        self._run.argtypes = [ctypes.c_void_p, ctypes.c_long, rp, rp, rp, rp, ctypes.c_void_p]
+        self._run.restype = ctypes.c_long
+        self._i = (real * 2)()
+        self._u = (real * 2)()
+        self._th = real()
+        self._om = real()
+        self.reset()
+
+    def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
+        """Forget the past; θ0 (rad) and ω0 (rad/s) are the electrical state at the next sample."""
+        self._init(self._state, float(theta0), float(omega0))
+
+    def step(self, i_ab, u_ab_prev) -> tuple[float, float, int]:
+        """One sample: i_k (A) and u_{k−1} (V) → (θ̂_e rad, ω̂_e rad/s, status).
+
+        Status as :mod:`mhe_qp.estimator`: 0 valid, > 0 filling, −1 invalid input,
+        −2 solver failure.
+        """
+        self._i[0], self._i[1] = float(i_ab[0]), float(i_ab[1])
+        self._u[0], self._u[1] = float(u_ab_prev[0]), float(u_ab_prev[1])
+        st = self._step(
+            self._state, self._i, self._u, ctypes.byref(self._th), ctypes.byref(self._om)
+        )
+        return float(self._th.value), float(self._om.value), int(st)
+
+    def run(self, i_ab, u_ab_prev) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Many samples in one C loop (continues from the current state).
+
+        Parameters
+        ----------
+        i_ab : array_like, shape (n, 2)
+            Currents i_k (A).
+        u_ab_prev : array_like, shape (n, 2)
+            Voltages u_{k−1} (V); row k is the average over [t_{k−1}, t_k).
+
+        Returns
+        -------
+        theta_e, omega_e : ndarray, shape (n,)
+            Electrical angle (rad) and speed (rad/s) estimates.
+        status : ndarray of int32, shape (n,)
+
+        Raises
+        ------
+        InvalidDataError
+            If the shapes do not match.
+        """
+        from mhe_qp.errors import InvalidDataError
+
+        i = np.ascontiguousarray(i_ab, dtype=self.dtype)
+        u = np.ascontiguousarray(u_ab_prev, dtype=self.dtype)
+        if i.ndim != 2 or i.shape[1] != 2 or u.shape != i.shape:
+            raise InvalidDataError(
+                f"run needs i_ab and u_ab_prev of the same shape (n, 2), got {i.shape} and "
+                f"{u.shape}"
+            )
+        n = i.shape[0]
+        th = np.empty(n, dtype=self.dtype)
+        om = np.empty(n, dtype=self.dtype)
+        st = np.empty(n, dtype=np.int32)
+        rp = ctypes.POINTER(self._real)
+        self._run(
+            self._state,
+            n,
+            i.ctypes.data_as(rp),
+            u.ctypes.data_as(rp),
+            th.ctypes.data_as(rp),
+            om.ctypes.data_as(rp),
+            st.ctypes.data_as(ctypes.c_void_p),
+        )
+        return th.astype(float), om.astype(float), st
+
+    def state_bytes(self) -> bytes:
+        """A copy of the raw C state (to check that a call left it untouched)."""
+        return bytes(self._state.raw)
+
+    def __repr__(self) -> str:
+        m = self.meta
+        return (
+            f"CEstimator({m['formulation']!r}, horizon={self.horizon}, "
+            f"{'float' if self.float32 else 'double'}, library={str(self.library)!r})"
+        )
+
+
+def build_library(
+    form: QpFormulation,
+    *,
+    prefix: str = "mhe",
+    float32: bool = False,
+    speed_bandwidth_hz: float | None = None,
+    sign_band: float | None = None,
+    cflags: tuple[str, ...] = DEFAULT_CFLAGS,
+    cache: Path | None = None,
+) -> tuple[Path, dict]:
+    """Generate and compile (or find in the cache) the shared library of ``form``.
+
+    Returns
+    -------
+    library : Path
+    meta : dict
+        Generation metadata.
+
+    Raises
+    ------
+    CompileError
+        If compilation fails.
+    """
+    meta = generation_meta(
+        form,
+        prefix=prefix,
+        float32=float32,
+        speed_bandwidth_hz=speed_bandwidth_hz,
+        sign_band=sign_band,
+    )
+    h = hashlib.sha256((options_key(meta) + " ".join(cflags)).encode()).hexdigest()[:20]
+    root = Path(cache) if cache is not None else cache_dir()
+    final = root / h
+    lib = final / f"lib{prefix}.so"
+    if not lib.exists():
+        root.mkdir(parents=True, exist_ok=True)
+        work = Path(tempfile.mkdtemp(prefix=f".{h}.", dir=root))
+        try:
+            gen = generate_c(
+                form,
+                work / "src",
+                prefix=prefix,
+                float32=float32,
+                speed_bandwidth_hz=speed_bandwidth_hz,
+                sign_band=sign_band,
+            )
+            compile_shared(gen.out_dir, gen.sources, work / "src" / f"lib{prefix}.so", cflags)
+            try:
+                os.replace(work / "src", final)
+            except OSError:  # another process won the race: use its build
+                if not lib.exists():
+                    raise
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+    import json
+
+    full = json.loads((final / f"{prefix}_meta.json").read_text())
+    return lib, full
+
+
+def make_c_estimator(
+    formulation: str | QpFormulation | Callable[..., QpFormulation] = "condensed",
+    horizon: int | None = None,
+    motor: MotorParams | None = None,
+    ts: float | None = None,
+    weights: Mapping[str, float] | None = None,
+    discretisation: str | None = None,
+    float32: bool = False,
+    *,
+    speed_bandwidth_hz: float | None = None,
+    sign_band: float | None = None,
+    prefix: str = "mhe",
+    cflags: tuple[str, ...] = DEFAULT_CFLAGS,
+    cache: str | Path | None = None,
+) -> CEstimator:
+    """Compile (or load from the cache) the C estimator and return it.
+
+    Parameters
+    ----------
+    formulation : str, QpFormulation or builder
+        Formulation name (looked up in the ``formulations`` registry at call time), a
+        builder, or a built formulation.
+    horizon : int, optional
+        N; default: :class:`~mhe_qp.estimator.MheEstimator`'s.
+    motor : MotorParams, optional
+        Estimator model (default: the paper's motor).
+    ts : float, optional
+        Sample time (s); default: the estimator's.
+    weights : mapping, optional
+        Builder keyword weights, e.g. ``{"eta_phi": 1e-4}``.
+    discretisation : {"euler", "exact"}, optional
+        Default: the estimator's.
+    float32 : bool
+        Single precision.
+    speed_bandwidth_hz, sign_band : float, optional
+        PLL natural frequency (Hz) and branch band (rad/s); default: the estimator's.
+    prefix : str
+        C prefix.
+    cflags : tuple of str
+        Compiler flags (must include ``-fPIC``).
+    cache : path, optional
+        Cache root (default :func:`cache_dir`).
+
+    Returns
+    -------
+    CEstimator
+
+    Raises
+    ------
+    FormulationNotFoundError
+        On an unknown formulation name.
+    InvalidParameterError
+        On weights given with a built formulation, or bad options.
+    CompileError
+        If the C compiler is missing or fails.
+    """
+    d = estimator_defaults()
+    if isinstance(formulation, QpFormulation):
+        if weights or horizon is not None or motor is not None or ts is not None:
+            raise InvalidParameterError(
+                "horizon, motor, ts and weights apply to a formulation builder; this "
+                "formulation is already built"
+            )
+        form = formulation
+    else:
+        if isinstance(formulation, str):
+            import importlib  # the registry sits above mhe_qp: resolve it at call time only
+
+            builder = importlib.import_module("formulations").get_builder(formulation)
+        elif callable(formulation):
+            builder = formulation
+        else:
+            raise InvalidParameterError(
+                f"formulation must be a name, a builder or a built formulation, got {formulation!r}"
+            )
+        form = builder(
+            check_horizon(d["horizon"] if horizon is None else horizon),
+            motor=motor or MotorParams(),
+            ts=d["ts"] if ts is None else ts,
+            discretisation=d["discretisation"] if discretisation is None else discretisation,
+            **dict(weights or {}),
+        )
+    lib, meta = build_library(
+        form,
+        prefix=prefix,
+        float32=float32,
+        speed_bandwidth_hz=speed_bandwidth_hz,
+        sign_band=sign_band,
+        cflags=cflags,
+        cache=Path(cache) if cache is not None else None,
+    )
+    return CEstimator(lib, prefix, float32, meta)
