@@ -1,0 +1,570 @@
+"""Recorded drive logs: read, validate and stream them in chunks; write estimate CSVs fast.
+
+A log is a delimited text file (comma, semicolon or tab, detected from the header) with a
+header row naming at least the columns ``t, u_alpha, u_beta, i_alpha, i_beta`` (s, V, A)
+in any order; ``theta_e`` (electrical rad) and ``omega_e`` (electrical rad/s) are read as
+the truth when present; every other column is ignored. Row k (DESIGN §5): the currents
+sampled at t_k and the average voltage applied over [t_k, t_k + T_s).
+
+The file is read in blocks of whole lines (a few MB), so memory does not depend on the
+length of the log. A block is parsed by ``numpy.loadtxt``; when that fails, or the block
+holds blank lines, it is parsed again line by line so that every error names the file,
+the line (1-based, the header is line 1) and the column (1-based, and its name).
+
+Checks, each a :class:`LogDataError`: file missing or unreadable, empty file, header only,
+a required column missing or repeated, a row too short, a cell that is not a number, a
+non-finite current or voltage (unless the bad-sample policy is ``hold``: the row is then
+flagged), a non-finite or non-increasing ``t``, and a sampling step that differs from T_s
+by more than 1 %. T_s is the ``ts`` given, else the median step of the first block.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO, Literal
+
+import numpy as np
+
+from mhe_qp.errors import InvalidDataError, InvalidParameterError
+
+__all__ = [
+    "BAD_SAMPLE_POLICIES",
+    "JITTER_LIMIT",
+    "REQUIRED_COLUMNS",
+    "TRUTH_COLUMNS",
+    "LogChunk",
+    "LogDataError",
+    "LogStream",
+    "format_fixed",
+    "write_estimate_rows",
+]
+
+#: Columns every log must have (s, V, V, A, A).
+REQUIRED_COLUMNS: tuple[str, ...] = ("t", "u_alpha", "u_beta", "i_alpha", "i_beta")
+#: Optional truth columns (electrical rad, electrical rad/s).
+TRUTH_COLUMNS: tuple[str, ...] = ("theta_e", "omega_e")
+#: What to do with a non-finite current or voltage.
+BAD_SAMPLE_POLICIES: tuple[str, ...] = ("fail", "hold")
+#: Largest accepted relative deviation of a sampling step from T_s.
+JITTER_LIMIT = 0.01
+#: Header of the estimate CSV.
+ESTIMATE_HEADER = "t,theta_hat,omega_hat,status\n"
+
+_DEFAULT_BLOCK_BYTES = 4 << 20
+_DELIMITERS = (",", ";", "\t")
+
+BadSamplePolicy = Literal["fail", "hold"]
+
+
+class LogDataError(InvalidDataError):
+    """A log file is missing, malformed or inconsistent; the message names file, line, column.
+
+    Parameters
+    ----------
+    path : str or Path
+        The log file.
+    message : str
+        What is wrong, and when useful what to do about it.
+    line : int, optional
+        1-based line number (the header is line 1).
+    column : int, optional
+        1-based column number.
+    name : str, optional
+        Column name.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        message: str,
+        *,
+        line: int | None = None,
+        column: int | None = None,
+        name: str | None = None,
+    ) -> None:
+        self.path, self.line, self.column, self.name = str(path), line, column, name
+        where = [self.path]
+        if line is not None:
+            loc = f"line {line}"
+            if column is not None:
+                loc += f", column {column}"
+                if name:
+                    loc += f" ({name})"
+            where.append(loc)
+        super().__init__(": ".join([*where, message]))
+
+
+@dataclass(frozen=True)
+class LogChunk:
+    """Consecutive rows of a log (m rows).
+
+    Attributes
+    ----------
+    t : ndarray (m,)
+        Sample times (s).
+    u : ndarray (m, 2)
+        u_α, u_β: average voltage over [t_k, t_k + T_s) (V).
+    i : ndarray (m, 2)
+        i_α, i_β sampled at t_k (A).
+    theta_e, omega_e : ndarray (m,) or None
+        Truth (electrical rad, electrical rad/s) when the log has it; may hold NaN.
+    bad : ndarray (m,) of bool
+        Rows with a non-finite current or voltage (only under the ``hold`` policy).
+    first_line : int
+        Line number of the first row.
+    """
+
+    t: np.ndarray
+    u: np.ndarray
+    i: np.ndarray
+    theta_e: np.ndarray | None
+    omega_e: np.ndarray | None
+    bad: np.ndarray
+    first_line: int
+
+    def __len__(self) -> int:
+        return self.t.shape[0]
+
+
+def _to_float(cell: str) -> float | None:
+    """Parse one cell the way a CSV reader should (no digit separators); None if not a number."""
+    s = cell.strip()
+    if len(s) >= 2 and s[0] == s[-1] == '"':
+        s = s[1:-1].strip()
+    if not s or "_" in s:
+        return None
+    try:
+        return float(s)
+    except ValueError:
+        return None
+
+
+class LogStream:
+    """Open a drive log, check its header and first block, and stream validated chunks.
+
+    Parameters
+    ----------
+    path : str or Path
+        The log file.
+    ts : float, optional
+        Sample time T_s (s); default: the median step of ``t`` over the first block.
+    on_bad_sample : {"fail", "hold"}
+        A non-finite current or voltage raises (``fail``) or flags the row (``hold``).
+    block_bytes : int
+        Size of the blocks read (bytes); memory use scales with it, not with the file.
+
+    Attributes
+    ----------
+    columns : list of str
+        Header names as written.
+    has_truth : bool
+        Whether ``theta_e`` and ``omega_e`` are both present.
+    ts : float
+        Sample time (s).
+    size : int
+        File size (bytes).
+    bytes_done : int
+        Bytes consumed by the chunks yielded so far (for a progress bar).
+
+    Raises
+    ------
+    LogDataError
+        On every problem listed in the module docstring found in the header or first block.
+    InvalidParameterError
+        On a bad ``ts`` or policy.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        ts: float | None = None,
+        on_bad_sample: BadSamplePolicy = "fail",
+        block_bytes: int = _DEFAULT_BLOCK_BYTES,
+    ) -> None:
+        if on_bad_sample not in BAD_SAMPLE_POLICIES:
+            raise InvalidParameterError(
+                f"unknown bad-sample policy {on_bad_sample!r}; "
+                f"choose one of {', '.join(BAD_SAMPLE_POLICIES)}"
+            )
+        if ts is not None and not (math.isfinite(ts) and ts > 0):
+            raise InvalidParameterError(f"T_s must be positive (s), got {ts!r}")
+        self.path = Path(path)
+        self.policy = on_bad_sample
+        self._block_bytes = max(int(block_bytes), 1024)
+        try:
+            self._f: BinaryIO = open(self.path, "rb")
+        except OSError as exc:
+            raise LogDataError(self.path, f"cannot open log ({exc.strerror})") from None
+        try:
+            self.size = self.path.stat().st_size
+            self._line = 0  # lines consumed so far
+            self._rest = b""
+            self._last_t: float | None = None
+            self._last_t_line = 0
+            self.bytes_done = 0
+            self._read_header()
+            self.ts = float(ts) if ts is not None else float("nan")
+            self._ts_given = ts is not None
+            self._pending = self._next_chunk()
+            if self._pending is None:
+                raise LogDataError(
+                    self.path,
+                    "no data rows after the header (line "
+                    f"{self._header_line}); a log needs at least one row",
+                    line=self._line + 1,
+                )
+        except BaseException:
+            self._f.close()
+            raise
+
+    # ------------------------------------------------------------------ header
+    def _read_header(self) -> None:
+        while True:
+            raw = self._f.readline()
+            self.bytes_done += len(raw)
+            if not raw:
+                raise LogDataError(
+                    self.path,
+                    "empty file; expected a header row naming the columns "
+                    + ", ".join(REQUIRED_COLUMNS),
+                    line=self._line + 1,
+                )
+            self._line += 1
+            text = raw.decode("utf-8", errors="replace")
+            if self._line == 1:
+                text = text.lstrip("\ufeff")
+            if text.strip():
+                break
+        self._header_line = self._line
+        text = text.rstrip("\r\n")
+        counts = {d: text.count(d) for d in _DELIMITERS}
+        self.delimiter = max(_DELIMITERS, key=lambda d: (counts[d], d == ","))
+        names = next(csv.reader([text], delimiter=self.delimiter))
+        self.columns = [c.strip() for c in names]
+        index: dict[str, int] = {}
+        for j, name in enumerate(self.columns):
+            key = name.lower()
+            if key in index and key in (*REQUIRED_COLUMNS, *TRUTH_COLUMNS):
+                raise LogDataError(
+                    self.path,
+                    f"column {name!r} appears twice (columns {index[key] + 1} and {j + 1})",
+                    line=self._header_line,
+                    column=j + 1,
+                    name=name,
+                )
+            index.setdefault(key, j)
+        missing = [c for c in REQUIRED_COLUMNS if c not in index]
+        if missing:
+            raise LogDataError(
+                self.path,
+                f"required column(s) {', '.join(map(repr, missing))} missing from the header "
+                f"(found: {', '.join(self.columns) or 'nothing'})",
+                line=self._header_line,
+            )
+        self.has_truth = all(c in index for c in TRUTH_COLUMNS)
+        used = REQUIRED_COLUMNS + (TRUTH_COLUMNS if self.has_truth else ())
+        self._used = used
+        self._usecols = tuple(index[c] for c in used)
+
+    # ------------------------------------------------------------------ blocks
+    def _next_block(self) -> tuple[bytes, int] | None:
+        """Next run of whole lines and the line number of its first line."""
+        while True:
+            data = self._f.read(self._block_bytes)
+            if not data:
+                if not self._rest:
+                    return None
+                block, self._rest = self._rest + b"\n", b""
+                break
+            data = self._rest + data
+            cut = data.rfind(b"\n")
+            if cut < 0:
+                self._rest = data
+                continue
+            block, self._rest = data[: cut + 1], data[cut + 1 :]
+            break
+        first = self._line + 1
+        self._line += block.count(b"\n")
+        return block, first
+
+    def _parse_fast(self, block: bytes) -> np.ndarray | None:
+        try:
+            return np.loadtxt(
+                io.BytesIO(block),
+                delimiter=self.delimiter,
+                usecols=self._usecols,
+                ndmin=2,
+                comments=None,
+                quotechar='"',
+                dtype=float,
+            )
+        except ValueError:
+            return None
+
+    def _parse_slow(self, block: bytes, first: int) -> tuple[np.ndarray, np.ndarray]:
+        """Line-by-line parse that names the first bad cell; returns (rows, line numbers)."""
+        text = block.decode("utf-8", errors="replace")
+        lines = text.split("\n")
+        if lines and lines[-1] == "":
+            lines.pop()
+        rows: list[list[float]] = []
+        numbers: list[int] = []
+        ncol = len(self.columns)
+        for j, raw in enumerate(lines):
+            s = raw.rstrip("\r")
+            if not s.strip():
+                continue
+            line_no = first + j
+            cells = next(csv.reader([s], delimiter=self.delimiter))
+            vals = []
+            for name, col in zip(self._used, self._usecols, strict=True):
+                if col >= len(cells):
+                    raise LogDataError(
+                        self.path,
+                        f"missing cell: the row has {len(cells)} column(s), the header {ncol}",
+                        line=line_no,
+                        column=col + 1,
+                        name=name,
+                    )
+                v = _to_float(cells[col])
+                if v is None:
+                    shown = cells[col].strip()
+                    what = f"not a number: {shown!r}" if shown else "empty cell, expected a number"
+                    raise LogDataError(self.path, what, line=line_no, column=col + 1, name=name)
+                vals.append(v)
+            rows.append(vals)
+            numbers.append(line_no)
+        arr = np.array(rows, dtype=float).reshape(len(rows), len(self._used))
+        return arr, np.array(numbers, dtype=np.int64)
+
+    # ------------------------------------------------------------------ checks
+    def _next_chunk(self) -> tuple[LogChunk, int] | None:
+        while True:
+            got = self._next_block()
+            if got is None:
+                return None
+            block, first = got
+            n_lines = block.count(b"\n")
+            arr = self._parse_fast(block)
+            line_nos: np.ndarray | None = None
+            if arr is None or arr.shape[0] != n_lines:
+                arr, line_nos = self._parse_slow(block, first)
+            if arr.shape[0]:
+                return self._check(arr, first, line_nos), len(block)
+            self.bytes_done += len(block)  # only blank lines
+
+    def _line_of(self, row: int, first: int, line_nos: np.ndarray | None) -> int:
+        return int(line_nos[row]) if line_nos is not None else first + row
+
+    def _cell_error(self, row, col, first, line_nos, message) -> LogDataError:
+        name = self._used[col]
+        return LogDataError(
+            self.path,
+            message,
+            line=self._line_of(row, first, line_nos),
+            column=self._usecols[col] + 1,
+            name=name,
+        )
+
+    def _check(self, arr: np.ndarray, first: int, line_nos: np.ndarray | None) -> LogChunk:
+        t = arr[:, 0]
+        fin = np.isfinite(arr[:, :5])
+        if not fin[:, 0].all():
+            r = int(np.argmin(fin[:, 0]))
+            raise self._cell_error(
+                r, 0, first, line_nos, f"t is {t[r]}; time stamps must be finite"
+            )
+        bad = ~fin[:, 1:].all(axis=1)
+        if bad.any() and self.policy == "fail":
+            r = int(np.argmax(bad))
+            c = 1 + int(np.argmin(fin[r, 1:]))
+            raise self._cell_error(
+                r,
+                c,
+                first,
+                line_nos,
+                f"non-finite value {arr[r, c]} (use --on-bad-sample hold to keep the last "
+                "estimate over bad samples)",
+            )
+        prev = self._last_t
+        dt = np.diff(t) if prev is None else np.diff(t, prepend=prev)
+        off = 0 if prev is None else 1  # dt[j] ends at row j + 1 - off
+        nonincr = dt <= 0.0
+        if nonincr.any():
+            j = int(np.argmax(nonincr))
+            r = j + 1 - off
+            if r > 0:
+                p_t, p_line = t[r - 1], self._line_of(r - 1, first, line_nos)
+            else:
+                p_t, p_line = prev, self._last_t_line
+            raise self._cell_error(
+                r,
+                0,
+                first,
+                line_nos,
+                f"t = {t[r]!r} s does not increase (line {p_line} has t = {p_t!r} s)",
+            )
+        if not math.isfinite(self.ts):
+            if dt.size == 0:
+                raise LogDataError(
+                    self.path,
+                    "cannot infer T_s from a single row; give it with --ts",
+                    line=self._line_of(0, first, line_nos),
+                )
+            # the median of printed time stamps carries their rounding: keep 9 digits
+            self.ts = float(f"{float(np.median(dt)):.9g}")
+        dev = np.abs(dt - self.ts) > JITTER_LIMIT * self.ts
+        if dev.any():
+            j = int(np.argmax(dev))
+            r = j + 1 - off
+            src = "given" if self._ts_given else "median step"
+            raise self._cell_error(
+                r,
+                0,
+                first,
+                line_nos,
+                f"sampling step {dt[j]:.6g} s differs from T_s = {self.ts:.6g} s ({src}) by "
+                f"{100 * abs(dt[j] - self.ts) / self.ts:.3g} % (limit "
+                f"{100 * JITTER_LIMIT:g} %)",
+            )
+        self._last_t = float(t[-1])
+        self._last_t_line = self._line_of(arr.shape[0] - 1, first, line_nos)
+        truth = arr[:, 5] if self.has_truth else None
+        return LogChunk(
+            t=t,
+            u=arr[:, 1:3],
+            i=arr[:, 3:5],
+            theta_e=truth,
+            omega_e=arr[:, 6] if self.has_truth else None,
+            bad=bad,
+            first_line=self._line_of(0, first, line_nos),
+        )
+
+    # ------------------------------------------------------------------ public
+    def __iter__(self) -> Iterator[LogChunk]:
+        """Yield validated chunks until the end of the file."""
+        while self._pending is not None:
+            chunk, nbytes = self._pending
+            self.bytes_done += nbytes
+            yield chunk
+            self._pending = self._next_chunk()
+        self.bytes_done = self.size
+
+    def close(self) -> None:
+        """Close the file."""
+        self._f.close()
+
+    def __enter__(self) -> LogStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ---------------------------------------------------------------------- output
+def format_fixed(x: np.ndarray, decimals: int, *, strip: bool = True) -> np.ndarray:
+    """Fixed-point text of finite numbers, vectorised; one row of bytes per value.
+
+    Parameters
+    ----------
+    x : ndarray (n,)
+        Finite values with |x|·10^decimals < 9e18.
+    decimals : int
+        Digits after the point (0: an integer, no point).
+    strip : bool
+        Drop trailing zeros of the fraction (keeping one digit).
+
+    Returns
+    -------
+    ndarray (n, w) of uint8
+        ASCII characters, left-padded and right-padded with NUL bytes (removed by the writer).
+    """
+    x = np.asarray(x, dtype=float)
+    n = x.shape[0]
+    scale = 10**decimals
+    a = np.rint(np.abs(x) * scale).astype(np.int64)
+    neg = np.signbit(x) & (a != 0)
+    ip, fp = np.divmod(a, scale)
+    top = int(ip.max()) if n else 0
+    n_int = len(str(top))
+    pw = 10 ** np.arange(n_int - 1, -1, -1, dtype=np.int64)
+    idig = (ip[:, None] // pw) % 10
+    lead = np.cumsum(idig != 0, axis=1) == 0
+    lead[:, -1] = False
+    ichar = (idig + 48).astype(np.uint8)
+    ichar[lead] = 0
+    sign = np.where(neg, np.uint8(45), np.uint8(0)).astype(np.uint8)[:, None]
+    parts = [sign, ichar]
+    if decimals > 0:
+        pwf = 10 ** np.arange(decimals - 1, -1, -1, dtype=np.int64)
+        fdig = (fp[:, None] // pwf) % 10
+        fchar = (fdig + 48).astype(np.uint8)
+        if strip:
+            keep = np.cumsum((fdig != 0)[:, ::-1], axis=1)[:, ::-1] > 0
+            keep[:, 0] = True
+            fchar[~keep] = 0
+        parts += [np.full((n, 1), 46, dtype=np.uint8), fchar]
+    return np.hstack(parts)
+
+
+def _t_decimals(t: np.ndarray) -> int:
+    top = float(np.max(np.abs(t))) if t.size else 0.0
+    d = 9
+    while d > 0 and top * 10.0**d >= 9e17:
+        d -= 1
+    return d
+
+
+def write_estimate_rows(
+    out: BinaryIO,
+    t: np.ndarray,
+    theta: np.ndarray,
+    omega: np.ndarray,
+    status: np.ndarray,
+) -> None:
+    """Append rows ``t, theta_hat, omega_hat, status`` to an estimate CSV.
+
+    Parameters
+    ----------
+    out : binary file
+        Destination (the header is written by the caller).
+    t : ndarray (n,)
+        Sample times (s), written with up to 9 decimals.
+    theta : ndarray (n,)
+        θ̂ (electrical rad), 7 decimals.
+    omega : ndarray (n,)
+        ω̂ (electrical rad/s), 4 decimals.
+    status : ndarray (n,) of int
+        Estimator status (0 valid).
+    """
+    n = t.shape[0]
+    if n == 0:
+        return
+    if not (np.isfinite(theta).all() and np.isfinite(omega).all()):
+        lines = (
+            f"{float(a)!r},{b:.7f},{c:.4f},{int(s)}\n"
+            for a, b, c, s in zip(t, theta, omega, status, strict=True)
+        )
+        out.write("".join(lines).encode("ascii"))
+        return
+    comma = np.full((n, 1), 44, dtype=np.uint8)
+    mat = np.hstack(
+        [
+            format_fixed(t, _t_decimals(t)),
+            comma,
+            format_fixed(theta, 7),
+            comma,
+            format_fixed(omega, 4),
+            comma,
+            format_fixed(np.asarray(status, dtype=float), 0),
+            np.full((n, 1), 10, dtype=np.uint8),
+        ]
+    )
+    flat = mat.ravel()
+    out.write(flat[flat != 0].tobytes())

@@ -1,0 +1,305 @@
+"""Offline estimation of a recorded log: stream, estimate, write, score against the truth.
+
+One pass over a :class:`~mhe_qp.logs.LogStream`: each chunk goes through an estimator
+(a vectorised ``run(i, u_prev)`` when it has one, as the compiled C estimator does, else
+``step`` per sample), its rows are appended to a temporary file next to the output, and
+the file is renamed onto the output only when the whole log has passed, so a failure
+leaves no output behind.
+
+Timing (DESIGN §5): row k holds i_k and u_k (applied over [t_k, t_k + T_s)), so step k
+gets i_k and u_{k−1}; the first step after ``reset`` gets u = 0 (ignored by the estimators).
+
+Bad samples under the ``hold`` policy: a row with a non-finite current or voltage, and a
+row whose step the estimator refused (status −1: the next row, when the voltage was the
+bad cell), are written with status −1 and the last written θ̂, ω̂.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mhe_qp.errors import InvalidParameterError
+from mhe_qp.estimator import STATUS_INVALID_INPUT, Estimator
+from mhe_qp.logs import ESTIMATE_HEADER, LogStream, write_estimate_rows
+
+__all__ = ["EstimateSummary", "TruthMetrics", "atomic_output", "estimate_log"]
+
+_DEG = 180.0 / math.pi
+
+
+@dataclass
+class TruthMetrics:
+    """Running error statistics against the log's truth.
+
+    Parameters
+    ----------
+    pole_pairs : int
+        To turn electrical rad/s into mechanical rpm.
+    skip_s : float
+        Rows with t − t_0 < skip_s are not scored (s).
+    """
+
+    pole_pairs: int
+    skip_s: float = 0.0
+    n: int = 0
+    sum_e: float = 0.0
+    sum_e2: float = 0.0
+    max_e: float = 0.0
+    sum_w2: float = 0.0
+    t0: float | None = None
+
+    def update(
+        self,
+        t: np.ndarray,
+        theta_hat: np.ndarray,
+        omega_hat: np.ndarray,
+        status: np.ndarray,
+        theta_e: np.ndarray,
+        omega_e: np.ndarray,
+    ) -> None:
+        """Add rows: scored when past the skip, valid (status 0) and with a finite truth."""
+        if self.t0 is None and t.size:
+            self.t0 = float(t[0])
+        m = (t - self.t0 >= self.skip_s) & (status == 0)
+        m &= np.isfinite(theta_e) & np.isfinite(omega_e)
+        if not m.any():
+            return
+        e = np.angle(np.exp(1j * (theta_hat[m] - theta_e[m]))) * _DEG
+        e[e <= -180.0] += 360.0  # wrap to (−180, 180]
+        ew = (omega_hat[m] - omega_e[m]) * 60.0 / (2.0 * math.pi * self.pole_pairs)
+        self.n += int(m.sum())
+        self.sum_e += float(e.sum())
+        self.sum_e2 += float(np.dot(e, e))
+        self.max_e = max(self.max_e, float(np.abs(e).max()))
+        self.sum_w2 += float(np.dot(ew, ew))
+
+    def as_dict(self) -> dict:
+        """``theta_error_deg`` (mean, rms, max; electrical °), ``speed_error_rpm`` (rms), n."""
+        if self.n == 0:
+            return {
+                "samples": 0,
+                "skip_s": self.skip_s,
+                "theta_error_deg": {"mean": None, "rms": None, "max": None},
+                "speed_error_rpm": {"rms": None},
+            }
+        return {
+            "samples": self.n,
+            "skip_s": self.skip_s,
+            "theta_error_deg": {
+                "mean": self.sum_e / self.n,
+                "rms": math.sqrt(self.sum_e2 / self.n),
+                "max": self.max_e,
+            },
+            "speed_error_rpm": {"rms": math.sqrt(self.sum_w2 / self.n)},
+        }
+
+
+@dataclass
+class EstimateSummary:
+    """What one estimate run did.
+
+    Attributes
+    ----------
+    rows : int
+        Rows read and written.
+    valid : int
+        Rows with status 0.
+    held : int
+        Rows with status −1 (bad samples held).
+    failed : int
+        Rows with status −2 (solver failures).
+    ts : float
+        Sample time used (s).
+    seconds : float
+        Wall time of the whole pass: read, estimate, write (s).
+    metrics : dict or None
+        :meth:`TruthMetrics.as_dict` when the log has the truth.
+    """
+
+    rows: int = 0
+    valid: int = 0
+    held: int = 0
+    failed: int = 0
+    ts: float = float("nan")
+    seconds: float = 0.0
+    metrics: dict | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def samples_per_s(self) -> float:
+        """Throughput of the whole pass (samples/s)."""
+        return self.rows / self.seconds if self.seconds > 0 else float("inf")
+
+    def as_dict(self) -> dict:
+        """JSON-ready form."""
+        return {
+            "rows": self.rows,
+            "valid": self.valid,
+            "held": self.held,
+            "solver_failed": self.failed,
+            "ts_s": self.ts,
+            "seconds": self.seconds,
+            "samples_per_s": self.samples_per_s,
+            **self.extra,
+            "truth": self.metrics,
+        }
+
+
+class atomic_output:
+    """Write to a temporary file beside ``path``; rename onto it on success, delete on failure.
+
+    Parameters
+    ----------
+    path : str or Path
+        Final destination.
+
+    Raises
+    ------
+    InvalidParameterError
+        If the destination's folder does not exist or is not writable.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        folder = self.path.parent
+        if not folder.is_dir():
+            raise InvalidParameterError(f"{self.path}: output folder {folder} does not exist")
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=folder)
+        except OSError as exc:
+            raise InvalidParameterError(f"{self.path}: cannot write ({exc.strerror})") from None
+        self.tmp = Path(tmp)
+        self.file = os.fdopen(fd, "wb", buffering=1 << 20)
+
+    def commit(self) -> None:
+        """Close and rename onto the destination."""
+        self.file.close()
+        os.replace(self.tmp, self.path)
+
+    def discard(self) -> None:
+        """Close and delete the temporary file."""
+        self.file.close()
+        self.tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> atomic_output:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.discard()
+
+
+def _run_chunk(
+    est: Estimator, i: np.ndarray, u_prev: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    run = getattr(est, "run", None)
+    if callable(run):
+        th, om, st = run(i, u_prev)
+        return np.asarray(th, float), np.asarray(om, float), np.asarray(st, np.int64)
+    n = i.shape[0]
+    th, om = np.empty(n), np.empty(n)
+    st = np.empty(n, dtype=np.int64)
+    step = est.step
+    il, ul = i.tolist(), u_prev.tolist()
+    for k in range(n):
+        th[k], om[k], st[k] = step(il[k], ul[k])
+    return th, om, st
+
+
+def estimate_log(
+    stream: LogStream,
+    estimator: Estimator,
+    output: str | Path,
+    *,
+    pole_pairs: int,
+    skip_s: float = 0.0,
+    json_path: str | Path | None = None,
+    on_chunk: Callable[[int, int], None] | None = None,
+    extra: dict | None = None,
+) -> EstimateSummary:
+    """Estimate θ and ω over a whole log and write ``t, theta_hat, omega_hat, status``.
+
+    Parameters
+    ----------
+    stream : LogStream
+        The opened log (its T_s must match the estimator's).
+    estimator : Estimator
+        Reset here to θ = 0, ω = 0.
+    output : str or Path
+        Estimate CSV (written atomically).
+    pole_pairs : int
+        For the speed error in mechanical rpm.
+    skip_s : float
+        Seconds at the start of the log not scored (s).
+    json_path : str or Path, optional
+        Also write the summary and the truth metrics as JSON (atomically).
+    on_chunk : callable, optional
+        Called after each chunk with (bytes consumed, rows done).
+    extra : dict, optional
+        Extra entries for the JSON summary (options used).
+
+    Returns
+    -------
+    EstimateSummary
+
+    Raises
+    ------
+    LogDataError
+        On a problem found in the log, before anything is renamed into place.
+    InvalidParameterError
+        On a negative skip or an unwritable output.
+    """
+    if not (math.isfinite(skip_s) and skip_s >= 0):
+        raise InvalidParameterError(f"--skip must be >= 0 seconds, got {skip_s!r}")
+    out_path = Path(output)
+    if out_path.resolve() == stream.path.resolve():
+        raise InvalidParameterError(f"{out_path}: the output would overwrite the input log")
+    summary = EstimateSummary(ts=stream.ts, extra=dict(extra or {}))
+    metrics = TruthMetrics(pole_pairs, skip_s) if stream.has_truth else None
+    t_start = time.perf_counter()
+    estimator.reset(0.0, 0.0)
+    u_last = np.zeros(2)
+    last_th, last_om = 0.0, 0.0
+    with atomic_output(out_path) as out:
+        out.file.write(ESTIMATE_HEADER.encode("ascii"))
+        for chunk in stream:
+            n = len(chunk)
+            u_prev = np.empty_like(chunk.u)
+            u_prev[0] = u_last
+            u_prev[1:] = chunk.u[:-1]
+            u_last = chunk.u[-1].copy()
+            th, om, st = _run_chunk(estimator, chunk.i, u_prev)
+            held = chunk.bad | (st == STATUS_INVALID_INPUT)
+            if held.any():
+                st[held] = STATUS_INVALID_INPUT
+                src = np.maximum.accumulate(np.where(held, -1, np.arange(n)))
+                has = src >= 0
+                th = np.where(has, th[np.maximum(src, 0)], last_th)
+                om = np.where(has, om[np.maximum(src, 0)], last_om)
+            last_th, last_om = float(th[-1]), float(om[-1])
+            write_estimate_rows(out.file, chunk.t, th, om, st)
+            summary.rows += n
+            summary.valid += int(np.count_nonzero(st == 0))
+            summary.held += int(np.count_nonzero(st == STATUS_INVALID_INPUT))
+            summary.failed += int(np.count_nonzero(st == -2))
+            if metrics is not None:
+                metrics.update(chunk.t, th, om, st, chunk.theta_e, chunk.omega_e)
+            if on_chunk is not None:
+                on_chunk(stream.bytes_done, summary.rows)
+        summary.seconds = time.perf_counter() - t_start
+        summary.metrics = metrics.as_dict() if metrics is not None else None
+        if json_path is not None:
+            with atomic_output(json_path) as js:
+                js.file.write(json.dumps(summary.as_dict(), indent=2).encode("utf-8"))
+    return summary
