@@ -1,0 +1,127 @@
+"""``mhe-qp codegen``: write the streaming estimator as C99 (see :mod:`mhe_qp.codegen`)."""
+
+from __future__ import annotations
+
+import inspect
+import shlex
+import sys
+from pathlib import Path
+
+import typer
+
+from mhe_qp.errors import InvalidParameterError
+
+__all__ = ["build_cli_formulation", "codegen", "register"]
+
+
+def _parse_weights(
+    eta: float | None, eta_i: float | None, eta_phi: float | None, weight: list[str]
+) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for name, value in (("eta", eta), ("eta_i", eta_i), ("eta_phi", eta_phi)):
+        if value is not None:
+            out[name] = value
+    for item in weight or []:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[name.strip().replace("-", "_")] = float(value)
+        except ValueError:
+            raise InvalidParameterError(
+                f"--weight must look like NAME=VALUE (e.g. eps=1e-8), got {item!r}"
+            ) from None
+    return out
+
+
+def build_cli_formulation(
+    formulation: str,
+    horizon: int | None,
+    motor_file: Path | None,
+    ts: float | None,
+    discretisation: str | None,
+    weights: dict[str, float],
+):
+    """Build a formulation from CLI options; defaults are the Python estimator's.
+
+    Raises
+    ------
+    FormulationNotFoundError
+        On an unknown formulation.
+    InvalidParameterError
+        On a weight the formulation does not take (the message lists its weights).
+    MotorFileError
+        On a bad motor file.
+    """
+    from formulations import get_builder
+    from mhe_qp.codegen.generator import estimator_defaults
+    from mhe_qp.formulation import check_horizon
+    from mhe_qp.motor import MotorParams
+
+    builder = get_builder(formulation)
+    d = estimator_defaults()
+    params = inspect.signature(builder).parameters
+    known = [n for n, p in params.items() if p.kind is inspect.Parameter.KEYWORD_ONLY]
+    known = [n for n in known if n not in ("motor", "ts", "discretisation")]
+    bad = sorted(set(weights) - set(known))
+    if bad:
+        raise InvalidParameterError(
+            f"formulation {formulation!r} has no weight(s) {', '.join(bad)}; "
+            f"its weights are {', '.join(known) or 'none'}"
+        )
+    motor = MotorParams.from_toml(motor_file) if motor_file is not None else MotorParams()
+    return builder(
+        check_horizon(d["horizon"] if horizon is None else horizon),
+        motor=motor,
+        ts=d["ts"] if ts is None else ts,
+        discretisation=d["discretisation"] if discretisation is None else discretisation,
+        **weights,
+    )
+
+
+def codegen(
+    formulation: str = typer.Option("condensed", help="condensed, fullspace or paper."),
+    horizon: int | None = typer.Option(None, "--horizon", "-N", help="Horizon N (default 2)."),
+    prefix: str = typer.Option("mhe", help="C prefix of files and symbols."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output directory (created)."),
+    float32: bool = typer.Option(False, "--float", help="Single precision (float)."),
+    discretisation: str | None = typer.Option(
+        None, help="euler or exact (default: the estimator's, exact)."
+    ),
+    motor: Path | None = typer.Option(None, help="Motor TOML (default: the paper's motor)."),
+    ts: float | None = typer.Option(None, help="Sample time T_s (s), default 1e-4."),
+    eta: float | None = typer.Option(None, help="Arrival weight η (paper)."),
+    eta_i: float | None = typer.Option(None, help="Arrival weight on the currents."),
+    eta_phi: float | None = typer.Option(None, help="Arrival weight on φ."),
+    weight: list[str] = typer.Option(None, help="Any other builder weight, NAME=VALUE."),
+    speed_bandwidth_hz: float | None = typer.Option(
+        None, "--speed-bandwidth", help="Speed PLL natural frequency (Hz), default 40."
+    ),
+    raw: bool = typer.Option(False, help="Also emit the bare QP Functions (<prefix>_raw.c)."),
+    force: bool = typer.Option(False, help="Replace a non-empty output directory."),
+) -> None:
+    """Generate the C99 estimator: <prefix>.h/.c, CasADi source, Makefile, CMake, example."""
+    from mhe_qp.codegen import generate_c
+
+    form = build_cli_formulation(
+        formulation, horizon, motor, ts, discretisation, _parse_weights(eta, eta_i, eta_phi, weight)
+    )
+    gen = generate_c(
+        form,
+        out,
+        prefix=prefix,
+        float32=float32,
+        speed_bandwidth_hz=speed_bandwidth_hz,
+        raw=raw,
+        overwrite=force,
+        command="mhe-qp " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+    )
+    typer.echo(
+        f"wrote {len(gen.files)} files to {gen.out_dir} ({form.name}, N = {form.horizon}, "
+        f"{'float' if float32 else 'double'}, {gen.solver}); build with: make -C {gen.out_dir}"
+    )
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``codegen`` to the CLI."""
+    app.command("codegen")(codegen)
