@@ -18,11 +18,15 @@ Timing (DESIGN §5): :meth:`Ekf.step` at t_k takes i_k and the average voltage u
 [t_{k−1}, t_k): it predicts x_{k|k−1} from x_{k−1|k−1} with u_{k−1}, then corrects with i_k.
 
 Tuning. Q and R are per-step covariances in the state units. The starting point of one
-public EKF for this motor, Q = diag(0.3, 0.4, 5, 0.1), R = 0.1² I₂, P₀ = diag(0.1, 0.1, 200, 10),
-is very "fast" on the currents (it mostly trusts the measurement) and slow on θ. The defaults
-here keep R = 0.1² (the reference noise level) and come from a grid search of q_i, q_ω, q_θ
-for the lowest rms θ error in closed loop (true angle closing, 0.01 A noise, PI current
-control) at 170, 500 and 1000 rpm with load steps; see ``docs/drive.md``.
+public EKF for this motor (DESIGN §4), Q = diag(0.3, 0.4, 5, 0.1), R = 0.1² I₂,
+P₀ = diag(0.1, 0.1, 200, 10), is kept as :data:`REFERENCE_Q_DIAG`. The default
+:data:`DEFAULT_Q_DIAG` = diag(0.3, 0.3, 500, 1e-4) comes from a grid search
+q_i ∈ {0.3, 0.03, 0.003}, q_ω ∈ {5, 50, 500}, q_θ ∈ {0.1, 0.01, 1e-3, 1e-4} (R, P₀ fixed) for
+the lowest rms θ error in closed loop (true angle closing, 0.02 A noise, 5 mA quantisation,
+load step 0.1 → 0.4 N·m) at 1000 rpm (PI current control) and 170 rpm (FCS-MPC): it gives
+0.05° (1000 rpm) and 0.06° (170 rpm) against 0.50° and 0.71° for the reference tuning. A small
+q_θ trusts the θ = ∫ω model; with a poor initial angle the filter then converges slowly and can
+lock onto θ + π, so the drive should only close the loop once it has converged.
 
 Status codes: 1 on the first call after :meth:`Ekf.reset` (no voltage history yet: the
 currents are taken from the measurement, no prediction), 0 valid, −1 non-finite input (the
@@ -38,10 +42,12 @@ from collections.abc import Sequence
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.motor import MotorParams
 
-__all__ = ["DEFAULT_P0_DIAG", "DEFAULT_Q_DIAG", "DEFAULT_R_VAR", "Ekf"]
+__all__ = ["DEFAULT_P0_DIAG", "DEFAULT_Q_DIAG", "DEFAULT_R_VAR", "REFERENCE_Q_DIAG", "Ekf"]
 
 #: Tuned process-noise covariance per step, diag over [i_α, i_β, ω, θ] (A², A², (rad/s)², rad²).
-DEFAULT_Q_DIAG: tuple[float, float, float, float] = (0.3, 0.4, 5.0, 0.1)
+DEFAULT_Q_DIAG: tuple[float, float, float, float] = (0.3, 0.3, 500.0, 1e-4)
+#: The starting tuning of DESIGN §4 (one public EKF for this motor), kept for comparison.
+REFERENCE_Q_DIAG: tuple[float, float, float, float] = (0.3, 0.4, 5.0, 0.1)
 #: Measurement-noise variance of each current (A²).
 DEFAULT_R_VAR: float = 0.1**2
 #: Initial covariance, diag over [i_α, i_β, ω, θ].

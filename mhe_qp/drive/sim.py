@@ -136,7 +136,7 @@ class DriveConfig:
     current_bandwidth_hz: float = 300.0
     speed_bandwidth_hz: float = 15.0
     i_max: float = 10.0
-    speed_filter_hz: float = 100.0
+    speed_filter_hz: float = 300.0
     v_dc: float = 300.0
     dead_time: float = 0.0
     delay: bool = True

@@ -1,0 +1,85 @@
+"""``mhe-qp study horizon``: MHE accuracy and step time against the horizon N at several speeds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from mhe_qp.errors import InvalidParameterError
+
+__all__ = ["register"]
+
+
+def _ints(text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise InvalidParameterError(
+            f"expected a comma-separated list of integers, got {text!r}"
+        ) from None
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise InvalidParameterError(
+            f"expected a comma-separated list of numbers, got {text!r}"
+        ) from None
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``study`` command group (``study horizon``) to ``app``."""
+    study = typer.Typer(help="Studies on the closed-loop drive.", no_args_is_help=True)
+    app.add_typer(study, name="study")
+
+    @study.command("horizon")
+    def horizon(
+        horizons: str = typer.Option("1,2,3,5,10,20", "--horizons", help="Horizons N."),
+        rpm: str = typer.Option("70,170,500,1000", "--rpm", help="Mechanical speeds (rpm)."),
+        formulation: str = typer.Option("condensed", "--formulation"),
+        solver: str = typer.Option("condensed-chol", "--solver"),
+        backend: str = typer.Option("python", "--backend", help="python or c."),
+        duration: float = typer.Option(0.6, "--duration", help="Simulated time per speed (s)."),
+        load: float = typer.Option(0.2, "--load", help="Load torque (N·m)."),
+        controller: str = typer.Option("pi", "--controller", help="pi or mpc."),
+        out: Path = typer.Option(Path("horizon_study"), "--out", help="Output directory."),
+    ) -> None:
+        """θ/ω error and step time against N at each speed: table, JSON and one PNG."""
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn
+        from rich.table import Table
+
+        from scenarios.study import horizon_study, write_study
+
+        console = Console(stderr=True)
+        with Progress(TextColumn("horizon study"), BarColumn(), console=console) as bar:
+            task = bar.add_task("study", total=1.0)
+            res = horizon_study(
+                _ints(horizons),
+                _floats(rpm),
+                formulation=formulation,
+                solver=solver,
+                backend=backend,
+                duration=duration,
+                load=load,
+                current_controller=controller,
+                progress=lambda f: bar.update(task, completed=f),
+            )
+        table = Table(title=f"horizon study ({formulation}/{solver}, {backend})")
+        for col in ("rpm", "N", "θ mean (°e)", "θ rms (°e)", "speed rms (rpm)", "step (µs)"):
+            table.add_column(col, justify="right")
+        for r in res["rows"]:
+            th = r["theta_err_deg"]
+            table.add_row(
+                f"{r['rpm']:g}",
+                "EKF" if r["horizon"] is None else str(r["horizon"]),
+                f"{th['mean']:.3f}",
+                f"{th['rms']:.3f}",
+                f"{r['speed_err_rpm']['rms']:.2f}",
+                f"{r['step_us']['median']:.1f}",
+            )
+        Console().print(table)
+        write_study(res, out / "horizon_study.json", out / "horizon_study.png")
+        console.print(f"wrote {out / 'horizon_study.json'} and {out / 'horizon_study.png'}")

@@ -1,0 +1,177 @@
+"""The paper's horizon analysis: MHE accuracy and step time against the horizon N at several speeds.
+
+For each speed the drive runs once with the true angle closing the loop (so every estimator
+sees the same measurements and voltages), at a constant speed under a constant load; one MHE
+per horizon and the EKF run in shadow. Reported per (speed, N): θ error mean/rms/max
+(electrical degrees), speed error rms (rpm) over the second half of the run, and the median
+wall time of one estimator ``step`` call (µs, Python backend unless told).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from mhe_qp.drive.metrics import estimator_metrics
+from mhe_qp.drive.sim import DriveConfig, simulate_drive
+from mhe_qp.errors import InvalidParameterError
+from mhe_qp.formulation import check_horizon
+from scenarios.runner import EstimatorSpec, build_estimator
+
+__all__ = ["horizon_study", "plot_horizon_study"]
+
+
+def horizon_study(
+    horizons: Sequence[int] = (1, 2, 3, 5, 10, 20),
+    rpms: Sequence[float] = (70.0, 170.0, 500.0, 1000.0),
+    *,
+    formulation: str = "condensed",
+    solver: str = "condensed-chol",
+    backend: str = "python",
+    duration: float = 0.6,
+    load: float = 0.2,
+    current_controller: str = "pi",
+    noise_std: float = 0.02,
+    seed: int = 0,
+    mhe_options: dict | None = None,
+    include_ekf: bool = True,
+    progress: Callable[[float], None] | None = None,
+) -> dict:
+    """Run the horizon study.
+
+    Parameters
+    ----------
+    horizons : sequence of int
+        Horizons N (1 … 500).
+    rpms : sequence of float
+        Mechanical speeds (rpm), non-zero.
+    formulation, solver, backend : str
+        MHE variant under study.
+    duration : float
+        Simulated time per speed (s); statistics over its second half.
+    load : float
+        Constant load torque (N·m).
+    current_controller : {"pi", "mpc"}
+        Current control of the drive.
+    noise_std : float
+        Current measurement noise (A).
+    seed : int
+        Noise seed.
+    mhe_options : dict, optional
+        Extra MHE options (``weights``, ``speed_bandwidth_hz``, ``discretisation``).
+    include_ekf : bool
+        Also run the EKF (reported with ``horizon`` = null).
+    progress : callable, optional
+        Called with the completed fraction.
+
+    Returns
+    -------
+    dict
+        ``{"formulation", "solver", "backend", "window", "rows": [{"rpm", "horizon",
+        "estimator", "theta_err_deg", "speed_err_rpm", "step_us", "lost_control"}]}``.
+
+    Raises
+    ------
+    InvalidParameterError
+        On an invalid horizon or a zero speed.
+    """
+    hs = [check_horizon(h) for h in horizons]
+    if not rpms or any(not math.isfinite(r) or r == 0 for r in rpms):
+        raise InvalidParameterError(f"speeds must be finite and non-zero rpm, got {list(rpms)}")
+    window = (0.5 * duration, duration)
+    rows = []
+    for j, rpm in enumerate(rpms):
+        cfg = DriveConfig(
+            duration=duration,
+            speed_profile=((0.0, float(rpm)),),
+            load_profile=((0.0, load),),
+            startup="none",
+            current_controller=current_controller,
+            noise_std=noise_std,
+            seed=seed,
+        )
+        specs = [
+            EstimatorSpec(
+                f"mhe_N{h}",
+                "mhe",
+                backend,
+                {"formulation": formulation, "solver": solver, "horizon": h, **(mhe_options or {})},
+            )
+            for h in hs
+        ]
+        if include_ekf:
+            specs.append(EstimatorSpec("ekf", "ekf", "python", {}))
+        ests = {s.name: build_estimator(s, cfg.controller_model, cfg.ts) for s in specs}
+
+        def prog(f: float, j: int = j) -> None:
+            if progress is not None:
+                progress((j + f) / len(rpms))
+
+        r = simulate_drive(cfg, ests, "true", progress=prog)
+        for s in specs:
+            m = estimator_metrics(r, s.name, window)
+            rows.append(
+                {
+                    "rpm": float(rpm),
+                    "horizon": s.options.get("horizon"),
+                    "estimator": s.name,
+                    "theta_err_deg": m["theta_err_deg"],
+                    "speed_err_rpm": m["speed_err_rpm"],
+                    "step_us": m["step_us"],
+                    "lost_control": m["lost_control"],
+                }
+            )
+    return {
+        "formulation": formulation,
+        "solver": solver,
+        "backend": backend,
+        "window_s": list(window),
+        "load_nm": load,
+        "current_controller": current_controller,
+        "noise_std_a": noise_std,
+        "rows": rows,
+    }
+
+
+def plot_horizon_study(study: dict, path: Path) -> None:
+    """One PNG: rms θ error and step time against N, one line per speed (EKF dashed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    rpms = sorted({r["rpm"] for r in study["rows"]})
+    for rpm in rpms:
+        rows = [r for r in study["rows"] if r["rpm"] == rpm and r["horizon"] is not None]
+        n = [r["horizon"] for r in rows]
+        line = ax[0].semilogy(
+            n, [r["theta_err_deg"]["rms"] for r in rows], "o-", label=f"MHE {rpm:g} rpm"
+        )[0]
+        ax[1].plot(n, [r["step_us"]["median"] for r in rows], "o-", label=f"{rpm:g} rpm")
+        ekf = [r for r in study["rows"] if r["rpm"] == rpm and r["horizon"] is None]
+        if ekf and ekf[0]["theta_err_deg"]["rms"] is not None:
+            ax[0].axhline(ekf[0]["theta_err_deg"]["rms"], ls="--", color=line.get_color(), lw=0.8)
+    ax[0].set_xlabel("horizon N")
+    ax[0].set_ylabel("rms θ error (el. deg); dashed: EKF")
+    ax[1].set_xlabel("horizon N")
+    ax[1].set_ylabel(f"median step time (µs, {study['backend']})")
+    for a in ax:
+        a.grid(alpha=0.3, which="both")
+        a.legend(fontsize=7)
+    fig.suptitle(f"Horizon study: {study['formulation']} / {study['solver']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_study(study: dict, json_path: Path | None, png_path: Path | None) -> None:
+    """Write the study JSON and/or PNG."""
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(study, indent=2) + "\n", encoding="utf-8")
+    if png_path is not None:
+        png_path.parent.mkdir(parents=True, exist_ok=True)
+        plot_horizon_study(study, png_path)

@@ -1,0 +1,202 @@
+"""Closed-loop drive: plant signs, controllers, EKF/MHE convergence, the paper's claims.
+
+Short simulations with loose tolerances that catch sign errors and broken interfaces but
+survive retuning (like motulator's tests).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from formulations import condensed
+from mhe_qp.drive import DriveConfig, FcsMpc, Inverter, Pmsm, simulate_drive
+from mhe_qp.drive.metrics import estimator_metrics, theta_error_deg
+from mhe_qp.ekf import Ekf
+from mhe_qp.errors import InvalidParameterError
+from mhe_qp.estimator import MheEstimator
+from mhe_qp.motor import MotorParams
+
+MOTOR = MotorParams()
+
+
+def mhe(horizon: int = 2, eta_phi: float = 1e-3) -> MheEstimator:
+    return MheEstimator(
+        condensed.build,
+        "condensed-chol",
+        horizon,
+        weights={"eta_phi": eta_phi},
+        speed_bandwidth_hz=80.0,
+    )
+
+
+# ------------------------------------------------------------------ plant signs (DESIGN §2)
+@pytest.mark.parametrize("integrator", ["exact", "rk4"])
+def test_positive_iq_gives_positive_torque_and_acceleration(integrator):
+    m = Pmsm(MOTOR, 1e-4, integrator=integrator)
+    theta = 0.7
+    m.reset(theta=theta, i_a=-math.sin(theta) * 2.0, i_b=math.cos(theta) * 2.0)  # i_q = 2 A
+    assert m.torque() == pytest.approx(1.5 * 4 * 0.1 * 2.0)
+    m.step(0.0, 0.0, 0.0)
+    assert m.omega > 0.0
+
+
+@pytest.mark.parametrize("integrator", ["exact", "rk4"])
+def test_back_emf_sign_open_circuit_steady_state(integrator):
+    """Short-circuited (u = 0) spinning motor: steady i = −e/Z with e = ωψ_f (−sin θ, cos θ)."""
+    w = 400.0
+    heavy = MotorParams(J=1e6)  # ω stays constant
+    m = Pmsm(heavy, 1e-4, integrator=integrator)
+    m.reset(theta=0.0, omega=w)
+    for _ in range(200):
+        m.step(0.0, 0.0, 0.0)
+    z = complex(MOTOR.R, w * MOTOR.L)
+    e = -1j * MOTOR.psi_f * w * np.exp(1j * m.theta)  # ψ_f ω (sin θ, −cos θ) in complex form
+    i_ss = e / z
+    assert m.i_a == pytest.approx(i_ss.real, abs=2e-3)
+    assert m.i_b == pytest.approx(i_ss.imag, abs=2e-3)
+    # generator braking: a short circuit draws a negative torque
+    assert m.torque() < 0.0
+
+
+def test_exact_and_rk4_plants_agree():
+    a, b = Pmsm(MOTOR, 1e-4, integrator="exact"), Pmsm(MOTOR, 1e-4, integrator="rk4", substeps=20)
+    for p in (a, b):
+        p.reset(theta=0.3, omega=300.0)
+    for k in range(500):
+        u = (20.0 * math.cos(k * 0.03), 20.0 * math.sin(k * 0.03))
+        a.step(*u, 0.1)
+        b.step(*u, 0.1)
+    assert a.i_a == pytest.approx(b.i_a, abs=5e-3)
+    assert a.omega == pytest.approx(b.omega, rel=5e-3)  # split scheme: 2nd order in T_s
+    assert math.remainder(a.theta - b.theta, 2 * math.pi) == pytest.approx(0.0, abs=5e-3)
+
+
+def test_inverter_linear_range_and_dead_time():
+    inv = Inverter(300.0, 1e-4)
+    u = 300.0 / math.sqrt(3) * 0.99
+    assert inv.apply(u, 0.0, 0.0, 0.0) == pytest.approx((u, 0.0))
+    # beyond the hexagon the output is clipped
+    ua, ub = inv.apply(400.0, 0.0, 0.0, 0.0)
+    assert ua == pytest.approx(200.0)
+    dt = Inverter(300.0, 1e-4, dead_time=2e-6)
+    ua, _ = dt.apply(0.0, 0.0, 1.0, 0.0)  # positive phase-a current: voltage lost on phase a
+    assert ua < 0.0
+
+
+def test_mpc_two_vector_reaches_inside_the_hexagon():
+    one = FcsMpc(MOTOR, 1e-4, 300.0, "one", delay=False)
+    two = FcsMpc(MOTOR, 1e-4, 300.0, "two", delay=False)
+    args = (0.0, 1.0, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0))
+    ua1, ub1 = one.step(*args)
+    assert min(abs(complex(ua1, ub1) - v) for v in one.vectors) < 1e-9
+    ua2, ub2 = two.step(*args)
+    assert 0.0 < abs(complex(ua2, ub2)) < 200.0  # a duty-weighted vector, not a full one
+
+
+def test_unknown_controller_is_a_named_error():
+    with pytest.raises(InvalidParameterError, match="current controller"):
+        DriveConfig(current_controller="hysteresis")
+    with pytest.raises(InvalidParameterError, match="closing estimator"):
+        simulate_drive(DriveConfig(duration=0.01), {}, closing="ekf")
+
+
+# ------------------------------------------------------------------ closed loop
+@pytest.mark.parametrize("controller", ["pi", "mpc"])
+def test_true_angle_speed_step_has_no_steady_error(controller):
+    cfg = DriveConfig(
+        duration=0.6,
+        speed_profile=((0.0, 0.0), (0.0, 1000.0)),
+        load_profile=((0.0, 0.2),),
+        startup="none",
+        current_controller=controller,
+    )
+    r = simulate_drive(cfg, {}, "true")
+    assert not r.lost_control
+    tail = r.t > 0.45
+    assert abs(np.mean(r.rpm[tail]) - 1000.0) < 3.0
+    assert np.mean(r.i_dq[tail, 1]) == pytest.approx(0.2 / 0.6, rel=0.1)  # T_L / K_t
+
+
+@pytest.fixture(scope="module")
+def run_1000():
+    """V/f start-up, MHE N = 2 closes the loop at 1000 rpm, EKFs in shadow."""
+    cfg = DriveConfig(
+        duration=0.7,
+        speed_profile=((0.0, 1000.0),),
+        load_profile=((0.0, 0.2),),
+        noise_std=0.02,
+        theta0=1.0,
+    )
+    return simulate_drive(cfg, {"mhe": mhe(2), "ekf": Ekf()}, "mhe")
+
+
+@pytest.mark.parametrize("name", ["mhe", "ekf"])
+def test_estimators_converge_at_1000_rpm(run_1000, name):
+    r = run_1000
+    assert not r.lost_control and r.switch_time is not None
+    m = estimator_metrics(r, name, (0.5, 0.7))
+    assert m["theta_err_deg"]["rms"] < 2.0
+    assert m["speed_err_rpm"]["rms"] < 20.0
+    assert abs(np.mean(r.rpm[r.t > 0.5]) - 1000.0) < 10.0
+
+
+def test_ekf_rejects_bad_input_and_keeps_state():
+    e = Ekf()
+    e.step((0.0, 0.0), (0.0, 0.0))
+    th, w, st = e.step((0.1, 0.0), (1.0, 0.0))
+    assert st == 0
+    x = list(e.x)
+    assert e.step((math.nan, 0.0), (0.0, 0.0)) == (th, w, -1)
+    assert e.x == x
+    with pytest.raises(InvalidParameterError):
+        Ekf(q_diag=(1, 2, 3))
+
+
+# ------------------------------------------------------------------ the paper's claims
+@pytest.fixture(scope="module")
+def run_170():
+    """170 rpm, FCS-MPC (two-vector), true angle closing, MHE N = 2 and the EKF in shadow."""
+    cfg = DriveConfig(
+        duration=0.8,
+        speed_profile=((0.0, 170.0),),
+        load_profile=((0.0, 0.2),),
+        current_controller="mpc",
+        startup="none",
+        noise_std=0.02,
+        adc_lsb=0.005,
+    )
+    return simulate_drive(cfg, {"mhe": mhe(2), "ekf": Ekf()}, "true")
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="paper Fig. 8 claim not reproduced: the tuned EKF beats the MHE at 170 rpm "
+    "(rms ≈ 0.06° vs 0.6°, see docs/drive.md)",
+)
+def test_mhe_beats_ekf_at_170_rpm(run_170):
+    mh = estimator_metrics(run_170, "mhe", (0.4, 0.8))["theta_err_deg"]["rms"]
+    ek = estimator_metrics(run_170, "ekf", (0.4, 0.8))["theta_err_deg"]["rms"]
+    assert mh < ek
+
+
+def test_mhe_tracks_at_170_rpm(run_170):
+    assert estimator_metrics(run_170, "mhe", (0.4, 0.8))["theta_err_deg"]["rms"] < 3.0
+
+
+def test_mhe_n2_holds_70_rpm():
+    cfg = DriveConfig(
+        duration=1.1,
+        speed_profile=((0.0, 150.0), (0.3, 150.0), (0.4, 70.0)),
+        load_profile=((0.0, 0.1),),
+        switch_rpm=120.0,
+        noise_std=0.02,
+        adc_lsb=0.005,
+    )
+    r = simulate_drive(cfg, {"mhe": mhe(2)}, "mhe")
+    assert not r.lost_control
+    tail = r.t > 0.8
+    assert abs(np.mean(r.rpm[tail]) - 70.0) < 7.0
+    assert np.sqrt(np.mean(theta_error_deg(r, "mhe")[tail] ** 2)) < 10.0
