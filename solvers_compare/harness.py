@@ -103,8 +103,8 @@ class CompareConfig:
     rpm: float = 1000.0
     repeats: int = 3
     seed: int = 0
-    time_limit_s: float = 0.02
-    budget_s: float = 1.5
+    time_limit_s: float = 0.01
+    budget_s: float = 0.6
     residual_tol: float = 1e-6
     motor: MotorParams = field(default_factory=MotorParams)
     ts: float = 1e-4
