@@ -14,7 +14,7 @@ A scenario file has these tables (unknown keys anywhere raise :class:`ScenarioEr
     [metrics]    # window = [t0, t1] (s): the steady part the error statistics cover
     [[estimators]]   # name, kind = "mhe"|"ekf", and the kind's options:
                  # mhe: formulation, solver, horizon, backend = "python"|"c", discretisation,
-                 #      speed_bandwidth_hz, [estimators.weights] (the formulation's weights)
+                 #      speed_bandwidth_hz, float32 (C only), [estimators.weights]
                  # ekf: q_diag, r_var, p0_diag, discretisation
 
 The estimators are built by factories registered in :data:`ESTIMATOR_FACTORIES` under
@@ -24,7 +24,6 @@ plugs in with :func:`register_estimator_factory`.
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 import sys
@@ -75,6 +74,7 @@ _MHE_KEYS = {
     "discretisation",
     "speed_bandwidth_hz",
     "weights",
+    "float32",
 }
 _EKF_KEYS = {"name", "kind", "backend", "q_diag", "r_var", "p0_diag", "discretisation"}
 
@@ -133,24 +133,24 @@ def _mhe_python(spec: EstimatorSpec, model: MotorParams, ts: float) -> object:
 
 
 def _mhe_c(spec: EstimatorSpec, model: MotorParams, ts: float) -> object:
-    # the compiled estimator of issue 3 plugs in as MheEstimator(..., backend="c") when it
-    # exists, or through register_estimator_factory("mhe/c", ...)
-    if "backend" not in inspect.signature(MheEstimator).parameters:
+    # the compiled estimator of issue 3 (mhe_qp.codegen.binding), imported lazily
+    try:
+        from mhe_qp.codegen.binding import make_c_estimator
+    except ImportError as exc:
         raise EstimatorBackendError(
-            f"estimator {spec.name!r}: the C MHE backend is not available in this version "
-            '(issue 3); use backend = "python"'
-        )
+            f"estimator {spec.name!r}: the C MHE backend is not available ({exc}); "
+            'use backend = "python"'
+        ) from None
     o = spec.options
-    return MheEstimator(
-        get_builder(o.get("formulation", "condensed")),
-        o.get("solver", "condensed-chol"),
+    return make_c_estimator(
+        o.get("formulation", "condensed"),
         o.get("horizon", 2),
         model,
         ts,
         dict(o.get("weights", {})),
         o.get("discretisation", "exact"),
+        bool(o.get("float32", False)),
         speed_bandwidth_hz=o.get("speed_bandwidth_hz", DEFAULT_SPEED_BANDWIDTH_HZ),
-        backend="c",
     )
 
 

@@ -79,7 +79,7 @@ def test_inverter_linear_range_and_dead_time():
     u = 300.0 / math.sqrt(3) * 0.99
     assert inv.apply(u, 0.0, 0.0, 0.0) == pytest.approx((u, 0.0))
     # beyond the hexagon the output is clipped
-    ua, ub = inv.apply(400.0, 0.0, 0.0, 0.0)
+    ua, _ = inv.apply(400.0, 0.0, 0.0, 0.0)
     assert ua == pytest.approx(200.0)
     dt = Inverter(300.0, 1e-4, dead_time=2e-6)
     ua, _ = dt.apply(0.0, 0.0, 1.0, 0.0)  # positive phase-a current: voltage lost on phase a

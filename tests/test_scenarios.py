@@ -1,0 +1,115 @@
+"""Scenario files: every shipped one parses, bad ones raise named errors, the CLI runs one."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mhe_qp.cli import main
+from mhe_qp.errors import ScenarioError
+from scenarios.runner import available_scenarios, load_scenario, run_scenario, write_outputs
+
+GOOD = """
+name = "tiny"
+[drive]
+duration = 0.05
+speed_profile = [[0.0, 500.0]]
+startup = "none"
+[run]
+closing = "true"
+[metrics]
+window = [0.02, 0.05]
+[[estimators]]
+name = "mhe"
+kind = "mhe"
+horizon = 2
+[[estimators]]
+name = "ekf"
+kind = "ekf"
+"""
+
+
+def test_every_paper_scenario_parses():
+    names = available_scenarios()
+    assert {f"fig{i}" for i in range(3, 10)} <= set(names)
+    for n in names:
+        sc = load_scenario(n)
+        assert sc.estimators and sc.window[0] < sc.window[1] <= sc.config.duration
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("bogus = 1\n" + GOOD, "unknown key.*'bogus'.*top level"),
+        (GOOD.replace("[drive]", "[drive]\nspeeed = 3"), "unknown key.*'speeed'.*drive"),
+        (GOOD.replace('kind = "ekf"', 'kind = "ekf"\nhorizon = 3'), "'horizon'.*estimator 'ekf'"),
+        (GOOD.replace('kind = "ekf"', 'kind = "kalman"'), "kind must be"),
+        (GOOD.replace('closing = "true"', 'closing = "nope"'), "closing = 'nope'"),
+        (GOOD.replace('name = "ekf"', 'name = "mhe"'), "duplicate estimator"),
+        (GOOD.replace("duration = 0.05", "duration = -1"), "duration"),
+        ("[motor]\nR = -1\n" + GOOD.replace('name = "tiny"\n', ""), "R"),
+        ("not toml [", "invalid TOML"),
+    ],
+)
+def test_bad_scenario_is_a_named_error(tmp_path, text, match):
+    p = tmp_path / "bad.toml"
+    p.write_text(text, encoding="utf-8")
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario(p)
+
+
+def test_missing_scenario_lists_the_shipped_ones(tmp_path):
+    with pytest.raises(ScenarioError, match="fig3"):
+        load_scenario(tmp_path / "nothing.toml")
+
+
+def test_run_writes_metrics_traces_and_plot(tmp_path):
+    p = tmp_path / "tiny.toml"
+    p.write_text(GOOD, encoding="utf-8")
+    out = run_scenario(load_scenario(p))
+    files = write_outputs(out, tmp_path / "out", None)
+    m = json.loads((tmp_path / "out" / "tiny_metrics.json").read_text())
+    assert set(m["estimators"]) == {"mhe", "ekf"}
+    e = m["estimators"]["ekf"]
+    assert set(e["theta_err_deg"]) == {"mean", "rms", "max"}
+    assert isinstance(e["lost_control"], bool)
+    assert m["window_s"] == [0.02, 0.05]
+    assert any(f.suffix == ".png" for f in files) and any(f.suffix == ".npz" for f in files)
+
+
+def test_cli_run_and_user_error_exit_code(tmp_path, capsys):
+    p = tmp_path / "tiny.toml"
+    p.write_text(GOOD, encoding="utf-8")
+    with pytest.raises(SystemExit) as ok:
+        main(["run", str(p), "--json", str(tmp_path / "m.json"), "--quiet"])
+    assert ok.value.code in (0, None)
+    assert json.loads((tmp_path / "m.json").read_text())["scenario"] == "tiny"
+    bad = tmp_path / "bad.toml"
+    bad.write_text("oops = 1\n", encoding="utf-8")
+    with pytest.raises(SystemExit) as err:
+        main(["run", str(bad)])
+    assert err.value.code == 2
+    assert "unknown key" in capsys.readouterr().err
+
+
+def test_cli_study_horizon(tmp_path):
+    with pytest.raises(SystemExit) as ok:
+        main(
+            [
+                "study",
+                "horizon",
+                "--horizons",
+                "1,2",
+                "--rpm",
+                "500",
+                "--duration",
+                "0.05",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+    assert ok.value.code in (0, None)
+    s = json.loads((tmp_path / "horizon_study.json").read_text())
+    assert [r["horizon"] for r in s["rows"]] == [1, 2, None]
+    assert (tmp_path / "horizon_study.png").exists()
