@@ -21,7 +21,8 @@ i_d ramps from its measured value to 0 over ``id_ramp_s``.
 
 Loss of control: after the switch, if |θ̂ − θ| > ``loss_theta_deg`` (closing estimator) or
 the speed error exceeds ``loss_speed_frac`` of the reference (and 30 rpm) for
-``loss_time_s`` without a break, the run stops and reports when.
+``loss_time_s`` (a leaky count: each good sample cancels four bad ones, so a drive that
+oscillates through the thresholds is caught too), the run stops and reports when.
 """
 
 from __future__ import annotations
@@ -465,7 +466,9 @@ def simulate_drive(
             lost_now = err_w > frac * abs(w_ref) and err_w > min_err
             if ci >= 0 and abs(math.remainder(th_c - th_true, _TWO_PI)) > loss_th:
                 lost_now = True
-            bad = bad + 1 if lost_now else 0
+            # leaky count: a violently oscillating drive crosses the thresholds now and
+            # then; each good sample only cancels 4 bad ones
+            bad = bad + 1 if lost_now else max(0, bad - 4)
         if delay:
             ua_apply, ub_apply = u_pend_a, u_pend_b
             u_pend_a, u_pend_b = ua, ub
