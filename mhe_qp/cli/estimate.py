@@ -241,6 +241,9 @@ def register(app: typer.Typer) -> None:
         progress: bool = typer.Option(
             True, "--progress/--no-progress", help="Progress bar on stderr."
         ),
+        block_bytes: int = typer.Option(
+            4 << 20, "--block-bytes", hidden=True, help="Read block size (bytes)."
+        ),
     ) -> None:
         """Estimate θ and ω from a recorded drive log, offline."""
         from rich.console import Console
@@ -267,7 +270,9 @@ def register(app: typer.Typer) -> None:
             model = MotorParams.from_toml(motor, required=("R", "L", "psi_f", "pole_pairs"))
         else:
             model = MotorParams()
-        with LogStream(input, ts=ts, on_bad_sample=on_bad_sample) as stream:
+        with LogStream(
+            input, ts=ts, on_bad_sample=on_bad_sample, block_bytes=block_bytes
+        ) as stream:
             est, desc = build_estimator(
                 estimator=estimator,
                 backend=backend,
