@@ -70,15 +70,19 @@ def register(app: typer.Typer) -> None:
         table = Table(title=f"horizon study ({formulation}/{solver}, {backend})")
         for col in ("rpm", "N", "θ mean (°e)", "θ rms (°e)", "speed rms (rpm)", "step (µs)"):
             table.add_column(col, justify="right")
+
+        def f(v: float | None, fmt: str) -> str:
+            return "—" if v is None else format(v, fmt)
+
         for r in res["rows"]:
             th = r["theta_err_deg"]
             table.add_row(
                 f"{r['rpm']:g}",
                 "EKF" if r["horizon"] is None else str(r["horizon"]),
-                f"{th['mean']:.3f}",
-                f"{th['rms']:.3f}",
-                f"{r['speed_err_rpm']['rms']:.2f}",
-                f"{r['step_us']['median']:.1f}",
+                f(th["mean"], ".3f"),
+                f(th["rms"], ".3f"),
+                f(r["speed_err_rpm"]["rms"], ".2f"),
+                f(r["step_us"]["median"], ".1f"),
             )
         Console().print(table)
         write_study(res, out / "horizon_study.json", out / "horizon_study.png")

@@ -19,7 +19,7 @@ estimate, the loop closes without a bump: the current-PI integrators are preset 
 last V/f voltage, the speed-PI integrator to the measured i_q in the estimated frame, and
 i_d ramps from its measured value to 0 over ``id_ramp_s``.
 
-Loss of control: after the switch, if |θ̂ − θ| > ``loss_theta_deg`` (closing estimator) or
+Loss of control: from 0.1 s after the switch, if |θ̂ − θ| > ``loss_theta_deg`` (closing estimator) or
 the speed error exceeds ``loss_speed_frac`` of the reference (and 30 rpm) for
 ``loss_time_s`` (a leaky count: each good sample cancels four bad ones, so a drive that
 oscillates through the thresholds is caught too), the run stops and reports when.
@@ -468,6 +468,8 @@ def simulate_drive(
                 lost_now = True
             # leaky count: a violently oscillating drive crosses the thresholds now and
             # then; each good sample only cancels 4 bad ones
+            if k * ts < switch_time + 0.1:  # grace period for the first transient
+                lost_now = False
             bad = bad + 1 if lost_now else max(0, bad - 4)
         if delay:
             ua_apply, ub_apply = u_pend_a, u_pend_b
