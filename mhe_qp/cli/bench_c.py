@@ -1,0 +1,125 @@
+"""``mhe-qp bench-c``: time the generated C estimator against OSQP's generated C."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from mhe_qp.errors import InvalidParameterError
+
+__all__ = ["bench_c", "make_table", "register"]
+
+
+def _ints(spec: str, what: str) -> list[int]:
+    try:
+        out = [int(s) for s in spec.split(",") if s.strip()]
+    except ValueError:
+        raise InvalidParameterError(
+            f"{what} must be comma-separated integers, got {spec!r}"
+        ) from None
+    if not out:
+        raise InvalidParameterError(f"{what} is empty")
+    return out
+
+
+def _fmt(v: float | None, spec: str = ",.0f") -> str:
+    return "not available" if v is None else format(v, spec)
+
+
+def make_table(result: dict) -> Table:
+    """The rich table of a :func:`mhe_qp.codegen.bench.run_bench` result."""
+    mhz = result.get("cpu_mhz")
+    t = Table(
+        title=f"mhe_step in C (-O3), {result['config']['calls']:,} calls; CPU {mhz or '?'} MHz"
+    )
+    for col in (
+        "formulation",
+        "N",
+        "real",
+        "median ns",
+        "p99 ns",
+        "instr/step",
+        "cycles/step",
+        "paper cycles",
+        "OSQP C ns",
+        "OSQP instr",
+        "× vs OSQP",
+        "float−double °",
+    ):
+        t.add_column(col, justify="left" if col in ("formulation", "real") else "right")
+    paper = result.get("paper_table1", {})
+    for r in result["rows"]:
+        o = r.get("osqp") or {}
+        ratio = o["median_ns"] / r["median_ns"] if o and r["median_ns"] > 0 else None
+        pc = paper.get(str(r["horizon"]))
+        t.add_row(
+            r["formulation"],
+            str(r["horizon"]),
+            r["real"],
+            f"{r['median_ns']:.0f}",
+            f"{r['p99_ns']:.0f}",
+            _fmt(r["instructions"]) if result.get("valgrind") else "not available",
+            _fmt(r["cycles"]),
+            f"{pc['cycles']:,} ({pc['us']} µs)" if pc else "",
+            _fmt(o.get("median_ns")) if o else "",
+            _fmt(o.get("instructions")) if o else "",
+            _fmt(ratio, ".0f") if ratio else "",
+            _fmt(r.get("float_dev_deg"), ".2e") if r["real"] == "float" else "",
+        )
+    return t
+
+
+def bench_c(
+    horizons: str = typer.Option("1,2,5,10,20", help="Comma-separated horizons N."),
+    formulations: str = typer.Option("condensed,fullspace", help="Formulations to time."),
+    reals: str = typer.Option("double,float", help="double, float or both."),
+    calls: int = typer.Option(1_000_000, help="Timed mhe_step calls per build."),
+    callgrind_steps: int = typer.Option(20_000, help="Steps under callgrind (0: skip)."),
+    osqp_calls: int = typer.Option(20_000, help="Timed OSQP solves per horizon (0: skip)."),
+    osqp_eps: float = typer.Option(1e-6, help="OSQP eps_abs = eps_rel."),
+    float_steps: int = typer.Option(1_000_000, help="Float-vs-double stream length (0: skip)."),
+    rpm: float = typer.Option(1000.0, help="Stream speed (mechanical rpm)."),
+    json_path: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
+    keep: Path | None = typer.Option(None, help="Build here and keep it (default: temp dir)."),
+) -> None:
+    """Time mhe_step (median, p99 ns), count instructions, compare with OSQP's generated C."""
+    from formulations import get_builder
+    from mhe_qp.codegen.bench import BenchConfig, run_bench
+
+    cfg = BenchConfig(
+        horizons=tuple(_ints(horizons, "--horizons")),
+        formulations=tuple(s.strip() for s in formulations.split(",") if s.strip()),
+        reals=tuple(s.strip() for s in reals.split(",") if s.strip()),
+        calls=calls,
+        callgrind_steps=callgrind_steps,
+        osqp_calls=osqp_calls,
+        osqp_eps=osqp_eps,
+        float_check_steps=float_steps,
+        rpm=rpm,
+    )
+    for f in cfg.formulations:
+        get_builder(f)  # unknown names fail before any build
+    console = Console(stderr=True)
+    result = run_bench(
+        lambda f, N: get_builder(f)(N),
+        cfg,
+        work_dir=keep,
+        progress=lambda msg: console.log(msg),
+    )
+    out = Console() if Console().is_terminal else Console(width=200)
+    out.print(make_table(result))
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = json_path.with_name(json_path.name + ".tmp")
+        tmp.write_text(json.dumps(result, indent=2) + "\n")
+        tmp.replace(json_path)
+        out.print(f"wrote {json_path}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``bench-c`` to the CLI."""
+    app.command("bench-c")(bench_c)
