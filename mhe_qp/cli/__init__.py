@@ -31,7 +31,7 @@ def _root() -> None:
 
 
 #: Sub-command modules, in help order.
-COMMAND_MODULES: tuple[str, ...] = ("compare", "run", "study", "codegen", "estimate")
+COMMAND_MODULES: tuple[str, ...] = ("compare", "run", "study", "codegen", "bench_c", "estimate")
 
 for _name in COMMAND_MODULES:
     importlib.import_module(f"mhe_qp.cli.{_name}").register(app)
