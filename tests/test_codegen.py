@@ -172,3 +172,23 @@ def test_cli_codegen(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("mhe-qp: error:") == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c"]
+
+
+def test_bench_c_smoke(tmp_path):
+    from mhe_qp.cli.bench_c import make_table
+    from mhe_qp.codegen.bench import BenchConfig, run_bench
+
+    cfg = BenchConfig(
+        horizons=(1,),
+        calls=2000,
+        callgrind_steps=0,
+        osqp_calls=200,
+        float_check_steps=3000,
+    )
+    res = run_bench(lambda f, N: get_builder(f)(N), cfg, work_dir=tmp_path)
+    assert len(res["rows"]) == 4
+    for row in res["rows"]:
+        assert row["median_ns"] > 0 and row["bad_steps"] == 0
+        assert row["osqp"]["median_ns"] > row["median_ns"]
+    assert all(r["float_dev_deg"] < 0.5 for r in res["rows"])
+    assert make_table(res).row_count == 4
