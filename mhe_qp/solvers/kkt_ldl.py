@@ -10,6 +10,8 @@ of A, which holds for an observable MHE window even when P itself is singular (t
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.linalg import lapack
 
@@ -17,6 +19,16 @@ from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import CLOSED_FORM_KINDS, Backend, SolverSettings
 
 __all__ = ["backends", "kkt_ldl_solve_problem"]
+
+
+@functools.cache
+def _lwork(size: int) -> int:
+    """Optimal dsysv workspace size.
+
+    Without it the wrapper's default ran 1000× slower at size 124 under multithreaded OpenBLAS.
+    """
+    work, info = lapack.dsysv_lwork(size, lower=1)
+    return max(int(work), 1) if info == 0 else 64 * size
 
 
 def kkt_ldl_solve_problem(qp: Qp, settings: SolverSettings) -> Solution:
@@ -42,7 +54,7 @@ def kkt_ldl_solve_problem(qp: Qp, settings: SolverSettings) -> Solution:
         # only the lower triangle is read: A below P
         K[n + A.indices, np.repeat(np.arange(n), np.diff(A.indptr))] = A.data
     rhs = np.concatenate([-qp.q, qp.l])
-    _, _, sol, info = lapack.dsysv(K, rhs, lower=1, overwrite_a=1)
+    _, _, sol, info = lapack.dsysv(K, rhs, lower=1, lwork=_lwork(n + m), overwrite_a=1)
     if info != 0 or not np.all(np.isfinite(sol)):
         reason = f"dsysv info={info}" + (" (exactly singular pivot)" if info > 0 else "")
         return Solution(qp, "kkt-ldl", Status.SINGULAR, extras={"reason": reason})
