@@ -23,14 +23,19 @@ from __future__ import annotations
 import csv
 import io
 import math
+import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, Literal
+from typing import TYPE_CHECKING, BinaryIO, Literal
 
 import numpy as np
 
 from mhe_qp.errors import InvalidDataError, InvalidParameterError
+
+if TYPE_CHECKING:
+    from mhe_qp.fastcsv import FastCsv
 
 __all__ = [
     "BAD_SAMPLE_POLICIES",
@@ -157,6 +162,8 @@ class LogStream:
         A non-finite current or voltage raises (``fail``) or flags the row (``hold``).
     block_bytes : int
         Size of the blocks read (bytes); memory use scales with it, not with the file.
+    fast : FastCsv, optional
+        Compiled parser tried first on each block (:mod:`mhe_qp.fastcsv`).
 
     Attributes
     ----------
@@ -170,6 +177,8 @@ class LogStream:
         File size (bytes).
     bytes_done : int
         Bytes consumed by the chunks yielded so far (for a progress bar).
+    open_seconds : float
+        Time taken to open the log and read its first block (s).
 
     Raises
     ------
@@ -186,6 +195,7 @@ class LogStream:
         ts: float | None = None,
         on_bad_sample: BadSamplePolicy = "fail",
         block_bytes: int = _DEFAULT_BLOCK_BYTES,
+        fast: FastCsv | None = None,
     ) -> None:
         if on_bad_sample not in BAD_SAMPLE_POLICIES:
             raise InvalidParameterError(
@@ -196,6 +206,8 @@ class LogStream:
             raise InvalidParameterError(f"T_s must be positive (s), got {ts!r}")
         self.path = Path(path)
         self.policy = on_bad_sample
+        self._fast = fast
+        t_open = time.perf_counter()
         self._block_bytes = max(int(block_bytes), 1024)
         try:
             self._f: BinaryIO = open(self.path, "rb")
@@ -222,6 +234,7 @@ class LogStream:
         except BaseException:
             self._f.close()
             raise
+        self.open_seconds = time.perf_counter() - t_open
 
     # ------------------------------------------------------------------ header
     def _read_header(self) -> None:
@@ -273,8 +286,8 @@ class LogStream:
         self._usecols = tuple(index[c] for c in used)
 
     # ------------------------------------------------------------------ blocks
-    def _next_block(self) -> tuple[bytes, int] | None:
-        """Next run of whole lines and the line number of its first line."""
+    def _next_block(self) -> tuple[bytes, int, int] | None:
+        """Next run of whole lines, the number of its first line, and its line count."""
         while True:
             data = self._f.read(self._block_bytes)
             if not data:
@@ -290,8 +303,9 @@ class LogStream:
             block, self._rest = data[: cut + 1], data[cut + 1 :]
             break
         first = self._line + 1
-        self._line += block.count(b"\n")
-        return block, first
+        n_lines = block.count(b"\n")
+        self._line += n_lines
+        return block, first, n_lines
 
     def _parse_fast(self, block: bytes) -> np.ndarray | None:
         try:
@@ -349,9 +363,14 @@ class LogStream:
             got = self._next_block()
             if got is None:
                 return None
-            block, first = got
-            n_lines = block.count(b"\n")
-            arr = self._parse_fast(block)
+            block, first, n_lines = got
+            arr = None
+            if self._fast is not None:
+                arr = self._fast.parse(
+                    block, n_lines, self.delimiter, len(self.columns), self._usecols
+                )
+            if arr is None:
+                arr = self._parse_fast(block)
             line_nos: np.ndarray | None = None
             if arr is None or arr.shape[0] != n_lines:
                 arr, line_nos = self._parse_slow(block, first)
@@ -448,12 +467,21 @@ class LogStream:
 
     # ------------------------------------------------------------------ public
     def __iter__(self) -> Iterator[LogChunk]:
-        """Yield validated chunks until the end of the file."""
-        while self._pending is not None:
-            chunk, nbytes = self._pending
-            self.bytes_done += nbytes
-            yield chunk
-            self._pending = self._next_chunk()
+        """Yield validated chunks until the end of the file.
+
+        The next block is read, parsed and checked in a worker thread while the caller
+        works on the current one (the compiled parser and estimator release the GIL).
+        """
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mhe-qp-log") as pool:
+            while self._pending is not None:
+                chunk, nbytes = self._pending
+                ahead = pool.submit(self._next_chunk)
+                self.bytes_done += nbytes
+                try:
+                    yield chunk
+                finally:
+                    self._pending = None
+                    self._pending = ahead.result()
         self.bytes_done = self.size
 
     def close(self) -> None:
@@ -468,6 +496,45 @@ class LogStream:
 
 
 # ---------------------------------------------------------------------- output
+def _put_fixed(mat: np.ndarray, c: int, x: np.ndarray, decimals: int, strip: bool) -> int:
+    """Write fixed-point text of ``x`` into columns c… of ``mat``; return the next column."""
+    scale = 10**decimals
+    a = np.rint(np.abs(x) * scale).astype(np.int64)
+    ip = a // scale
+    fp = a - ip * scale
+    n_int = len(str(int(ip.max()))) if ip.size else 1
+    mat[:, c] = np.where(np.signbit(x) & (a != 0), 45, 0)  # "-", never "-0"
+    c += 1
+    q = ip
+    for j in range(n_int - 1, -1, -1):  # least significant first
+        q, r = np.divmod(q, 10)
+        digit = r.astype(np.uint8) + np.uint8(48)
+        if j < n_int - 1:  # a leading zero is left blank
+            digit[ip < 10 ** (n_int - 1 - j)] = 0
+        mat[:, c + j] = digit
+    c += n_int
+    if decimals > 0:
+        mat[:, c] = 46
+        c += 1
+        q = fp
+        zeros = np.ones(x.shape[0], dtype=bool)  # all digits to the right are zero
+        for k in range(decimals - 1, -1, -1):
+            q, r = np.divmod(q, 10)
+            digit = r.astype(np.uint8) + np.uint8(48)
+            if strip and k > 0:
+                zeros &= r == 0
+                digit[zeros] = 0
+            mat[:, c + k] = digit
+        c += decimals
+    return c
+
+
+def _fixed_width(x: np.ndarray, decimals: int) -> int:
+    top = float(np.max(np.abs(x))) if x.size else 0.0
+    n_int = len(str(round(top * 10**decimals) // 10**decimals))
+    return 1 + n_int + (1 + decimals if decimals > 0 else 0)
+
+
 def format_fixed(x: np.ndarray, decimals: int, *, strip: bool = True) -> np.ndarray:
     """Fixed-point text of finite numbers, vectorised; one row of bytes per value.
 
@@ -483,34 +550,12 @@ def format_fixed(x: np.ndarray, decimals: int, *, strip: bool = True) -> np.ndar
     Returns
     -------
     ndarray (n, w) of uint8
-        ASCII characters, left-padded and right-padded with NUL bytes (removed by the writer).
+        ASCII characters, padded with NUL bytes (which the writer removes).
     """
     x = np.asarray(x, dtype=float)
-    n = x.shape[0]
-    scale = 10**decimals
-    a = np.rint(np.abs(x) * scale).astype(np.int64)
-    neg = np.signbit(x) & (a != 0)
-    ip, fp = np.divmod(a, scale)
-    top = int(ip.max()) if n else 0
-    n_int = len(str(top))
-    pw = 10 ** np.arange(n_int - 1, -1, -1, dtype=np.int64)
-    idig = (ip[:, None] // pw) % 10
-    lead = np.cumsum(idig != 0, axis=1) == 0
-    lead[:, -1] = False
-    ichar = (idig + 48).astype(np.uint8)
-    ichar[lead] = 0
-    sign = np.where(neg, np.uint8(45), np.uint8(0)).astype(np.uint8)[:, None]
-    parts = [sign, ichar]
-    if decimals > 0:
-        pwf = 10 ** np.arange(decimals - 1, -1, -1, dtype=np.int64)
-        fdig = (fp[:, None] // pwf) % 10
-        fchar = (fdig + 48).astype(np.uint8)
-        if strip:
-            keep = np.cumsum((fdig != 0)[:, ::-1], axis=1)[:, ::-1] > 0
-            keep[:, 0] = True
-            fchar[~keep] = 0
-        parts += [np.full((n, 1), 46, dtype=np.uint8), fchar]
-    return np.hstack(parts)
+    mat = np.zeros((x.shape[0], _fixed_width(x, decimals)), dtype=np.uint8)
+    _put_fixed(mat, 0, x, decimals, strip)
+    return mat
 
 
 def _t_decimals(t: np.ndarray) -> int:
@@ -527,6 +572,7 @@ def write_estimate_rows(
     theta: np.ndarray,
     omega: np.ndarray,
     status: np.ndarray,
+    fast: FastCsv | None = None,
 ) -> None:
     """Append rows ``t, theta_hat, omega_hat, status`` to an estimate CSV.
 
@@ -542,29 +588,33 @@ def write_estimate_rows(
         ω̂ (electrical rad/s), 4 decimals.
     status : ndarray (n,) of int
         Estimator status (0 valid).
+    fast : FastCsv, optional
+        Compiled formatter (same bytes, faster).
     """
     n = t.shape[0]
     if n == 0:
         return
-    if not (np.isfinite(theta).all() and np.isfinite(omega).all()):
+    finite = np.isfinite(theta).all() and np.isfinite(omega).all()
+    if not finite or float(np.max(np.abs(omega))) >= 9e14:  # beyond int64 fixed point
         lines = (
             f"{float(a)!r},{b:.7f},{c:.4f},{int(s)}\n"
             for a, b, c, s in zip(t, theta, omega, status, strict=True)
         )
         out.write("".join(lines).encode("ascii"))
         return
-    comma = np.full((n, 1), 44, dtype=np.uint8)
-    mat = np.hstack(
-        [
-            format_fixed(t, _t_decimals(t)),
-            comma,
-            format_fixed(theta, 7),
-            comma,
-            format_fixed(omega, 4),
-            comma,
-            format_fixed(np.asarray(status, dtype=float), 0),
-            np.full((n, 1), 10, dtype=np.uint8),
-        ]
-    )
+    d_t = _t_decimals(t)
+    if fast is not None:
+        out.write(fast.format(t, theta, omega, status, d_t))
+        return
+    st = np.asarray(status, dtype=float)
+    fields = ((t, d_t, True), (theta, 7, False), (omega, 4, False), (st, 0, False))
+    width = sum(_fixed_width(x, d) + 1 for x, d, _ in fields)
+    mat = np.zeros((n, width), dtype=np.uint8)
+    c = 0
+    for x, d, strip in fields:
+        c = _put_fixed(mat, c, x, d, strip)
+        mat[:, c] = 44  # ","
+        c += 1
+    mat[:, c - 1] = 10  # the last "," becomes the newline
     flat = mat.ravel()
     out.write(flat[flat != 0].tobytes())

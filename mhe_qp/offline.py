@@ -22,6 +22,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,6 +30,7 @@ import numpy as np
 
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimator import STATUS_INVALID_INPUT, Estimator
+from mhe_qp.fastcsv import FastCsv
 from mhe_qp.logs import ESTIMATE_HEADER, LogStream, write_estimate_rows
 
 __all__ = ["EstimateSummary", "TruthMetrics", "atomic_output", "estimate_log"]
@@ -73,7 +75,8 @@ class TruthMetrics:
         m &= np.isfinite(theta_e) & np.isfinite(omega_e)
         if not m.any():
             return
-        e = np.angle(np.exp(1j * (theta_hat[m] - theta_e[m]))) * _DEG
+        e = np.remainder(theta_hat[m] - theta_e[m] + math.pi, 2.0 * math.pi) - math.pi
+        e *= _DEG
         e[e <= -180.0] += 360.0  # wrap to (−180, 180]
         ew = (omega_hat[m] - omega_e[m]) * 60.0 / (2.0 * math.pi * self.pole_pairs)
         self.n += int(m.sum())
@@ -120,7 +123,8 @@ class EstimateSummary:
     ts : float
         Sample time used (s).
     seconds : float
-        Wall time of the whole pass: read, estimate, write (s).
+        Wall time of the whole pass: open, read, estimate, write (s); the estimator's
+        construction (and compilation) is not included.
     metrics : dict or None
         :meth:`TruthMetrics.as_dict` when the log has the truth.
     """
@@ -227,6 +231,7 @@ def estimate_log(
     json_path: str | Path | None = None,
     on_chunk: Callable[[int, int], None] | None = None,
     extra: dict | None = None,
+    fast: FastCsv | None = None,
 ) -> EstimateSummary:
     """Estimate θ and ω over a whole log and write ``t, theta_hat, omega_hat, status``.
 
@@ -248,6 +253,8 @@ def estimate_log(
         Called after each chunk with (bytes consumed, rows done).
     extra : dict, optional
         Extra entries for the JSON summary (options used).
+    fast : FastCsv, optional
+        Compiled formatter for the output rows (:mod:`mhe_qp.fastcsv`).
 
     Returns
     -------
@@ -271,8 +278,14 @@ def estimate_log(
     estimator.reset(0.0, 0.0)
     u_last = np.zeros(2)
     last_th, last_om = 0.0, 0.0
-    with atomic_output(out_path) as out:
+    # rows are formatted and written by one worker thread, in order, while the next chunk
+    # is estimated (the compiled formatter and file writes release the GIL)
+    with (
+        atomic_output(out_path) as out,
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="mhe-qp-out") as writer,
+    ):
         out.file.write(ESTIMATE_HEADER.encode("ascii"))
+        pending = None
         for chunk in stream:
             n = len(chunk)
             u_prev = np.empty_like(chunk.u)
@@ -288,7 +301,9 @@ def estimate_log(
                 th = np.where(has, th[np.maximum(src, 0)], last_th)
                 om = np.where(has, om[np.maximum(src, 0)], last_om)
             last_th, last_om = float(th[-1]), float(om[-1])
-            write_estimate_rows(out.file, chunk.t, th, om, st)
+            if pending is not None:
+                pending.result()
+            pending = writer.submit(write_estimate_rows, out.file, chunk.t, th, om, st, fast)
             summary.rows += n
             summary.valid += int(np.count_nonzero(st == 0))
             summary.held += int(np.count_nonzero(st == STATUS_INVALID_INPUT))
@@ -297,7 +312,9 @@ def estimate_log(
                 metrics.update(chunk.t, th, om, st, chunk.theta_e, chunk.omega_e)
             if on_chunk is not None:
                 on_chunk(stream.bytes_done, summary.rows)
-        summary.seconds = time.perf_counter() - t_start
+        if pending is not None:
+            pending.result()
+        summary.seconds = time.perf_counter() - t_start + stream.open_seconds
         summary.metrics = metrics.as_dict() if metrics is not None else None
         if json_path is not None:
             with atomic_output(json_path) as js:

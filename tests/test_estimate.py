@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from mhe_qp.cli import main
+from mhe_qp.fastcsv import load_fastcsv
 from mhe_qp.logs import LogDataError, LogStream, format_fixed, write_estimate_rows
 from mhe_qp.logsim import simulate_drive_log, write_log_csv
 from mhe_qp.motor import MotorParams
@@ -213,9 +214,13 @@ BAD_INPUT = {
 }
 
 
+@pytest.mark.parametrize("backend", ["python", "c"])
 @pytest.mark.parametrize("case", BAD_INPUT)
-def test_bad_input(case, tmp_path, capsys):
+def test_bad_input(case, backend, tmp_path, capsys, request):
+    if backend == "c":  # the compiled CSV fast path declines: the messages are the same
+        request.getfixturevalue("c_cache")
     text, extra, fragments = BAD_INPUT[case]
+    extra = [*extra, "--backend", backend]
     log = tmp_path / "log.csv"
     if text is not None:
         log.write_text(text)
@@ -357,6 +362,42 @@ def test_writer_non_finite_fallback():
         buf, np.array([0.0, 1e-4]), np.array([np.nan, 1.0]), np.array([1.0, 2.0]), np.array([0, 0])
     )
     assert buf.getvalue().decode().splitlines()[0].startswith("0.0,nan,")
+
+
+@pytest.fixture(scope="module")
+def fast(c_cache):
+    lib = load_fastcsv()
+    if lib is None:
+        pytest.skip("no C compiler for the compiled CSV path")
+    return lib
+
+
+def test_fastcsv_writes_the_same_bytes(fast):
+    rng = np.random.default_rng(7)
+    n = 5000
+    t = np.arange(n) * 1e-4 + 12.0
+    th = rng.uniform(-math.pi, math.pi, n)
+    om = rng.normal(0, 500, n)
+    om[:3] = [0.0, -0.0, -1e-9]
+    st = rng.integers(-2, 3, n)
+    ref, got = io.BytesIO(), io.BytesIO()
+    write_estimate_rows(ref, t, th, om, st)
+    write_estimate_rows(got, t, th, om, st, fast)
+    assert got.getvalue() == ref.getvalue()
+
+
+def test_fastcsv_parses_like_numpy(fast):
+    cells = ["1e-3", "-0", "1.5E+02", " 2.5 ", "nan", "-inf", "0.1234567890123456789",
+             "123456789012345678901234", "7.", ".25", "+3", "4.9e-324", "1e308"]  # fmt: skip
+    rows = [",".join([str(k), *cells[k % len(cells) :][:4], "x"]) for k in range(40)]
+    block = ("\n".join(r for r in rows if r.count(",") == 5) + "\n").encode()
+    n = block.count(b"\n")
+    ref = np.loadtxt(io.BytesIO(block), delimiter=",", usecols=(0, 1, 2, 3, 4), ndmin=2)
+    got = fast.parse(block, n, ",", 6, (0, 1, 2, 3, 4))
+    assert got is not None
+    np.testing.assert_array_equal(got, ref)  # bit for bit, NaN where NaN
+    for bad in (b'1,"2",3\n', b"1,2,3\n\n", b"1,2\n", b"1,abc,3\n", b"1,0x10,3\n", b"1,,3\n"):
+        assert fast.parse(bad, bad.count(b"\n"), ",", 3, (0, 1, 2)) is None, bad
 
 
 # ---------------------------------------------------------------------- default quality

@@ -270,8 +270,13 @@ def register(app: typer.Typer) -> None:
             model = MotorParams.from_toml(motor, required=("R", "L", "psi_f", "pole_pairs"))
         else:
             model = MotorParams()
+        fast = None
+        if backend == "c":  # the compiler is needed anyway: compile the fast CSV path too
+            from mhe_qp.fastcsv import load_fastcsv
+
+            fast = load_fastcsv()
         with LogStream(
-            input, ts=ts, on_bad_sample=on_bad_sample, block_bytes=block_bytes
+            input, ts=ts, on_bad_sample=on_bad_sample, block_bytes=block_bytes, fast=fast
         ) as stream:
             est, desc = build_estimator(
                 estimator=estimator,
@@ -315,6 +320,7 @@ def register(app: typer.Typer) -> None:
                         json_path=json_path,
                         on_chunk=lambda done, _rows: bar.update(task, completed=done),
                         extra=desc,
+                        fast=fast,
                     )
             else:
                 summary = estimate_log(
@@ -325,6 +331,7 @@ def register(app: typer.Typer) -> None:
                     skip_s=skip,
                     json_path=json_path,
                     extra=desc,
+                    fast=fast,
                 )
         _print_summary(summary, desc)
 
