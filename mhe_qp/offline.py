@@ -73,13 +73,21 @@ class TruthMetrics:
             self.t0 = float(t[0])
         m = (t - self.t0 >= self.skip_s) & (status == 0)
         m &= np.isfinite(theta_e) & np.isfinite(omega_e)
-        if not m.any():
+        count = int(np.count_nonzero(m))
+        if count == 0:
             return
-        e = np.remainder(theta_hat[m] - theta_e[m] + math.pi, 2.0 * math.pi) - math.pi
+        e = theta_hat - theta_e
+        ew = omega_hat - omega_e
+        if count < m.size:
+            e, ew = e[m], ew[m]
+        # wrap to (−π, π] by multiples of 2π (a truth outside (−π, π] is wrapped too)
+        off = np.abs(e) > math.pi
+        if off.any():
+            e[off] = -np.remainder(-e[off] + math.pi, 2.0 * math.pi) + math.pi
         e *= _DEG
-        e[e <= -180.0] += 360.0  # wrap to (−180, 180]
-        ew = (omega_hat[m] - omega_e[m]) * 60.0 / (2.0 * math.pi * self.pole_pairs)
-        self.n += int(m.sum())
+        e[e <= -180.0] = 180.0
+        ew *= 60.0 / (2.0 * math.pi * self.pole_pairs)
+        self.n += count
         self.sum_e += float(e.sum())
         self.sum_e2 += float(np.dot(e, e))
         self.max_e = max(self.max_e, float(np.abs(e).max()))
@@ -221,6 +229,12 @@ def _run_chunk(
     return th, om, st
 
 
+def _write_and_score(out, chunk, th, om, st, fast, metrics) -> None:
+    write_estimate_rows(out, chunk.t, th, om, st, fast)
+    if metrics is not None:
+        metrics.update(chunk.t, th, om, st, chunk.theta_e, chunk.omega_e)
+
+
 def estimate_log(
     stream: LogStream,
     estimator: Estimator,
@@ -278,8 +292,8 @@ def estimate_log(
     estimator.reset(0.0, 0.0)
     u_last = np.zeros(2)
     last_th, last_om = 0.0, 0.0
-    # rows are formatted and written by one worker thread, in order, while the next chunk
-    # is estimated (the compiled formatter and file writes release the GIL)
+    # rows are formatted, written and scored by one worker thread, in order, while the next
+    # chunk is estimated (the compiled formatter, file writes and numpy release the GIL)
     with (
         atomic_output(out_path) as out,
         ThreadPoolExecutor(max_workers=1, thread_name_prefix="mhe-qp-out") as writer,
@@ -303,13 +317,11 @@ def estimate_log(
             last_th, last_om = float(th[-1]), float(om[-1])
             if pending is not None:
                 pending.result()
-            pending = writer.submit(write_estimate_rows, out.file, chunk.t, th, om, st, fast)
+            pending = writer.submit(_write_and_score, out.file, chunk, th, om, st, fast, metrics)
             summary.rows += n
             summary.valid += int(np.count_nonzero(st == 0))
             summary.held += int(np.count_nonzero(st == STATUS_INVALID_INPUT))
             summary.failed += int(np.count_nonzero(st == -2))
-            if metrics is not None:
-                metrics.update(chunk.t, th, om, st, chunk.theta_e, chunk.omega_e)
             if on_chunk is not None:
                 on_chunk(stream.bytes_done, summary.rows)
         if pending is not None:

@@ -1,7 +1,7 @@
 """Throughput of ``mhe-qp estimate`` (not a test: run ``python tests/bench_estimate.py``).
 
 Simulates a drive log (switching PWM, 1000 rpm) of ``--samples`` rows into a temporary
-folder (or ``--log``), then times
+folder (or ``--log``; ``--truth`` adds the truth columns, which are then scored), then times
 
 - the whole command (parse, validate, estimate, format, write), ``--backend c``;
 - the C estimator alone on the same data (``CEstimator.run``);
@@ -36,12 +36,13 @@ def _cli(argv: list[str]) -> float:
     return time.perf_counter() - t0
 
 
-def bench(samples: int, log: Path | None, folder: Path) -> None:
+def bench(samples: int, log: Path | None, folder: Path, truth: bool) -> None:
     """Run the three timings and print them."""
     if log is None:
         log = folder / "bench_log.csv"
         t0 = time.perf_counter()
-        write_log_csv(log, simulate_drive_log(MotorParams(), 1000.0, samples * 1e-4, seed=0))
+        sim = simulate_drive_log(MotorParams(), 1000.0, samples * 1e-4, seed=0)
+        write_log_csv(log, sim, truth=truth)
         print(f"simulated {samples:,} samples in {time.perf_counter() - t0:.1f} s -> {log}")
     size = log.stat().st_size
     with LogStream(log) as s:
@@ -79,7 +80,8 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=2_000_000, help="rows to simulate")
     ap.add_argument("--log", type=Path, default=None, help="use this log instead")
+    ap.add_argument("--truth", action="store_true", help="also write theta_e, omega_e")
     ns = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         os.environ.setdefault("MHE_QP_CACHE", str(Path(tmp) / "cache"))
-        bench(ns.samples, ns.log, Path(tmp))
+        bench(ns.samples, ns.log, Path(tmp), ns.truth)
