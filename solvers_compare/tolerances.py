@@ -27,6 +27,7 @@ from mhe_qp.solvers import SOLVERS, SolverSettings, solve
 from mhe_qp.solvers.kkt_ldl import kkt_ldl_solve_problem
 
 __all__ = [
+    "FAILS_ON_DEGENERATE_WINDOWS",
     "FAMILY_TOLERANCES",
     "NEEDS_POSITIVE_DEFINITE",
     "SOLVER_TOLERANCES",
@@ -78,6 +79,13 @@ SOLVER_TOLERANCES: dict[str, float] = {
 #: bounded): the paper's range-space closed form, Goldfarb–Idnani, and DAQP as CasADi calls
 #: it (qpsolvers' DAQP call does solve them).
 NEEDS_POSITIVE_DEFINITE: frozenset[str] = frozenset({"kkt", "qpsolvers:quadprog", "casadi:daqp"})
+
+#: Solvers that fail (a flagged status, never a wrong answer) on some synthetic, degenerate
+#: windows that no simulated run produces, with the reason found.
+FAILS_ON_DEGENERATE_WINDOWS: dict[str, str] = {
+    "qpsolvers:highs": "HiGHS reports 'Solve error' on e.g. paper N=1 with y = 0, x_prior = 0",
+    "casadi:highs": "HiGHS reports 'Solve error' on e.g. paper N=1 with y = 0, x_prior = 0",
+}
 
 
 def tolerance(solver: str) -> float:

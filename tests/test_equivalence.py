@@ -30,6 +30,7 @@ from mhe_qp.qp import Qp, Status
 from mhe_qp.simulate import simulate_open_loop, windows_from_trace
 from mhe_qp.solvers import SOLVERS, SolverSettings, solve
 from solvers_compare.tolerances import (
+    FAILS_ON_DEGENERATE_WINDOWS,
     NEEDS_POSITIVE_DEFINITE,
     deviation,
     reference_solve,
@@ -84,7 +85,9 @@ def simulated_cases() -> list[tuple[str, Qp, object]]:
     return out
 
 
-def check_against_reference(solver: str, qp: Qp, ref, label: str) -> bool:
+def check_against_reference(
+    solver: str, qp: Qp, ref, label: str, *, synthetic: bool = False
+) -> bool:
     """Assert the solver's answer; True when it solved (False for an allowed failure)."""
     backend = SOLVERS[solver]
     sol = solve(qp, solver, SETTINGS)
@@ -94,8 +97,10 @@ def check_against_reference(solver: str, qp: Qp, ref, label: str) -> bool:
     if not sol.found:
         # a failure must be a status, and only where one is expected: a PD-only solver on a
         # singular P, or a first-order method stopping short of eps_abs = 1e-9
-        allowed = (solver in NEEDS_POSITIVE_DEFINITE and _p_is_singular(qp)) or (
-            backend.family == "first-order"
+        allowed = (
+            (solver in NEEDS_POSITIVE_DEFINITE and _p_is_singular(qp))
+            or backend.family == "first-order"
+            or (synthetic and solver in FAILS_ON_DEGENERATE_WINDOWS)
         )
         assert allowed, f"{solver} failed on {label}: {sol.status} {sol.extras}"
         return False
@@ -166,7 +171,7 @@ def test_backend_agrees_on_random_windows(solver: str, case) -> None:
     qp = formulation(name, w.horizon).qp(w)
     ref = reference_solve(qp)
     assert ref.found, ref.extras
-    check_against_reference(solver, qp, ref, f"random {name}/N={w.horizon}")
+    check_against_reference(solver, qp, ref, f"random {name}/N={w.horizon}", synthetic=True)
 
 
 @pytest.mark.parametrize("discretisation", ["euler", "exact"])
