@@ -427,7 +427,7 @@ class LogStream:
                 0,
                 first,
                 line_nos,
-                f"t = {t[r]!r} s does not increase (line {p_line} has t = {p_t!r} s)",
+                f"t = {float(t[r])!r} s does not increase (line {p_line} has t = {float(p_t)!r} s)",
             )
         if not math.isfinite(self.ts):
             if dt.size == 0:

@@ -235,7 +235,7 @@ def test_bad_input(case, backend, tmp_path, capsys, request):
     assert lines[0].startswith("mhe-qp: error: ") and str(log) in lines[0]
     for frag in fragments:
         assert frag in lines[0], (frag, lines[0])
-    assert "Traceback" not in err
+    assert "Traceback" not in err and "np.float64" not in err
     assert not out.exists() and not js.exists()
     assert leftovers(tmp_path) == []
 
