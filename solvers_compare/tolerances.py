@@ -51,6 +51,9 @@ FAMILY_TOLERANCES: dict[str, float] = {
 SOLVER_TOLERANCES: dict[str, float] = {
     "kkt": 1e-9,  # 3e-12 (paper, N = 20)
     "kkt-ldl": 1e-9,  # it is the reference for equality QPs; 1e-15 on the known-solution QPs
+    # banded LU with partial pivoting of the RCM-reordered KKT matrix, against kkt-ldl:
+    # 5.5e-13 (noise, N = 20, 2000 rpm); 2e-15 on the known-solution QPs
+    "kkt-banded": 1e-10,
     "condensed-chol": 1e-9,  # 7e-16
     # OSQP's polishing solves a KKT system regularised by delta = 1e-6 and refined 3 times:
     # on the 70 rpm bounded windows that leaves 7e-6 (without polishing, qpsolvers:osqp: 5e-9)

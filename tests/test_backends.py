@@ -191,3 +191,104 @@ def test_casadi_multiplier_convention_matches_osqp() -> None:
         assert sol.found, name
         # active upper bounds carry positive multipliers, the active lower one a negative one
         assert np.all(sol.y[2:5] > 0) and sol.y[5] < 0, name
+
+
+# --- cached solver objects (osqp, proxqp, proxqp-sparse) and kkt-banded -------------------
+
+CACHED = [s for s in ("osqp", "proxqp", "proxqp-sparse") if s in SOLVERS]
+#: proxsuite resets iterates, mu, rho and the preconditioner on update: bit-identical
+BIT_IDENTICAL = {"proxqp", "proxqp-sparse"}
+
+
+def _mhe_windows(name: str, N: int, count: int) -> list[Qp]:
+    from formulations import build_formulation
+    from mhe_qp.motor import MotorParams
+    from mhe_qp.simulate import simulate_open_loop, windows_from_trace
+
+    tr = simulate_open_loop(MotorParams(), 1000, N + count + 20, noise_std=0.01, seed=11)
+    f = build_formulation(name, N)
+    return [f.qp(w) for w in windows_from_trace(tr, N, count, seed=N)]
+
+
+def _clear_caches() -> None:
+    from mhe_qp.solvers import osqp_, proxqp_
+
+    osqp_.clear_cache()
+    proxqp_.clear_cache()
+
+
+@pytest.mark.parametrize("formulation", ["fullspace", "bounded", "condensed"])
+@pytest.mark.parametrize("solver", CACHED)
+def test_cached_solver_leaks_no_state_between_windows(solver: str, formulation: str) -> None:
+    # A fresh, then B and C through the cached object, then A again: A's answer must not
+    # depend on what the cached object solved in between
+    _clear_caches()
+    A, B, C = _mhe_windows(formulation, 2, 3)
+    first = solve(A, solver, SETTINGS)
+    assert first.found and first.extras["cached"] is False
+    for other in (B, C):
+        s = solve(other, solver, SETTINGS)
+        assert s.found and s.extras["cached"] is True
+        assert deviation(s.x, reference_solve(other).x) <= tolerance(solver)
+    again = solve(A, solver, SETTINGS)
+    assert again.found and again.extras["cached"] is True
+    if solver in BIT_IDENTICAL:
+        np.testing.assert_array_equal(again.x, first.x)
+        np.testing.assert_array_equal(again.y, first.y)
+        assert again.iterations == first.iterations
+    else:
+        assert deviation(again.x, first.x) <= tolerance(solver)
+        assert deviation(again.y, first.y) <= 1e3 * tolerance(solver)
+    assert deviation(again.x, reference_solve(A).x) <= tolerance(solver)
+
+
+@pytest.mark.parametrize("solver", CACHED)
+def test_cached_solver_is_per_pattern_and_bounded(solver: str) -> None:
+    from mhe_qp.solvers import osqp_, proxqp_
+
+    _clear_caches()
+    a2, b2 = _mhe_windows("noise", 2, 2)
+    assert solve(a2, solver, SETTINGS).extras["cached"] is False
+    assert solve(b2, solver, SETTINGS).extras["cached"] is True
+    # another horizon is another pattern: a fresh solver, a correct answer
+    (a5,) = _mhe_windows("noise", 5, 1)
+    s5 = solve(a5, solver, SETTINGS)
+    assert s5.extras["cached"] is False
+    assert s5.found and deviation(s5.x, reference_solve(a5).x) <= tolerance(solver)
+    # other settings are another key
+    other = SolverSettings(eps_abs=1e-8, time_limit_s=2.0)
+    assert solve(b2, solver, other).extras["cached"] is False
+    assert solve(b2, solver, SETTINGS).extras["cached"] is True
+    # bounded (LRU)
+    cache = osqp_._cache if solver == "osqp" else proxqp_._cache
+    for N in range(1, osqp_._CACHE_SIZE + 4):
+        solve(_mhe_windows("condensed", N, 1)[0], solver, SETTINGS)
+    assert len(cache) <= max(osqp_._CACHE_SIZE, proxqp_._CACHE_SIZE)
+
+
+@pytest.mark.parametrize("solver", CACHED)
+def test_cached_solver_survives_a_bad_window(solver: str) -> None:
+    _clear_caches()
+    a, b = _mhe_windows("fullspace", 2, 2)
+    assert solve(a, solver, SETTINGS).found
+    bad = Qp(b.P, np.full_like(b.q, np.nan), b.A, b.l, b.u)
+    assert not solve(bad, solver, SETTINGS).found
+    s = solve(b, solver, SETTINGS)
+    assert s.found and deviation(s.x, reference_solve(b).x) <= tolerance(solver)
+
+
+@pytest.mark.parametrize("N", (1, 2, 5, 10, 20, 50))
+@pytest.mark.parametrize("formulation", ["paper", "fullspace", "noise", "condensed"])
+def test_kkt_banded_equals_kkt_ldl(formulation: str, N: int) -> None:
+    from mhe_qp.solvers.kkt_banded import band_layout
+
+    assert "kkt-banded" in SOLVERS
+    for qp in _mhe_windows(formulation, N, 3):
+        assert qp.kind is not QpKind.INEQUALITY
+        ldl = solve(qp, "kkt-ldl", SETTINGS)
+        banded = solve(qp, "kkt-banded", SETTINGS)
+        assert ldl.found and banded.found, banded.extras
+        assert deviation(banded.x, ldl.x) <= tolerance("kkt-banded")
+        assert deviation(banded.y, ldl.y) <= 1e3 * tolerance("kkt-banded")
+    # the reordering makes the band independent of the horizon
+    assert band_layout(qp).kl <= 13, band_layout(qp).kl

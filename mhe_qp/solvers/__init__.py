@@ -31,6 +31,7 @@ __all__ = [
 _MODULES = (
     "kkt",
     "kkt_ldl",
+    "kkt_banded",
     "condensed_chol",
     "osqp_",
     "proxqp_",

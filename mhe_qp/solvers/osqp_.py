@@ -4,9 +4,28 @@ OSQP's form is the :class:`~mhe_qp.qp.Qp` form itself (min ½ zᵀPz + qᵀz, l 
 y with P z + q + Aᵀ y = 0), so no mapping of data or multipliers is needed; OSQP reads
 only the upper triangle of P. High accuracy as in qpbenchmark: eps_abs = 1e-9,
 eps_rel = 0, with solution polishing (an active-set refinement on OSQP's guess).
+
+Setting OSQP up (Python-side checks, AMD ordering, symbolic factorisation) costs
+~300-450 µs here, several times an MHE window's solve. Every window of one formulation and
+horizon has the same sparsity pattern, so one solver object is kept per (pattern, settings)
+(LRU of ``_CACHE_SIZE``) and later windows go through ``update(q, l, u, Px, Ax)``, which
+rescales and refactorises numerically only. No state of the previous window may change the
+answer, so before each cached solve:
+
+* ``warm_starting`` is off: OSQP cold-starts x, z, y at 0, as a fresh setup does;
+* ρ is put back to its initial value (adaptive ρ leaves the last window's ρ in the solver;
+  starting from it would make a window's iterations depend on its predecessor).
+
+What remains is rounding: ``update`` unscales and rescales the stored data, so a cached
+solve agrees with a fresh one to ~1e-10 (measured), not bit for bit. Warm starting from the
+previous window's solution is deliberately not offered: ``mhe-qp compare`` repeats each
+window, so a warm start would time a solve started at its own answer.
 """
 
 from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
 
 import numpy as np
 import osqp
@@ -15,7 +34,7 @@ import scipy.sparse as sp
 from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import ALL_KINDS, Backend, SolverSettings
 
-__all__ = ["backends", "osqp_solve_problem"]
+__all__ = ["backends", "clear_cache", "osqp_solve_problem"]
 
 _S = osqp.SolverStatus
 _STATUS = {
@@ -27,23 +46,25 @@ _STATUS = {
 }
 
 
-def osqp_solve_problem(qp: Qp, settings: SolverSettings) -> Solution:
-    """Solve ``qp`` with OSQP.
+#: Most OSQP solver objects kept alive (one per sparsity pattern × settings).
+_CACHE_SIZE = 16
+#: Initial ADMM step ρ (OSQP's default), restored before every cached solve.
+_RHO0 = 0.1
 
-    Parameters
-    ----------
-    qp : Qp
-        Any convex QP.
-    settings : SolverSettings
-        ``eps_abs``, ``eps_rel``, ``max_iter``, ``time_limit_s`` (s; 0 disables) and
-        ``verbose`` are passed to OSQP.
 
-    Returns
-    -------
-    Solution
-        ``OPTIMAL`` only for OSQP's "solved" (not "solved inaccurate", which maps to
-        ``FAILED``); the raw status string is in ``extras["status"]``.
-    """
+@dataclass
+class _Cached:
+    """One cached OSQP object and the map from the Qp's P data to OSQP's upper triangle."""
+
+    solver: osqp.OSQP
+    triu: np.ndarray  # indices into P.data of the upper-triangular entries, column by column
+    P_triu: sp.csc_matrix
+
+
+_cache: OrderedDict[tuple, _Cached] = OrderedDict()
+
+
+def _options(qp: Qp, settings: SolverSettings) -> dict:
     options = {
         "eps_abs": settings.eps_abs,
         "eps_rel": settings.eps_rel,
@@ -52,16 +73,118 @@ def osqp_solve_problem(qp: Qp, settings: SolverSettings) -> Solution:
         # prints a notice even when not verbose)
         "polishing": qp.m > 0,
         "verbose": settings.verbose,
+        # every solve starts from x = z = y = 0, whatever the solver solved before
+        "warm_starting": False,
+        "rho": _RHO0,
     }
     if settings.time_limit_s > 0:
         options["time_limit"] = settings.time_limit_s
-    solver = osqp.OSQP()
-    solver.setup(
-        P=sp.triu(qp.P.scipy, format="csc"), q=qp.q, A=qp.A.scipy, l=qp.l, u=qp.u, **options
+    return options
+
+
+def _key(qp: Qp, settings: SolverSettings) -> tuple:
+    P, A = qp.P, qp.A
+    return (
+        P.shape,
+        P.indptr.tobytes(),
+        P.indices.tobytes(),
+        A.shape,
+        A.indptr.tobytes(),
+        A.indices.tobytes(),
+        settings,
     )
+
+
+def _triu(qp: Qp) -> tuple[np.ndarray, sp.csc_matrix]:
+    """Indices of P's upper-triangular entries and the upper triangle as CSC (zeros kept)."""
+    P = qp.P
+    cols = np.repeat(np.arange(qp.n), np.diff(P.indptr))
+    keep = P.indices <= cols
+    idx = np.flatnonzero(keep)
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(cols[keep], minlength=qp.n))])
+    M = sp.csc_matrix((P.data[idx], P.indices[idx], indptr), shape=P.shape)
+    return idx, M
+
+
+def _fresh(qp: Qp, settings: SolverSettings) -> _Cached:
+    idx, P_triu = _triu(qp)
+    solver = osqp.OSQP()
+    solver.setup(P=P_triu, q=qp.q, A=qp.A.scipy, l=qp.l, u=qp.u, **_options(qp, settings))
+    return _Cached(solver, idx, P_triu)
+
+
+def _update(entry: _Cached, qp: Qp) -> None:
+    """Load ``qp``'s values into a cached solver and reset what a solve changes."""
+    s = entry.solver
+    # adaptive rho stores the last rho in the solver's settings; restoring it refactors
+    # (read from the C side: the Python-side copy keeps the value given at setup)
+    if s._solver.get_settings().rho != _RHO0:
+        s.update_settings(rho=_RHO0)
+    mats = {"Px": np.ascontiguousarray(qp.P.data[entry.triu])}
+    if qp.m:
+        s.update(q=qp.q, l=qp.l, u=qp.u)
+        if qp.A.nnz:
+            mats["Ax"] = np.ascontiguousarray(qp.A.data)
+    else:
+        s.update(q=qp.q)
+    s.update(**mats)
+
+
+def _solver_for(qp: Qp, settings: SolverSettings) -> tuple[osqp.OSQP, bool]:
+    """A solver loaded with ``qp``: cached and updated, or set up afresh (then cached)."""
+    finite = (
+        np.all(np.isfinite(qp.P.data))
+        and np.all(np.isfinite(qp.A.data))
+        and np.all(np.isfinite(qp.q))
+        and not np.any(np.isnan(qp.l))
+        and not np.any(np.isnan(qp.u))
+    )
+    if not finite:  # a fresh setup rejects it with OSQP's own error; never cache it
+        return _fresh(qp, settings).solver, False
+    key = _key(qp, settings)
+    entry = _cache.get(key)
+    if entry is not None:
+        _cache.move_to_end(key)
+        try:
+            _update(entry, qp)
+            return entry.solver, True
+        except Exception:  # a failed update leaves the object in an unknown state
+            del _cache[key]
+    entry = _fresh(qp, settings)
+    _cache[key] = entry
+    if len(_cache) > _CACHE_SIZE:
+        _cache.popitem(last=False)
+    return entry.solver, False
+
+
+def clear_cache() -> None:
+    """Drop every cached OSQP object (the next solve of each pattern sets up afresh)."""
+    _cache.clear()
+
+
+def osqp_solve_problem(qp: Qp, settings: SolverSettings) -> Solution:
+    """Solve ``qp`` with OSQP, reusing the solver object of its sparsity pattern.
+
+    Parameters
+    ----------
+    qp : Qp
+        Any convex QP.
+    settings : SolverSettings
+        ``eps_abs``, ``eps_rel``, ``max_iter``, ``time_limit_s`` (s; 0 disables) and
+        ``verbose`` are passed to OSQP; they are part of the cache key.
+
+    Returns
+    -------
+    Solution
+        ``OPTIMAL`` only for OSQP's "solved" (not "solved inaccurate", which maps to
+        ``FAILED``); the raw status string is in ``extras["status"]``, and
+        ``extras["cached"]`` says whether a cached solver object was updated.
+    """
+    solver, cached = _solver_for(qp, settings)
     res = solver.solve(raise_error=False)
     info = res.info
     status = _STATUS.get(info.status_val, Status.FAILED)
+    # copies: the cached solver reuses its solution buffers on the next window
     x = np.array(res.x, dtype=float) if res.x is not None else None
     y = np.array(res.y, dtype=float) if res.y is not None else None
     return Solution(
@@ -71,7 +194,11 @@ def osqp_solve_problem(qp: Qp, settings: SolverSettings) -> Solution:
         x=x,
         y=y,
         iterations=int(info.iter),
-        extras={"status": str(info.status), "polished": int(info.status_polish)},
+        extras={
+            "status": str(info.status),
+            "polished": int(info.status_polish),
+            "cached": cached,
+        },
     )
 
 
