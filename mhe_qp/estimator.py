@@ -7,15 +7,20 @@ y_{k−N..k}, u_{k−N..k−1} (and u_{k−N−1} for the prior), and per step:
 1. prior x̃_{k−N} = A_d(ω̂) x̂_{k−N−1|k−1} + B_d u_{k−N−1} (paper eq. 6);
 2. QP of the window from the formulation's CasADi Function, solved by the chosen backend;
 3. the newest state x̂_k = [i_α, i_β, φ1, φ2] and the angle of φ, ψ = atan2(φ2, φ1);
-4. the branch: φ = ω (cos θ, sin θ) points at θ + π when ω < 0, so θ is ψ or ψ + π.
-   Outside the band |ω̂| ≤ ``sign_band`` the sign decides, θ_m = ψ + π·[ω̂ < 0]; inside it
-   (near a speed reversal, where φ passes through zero and ψ jumps by π) the branch closest
-   to the PLL's prediction is kept, so the angle stays continuous through the reversal;
+4. the branch: φ = ω (cos θ, sin θ) points at θ + π when ω < 0, so θ is ψ or ψ + π. θ is
+   continuous (φ passes through zero at a reversal, and ψ jumps by π exactly when the
+   branch changes), so the branch closest to the PLL's prediction is taken. A wrong branch
+   (a start from an angle off by more than 90°) shows as a branch that disagrees with the
+   sign of ω̂: when it does for ``sign_hold_s`` while |φ̂| and |ω̂| both exceed
+   ``sign_band``, the branch flips (and the PLL angle with it). Near zero speed, where ψ is
+   noise and ω̂ lags, nothing flips;
 5. a type-2 PLL on θ_m gives the signed speed ω̂ (the rate of turn of either branch is the
-   signed speed), natural frequency ``speed_bandwidth_hz``, damping 1; when the sign rule
-   moves θ_m to the other branch, the PLL angle moves by π with it (no speed kick);
-6. θ̂ = θ_m wrapped to (−π, π] (the MHE's own angle, not the PLL's); ω̂ goes into A_d of
-   the next window.
+   signed speed), natural frequency ``speed_bandwidth_hz``, damping 1;
+6. θ̂ is the PLL's angle (``angle_output="pll"``, the default: the PLL filters the short
+   window's noise, 7× lower steady-state θ error at N = 2) or the MHE's own θ_m
+   (``angle_output="mhe"``, the paper's choice; the PLL's angle is still used while
+   |φ̂| < ``sign_band``, where θ_m is noise), wrapped to (−π, π]; ω̂ goes into A_d of the
+   next window.
 
 Status codes: 0 valid; > 0 while the window fills (the number of samples still missing);
 −1 invalid (non-finite) input, the state untouched and the last valid θ̂, ω̂ returned;
@@ -37,6 +42,10 @@ from mhe_qp.motor import MotorParams
 from mhe_qp.solvers import SolverSettings, get_backend, solve
 
 __all__ = [
+    "ANGLE_OUTPUTS",
+    "DEFAULT_ANGLE_OUTPUT",
+    "DEFAULT_SIGN_BAND",
+    "DEFAULT_SIGN_HOLD_S",
     "DEFAULT_SPEED_BANDWIDTH_HZ",
     "STATUS_INVALID_INPUT",
     "STATUS_SOLVER_FAILED",
@@ -47,9 +56,14 @@ __all__ = [
 
 #: Default natural frequency of the speed PLL (Hz).
 DEFAULT_SPEED_BANDWIDTH_HZ = 40.0
-#: Default half-width of the speed band where the angle branch is kept by continuity
-#: (electrical rad/s; 15 rad/s = 36 rpm for the paper's 4 pole pairs).
+#: Default speed (electrical rad/s) above which |φ̂| and |ω̂| must both be for the sign of ω̂
+#: to correct the angle branch (15 rad/s = 36 rpm for the paper's 4 pole pairs).
 DEFAULT_SIGN_BAND = 15.0
+#: Default time the branch must disagree with the sign of ω̂ before it flips (s).
+DEFAULT_SIGN_HOLD_S = 5e-3
+#: Default source of θ̂: the PLL's angle, or the MHE's own ("mhe").
+DEFAULT_ANGLE_OUTPUT = "pll"
+ANGLE_OUTPUTS = ("pll", "mhe")
 STATUS_INVALID_INPUT = -1
 STATUS_SOLVER_FAILED = -2
 
@@ -101,8 +115,12 @@ class MheEstimator:
     speed_bandwidth_hz : float
         Natural frequency of the speed PLL (Hz), damping 1.
     sign_band : float
-        Half-width of the speed band around zero (electrical rad/s) in which the angle
-        branch θ ∈ {ψ, ψ + π} is kept by continuity instead of by the sign of ω̂.
+        Speed (electrical rad/s) that |φ̂| and |ω̂| must both exceed for the sign of ω̂ to
+        correct the angle branch θ ∈ {ψ, ψ + π}.
+    sign_hold_s : float
+        Time (s) the branch must disagree with the sign of ω̂ before it flips.
+    angle_output : {"pll", "mhe"}
+        θ̂ from the PLL (filtered) or from the window's newest state (the paper's).
     settings : SolverSettings, optional
         Solver settings (default: high accuracy).
 
@@ -126,6 +144,8 @@ class MheEstimator:
         *,
         speed_bandwidth_hz: float = DEFAULT_SPEED_BANDWIDTH_HZ,
         sign_band: float = DEFAULT_SIGN_BAND,
+        sign_hold_s: float = DEFAULT_SIGN_HOLD_S,
+        angle_output: str = DEFAULT_ANGLE_OUTPUT,
         settings: SolverSettings | None = None,
     ) -> None:
         if isinstance(formulation, QpFormulation):
@@ -156,6 +176,13 @@ class MheEstimator:
         wn = _TWO_PI * self.speed_bandwidth_hz
         self._kp, self._ki = 2.0 * wn, wn * wn
         self.sign_band = check_positive("sign_band", sign_band)
+        self.sign_hold_s = check_positive("sign_hold_s", sign_hold_s)
+        self._sign_hold = max(1, round(self.sign_hold_s / self.ts))
+        if angle_output not in ANGLE_OUTPUTS:
+            raise InvalidParameterError(
+                f"angle_output must be one of {', '.join(ANGLE_OUTPUTS)}, got {angle_output!r}"
+            )
+        self.angle_output = angle_output
         # layout of the formulation's flat parameter vector (CasadiQpFormulation.pack)
         self._iy, self._iu = 0, 2 * (N + 1)
         self._iw = self._iu + 2 * N
@@ -174,6 +201,7 @@ class MheEstimator:
         self._x_first: np.ndarray | None = None
         self._theta_pll = wrap_angle(float(theta0))
         self._omega = float(omega0)
+        self._disagree = 0
         self.theta_e = wrap_angle(float(theta0))
         self.omega_e = float(omega0)
         self.x_k = np.array([0.0, 0.0, omega0 * math.cos(theta0), omega0 * math.sin(theta0)])
@@ -240,10 +268,10 @@ class MheEstimator:
         x_first, x_k = self.formulation.states_from_vector(sol.x, p)
         self._x_first = x_first
         self.x_k = x_k
-        self._advance_pll(math.atan2(x_k[3], x_k[2]))
+        self._advance_pll(math.atan2(x_k[3], x_k[2]), math.hypot(x_k[2], x_k[3]))
         return self.theta_e, self.omega_e, 0
 
-    def _advance_pll(self, psi: float | None) -> None:
+    def _advance_pll(self, psi: float | None, phi_mag: float = 0.0) -> None:
         """Branch choice and type-2 PLL on θ (see the module docstring); None coasts."""
         ts, w = self.ts, self._omega
         pred = self._theta_pll + ts * w
@@ -252,19 +280,26 @@ class MheEstimator:
             self.theta_e = self._theta_pll
             self.omega_e = w
             return
-        if abs(w) > self.sign_band:
-            theta_m = psi + math.pi if w < 0.0 else psi
+        theta_m = psi
+        e = wrap_angle(theta_m - pred)
+        backwards = abs(e) > 0.5 * math.pi  # the branch closest to the prediction is ψ + π
+        if backwards:
+            theta_m = psi + math.pi
             e = wrap_angle(theta_m - pred)
-            if abs(e) > 0.5 * math.pi:  # the sign moved the branch: move the PLL with it
+        band = self.sign_band
+        if phi_mag > band and abs(w) > band and backwards != (w < 0.0):
+            self._disagree += 1
+            if self._disagree >= self._sign_hold:  # wrong branch: flip it, PLL angle too
+                theta_m += math.pi
                 pred += math.pi
                 e = wrap_angle(theta_m - pred)
+                self._disagree = 0
         else:
-            e = wrap_angle(psi - pred)
-            if abs(e) > 0.5 * math.pi:  # keep the branch closest to the prediction
-                psi += math.pi
-                e = wrap_angle(psi - pred)
-            theta_m = psi
+            self._disagree = 0
         self._omega = w + ts * self._ki * e
         self._theta_pll = wrap_angle(pred + ts * self._kp * e)
-        self.theta_e = wrap_angle(theta_m)
+        if self.angle_output == "mhe" and phi_mag > band:
+            self.theta_e = wrap_angle(theta_m)
+        else:
+            self.theta_e = self._theta_pll
         self.omega_e = self._omega

@@ -444,12 +444,6 @@ def test_default_quality_parameter_errors(fR, fL, fP, tmp_path, capsys):
     assert r["rms"] <= 1.0
 
 
-@pytest.mark.xfail(
-    reason="issue 5 item 6 target not met: the branch/PLL logic of MheEstimator loses the "
-    "angle branch for ~10-20 ms at zero speed (12-45 deg rms over the reversal with any "
-    "default weights/PLL bandwidth); the sign check above passes",
-    strict=False,
-)
 def test_default_quality_reversal(tmp_path, capsys):
     """±300 rpm through zero in 0.2 s (3000 rpm/s) under a constant load."""
     log = simulate_drive_log(MOTOR, [(0, 300), (0.3, 300), (0.5, -300)], 0.6, seed=0)

@@ -432,8 +432,9 @@ _HEADER = r"""/* ${prefix}.h -- moving-horizon estimator of PMSM rotor position 
  *               (estimator model; infinite inertia)
  * Sample time   T_s = ${ts} s
  * Speed PLL     type 2, natural frequency ${bw_hz} Hz, damping 1 (kp = ${kp} 1/s,
- *               ki = ${ki} 1/s^2); angle branch kept by continuity for
- *               |omega| <= ${sign_band} rad/s
+ *               ki = ${ki} 1/s^2); angle branch by continuity, corrected by the sign
+ *               of omega after ${sign_hold} samples when |phi|, |omega| > ${sign_band} rad/s;
+ *               theta_e from the ${angle_output}
  * Solver        ${solver}; arithmetic ${real}
  *
  * Call ${prefix}_step once per control period at t_k with i_k = (i_alpha, i_beta) sampled at
@@ -482,6 +483,7 @@ typedef struct {
     ${prefix}_real x_k[4];               /* newest state [i_a, i_b, phi1, phi2] */
     ${prefix}_real omega;                /* PLL speed (rad/s), inside A_d(omega) */
     ${prefix}_real theta_pll;            /* PLL angle (rad) */
+    int disagree;                        /* samples the branch has disagreed with sign(omega) */
     ${prefix}_real theta_e, omega_e;     /* last valid estimate */
     /* window function outputs and work */
 ${outputs}
@@ -530,6 +532,8 @@ typedef ${prefix}_real real_t;
 #define CG_TS_KP ((real_t)(${ts_lit} * ${kp_lit}))
 #define CG_TS_KI ((real_t)(${ts_lit} * ${ki_lit}))
 #define CG_SIGN_BAND ((real_t)${sign_band_lit})
+#define CG_SIGN_HOLD ${sign_hold}
+#define CG_ANGLE_MHE ${angle_mhe}
 #define CG_N ${N}
 #define CG_M (${N} + 1)
 ${local_defines}
@@ -541,34 +545,37 @@ static real_t mhe_wrap(real_t a)
     return w - CG_PI;
 }
 
-/* Branch choice and type-2 PLL, as MheEstimator._advance_pll; have_psi = 0 coasts. */
-static void mhe_pll(${prefix}_state *s, int have_psi, real_t psi)
+/* Branch choice and type-2 PLL, as MheEstimator._advance_pll; have_psi = 0 coasts.
+ * psi = atan2(phi2, phi1) of the newest state, mag = |phi|. */
+static void mhe_pll(${prefix}_state *s, int have_psi, real_t psi, real_t mag)
 {
-    real_t w = s->omega, pred = s->theta_pll + CG_TS * w, e, theta_m;
+    real_t w = s->omega, pred = s->theta_pll + CG_TS * w, e, theta_m = psi;
+    int backwards;
     if (!have_psi) {
         s->theta_pll = mhe_wrap(pred);
         s->theta_e = s->theta_pll;
         s->omega_e = w;
         return;
     }
-    if (fabs(w) > CG_SIGN_BAND) {
-        theta_m = w < 0 ? psi + CG_PI : psi;
+    e = mhe_wrap(theta_m - pred);
+    backwards = fabs(e) > CG_HALF_PI; /* the branch closest to the prediction is psi + pi */
+    if (backwards) {
+        theta_m = psi + CG_PI;
         e = mhe_wrap(theta_m - pred);
-        if (fabs(e) > CG_HALF_PI) { /* the sign moved the branch: move the PLL with it */
+    }
+    if (mag > CG_SIGN_BAND && fabs(w) > CG_SIGN_BAND && backwards != (w < 0)) {
+        if (++s->disagree >= CG_SIGN_HOLD) { /* wrong branch: flip it, PLL angle too */
+            theta_m += CG_PI;
             pred += CG_PI;
             e = mhe_wrap(theta_m - pred);
+            s->disagree = 0;
         }
     } else {
-        e = mhe_wrap(psi - pred);
-        if (fabs(e) > CG_HALF_PI) { /* keep the branch closest to the prediction */
-            psi += CG_PI;
-            e = mhe_wrap(psi - pred);
-        }
-        theta_m = psi;
+        s->disagree = 0;
     }
     s->omega = w + CG_TS_KI * e;
     s->theta_pll = mhe_wrap(pred + CG_TS_KP * e);
-    s->theta_e = mhe_wrap(theta_m);
+    s->theta_e = (CG_ANGLE_MHE && mag > CG_SIGN_BAND) ? mhe_wrap(theta_m) : s->theta_pll;
     s->omega_e = s->omega;
 }
 
@@ -593,6 +600,7 @@ void ${prefix}_init(${prefix}_state *s, real_t theta0, real_t omega0)
     s->omega0 = omega0;
     s->y0[0] = s->y0[1] = 0;
     s->theta_pll = mhe_wrap(theta0);
+    s->disagree = 0;
     s->omega = omega0;
     s->theta_e = mhe_wrap(theta0);
     s->omega_e = omega0;
@@ -627,7 +635,7 @@ int ${prefix}_step(${prefix}_state *s, const real_t i_ab[2], const real_t u_ab_p
     s->iy = s->iy + 1 == CG_M ? 0 : s->iy + 1;
     if (s->count < CG_M) ++s->count;
     if (s->count <= CG_N) {
-        mhe_pll(s, 0, 0);
+        mhe_pll(s, 0, 0, 0);
         *theta_e = s->theta_e;
         *omega_e = s->omega_e;
         return CG_M - s->count;
@@ -657,7 +665,7 @@ ${res_code}
         res[0] = x_new;
         ${prefix}_propagate(arg, res, s->iw, s->w, 0);
         for (i = 0; i < 4; ++i) s->x_k[i] = x_new[i];
-        mhe_pll(s, 0, 0);
+        mhe_pll(s, 0, 0, 0);
         *theta_e = s->theta_e;
         *omega_e = s->omega_e;
         return ${PREFIX}_STATUS_SOLVER_FAILED;
@@ -665,7 +673,7 @@ ${res_code}
 ${states_code}
     s->have_first = 1;
     for (i = 0; i < 4; ++i) s->x_k[i] = x_new[i];
-    mhe_pll(s, 1, atan2(x_new[3], x_new[2]));
+    mhe_pll(s, 1, atan2(x_new[3], x_new[2]), sqrt(x_new[2] * x_new[2] + x_new[3] * x_new[3]));
     *theta_e = s->theta_e;
     *omega_e = s->omega_e;
     return ${PREFIX}_STATUS_OK;
@@ -910,6 +918,8 @@ def generation_meta(
         "float32": bool(float32),
         "speed_bandwidth_hz": bw,
         "sign_band": float(sb),
+        "sign_hold": max(1, round(float(d["sign_hold_s"]) / float(form.ts))),
+        "angle_output": str(d["angle_output"]),
         "mhe_qp_version": __version__,
     }
 
@@ -1026,6 +1036,9 @@ def generate_c(
         "ki_lit": _lit(ki),
         "sign_band": repr(meta["sign_band"]),
         "sign_band_lit": _lit(meta["sign_band"]),
+        "sign_hold": str(meta["sign_hold"]),
+        "angle_mhe": "1" if meta["angle_output"] == "mhe" else "0",
+        "angle_output": "PLL (filtered)" if meta["angle_output"] == "pll" else "newest MHE state",
         "solver": model.solver,
         "real": real,
         "defines": defines,
