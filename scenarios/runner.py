@@ -14,7 +14,8 @@ A scenario file has these tables (unknown keys anywhere raise :class:`ScenarioEr
     [metrics]    # window = [t0, t1] (s): the steady part the error statistics cover
     [[estimators]]   # name, kind = "mhe"|"ekf", and the kind's options:
                  # mhe: formulation, solver, horizon, backend = "python"|"c", discretisation,
-                 #      speed_bandwidth_hz, float32 (C only), [estimators.weights]
+                 #      speed_bandwidth_hz, angle_output (pll|mhe), float32 (C only),
+                 #      [estimators.weights]
                  # ekf: q_diag, r_var, p0_diag, discretisation
 
 The estimators are built by factories registered in :data:`ESTIMATOR_FACTORIES` under
@@ -40,7 +41,7 @@ from mhe_qp.drive.sim import TRUE_ANGLE, DriveConfig, DriveResult, model_with_mi
 from mhe_qp.drive.sim import simulate_drive as _simulate
 from mhe_qp.ekf import DEFAULT_P0_DIAG, DEFAULT_Q_DIAG, DEFAULT_R_VAR, Ekf
 from mhe_qp.errors import EstimatorBackendError, MheQpError, MotorFileError, ScenarioError
-from mhe_qp.estimator import DEFAULT_SPEED_BANDWIDTH_HZ, MheEstimator
+from mhe_qp.estimator import DEFAULT_ANGLE_OUTPUT, DEFAULT_SPEED_BANDWIDTH_HZ, MheEstimator
 from mhe_qp.motor import MotorParams
 
 if sys.version_info >= (3, 11):
@@ -73,6 +74,7 @@ _MHE_KEYS = {
     "backend",
     "discretisation",
     "speed_bandwidth_hz",
+    "angle_output",
     "weights",
     "float32",
 }
@@ -129,6 +131,7 @@ def _mhe_python(spec: EstimatorSpec, model: MotorParams, ts: float) -> object:
         dict(o.get("weights", {})),
         o.get("discretisation", "exact"),
         speed_bandwidth_hz=o.get("speed_bandwidth_hz", DEFAULT_SPEED_BANDWIDTH_HZ),
+        angle_output=o.get("angle_output", DEFAULT_ANGLE_OUTPUT),
     )
 
 
@@ -151,6 +154,7 @@ def _mhe_c(spec: EstimatorSpec, model: MotorParams, ts: float) -> object:
         o.get("discretisation", "exact"),
         bool(o.get("float32", False)),
         speed_bandwidth_hz=o.get("speed_bandwidth_hz", DEFAULT_SPEED_BANDWIDTH_HZ),
+        angle_output=o.get("angle_output", DEFAULT_ANGLE_OUTPUT),
     )
 
 

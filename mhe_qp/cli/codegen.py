@@ -97,6 +97,9 @@ def codegen(
     speed_bandwidth_hz: float | None = typer.Option(
         None, "--speed-bandwidth", help="Speed PLL natural frequency (Hz), default 40."
     ),
+    angle_output: str | None = typer.Option(
+        None, help="θ from the PLL ('pll', default) or the newest MHE state ('mhe')."
+    ),
     raw: bool = typer.Option(False, help="Also emit the bare QP Functions (<prefix>_raw.c)."),
     force: bool = typer.Option(False, help="Replace a non-empty output directory."),
 ) -> None:
@@ -112,6 +115,7 @@ def codegen(
         prefix=prefix,
         float32=float32,
         speed_bandwidth_hz=speed_bandwidth_hz,
+        angle_output=angle_output,
         raw=raw,
         overwrite=force,
         command="mhe-qp " + " ".join(shlex.quote(a) for a in sys.argv[1:]),

@@ -209,6 +209,7 @@ def build_library(
     float32: bool = False,
     speed_bandwidth_hz: float | None = None,
     sign_band: float | None = None,
+    angle_output: str | None = None,
     cflags: tuple[str, ...] = DEFAULT_CFLAGS,
     cache: Path | None = None,
 ) -> tuple[Path, dict]:
@@ -231,6 +232,7 @@ def build_library(
         float32=float32,
         speed_bandwidth_hz=speed_bandwidth_hz,
         sign_band=sign_band,
+        angle_output=angle_output,
     )
     h = hashlib.sha256((options_key(meta) + " ".join(cflags)).encode()).hexdigest()[:20]
     root = Path(cache) if cache is not None else cache_dir()
@@ -247,6 +249,7 @@ def build_library(
                 float32=float32,
                 speed_bandwidth_hz=speed_bandwidth_hz,
                 sign_band=sign_band,
+                angle_output=angle_output,
             )
             compile_shared(gen.out_dir, gen.sources, work / "src" / f"lib{prefix}.so", cflags)
             try:
@@ -273,6 +276,7 @@ def make_c_estimator(
     *,
     speed_bandwidth_hz: float | None = None,
     sign_band: float | None = None,
+    angle_output: str | None = None,
     prefix: str = "mhe",
     cflags: tuple[str, ...] = DEFAULT_CFLAGS,
     cache: str | Path | None = None,
@@ -298,6 +302,8 @@ def make_c_estimator(
         Single precision.
     speed_bandwidth_hz, sign_band : float, optional
         PLL natural frequency (Hz) and branch band (rad/s); default: the estimator's.
+    angle_output : {"pll", "mhe"}, optional
+        θ̂ from the PLL or the newest MHE state; default: the estimator's.
     prefix : str
         C prefix.
     cflags : tuple of str
@@ -350,6 +356,7 @@ def make_c_estimator(
         float32=float32,
         speed_bandwidth_hz=speed_bandwidth_hz,
         sign_band=sign_band,
+        angle_output=angle_output,
         cflags=cflags,
         cache=Path(cache) if cache is not None else None,
     )

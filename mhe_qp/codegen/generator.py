@@ -43,7 +43,7 @@ import numpy as np
 
 from mhe_qp import __version__
 from mhe_qp.errors import InvalidParameterError, MheQpError
-from mhe_qp.estimator import MheEstimator
+from mhe_qp.estimator import ANGLE_OUTPUTS, MheEstimator
 from mhe_qp.formulation import QpFormulation
 from mhe_qp.model import discretise_sx
 from mhe_qp.motor import rpm_to_omega_e
@@ -887,6 +887,14 @@ def options_key(meta: dict) -> str:
     return h.hexdigest()[:16]
 
 
+def _check_angle_output(value: str) -> str:
+    if value not in ANGLE_OUTPUTS:
+        raise InvalidParameterError(
+            f"angle_output must be one of {', '.join(ANGLE_OUTPUTS)}, got {value!r}"
+        )
+    return str(value)
+
+
 def generation_meta(
     form: QpFormulation,
     *,
@@ -894,6 +902,7 @@ def generation_meta(
     float32: bool = False,
     speed_bandwidth_hz: float | None = None,
     sign_band: float | None = None,
+    angle_output: str | None = None,
 ) -> dict:
     """The options that determine the generated code (JSON-serialisable).
 
@@ -919,7 +928,9 @@ def generation_meta(
         "speed_bandwidth_hz": bw,
         "sign_band": float(sb),
         "sign_hold": max(1, round(float(d["sign_hold_s"]) / float(form.ts))),
-        "angle_output": str(d["angle_output"]),
+        "angle_output": _check_angle_output(
+            d["angle_output"] if angle_output is None else angle_output
+        ),
         "mhe_qp_version": __version__,
     }
 
@@ -932,6 +943,7 @@ def generate_c(
     float32: bool = False,
     speed_bandwidth_hz: float | None = None,
     sign_band: float | None = None,
+    angle_output: str | None = None,
     raw: bool = False,
     overwrite: bool = False,
     command: str | None = None,
@@ -952,8 +964,10 @@ def generate_c(
     speed_bandwidth_hz : float, optional
         PLL natural frequency (Hz); default: :class:`~mhe_qp.estimator.MheEstimator`'s.
     sign_band : float, optional
-        Half-width of the branch-continuity speed band (electrical rad/s); default: the
-        estimator's.
+        Speed (electrical rad/s) above which the sign of ω̂ corrects the angle branch;
+        default: the estimator's.
+    angle_output : {"pll", "mhe"}, optional
+        θ̂ from the PLL or from the newest MHE state; default: the estimator's.
     raw : bool
         Also emit the formulation's bare QP and state Functions (``<prefix>_raw.c/.h``).
     overwrite : bool
@@ -982,6 +996,7 @@ def generate_c(
         float32=float32,
         speed_bandwidth_hz=speed_bandwidth_hz,
         sign_band=sign_band,
+        angle_output=angle_output,
     )
     out = Path(out_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
