@@ -148,18 +148,40 @@ def make_table(res: CompareResult) -> Table:
 
 
 def write_plot(res: CompareResult, path: str | Path) -> None:
-    """Median solve time against N, log scale: one panel per formulation, one line per solver."""
+    """Median solve time against N, log scale: one panel per formulation, one line per solver.
+
+    A solver keeps its colour in every panel; the line style tells its family (closed form
+    solid, active set dashed, interior point dash-dot, first order dotted); one legend for all.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    from mhe_qp.solvers import SOLVERS
 
     forms = list(dict.fromkeys(r.formulation for r in res.results))
     if not forms:
         raise ValueError("nothing to plot: no (formulation, solver) combination ran")
+    solvers = sorted({r.solver for r in res.results})
+    cmap = plt.get_cmap("tab20")
+    markers = "osD^v<>ph*"
+    style = {"closed-form": "-", "active-set": "--", "interior-point": "-.", "first-order": ":"}
+
+    def look(name: str) -> dict:
+        i = solvers.index(name)
+        fam = SOLVERS[name].family if name in SOLVERS else ""
+        return {
+            "color": cmap(i % 20),
+            "marker": markers[(i // 20 + i) % len(markers)],
+            "linestyle": style.get(fam, "-"),
+            "linewidth": 2.2 if fam == "closed-form" else 1.2,
+        }
+
     ncol = min(3, len(forms))
     nrow = -(-len(forms) // ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 4.2 * nrow), squeeze=False)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol + 2.6, 4.0 * nrow), squeeze=False)
     for ax, fname in zip(axes.flat, forms, strict=False):
         by_solver: dict[str, list] = {}
         for r in res.results:
@@ -167,17 +189,22 @@ def write_plot(res: CompareResult, path: str | Path) -> None:
                 by_solver.setdefault(r.solver, []).append((r.horizon, r.time_us["median"]))
         for sname, pts in sorted(by_solver.items()):
             pts.sort()
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", ms=3, label=sname)
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], ms=3.5, **look(sname))
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_title(fname)
         ax.set_xlabel("horizon N")
         ax.set_ylabel("median solve time (µs)")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=6, ncol=2)
     for ax in list(axes.flat)[len(forms) :]:
         ax.set_visible(False)
-    fig.suptitle(f"Solve time vs horizon ({res.config.windows} windows, {res.config.rpm:g} rpm)")
-    fig.tight_layout()
-    _atomic_write(Path(path), lambda p: fig.savefig(p, dpi=120, format="png"))
+    handles = [Line2D([], [], ms=4, label=s, **look(s)) for s in solvers]
+    fig.legend(handles=handles, loc="center right", fontsize=7, frameon=False)
+    fig.suptitle(
+        f"Solve time vs horizon ({res.config.windows} windows, {res.config.rpm:g} rpm); "
+        "solid: closed form, dashed: active set, dash-dot: interior point, dotted: first order",
+        fontsize=10,
+    )
+    fig.tight_layout(rect=(0, 0, 1 - 2.4 / (5.0 * ncol + 2.6), 0.96))
+    _atomic_write(Path(path), lambda p: fig.savefig(p, dpi=110, format="png"))
     plt.close(fig)
