@@ -10,6 +10,7 @@ name          decision and constraints                                          
 paper         X ∈ R^{4(N+1)}, A_D X = B_D, cost of eq. 10 with scalar η and ε          equality
 fullspace     the same without ε, per-state arrival weights                           equality
 condensed     x_{k−N} ∈ R⁴ only, dynamics eliminated (exact in the model)             none
+condensed-kf  as ``condensed``, full SPD arrival weight W (Kalman arrival)            none
 noise         X and the process noise Ξ ∈ R^{4N}, weights from covariances (eq. 7)     equality
 bounded       ``noise`` plus |φ1|, |φ2| ≤ ω_max and |i_α|, |i_β| ≤ i_max                inequality
 ============  ======================================================================  =========
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from formulations import bounded, condensed, fullspace, noise, paper
+from formulations import bounded, condensed, condensed_kf, fullspace, noise, paper
 from mhe_qp.errors import FormulationNotFoundError
 from mhe_qp.estimator import MheEstimator
 from mhe_qp.formulation import CasadiQpFormulation
@@ -37,6 +38,7 @@ FORMULATIONS: dict[str, Callable[..., CasadiQpFormulation]] = {
     "paper": paper.build,
     "fullspace": fullspace.build,
     "condensed": condensed.build,
+    "condensed-kf": condensed_kf.build,
     "noise": noise.build,
     "bounded": bounded.build,
 }

@@ -22,6 +22,13 @@ y_{k−N..k}, u_{k−N..k−1} (and u_{k−N−1} for the prior), and per step:
    |φ̂| < ``sign_band``, where θ_m is noise), wrapped to (−π, π]; ω̂ goes into A_d of the
    next window.
 
+Arrival cost (``arrival``): ``"fixed"`` (the default, the paper's) keeps the formulation's
+weights; ``"kalman"`` (Rao, Rawlings & Lee 2001, the "EKF arrival cost") carries a covariance P
+of x_{k−N} on the model linearised at ω̂ and, per step, writes W = r·P⁻¹ (symmetrised) as the
+formulation's weight vector (``condensed-kf``, whose weights are a full 4×4 W), then updates P
+for the next window: measurement update with y_{k−N} (C = [I₂ 0], variance r), time update
+P ← A_d(ω̂) P A_d(ω̂)ᵀ + Q. P starts at ``p0_diag`` when the first window is full.
+
 Status codes: 0 valid; > 0 while the window fills (the number of samples still missing);
 −1 invalid (non-finite) input, the state untouched and the last valid θ̂, ω̂ returned;
 −2 the solver failed, the estimate is propagated by the model and the PLL.
@@ -30,7 +37,7 @@ Status codes: 0 valid; > 0 while the window fills (the number of samples still m
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -43,7 +50,11 @@ from mhe_qp.solvers import SolverSettings, get_backend, solve
 
 __all__ = [
     "ANGLE_OUTPUTS",
+    "ARRIVALS",
     "DEFAULT_ANGLE_OUTPUT",
+    "DEFAULT_ARRIVAL_P0_DIAG",
+    "DEFAULT_ARRIVAL_Q_DIAG",
+    "DEFAULT_ARRIVAL_R_VAR",
     "DEFAULT_SIGN_BAND",
     "DEFAULT_SIGN_HOLD_S",
     "DEFAULT_SPEED_BANDWIDTH_HZ",
@@ -64,6 +75,16 @@ DEFAULT_SIGN_HOLD_S = 5e-3
 #: Default source of θ̂: the PLL's angle, or the MHE's own ("mhe").
 DEFAULT_ANGLE_OUTPUT = "pll"
 ANGLE_OUTPUTS = ("pll", "mhe")
+#: Arrival-cost modes: the formulation's fixed weights, or the Kalman covariance recursion.
+ARRIVALS = ("fixed", "kalman")
+#: Default process noise per step of ``arrival="kalman"``, diag over [i_α, i_β, φ1, φ2]
+#: (A², A², (rad/s)², (rad/s)²): the best of a grid q_i ∈ 1e-8…1e-2, q_φ ∈ 1e-7…10 at
+#: 170 rpm, FCS-MPC, seed 1 (docs/kalman_arrival.md).
+DEFAULT_ARRIVAL_Q_DIAG: tuple[float, float, float, float] = (1e-6, 1e-6, 1e-4, 1e-4)
+#: Default current measurement variance of ``arrival="kalman"`` (A²): 0.02 A noise.
+DEFAULT_ARRIVAL_R_VAR: float = 4e-4
+#: Default initial arrival covariance of ``arrival="kalman"`` (A², A², (rad/s)², (rad/s)²).
+DEFAULT_ARRIVAL_P0_DIAG: tuple[float, float, float, float] = (1e-2, 1e-2, 1e4, 1e4)
 STATUS_INVALID_INPUT = -1
 STATUS_SOLVER_FAILED = -2
 
@@ -123,11 +144,24 @@ class MheEstimator:
         θ̂ from the PLL (filtered) or from the window's newest state (the paper's).
     settings : SolverSettings, optional
         Solver settings (default: high accuracy).
+    arrival : {"fixed", "kalman"}
+        Arrival cost: the formulation's fixed weights, or W = r·P⁻¹ from the Kalman
+        covariance recursion (needs a formulation with a full W, ``condensed-kf``).
+    q_diag : 4 floats
+        ``arrival="kalman"``: process noise covariance per step, diag over
+        [i_α, i_β, φ1, φ2] (A², A², (rad/s)², (rad/s)²), each ≥ 0.
+    r_var : float
+        ``arrival="kalman"``: current measurement variance (A²), > 0.
+    p0_diag : 4 floats
+        ``arrival="kalman"``: covariance of the first window's prior, same units as
+        ``q_diag``, each > 0.
 
     Raises
     ------
     InvalidParameterError
-        On a bad horizon, bandwidth, or a formulation built for another T_s.
+        On a bad horizon, bandwidth, arrival mode or covariance, ``arrival="kalman"`` with a
+        formulation whose weights are not a full arrival matrix, or a formulation built for
+        another T_s.
     SolverNotFoundError
         On an unknown solver.
     """
@@ -147,6 +181,10 @@ class MheEstimator:
         sign_hold_s: float = DEFAULT_SIGN_HOLD_S,
         angle_output: str = DEFAULT_ANGLE_OUTPUT,
         settings: SolverSettings | None = None,
+        arrival: str = "fixed",
+        q_diag: Sequence[float] = DEFAULT_ARRIVAL_Q_DIAG,
+        r_var: float = DEFAULT_ARRIVAL_R_VAR,
+        p0_diag: Sequence[float] = DEFAULT_ARRIVAL_P0_DIAG,
     ) -> None:
         if isinstance(formulation, QpFormulation):
             if weights:
@@ -189,6 +227,28 @@ class MheEstimator:
         self._ix = self._iw + 1
         w = np.asarray(form.weights.to_vector(), dtype=float)
         self._p = np.concatenate([np.zeros(self._ix + 4), w])
+        if arrival not in ARRIVALS:
+            raise InvalidParameterError(
+                f"arrival must be one of {', '.join(ARRIVALS)}, got {arrival!r}"
+            )
+        self.arrival = arrival
+        self.q_diag = _check_diag("q_diag", q_diag, allow_zero=True)
+        self.p0_diag = _check_diag("p0_diag", p0_diag, allow_zero=False)
+        self.r_var = check_positive("r_var", r_var)
+        if arrival == "kalman" and not (
+            getattr(form.weights, "full_arrival_matrix", False) is True and w.shape == (10,)
+        ):
+            raise InvalidParameterError(
+                f"arrival='kalman' needs a formulation whose weights are a full 4×4 arrival "
+                f"matrix W (e.g. 'condensed-kf'); {form.name!r} has "
+                f"{type(form.weights).__name__}"
+            )
+        self._kalman = arrival == "kalman"
+        self._Q = np.diag(self.q_diag)
+        q, p0 = self.q_diag, self.p0_diag
+        # rotation-invariant covariances keep P in the algebra of 2×2 blocks aI + bJ (J the
+        # quarter turn): then P is a Hermitian 2×2 complex matrix and the recursion is scalar
+        self._isotropic = q[0] == q[1] and q[2] == q[3] and p0[0] == p0[1] and p0[2] == p0[3]
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -206,6 +266,9 @@ class MheEstimator:
         self.omega_e = float(omega0)
         self.x_k = np.array([0.0, 0.0, omega0 * math.cos(theta0), omega0 * math.sin(theta0)])
         self.last_solution = None
+        # arrival covariance of x_{k−N}: dense (general) or blocks [[p, c], [c̄, s]] (isotropic)
+        self._P = np.diag(self.p0_diag)
+        self._pc = (self.p0_diag[0], 0j, self.p0_diag[2])
 
     def step(self, i_ab, u_ab_prev) -> tuple[float, float, int]:
         """Process one sample.
@@ -257,6 +320,8 @@ class MheEstimator:
             prior = A_d @ self._x_first + B_d @ self._u_old
         p[iw] = self._omega
         p[self._ix : self._ix + 4] = prior
+        if self._kalman:
+            self._arrival_weights(A_d)
         sol = solve(self.formulation.qp_from_vector(p), self.backend, self.settings)
         self.last_solution = sol
         if not sol.found or not np.all(np.isfinite(sol.x)):
@@ -270,6 +335,81 @@ class MheEstimator:
         self.x_k = x_k
         self._advance_pll(math.atan2(x_k[3], x_k[2]), math.hypot(x_k[2], x_k[3]))
         return self.theta_e, self.omega_e, 0
+
+    @property
+    def P(self) -> np.ndarray | None:
+        """Arrival covariance of x_{k−N} of the next window, 4×4 (None with fixed weights).
+
+        Units: A², A·rad/s, (rad/s)² by block (state [i_α, i_β, φ1, φ2]).
+        """
+        if not self._kalman:
+            return None
+        if not self._isotropic:
+            return self._P.copy()
+        p, c, s = self._pc
+        C = np.array([[c.real, c.imag], [-c.imag, c.real]])
+        return np.block([[p * np.eye(2), C], [C.T, s * np.eye(2)]])
+
+    def _arrival_weights(self, A_d: np.ndarray) -> None:
+        """Write W = r·P⁻¹ into the weight tail of p, then advance P to x_{k−N+1}."""
+        if self._isotropic:
+            self._arrival_weights_isotropic(A_d)
+            return
+        P, r = self._P, self.r_var
+        self._p[self._ix + 4 :] = _upper_of_inverse(P, r)
+        # measurement update with y_{k−N}: C = [I₂ 0], S = P[:2, :2] + r I₂
+        s00, s01, s11 = P[0, 0] + r, P[0, 1], P[1, 1] + r
+        det = s00 * s11 - s01 * s01
+        Sinv = np.array([[s11, -s01], [-s01, s00]]) / det
+        K = P[:, :2] @ Sinv
+        P = P - K @ P[:2, :]
+        # time update at ω̂, symmetrised
+        P = A_d @ P @ A_d.T + self._Q
+        self._P = 0.5 * (P + P.T)
+
+    def _arrival_weights_isotropic(self, A_d: np.ndarray) -> None:
+        """:meth:`_arrival_weights` in complex scalars (P = [[p, c], [c̄, s]], blocks aI + bJ).
+
+        A 2×2 block [[a, b], [−b, a]] = aI + bJ is the complex number a + jb (transpose =
+        conjugate). A_d = [[e, β], [0, ρ]] with e = A_d[0,0], β = A_d[0,2] + jA_d[0,3],
+        ρ = A_d[2,2] + jA_d[2,3]; measurement update with S = (p + r) I₂, time update
+        A P Aᵀ + Q; W = r P⁻¹ = r/(ps − |c|²) [[s, −c], [−c̄, p]].
+        """
+        p, c, s = self._pc
+        r = self.r_var
+        det = p * s - (c.real * c.real + c.imag * c.imag)
+        g = r / det
+        wc = -g * c
+        w = self._p
+        i0 = self._ix + 4
+        # triu order: W00 W01 W02 W03 W11 W12 W13 W22 W23 W33
+        w[i0 : i0 + 10] = (
+            g * s,
+            0.0,
+            wc.real,
+            wc.imag,
+            g * s,
+            -wc.imag,
+            wc.real,
+            g * p,
+            0.0,
+            g * p,
+        )
+        # measurement update with y_{k−N}
+        f = r / (p + r)
+        s -= (c.real * c.real + c.imag * c.imag) / (p + r)
+        p *= f
+        c *= f
+        # time update at ω̂
+        e = A_d[0, 0]
+        beta = complex(A_d[0, 2], A_d[0, 3])
+        rho = complex(A_d[2, 2], A_d[2, 3])
+        bc = beta * c.conjugate()
+        q = self.q_diag
+        p_new = e * e * p + 2.0 * e * bc.real + s * (beta.real * beta.real + beta.imag * beta.imag)
+        c_new = (e * c + beta * s) * rho.conjugate()
+        s_new = s * (rho.real * rho.real + rho.imag * rho.imag)
+        self._pc = (p_new + q[0], c_new, s_new + q[2])
 
     def _advance_pll(self, psi: float | None, phi_mag: float = 0.0) -> None:
         """Branch choice and type-2 PLL on θ (see the module docstring); None coasts."""
@@ -303,3 +443,25 @@ class MheEstimator:
         else:
             self.theta_e = self._theta_pll
         self.omega_e = self._omega
+
+
+def _check_diag(name: str, values: Sequence[float], *, allow_zero: bool) -> tuple[float, ...]:
+    """4 finite covariances (≥ 0, or > 0 unless ``allow_zero``), else InvalidParameterError."""
+    try:
+        v = tuple(float(x) for x in values)
+    except (TypeError, ValueError):
+        raise InvalidParameterError(f"{name} must be 4 numbers, got {values!r}") from None
+    ok = len(v) == 4 and all(math.isfinite(x) and (x >= 0.0 if allow_zero else x > 0.0) for x in v)
+    if not ok:
+        bound = ">= 0" if allow_zero else "> 0"
+        raise InvalidParameterError(f"{name} must be 4 finite numbers {bound}, got {values!r}")
+    return v
+
+
+_TRIU = np.triu_indices(4)
+
+
+def _upper_of_inverse(P: np.ndarray, r: float) -> np.ndarray:
+    """The 10 upper-triangular entries (``numpy.triu_indices(4)`` order) of r·P⁻¹, symmetrised."""
+    W = r * np.linalg.inv(P)
+    return (0.5 * (W + W.T))[_TRIU]

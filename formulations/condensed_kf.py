@@ -1,0 +1,186 @@
+"""Condensed MHE with a full symmetric arrival weight: the "Kalman arrival cost" form.
+
+Same decision and dynamics as ``condensed`` (z = x_{k−N} ∈ R⁴, the window's states
+x_i = A_d^{i} z + Σ A_d^{i−1−j} B_d u_j eliminated), but the arrival cost is a full quadratic
+
+    J = (z − x̃)ᵀ W (z − x̃) + Σ_{i=k−N..k} ‖y_i − C x_i‖²,
+
+with W a 4×4 symmetric positive definite matrix passed as a parameter: its 10 upper-triangular
+entries, in ``numpy.triu_indices(4)`` order (row-major: W00, W01, W02, W03, W11, W12, W13, W22,
+W23, W33), are the formulation's weight vector ``w``. With a unit weight on each current
+residual, W = r·P⁻¹ for an arrival covariance P (state units A and rad/s) and a current
+measurement variance r (A²): the cost is r times the negative log-posterior of the window.
+``MheEstimator(arrival="kalman")`` updates P each step by the Kalman covariance recursion and
+writes W here (Rao, Rawlings & Lee 2001); a diagonal W = diag(η_i, η_i, η_φ, η_φ) is exactly
+``condensed``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import casadi as ca
+import numpy as np
+
+from mhe_qp.errors import InvalidParameterError
+from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols, check_positive
+from mhe_qp.motor import MotorParams
+
+__all__ = ["TRIU", "MatrixArrivalWeights", "build"]
+
+#: Index order of the 10 upper-triangular entries of W in the weight vector.
+TRIU: tuple[np.ndarray, np.ndarray] = np.triu_indices(4)
+
+
+@dataclass(frozen=True)
+class MatrixArrivalWeights:
+    """A full symmetric arrival weight W (4×4 SPD), relative to a unit measurement weight.
+
+    Parameters
+    ----------
+    upper : tuple of 10 floats
+        Upper-triangular entries of W in ``numpy.triu_indices(4)`` order; units follow the
+        state: 1/A² · A² on the current block, A²/(rad/s)² on the φ block, A²/(A·rad/s) on the
+        coupling (all relative to the unit weight on a current residual, A⁻²).
+        Default diag(1, 1, 1e-4, 1e-4), the defaults of ``condensed``.
+
+    Raises
+    ------
+    InvalidParameterError
+        If there are not 10 finite entries or W is not positive definite.
+    """
+
+    upper: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1e-4, 0.0, 1e-4)
+    #: Marks weights that carry a full arrival matrix (``MheEstimator(arrival="kalman")``).
+    full_arrival_matrix: ClassVar[bool] = True
+
+    def __post_init__(self) -> None:
+        try:
+            v = tuple(float(x) for x in self.upper)
+        except (TypeError, ValueError):
+            raise InvalidParameterError(
+                f"arrival weight W must be 10 numbers (upper triangle), got {self.upper!r}"
+            ) from None
+        if len(v) != 10 or not all(math.isfinite(x) for x in v):
+            raise InvalidParameterError(
+                f"arrival weight W must be 10 finite numbers (upper triangle), got {self.upper!r}"
+            )
+        object.__setattr__(self, "upper", v)
+        try:
+            np.linalg.cholesky(self.matrix)
+        except np.linalg.LinAlgError:
+            raise InvalidParameterError(
+                f"arrival weight W must be positive definite, got eigenvalues "
+                f"{np.linalg.eigvalsh(self.matrix)}"
+            ) from None
+
+    @classmethod
+    def from_matrix(cls, W) -> MatrixArrivalWeights:
+        """Weights from a 4×4 matrix (symmetrised as (W + Wᵀ)/2).
+
+        Raises
+        ------
+        InvalidParameterError
+            If W is not 4×4, not finite or not positive definite.
+        """
+        try:
+            M = np.asarray(W, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidParameterError(f"W must be a 4×4 matrix, got {W!r}") from None
+        if M.shape != (4, 4):
+            raise InvalidParameterError(f"W must be a 4×4 matrix, got shape {M.shape}")
+        M = 0.5 * (M + M.T)
+        return cls(tuple(M[TRIU].tolist()))
+
+    @classmethod
+    def diagonal(cls, eta_i: float = 1.0, eta_phi: float = 1e-4) -> MatrixArrivalWeights:
+        """W = diag(η_i, η_i, η_φ, η_φ), the ``condensed`` arrival cost."""
+        check_positive("eta_i", eta_i)
+        check_positive("eta_phi", eta_phi)
+        return cls.from_matrix(np.diag([eta_i, eta_i, eta_phi, eta_phi]))
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """W as a dense symmetric 4×4 array."""
+        M = np.zeros((4, 4))
+        M[TRIU] = self.upper
+        return M + np.triu(M, 1).T
+
+    def to_vector(self) -> np.ndarray:
+        """The 10 upper-triangular entries of W."""
+        return np.array(self.upper, dtype=float)
+
+
+def _build(s: Symbols) -> Built:
+    W = ca.SX(4, 4)
+    for k, (i, j) in enumerate(zip(*TRIU, strict=True)):
+        W[int(i), int(j)] = s.w[k]
+        if i != j:
+            W[int(j), int(i)] = s.w[k]
+    z = ca.SX.sym("x0", 4)
+    d = z - s.x_prior
+    J = ca.dot(d, W @ d)
+    x = z
+    for i in range(s.horizon + 1):
+        e = s.Y[:, i] - x[0:2]
+        J += ca.dot(e, e)
+        if i < s.horizon:
+            x = s.A_d @ x + s.B_d @ s.U[:, i]
+    empty = ca.SX(0, 1)
+    return Built(z, J, empty, empty, empty, z, x)
+
+
+def build(
+    horizon: int,
+    *,
+    motor: MotorParams | None = None,
+    ts: float = 1e-4,
+    discretisation: str = "exact",
+    W=None,
+    eta_i: float | None = None,
+    eta_phi: float | None = None,
+) -> CasadiQpFormulation:
+    """Build the condensed formulation with a full arrival weight matrix.
+
+    Parameters
+    ----------
+    horizon : int
+        N (1 … 500).
+    motor : MotorParams, optional
+        Estimator model (default: the paper's motor).
+    ts : float
+        Sample time (s).
+    discretisation : {"euler", "exact"}
+        Model discretisation.
+    W : array_like (4, 4), optional
+        Default arrival weight (SPD, relative to a unit measurement weight); the estimator's
+        ``arrival="kalman"`` overrides it every window.
+    eta_i, eta_phi : float, optional
+        Instead of ``W``: W = diag(η_i, η_i, η_φ, η_φ) (defaults 1 and 1e-4, as ``condensed``).
+
+    Returns
+    -------
+    CasadiQpFormulation
+        Unconstrained QP with 4 variables (dense P), weight vector of 10 entries.
+
+    Raises
+    ------
+    InvalidParameterError
+        If both ``W`` and an η are given, or W is not a finite SPD 4×4 matrix.
+    """
+    if W is not None:
+        if eta_i is not None or eta_phi is not None:
+            raise InvalidParameterError("give either W or eta_i/eta_phi, not both")
+        weights = MatrixArrivalWeights.from_matrix(W)
+    else:
+        weights = MatrixArrivalWeights.diagonal(
+            1.0 if eta_i is None else eta_i, 1e-4 if eta_phi is None else eta_phi
+        )
+    # CasADi Function names may not contain "-": build as condensed_kf, then rename
+    form = CasadiQpFormulation(
+        "condensed_kf", horizon, motor or MotorParams(), ts, discretisation, weights, _build
+    )
+    form.name = "condensed-kf"
+    return form
