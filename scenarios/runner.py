@@ -146,7 +146,7 @@ def _mhe_c(spec: EstimatorSpec, model: MotorParams, ts: float) -> object:
         ) from None
     o = spec.options
     return make_c_estimator(
-        o.get("formulation", "condensed"),
+        get_builder(o.get("formulation", "condensed")),
         o.get("horizon", 2),
         model,
         ts,

@@ -56,9 +56,10 @@ def bench(samples: int, log: Path | None, folder: Path, truth: bool) -> None:
     )
     print(f"mhe-qp estimate --backend c (whole command): {rows / best:,.0f} samples/s")
 
+    from formulations import get_builder
     from mhe_qp.codegen.binding import make_c_estimator
 
-    est = make_c_estimator("condensed", 2)
+    est = make_c_estimator(get_builder("condensed"), 2)
     with LogStream(log) as s:
         chunks = [(c.i, np.vstack([np.zeros((1, 2)), c.u[:-1]])) for c in s]
     est.reset()

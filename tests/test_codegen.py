@@ -49,7 +49,7 @@ def _wrapped(a):
 @pytest.mark.parametrize("case", CASES)
 def test_c_matches_python(case, streams, tmp_path):
     name, solver, N, f32 = CASES[case]
-    c = make_c_estimator(name, horizon=N, float32=f32, cache=tmp_path)
+    c = make_c_estimator(get_builder(name), horizon=N, float32=f32, cache=tmp_path)
     py = make_estimator(name, solver, horizon=N)
     for rpm, (tr, u_prev) in streams.items():
         c.reset(0.0, 0.0)
@@ -72,7 +72,7 @@ def test_c_matches_python(case, streams, tmp_path):
 
 def test_step_matches_run_and_reset(streams, tmp_path):
     tr, u_prev = streams[1000.0]
-    c = make_c_estimator("condensed", horizon=2, cache=tmp_path)
+    c = make_c_estimator(get_builder("condensed"), horizon=2, cache=tmp_path)
     th_run, om_run, _ = c.run(tr.y[:300], u_prev[:300])
     c.reset()
     steps = [c.step(tr.y[k], u_prev[k]) for k in range(300)]
@@ -80,14 +80,14 @@ def test_step_matches_run_and_reset(streams, tmp_path):
     np.testing.assert_array_equal(om_run, [s[1] for s in steps])
     assert [s[2] for s in steps[:3]] == [2, 1, 0]
     # the cache serves the same library the second time
-    c2 = make_c_estimator("condensed", horizon=2, cache=tmp_path)
+    c2 = make_c_estimator(get_builder("condensed"), horizon=2, cache=tmp_path)
     assert c2.library == c.library
 
 
 @pytest.mark.parametrize("f32", [False, True], ids=["double", "float"])
 def test_invalid_input_leaves_state_intact(f32, streams, tmp_path):
     tr, u_prev = streams[1000.0]
-    c = make_c_estimator("condensed", horizon=2, float32=f32, cache=tmp_path)
+    c = make_c_estimator(get_builder("condensed"), horizon=2, float32=f32, cache=tmp_path)
     th, om, _ = c.run(tr.y[:100], u_prev[:100])
     before = c.state_bytes()
     for bad_i, bad_u in [
@@ -100,7 +100,7 @@ def test_invalid_input_leaves_state_intact(f32, streams, tmp_path):
         assert c.state_bytes() == before
         assert (t, w) == (th[-1], om[-1])
     # and the next valid sample continues exactly as without the bad ones
-    ref = make_c_estimator("condensed", horizon=2, float32=f32, cache=tmp_path)
+    ref = make_c_estimator(get_builder("condensed"), horizon=2, float32=f32, cache=tmp_path)
     ref.run(tr.y[:100], u_prev[:100])
     assert c.step(tr.y[100], u_prev[100]) == ref.step(tr.y[100], u_prev[100])
 

@@ -162,7 +162,7 @@ def build_estimator(
                 "--backend c needs mhe_qp.codegen, which this installation does not have"
             ) from None
         est = make_c_estimator(
-            form_name, N, motor=motor, ts=ts, weights=weights, speed_bandwidth_hz=bw
+            builder, N, motor=motor, ts=ts, weights=weights, speed_bandwidth_hz=bw
         )
         return est, desc
 

@@ -266,7 +266,7 @@ def build_library(
 
 
 def make_c_estimator(
-    formulation: str | QpFormulation | Callable[..., QpFormulation] = "condensed",
+    formulation: QpFormulation | Callable[..., QpFormulation],
     horizon: int | None = None,
     motor: MotorParams | None = None,
     ts: float | None = None,
@@ -285,9 +285,9 @@ def make_c_estimator(
 
     Parameters
     ----------
-    formulation : str, QpFormulation or builder
-        Formulation name (looked up in the ``formulations`` registry at call time), a
-        builder, or a built formulation.
+    formulation : QpFormulation or builder
+        A builder (``formulations.get_builder("condensed")``; the core does not import the
+        registry) or a built formulation.
     horizon : int, optional
         N; default: :class:`~mhe_qp.estimator.MheEstimator`'s.
     motor : MotorParams, optional
@@ -333,15 +333,12 @@ def make_c_estimator(
             )
         form = formulation
     else:
-        if isinstance(formulation, str):
-            import importlib  # the registry sits above mhe_qp: resolve it at call time only
-
-            builder = importlib.import_module("formulations").get_builder(formulation)
-        elif callable(formulation):
+        if callable(formulation):
             builder = formulation
         else:
             raise InvalidParameterError(
-                f"formulation must be a name, a builder or a built formulation, got {formulation!r}"
+                "formulation must be a builder (e.g. formulations.get_builder('condensed')) or "
+                f"a built formulation, got {formulation!r}"
             )
         form = builder(
             check_horizon(d["horizon"] if horizon is None else horizon),

@@ -932,6 +932,11 @@ def generation_meta(
             d["angle_output"] if angle_output is None else angle_output
         ),
         "mhe_qp_version": __version__,
+        # the formulation's mathematics itself, so that an edited formulation or model never
+        # gets a stale library from the cache (the options alone do not change)
+        "functions_sha256": hashlib.sha256(
+            (form.qp_function.serialize() + form.state_function.serialize()).encode()
+        ).hexdigest(),
     }
 
 
