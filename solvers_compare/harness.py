@@ -29,6 +29,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from formulations import available_formulations, build_formulation, get_builder
 from mhe_qp.errors import InvalidParameterError
@@ -120,6 +121,16 @@ class CompareConfig:
             raise InvalidParameterError(f"repeats must be >= 1, got {self.repeats!r}")
         if not math.isfinite(self.rpm):
             raise InvalidParameterError(f"rpm must be finite, got {self.rpm!r}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise InvalidParameterError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if not (math.isfinite(self.budget_s) and self.budget_s > 0):
+            raise InvalidParameterError(
+                f"budget must be a positive number of seconds, got {self.budget_s!r}"
+            )
+        if not (math.isfinite(self.time_limit_s) and self.time_limit_s > 0):
+            raise InvalidParameterError(
+                f"time_limit_s must be a positive number of seconds, got {self.time_limit_s!r}"
+            )
         for s in self.solvers:
             get_backend(s)
         for f in self.formulations:
@@ -216,6 +227,13 @@ def run_compare(
     -------
     CompareResult
     """
+    with threadpool_limits(limits=1, user_api="blas"):  # µs-sized problems: no BLAS threads
+        return _run_compare(config, progress)
+
+
+def _run_compare(
+    config: CompareConfig, progress: Callable[[str, int], None] | None
+) -> CompareResult:
     t_start = time.perf_counter()
     settings = SolverSettings(time_limit_s=config.time_limit_s)
     results: list[ComboResult] = []

@@ -60,6 +60,19 @@ def test_small_sweep_json_and_plot(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_blas_is_single_threaded_during_a_sweep():
+    from threadpoolctl import threadpool_info
+
+    seen = []
+
+    def progress(_desc, _advance):
+        seen.extend(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+
+    cfg = CompareConfig(horizons=[1], solvers=["kkt"], formulations=["paper"], windows=2)
+    run_compare(cfg, progress=progress)
+    assert seen and set(seen) == {1}
+
+
 def test_windows_are_shared_and_reference_agrees():
     cfg = CompareConfig(
         horizons=[2],
@@ -83,6 +96,13 @@ def test_windows_are_shared_and_reference_agrees():
         (["compare", "--horizons", "a,b"], "--horizons must be comma-separated integers"),
         (["compare", "--windows", "0"], "windows must be"),
         (["compare", "--plot", "x.pdf"], "--plot must name a .png file"),
+        (
+            ["compare", "--json", "no/such/dir/c.json"],
+            "--json: folder 'no/such/dir' does not exist",
+        ),
+        (["compare", "--seed", "-5"], "seed must be a non-negative integer"),
+        (["compare", "--budget", "-1"], "budget must be a positive number of seconds"),
+        (["compare", "--rpm", "nan"], "rpm must be finite"),
     ],
 )
 def test_bad_input_one_line_exit_2(argv, needle, capsys, tmp_path, monkeypatch):

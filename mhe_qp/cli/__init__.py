@@ -44,11 +44,21 @@ def fail(message: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Console-script entry point."""
+    """Console-script entry point.
+
+    BLAS runs single-threaded: the problems here are microseconds long, and a threaded
+    OpenBLAS spinning up on them made a 164×164 solve take 10–90 ms instead of 50 µs.
+    """
+    from threadpoolctl import threadpool_limits
+
     try:
-        app(args=argv, standalone_mode=True)
+        with threadpool_limits(limits=1, user_api="blas"):
+            app(args=argv, standalone_mode=True)
     except MheQpError as exc:
         fail(str(exc))
+    except OSError as exc:  # a path that cannot be written or read, named by the OS
+        where = f" {exc.filename!r}" if getattr(exc, "filename", None) else ""
+        fail(f"{exc.strerror or exc}{where}")
     except KeyboardInterrupt:
         typer.echo("mhe-qp: interrupted", err=True)
         sys.exit(130)

@@ -57,6 +57,9 @@ def compare(
         return
     if plot is not None and plot.suffix.lower() != ".png":
         raise InvalidParameterError(f"--plot must name a .png file, got {str(plot)!r}")
+    for opt, p in (("--json", json_path), ("--plot", plot)):
+        if p is not None and not p.parent.resolve().is_dir():
+            raise InvalidParameterError(f"{opt}: folder {str(p.parent)!r} does not exist")
     config = CompareConfig(
         horizons=_parse_horizons(horizons),
         solvers=parse_names(solvers, available_solvers(), "solver"),
