@@ -105,7 +105,7 @@ class CompareConfig:
     repeats: int = 3
     seed: int = 0
     time_limit_s: float = 0.01
-    budget_s: float = 0.6
+    budget_s: float = 0.4
     residual_tol: float = 1e-6
     motor: MotorParams = field(default_factory=MotorParams)
     ts: float = 1e-4

@@ -34,7 +34,7 @@ def compare(
     repeats: int = typer.Option(3, help="Timed solves per window."),
     seed: int = typer.Option(0, help="Seed of the simulation and the priors."),
     budget: float = typer.Option(
-        0.6, help="Time budget of one (formulation, solver, horizon) sweep (s)."
+        0.4, help="Time budget of one (formulation, solver, horizon) sweep (s)."
     ),
     json_path: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
     plot: Path | None = typer.Option(None, help="Write solve time vs N as a PNG."),
