@@ -11,7 +11,11 @@ gets i_k and u_{k−1}; the first step after ``reset`` gets u = 0 (ignored by th
 
 Bad samples under the ``hold`` policy: a row with a non-finite current or voltage, and a
 row whose step the estimator refused (status −1: the next row, when the voltage was the
-bad cell), are written with status −1 and the last written θ̂, ω̂.
+bad cell), are written with status −1 and the last written θ̂, ω̂. The estimator leaves
+its state untouched on a refused step, so its next window would join i_{k−1} to i_{k+1}
+as if they were one period apart; instead, the first step after refused ones starts the
+estimator again (:class:`_Restart`): ``reset(θ̂ + ω̂·T_s·(skipped + 1), ω̂)`` from its last
+accepted output, after which the window refills (status > 0 rows) and goes on.
 """
 
 from __future__ import annotations
@@ -229,6 +233,72 @@ def _run_chunk(
     return th, om, st
 
 
+@dataclass
+class _Restart:
+    """Carries, across chunks, what a restart after refused steps needs.
+
+    Attributes
+    ----------
+    skipped : int
+        Steps refused (status −1) since the last accepted one.
+    theta, omega : float
+        The estimator's output at its last accepted step (electrical rad, rad/s).
+    """
+
+    skipped: int = 0
+    theta: float = 0.0
+    omega: float = 0.0
+
+    def before_segment(self, est: Estimator, ts: float) -> None:
+        """Restart ``est`` at the angle the last estimate predicts for the coming sample."""
+        if self.skipped:
+            theta0 = self.theta + self.omega * ts * (self.skipped + 1)
+            est.reset(math.remainder(theta0, 2.0 * math.pi), self.omega)
+            self.skipped = 0
+
+
+def _estimate_chunk(
+    est: Estimator, i: np.ndarray, u_prev: np.ndarray, restart: _Restart, ts: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run ``est`` over a chunk, restarting it after every run of refused steps.
+
+    A step is refused (status −1) when its i_k or u_{k−1} is not finite (those rows are not
+    given to the estimator) or when the estimator returns −1 on it (the rest of the segment
+    is then run again after the restart, which forgets what the estimator did past it).
+    The θ̂, ω̂ of refused rows are NaN here: the caller holds them.
+    """
+    n = i.shape[0]
+    refused = ~(np.isfinite(i).all(axis=1) & np.isfinite(u_prev).all(axis=1))
+    cuts = [*np.flatnonzero(refused).tolist(), n]
+    th = om = st = None
+    p = 0
+    for q in cuts:
+        while p < q:  # rows p … q−1 have finite inputs
+            restart.before_segment(est, ts)
+            a, b, c = _run_chunk(est, i[p:q], u_prev[p:q])
+            no = np.flatnonzero(c == STATUS_INVALID_INPUT)
+            end = q if no.size == 0 else p + int(no[0])
+            if end > p:
+                restart.theta, restart.omega = float(a[end - p - 1]), float(b[end - p - 1])
+            if p == 0 and end == n:  # the whole chunk in one go (the usual case)
+                return a, b, c
+            if th is None:
+                th, om = np.full(n, np.nan), np.full(n, np.nan)
+                st = np.full(n, STATUS_INVALID_INPUT, dtype=np.int64)
+            m = end - p
+            th[p:end], om[p:end], st[p:end] = a[:m], b[:m], c[:m]
+            if end < q:
+                restart.skipped += 1
+            p = end + 1 if end < q else q
+        if q < n:
+            restart.skipped += 1
+            p = q + 1
+    if th is None:  # every row refused
+        th, om = np.full(n, np.nan), np.full(n, np.nan)
+        st = np.full(n, STATUS_INVALID_INPUT, dtype=np.int64)
+    return th, om, st
+
+
 def _write_and_score(out, chunk, th, om, st, fast, metrics) -> None:
     write_estimate_rows(out, chunk.t, th, om, st, fast)
     if metrics is not None:
@@ -290,6 +360,7 @@ def estimate_log(
     metrics = TruthMetrics(pole_pairs, skip_s) if stream.has_truth else None
     t_start = time.perf_counter()
     estimator.reset(0.0, 0.0)
+    restart = _Restart()
     u_last = np.zeros(2)
     last_th, last_om = 0.0, 0.0
     # rows are formatted, written and scored by one worker thread, in order, while the next
@@ -306,7 +377,7 @@ def estimate_log(
             u_prev[0] = u_last
             u_prev[1:] = chunk.u[:-1]
             u_last = chunk.u[-1].copy()
-            th, om, st = _run_chunk(estimator, chunk.i, u_prev)
+            th, om, st = _estimate_chunk(estimator, chunk.i, u_prev, restart, stream.ts)
             held = chunk.bad | (st == STATUS_INVALID_INPUT)
             if held.any():
                 st[held] = STATUS_INVALID_INPUT

@@ -154,6 +154,108 @@ def test_hold_keeps_last_estimate(log_1000, tmp_path, capsys):
     assert np.all(est[2010:, 3] == 0)
 
 
+class _Recorder:
+    """Fake estimator: θ̂ = 0.01·(steps since reset), ω̂ = 100; status 1 on the first step."""
+
+    def __init__(self) -> None:
+        self.resets: list[tuple[float, float]] = []
+        self.steps: list[tuple[float, float, float, float]] = []
+
+    def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
+        self.resets.append((theta0, omega0))
+        self.n = 0
+
+    def step(self, i_ab, u_ab_prev):
+        self.steps.append((*i_ab, *u_ab_prev))
+        if not all(map(math.isfinite, (*i_ab, *u_ab_prev))):
+            return 0.0, 0.0, -1
+        self.n += 1
+        return 0.01 * self.n, 100.0, 1 if self.n == 1 else 0
+
+
+def test_hold_restarts_the_estimator_after_skipped_steps(tmp_path):
+    """After refused steps the estimator restarts at θ̂ + ω̂·T_s·(skipped + 1), ω̂."""
+    from mhe_qp.offline import estimate_log
+
+    ts = 1e-4
+    rows = good_rows(18, ts)
+    rows[5][3] = "nan"  # the step at row 5 is refused
+    rows[9][2] = "inf"  # row 9 held (its step is taken); the step at row 10 (u_9) is refused
+    rows[13][4] = "nan"  # rows 13 and 14 refused: two steps skipped
+    rows[14][3] = "nan"
+    log = tmp_path / "log.csv"
+    log.write_text(csv_text(rows))
+    est, out = _Recorder(), tmp_path / "est.csv"
+    with LogStream(log, ts=ts, on_bad_sample="hold") as stream:
+        summary = estimate_log(stream, est, out, pole_pairs=4)
+    got = read_estimate(out)
+    assert got[:, 3].tolist() == [1, 0, 0, 0, 0, -1, 1, 0, 0, -1, -1, 1, 0, -1, -1, 1, 0, 0]
+    assert summary.held == 5
+    # the estimator's θ̂ before each gap: 0.05 (row 4), 0.04 (row 9: its step was taken,
+    # although the row is written as held), 0.02 (row 12); ω̂ = 100 rad/s
+    expected = [(0.0, 0.0), (0.05 + 100 * ts * 2, 100.0), (0.04 + 100 * ts * 2, 100.0),
+                (0.02 + 100 * ts * 3, 100.0)]  # fmt: skip
+    assert len(est.resets) == len(expected)
+    for (a, b), (c, d) in zip(est.resets, expected, strict=True):
+        assert math.isclose(a, c, abs_tol=1e-12) and b == d
+    # refused rows never reach the estimator; the held rows repeat the last row written
+    assert all(map(math.isfinite, np.ravel(est.steps)))
+    for k in np.flatnonzero(got[:, 3] < 0):
+        assert got[k, 1] == got[k - 1, 1]
+
+
+_RESET_XFAIL = pytest.mark.xfail(
+    strict=True,
+    reason="MheEstimator.reset / mhe_init: the PLL coasts one period on the first step after "
+    "reset (θ0 taken as the angle one sample before the next) while the first window's prior "
+    "takes θ0 at the next sample; restarted at 1000 rpm one of the two is ω·T_s = 2.4° off",
+)
+
+
+@pytest.mark.parametrize(
+    "backend",
+    [
+        pytest.param("python", marks=_RESET_XFAIL),
+        pytest.param("c", marks=_RESET_XFAIL),
+        "ekf",
+    ],
+)
+def test_hold_rows_after_the_refill_at_clean_level(backend, log_1000, tmp_path, capsys, request):
+    """A NaN current at row 2000: after the refill the θ error is back at the clean level."""
+    path, log = log_1000
+    args = ["--backend", backend] if backend != "ekf" else ["--estimator", "ekf"]
+    if backend == "c":
+        request.getfixturevalue("c_cache")
+    lines = path.read_text().splitlines(keepends=True)
+    cells = lines[2001].split(",")
+    cells[3] = "nan"
+    lines[2001] = ",".join(cells)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("".join(lines))
+    errors = {}
+    for name, src in (("clean", path), ("held", bad)):
+        out = tmp_path / f"est_{name}.csv"
+        code, _, err = run_cli(
+            ["estimate", "-i", str(src), "-o", str(out), "--on-bad-sample", "hold", *args],
+            capsys,
+        )
+        assert code == 0, err
+        est = read_estimate(out)
+        errors[name] = (np.degrees(np.angle(np.exp(1j * (est[:, 1] - log.theta_e)))), est[:, 3])
+    e_clean, _ = errors["clean"]
+    e_held, st = errors["held"]
+    assert st[2000] == -1 and np.all(st[2001:2003] > 0) == (backend != "ekf")
+    first = 2001 + int(np.argmax(st[2001:] == 0))  # the first valid row after the refill
+    assert first <= 2003 and np.all(st[first:] == 0)
+    sel = slice(first, first + 300)  # 30 ms
+    rms = lambda e: float(np.sqrt(np.mean(e[sel] ** 2)))  # noqa: E731
+    if backend == "ekf":  # its covariance restarts from P0 too: a short transient (×2.2)
+        assert rms(e_held) <= 3 * rms(e_clean), (rms(e_held), rms(e_clean))
+    else:
+        assert rms(e_held) <= 2 * rms(e_clean), (rms(e_held), rms(e_clean))
+        assert np.abs(e_held[sel]).max() <= 2 * np.abs(e_clean[sel]).max()
+
+
 # ---------------------------------------------------------------------- bad input
 def good_rows(n: int = 6, ts: float = 1e-4) -> list[list[str]]:
     return [[f"{k * ts:.6f}", "1.0", "2.0", "0.1", "0.2"] for k in range(n)]

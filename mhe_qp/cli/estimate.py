@@ -236,7 +236,9 @@ def register(app: typer.Typer) -> None:
         on_bad_sample: str = typer.Option(
             "fail",
             "--on-bad-sample",
-            help="NaN/Inf current or voltage: fail, or hold the last estimate (status -1).",
+            help="NaN/Inf current or voltage: fail, or hold the last estimate (status -1); "
+            "after held rows the estimator restarts at the angle and speed the last estimate "
+            "predicts, and its window refills (status > 0 rows).",
         ),
         progress: bool = typer.Option(
             True, "--progress/--no-progress", help="Progress bar on stderr."
