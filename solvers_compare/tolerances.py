@@ -56,7 +56,9 @@ SOLVER_TOLERANCES: dict[str, float] = {
     "kkt-banded": 1e-10,
     "condensed-chol": 1e-9,  # 7e-16
     # OSQP's polishing solves a KKT system regularised by delta = 1e-6 and refined 3 times:
-    # on the 70 rpm bounded windows that leaves 7e-6 (without polishing, qpsolvers:osqp: 5e-9)
+    # on the 70 rpm bounded windows that leaves 7e-6 (without polishing, qpsolvers:osqp: 5e-9);
+    # `mhe-qp compare` meets 3.8e-5 on bounded N = 2 at 1000 rpm and shows osqp "not correct"
+    # there — the table is not widened to hide that
     "osqp": 1e-5,
     "proxqp": 1e-6,  # 4e-9
     "proxqp-sparse": 1e-6,  # 4e-9
@@ -71,7 +73,7 @@ SOLVER_TOLERANCES: dict[str, float] = {
     "casadi:qpoases": 1e-8,  # 8e-13
     "casadi:daqp": 1e-8,  # 1e-12
     "casadi:highs": 1e-8,  # 2e-11
-    "casadi:osqp": 1e-5,  # 7e-6, polishing as for osqp
+    "casadi:osqp": 1e-5,  # 7e-6, polishing as for osqp (compare: 3.7e-5 / 1e-4 on bounded)
     # CasADi's proxqp interface cannot switch on the duality-gap check: 2e-7
     "casadi:proxqp": 1e-6,
     "casadi:piqp": 1e-7,  # 2e-9

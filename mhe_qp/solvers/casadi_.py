@@ -114,8 +114,10 @@ def plugin_options(plugin: str, settings: SolverSettings, m: int = 1) -> dict:
             "qp_regularization_value": 0.0,
             "output_flag": v,
         }
-        if tl > 0:
-            h["time_limit"] = tl
+        # no "time_limit": HiGHS counts it over the life of the (cached) solver object, so
+        # after ~10 ms of earlier solves every call stopped at once with "Time limit
+        # reached" (measured: half the compare windows failed); the registry marks slow
+        # solves TIME_LIMIT itself
         opts["highs"] = h
     elif plugin == "piqp":
         opts["piqp"] = {
