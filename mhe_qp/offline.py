@@ -20,6 +20,7 @@ accepted output, after which the window refills (status > 0 rows) and goes on.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -37,7 +38,7 @@ from mhe_qp.estimator import STATUS_INVALID_INPUT, Estimator
 from mhe_qp.fastcsv import FastCsv
 from mhe_qp.logs import ESTIMATE_HEADER, LogStream, write_estimate_rows
 
-__all__ = ["EstimateSummary", "TruthMetrics", "atomic_output", "estimate_log"]
+__all__ = ["EstimateSummary", "TruthMetrics", "atomic_output", "check_output", "estimate_log"]
 
 _DEG = 180.0 / math.pi
 
@@ -170,6 +171,39 @@ class EstimateSummary:
         }
 
 
+def check_output(path: str | Path, *, input_path: str | Path | None = None) -> Path:
+    """Check, before any work, that ``path`` can be written as an output file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The output file.
+    input_path : str or Path, optional
+        The input log, which the output must not overwrite.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    InvalidParameterError
+        If the folder does not exist or is not writable, the path is a folder, or it is the
+        input.
+    """
+    path = Path(path)
+    folder = path.parent
+    if not folder.is_dir():
+        raise InvalidParameterError(f"{path}: output folder {folder} does not exist")
+    if path.is_dir():
+        raise InvalidParameterError(f"{path}: is a folder, not an output file")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InvalidParameterError(f"{path}: output folder {folder} is not writable")
+    if input_path is not None and path.resolve() == Path(input_path).resolve():
+        raise InvalidParameterError(f"{path}: the output would overwrite the input log")
+    return path
+
+
 class atomic_output:
     """Write to a temporary file beside ``path``; rename onto it on success, delete on failure.
 
@@ -185,10 +219,8 @@ class atomic_output:
     """
 
     def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
+        self.path = check_output(path)
         folder = self.path.parent
-        if not folder.is_dir():
-            raise InvalidParameterError(f"{self.path}: output folder {folder} does not exist")
         try:
             fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=folder)
         except OSError as exc:
@@ -353,9 +385,11 @@ def estimate_log(
     """
     if not (math.isfinite(skip_s) and skip_s >= 0):
         raise InvalidParameterError(f"--skip must be >= 0 seconds, got {skip_s!r}")
-    out_path = Path(output)
-    if out_path.resolve() == stream.path.resolve():
-        raise InvalidParameterError(f"{out_path}: the output would overwrite the input log")
+    out_path = check_output(output, input_path=stream.path)
+    if json_path is not None:
+        json_path = check_output(json_path, input_path=stream.path)
+        if json_path.resolve() == out_path.resolve():
+            raise InvalidParameterError(f"{json_path}: --json and --output are the same file")
     summary = EstimateSummary(ts=stream.ts, extra=dict(extra or {}))
     metrics = TruthMetrics(pole_pairs, skip_s) if stream.has_truth else None
     t_start = time.perf_counter()
@@ -365,8 +399,10 @@ def estimate_log(
     last_th, last_om = 0.0, 0.0
     # rows are formatted, written and scored by one worker thread, in order, while the next
     # chunk is estimated (the compiled formatter, file writes and numpy release the GIL)
+    # both outputs are opened (as temporary files) before the first row is read
     with (
         atomic_output(out_path) as out,
+        contextlib.nullcontext() if json_path is None else atomic_output(json_path) as js,
         ThreadPoolExecutor(max_workers=1, thread_name_prefix="mhe-qp-out") as writer,
     ):
         out.file.write(ESTIMATE_HEADER.encode("ascii"))
@@ -399,7 +435,6 @@ def estimate_log(
             pending.result()
         summary.seconds = time.perf_counter() - t_start + stream.open_seconds
         summary.metrics = metrics.as_dict() if metrics is not None else None
-        if json_path is not None:
-            with atomic_output(json_path) as js:
-                js.file.write(json.dumps(summary.as_dict(), indent=2).encode("utf-8"))
+        if js is not None:
+            js.file.write(json.dumps(summary.as_dict(), indent=2).encode("utf-8"))
     return summary

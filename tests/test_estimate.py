@@ -404,6 +404,42 @@ def test_bad_options(log_1000, tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("target", ["json missing folder", "json is a folder", "csv is a folder"])
+def test_outputs_checked_before_the_log_is_read(target, log_1000, tmp_path, capsys):
+    """A bad output is reported before the log (whose line 2502 is bad) is processed."""
+    lines = log_1000[0].read_text().splitlines(keepends=True)
+    cells = lines[2501].split(",")
+    cells[1] = "1.2.3"
+    lines[2501] = ",".join(cells)
+    log = tmp_path / "late.csv"
+    log.write_text("".join(lines))
+    (tmp_path / "folder").mkdir()
+    out, js = tmp_path / "est.csv", tmp_path / "est.json"
+    if target == "json missing folder":
+        js, fragment = tmp_path / "no" / "m.json", "does not exist"
+    elif target == "json is a folder":
+        js, fragment = tmp_path / "folder", "is a folder"
+    else:
+        out, fragment = tmp_path / "folder", "is a folder"
+    argv = ["estimate", "-i", str(log), "-o", str(out), "--json", str(js), "--block-bytes", "4096"]
+    code, _, err = run_cli(argv, capsys)
+    assert code == 2 and fragment in err and "line 2502" not in err, err
+    assert leftovers(tmp_path) == [] or leftovers(tmp_path) == ["folder"]
+
+
+def test_estimate_log_checks_the_json_output_first(tmp_path):
+    from mhe_qp.errors import InvalidParameterError
+    from mhe_qp.offline import estimate_log
+
+    log = tmp_path / "log.csv"
+    log.write_text(csv_text(good_rows(20)))
+    est = _Recorder()
+    for bad in (tmp_path / "no" / "m.json", tmp_path, tmp_path / "est.csv"):
+        with LogStream(log) as stream, pytest.raises(InvalidParameterError):
+            estimate_log(stream, est, tmp_path / "est.csv", pole_pairs=4, json_path=bad)
+    assert est.steps == [] and leftovers(tmp_path) == []
+
+
 def test_console_script_prints_one_line_no_traceback(tmp_path):
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     out = tmp_path / "est.csv"

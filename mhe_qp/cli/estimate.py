@@ -252,7 +252,7 @@ def register(app: typer.Typer) -> None:
 
         from mhe_qp.logs import LogStream
         from mhe_qp.motor import MotorParams
-        from mhe_qp.offline import estimate_log
+        from mhe_qp.offline import check_output, estimate_log
 
         if estimator not in ("mhe", "ekf"):
             raise InvalidParameterError(f"--estimator must be mhe or ekf, got {estimator!r}")
@@ -264,10 +264,12 @@ def register(app: typer.Typer) -> None:
             )
         if not (math.isfinite(skip) and skip >= 0):
             raise InvalidParameterError(f"--skip must be >= 0 seconds, got {skip!r}")
-        if json_path is not None and not json_path.parent.is_dir():
-            raise InvalidParameterError(
-                f"{json_path}: output folder {json_path.parent} does not exist"
-            )
+        # both outputs are checked before the motor, the log, the estimator or the compiler
+        check_output(output, input_path=input)
+        if json_path is not None:
+            check_output(json_path, input_path=input)
+            if json_path.resolve() == output.resolve():
+                raise InvalidParameterError(f"{json_path}: --json and --output are the same file")
         if motor is not None:
             model = MotorParams.from_toml(motor, required=("R", "L", "psi_f", "pole_pairs"))
         else:
