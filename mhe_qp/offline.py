@@ -99,23 +99,23 @@ class TruthMetrics:
         self.sum_w2 += float(np.dot(ew, ew))
 
     def as_dict(self) -> dict:
-        """``theta_error_deg`` (mean, rms, max; electrical °), ``speed_error_rpm`` (rms), n."""
+        """``theta_err_deg`` (mean, rms, max; electrical °), ``speed_err_rpm`` (rms), n."""
         if self.n == 0:
             return {
                 "samples": 0,
                 "skip_s": self.skip_s,
-                "theta_error_deg": {"mean": None, "rms": None, "max": None},
-                "speed_error_rpm": {"rms": None},
+                "theta_err_deg": {"mean": None, "rms": None, "max": None},
+                "speed_err_rpm": {"rms": None},
             }
         return {
             "samples": self.n,
             "skip_s": self.skip_s,
-            "theta_error_deg": {
+            "theta_err_deg": {
                 "mean": self.sum_e / self.n,
                 "rms": math.sqrt(self.sum_e2 / self.n),
                 "max": self.max_e,
             },
-            "speed_error_rpm": {"rms": math.sqrt(self.sum_w2 / self.n)},
+            "speed_err_rpm": {"rms": math.sqrt(self.sum_w2 / self.n)},
         }
 
 

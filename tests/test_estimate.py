@@ -82,10 +82,10 @@ def test_round_trip_with_truth(backend, log_1000, tmp_path, capsys, request):
     assert np.all(est[:, 1] > -math.pi - 1e-7) and np.all(est[:, 1] <= math.pi + 1e-7)
     assert set(np.unique(est[:, 3])) <= {0, 1, 2}
     m = json.loads(js.read_text())
-    th = m["truth"]["theta_error_deg"]
+    th = m["truth"]["theta_err_deg"]
     assert m["rows"] == log.t.size and m["truth"]["samples"] > 1500
     assert th["rms"] < 0.5 and th["max"] < 3.0 and abs(th["mean"]) < 0.3
-    assert m["truth"]["speed_error_rpm"]["rms"] < 10.0
+    assert m["truth"]["speed_err_rpm"]["rms"] < 10.0
     assert "theta error" in stdout and "samples/s" in stdout
     # the metrics agree with the file written
     sel = (log.t >= 0.1) & (est[:, 3] == 0)

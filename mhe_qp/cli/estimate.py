@@ -351,13 +351,13 @@ def _print_summary(summary, desc: dict) -> None:
     ]
     m = summary.metrics
     if m is not None:
-        th = m["theta_error_deg"]
+        th = m["theta_err_deg"]
         if m["samples"]:
             lines.append(
                 f"theta error (electrical deg, after {m['skip_s']:g} s, {m['samples']} samples):"
                 f" mean {th['mean']:+.4f}  rms {th['rms']:.4f}  max {th['max']:.4f}"
             )
-            lines.append(f"speed error (mechanical rpm): rms {m['speed_error_rpm']['rms']:.4f}")
+            lines.append(f"speed error (mechanical rpm): rms {m['speed_err_rpm']['rms']:.4f}")
         else:
             lines.append(f"truth: no valid rows after --skip {m['skip_s']:g} s to score")
     sys.stdout.write("\n".join(lines) + "\n")
