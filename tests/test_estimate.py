@@ -389,7 +389,11 @@ def test_bad_options(log_1000, tmp_path, capsys):
         (["--eta", "eta_x=1"], "unknown weight 'eta_x'"),
         (["--eta", "-1"], "positive"),
         (["--estimator", "kalman"], "--estimator"),
-        (["--estimator", "ekf", "--horizon", "3"], "--horizon"),
+        (["--estimator", "ekf", "--horizon", "3"], "--horizon does not apply to --estimator ekf"),
+        (
+            ["--estimator", "ekf", "--horizon", "3", "--eta", "1", "--solver", "osqp"],
+            "--solver, --horizon and --eta do not apply to --estimator ekf",
+        ),
         (["--solver", "nope"], "unknown solver 'nope'"),
         (["--horizon", "0"], "horizon"),
         (["--skip", "-1"], "--skip"),

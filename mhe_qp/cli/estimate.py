@@ -124,7 +124,9 @@ def build_estimator(
         }
         bad = [k for k, v in given.items() if v is not None]
         if bad:
-            raise InvalidParameterError(f"{', '.join(bad)} do(es) not apply to --estimator ekf")
+            verb = "does" if len(bad) == 1 else "do"
+            names = bad[0] if len(bad) == 1 else f"{', '.join(bad[:-1])} and {bad[-1]}"
+            raise InvalidParameterError(f"{names} {verb} not apply to --estimator ekf")
         if backend != "python":
             raise InvalidParameterError("--estimator ekf has only the python backend")
         try:
