@@ -93,6 +93,29 @@ def test_cli_run_and_user_error_exit_code(tmp_path, capsys):
     assert "unknown key" in capsys.readouterr().err
 
 
+def test_cli_run_table_not_truncated_in_a_pipe(tmp_path, capsys):
+    p = tmp_path / "tiny.toml"
+    p.write_text(GOOD, encoding="utf-8")
+    with pytest.raises(SystemExit) as ok:
+        main(["run", str(p), "--json", str(tmp_path / "m.json"), "--quiet"])
+    assert ok.value.code in (0, None)
+    cap = capsys.readouterr()
+    for header in ("estimator", "closing", "θ rms", "speed rms (rpm)", "lowest rpm", "step (µs)"):
+        assert header in cap.out, cap.out
+    assert not any("…" in line for line in cap.out.splitlines()[1:])  # the title has t0 … t1
+    assert "run closed by true: " in cap.err and "None" not in cap.err
+
+
+def test_run_line_formats_times():
+    from mhe_qp.cli.run import run_line
+
+    r = {"closing": "mhe", "switch_time_s": 0.07490000000000001, "lost_time_s": None}
+    r["real_time_factor"] = 0.8551
+    assert run_line(r) == "run closed by mhe: switch at 0.0749 s, not lost, real-time factor 0.855"
+    r.update(switch_time_s=None, lost_time_s=0.123456)
+    assert run_line(r) == "run closed by mhe: no switch, lost at 0.1235 s, real-time factor 0.855"
+
+
 def test_cli_study_horizon(tmp_path):
     with pytest.raises(SystemExit) as ok:
         main(

@@ -7,7 +7,38 @@ from pathlib import Path
 
 import typer
 
-__all__ = ["register"]
+__all__ = ["register", "run_line"]
+
+#: Console width when stdout/stderr is a file or a pipe (rich would use 80 columns).
+_PIPE_WIDTH = 160
+
+_COLUMNS = (
+    "estimator",
+    "closing",
+    "θ mean",
+    "θ rms",
+    "θ max",
+    "speed rms (rpm)",
+    "lost",
+    "lowest rpm",
+    "step (µs)",
+)
+
+
+def _seconds(v: float | None) -> str:
+    return "—" if v is None else f"{v:.4g} s"
+
+
+def run_line(r: dict) -> str:
+    """One line per run of the scenario: closing estimator, switch and loss times, speed."""
+    switch = (
+        "no switch" if r["switch_time_s"] is None else f"switch at {_seconds(r['switch_time_s'])}"
+    )
+    lost = "not lost" if r["lost_time_s"] is None else f"lost at {_seconds(r['lost_time_s'])}"
+    return (
+        f"run closed by {r['closing']}: {switch}, {lost}, "
+        f"real-time factor {r['real_time_factor']:.3f}"
+    )
 
 
 def register(app: typer.Typer) -> None:
@@ -33,6 +64,8 @@ def register(app: typer.Typer) -> None:
 
         sc = load_scenario(scenario)
         console = Console(stderr=True)
+        if not console.is_terminal:  # files and pipes get whole lines, not 80 columns
+            console = Console(stderr=True, width=_PIPE_WIDTH)
         if quiet:
             outcome = run_scenario(sc)
         else:
@@ -48,20 +81,11 @@ def register(app: typer.Typer) -> None:
         written = write_outputs(outcome, out, json_path)
         m = outcome.metrics
         table = Table(
-            title=f"{sc.name}: errors over t = {m['window_s'][0]:g} … {m['window_s'][1]:g} s"
+            title=f"{sc.name}: errors over t = {m['window_s'][0]:g} … {m['window_s'][1]:g} s "
+            "(θ in electrical degrees)"
         )
-        for col in (
-            "estimator",
-            "closing",
-            "θ mean (°e)",
-            "θ rms (°e)",
-            "θ max (°e)",
-            "speed rms (rpm)",
-            "lost",
-            "lowest rpm",
-            "step (µs)",
-        ):
-            table.add_column(col)
+        for col in _COLUMNS:
+            table.add_column(col, justify="left" if col in ("estimator", "closing") else "right")
 
         def f(v: float | None, fmt: str = ".3f") -> str:
             return "—" if v is None else format(v, fmt)
@@ -79,12 +103,12 @@ def register(app: typer.Typer) -> None:
                 f(e["lowest_stable_rpm"], ".0f"),
                 f(e["step_us"]["median"], ".1f"),
             )
-        Console().print(table)
+        stdout = Console()
+        if not stdout.is_terminal:
+            stdout = Console(width=_PIPE_WIDTH)
+        stdout.print(table)
         for r in m["runs"]:
-            console.print(
-                f"run closed by {r['closing']}: switch at {r['switch_time_s']} s, "
-                f"lost at {r['lost_time_s']} s, real-time factor {r['real_time_factor']:.3f}"
-            )
+            console.print(run_line(r))
         for p in written:
             console.print(f"wrote {p}")
         if out is None and json_path is None:

@@ -84,6 +84,9 @@ def register(app: typer.Typer) -> None:
                 f(r["speed_err_rpm"]["rms"], ".2f"),
                 f(r["step_us"]["median"], ".1f"),
             )
-        Console().print(table)
+        stdout = Console()
+        if not stdout.is_terminal:  # files and pipes get the whole table, not 80 columns
+            stdout = Console(width=160)
+        stdout.print(table)
         write_study(res, out / "horizon_study.json", out / "horizon_study.png")
         console.print(f"wrote {out / 'horizon_study.json'} and {out / 'horizon_study.png'}")
