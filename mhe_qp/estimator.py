@@ -107,7 +107,7 @@ class Estimator(Protocol):
         """Forget the past; start from electrical angle θ0 (rad) and speed ω0 (rad/s)."""
         ...
 
-    def step(self, i_ab, u_ab_prev) -> tuple[float, float, int]:
+    def step(self, i_ab: Sequence[float], u_ab_prev: Sequence[float]) -> tuple[float, float, int]:
         """Take i_k (A) and u_{k−1} (V); return (θ̂_e rad, ω̂_e rad/s, status)."""
         ...
 
@@ -270,7 +270,7 @@ class MheEstimator:
         self._P = np.diag(self.p0_diag)
         self._pc = (self.p0_diag[0], 0j, self.p0_diag[2])
 
-    def step(self, i_ab, u_ab_prev) -> tuple[float, float, int]:
+    def step(self, i_ab: Sequence[float], u_ab_prev: Sequence[float]) -> tuple[float, float, int]:
         """Process one sample.
 
         Parameters
@@ -307,9 +307,10 @@ class MheEstimator:
         p[iu - 2], p[iu - 1] = ia, ib
         self._count += 1
         if self._count <= N:
-            self._advance_pll(None)
-            if first:
+            if first:  # reset()'s θ0, ω0 are the state at this sample: nothing to advance
                 self._y0 = (ia, ib)
+            else:
+                self._advance_pll(None)
             return self.theta_e, self.omega_e, N + 1 - self._count
 
         A_d, B_d = discretise(self.motor, self.ts, self._omega, self.formulation.discretisation)

@@ -48,7 +48,7 @@ class Ccs:
     data: np.ndarray
 
     @classmethod
-    def from_any(cls, M) -> Ccs:
+    def from_any(cls, M: np.ndarray | sp.spmatrix | Ccs) -> Ccs:
         """Build from a dense array, a scipy sparse matrix, or a :class:`Ccs`."""
         if isinstance(M, Ccs):
             return M
@@ -127,7 +127,15 @@ class Qp:
     meta: dict = field(default_factory=dict, compare=False)
 
     @classmethod
-    def from_matrices(cls, P, q, A=None, l=None, u=None, meta: dict | None = None) -> Qp:
+    def from_matrices(
+        cls,
+        P: np.ndarray | sp.spmatrix,
+        q: np.ndarray,
+        A: np.ndarray | sp.spmatrix | None = None,
+        l: np.ndarray | None = None,
+        u: np.ndarray | None = None,
+        meta: dict | None = None,
+    ) -> Qp:
         """Build from dense or scipy matrices (A, l, u may be None for no constraints)."""
         q = np.asarray(q, dtype=float).ravel()
         n = q.shape[0]

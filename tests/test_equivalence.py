@@ -125,17 +125,31 @@ def test_references_are_exact() -> None:
         assert rd <= 1e-9 * scale, label
 
 
+#: First-order solvers may stop short of eps_abs = 1e-9 on some windows (OSQP on paper and
+#: fullspace: 32-35 of 40 measured); they must still solve this share of every formulation.
+FIRST_ORDER_MIN_SOLVED = 0.75
+
+
 @pytest.mark.parametrize("solver", list(SOLVERS))
 def test_backend_agrees_on_simulated_windows(solver: str) -> None:
+    backend = SOLVERS[solver]
     solved: dict[str, int] = {}
+    total: dict[str, int] = {}
+    expected_failure: dict[str, bool] = {}
     for label, qp, ref in simulated_cases():
         ok = check_against_reference(solver, qp, ref, label)
         name = label.split("/")[0]
         solved[name] = solved.get(name, 0) + int(ok)
-    print(f"{solver}: windows solved per formulation {solved}")
-    accepted = [n for n in solved if solved[n] or n == "condensed"]
-    assert sum(solved.values()) > 0, f"{solver} solved nothing"
-    assert accepted
+        total[name] = total.get(name, 0) + 1
+        expected_failure[name] = qp.kind not in backend.accepts or (
+            solver in NEEDS_POSITIVE_DEFINITE and _p_is_singular(qp)
+        )
+    print(f"{solver}: windows solved per formulation {solved} of {total}")
+    for name, n in total.items():
+        if expected_failure[name]:
+            continue
+        floor = FIRST_ORDER_MIN_SOLVED if backend.family == "first-order" else 1.0
+        assert solved[name] >= floor * n, f"{solver} solved {solved[name]}/{n} {name} windows"
 
 
 finite = {"allow_nan": False, "allow_infinity": False}

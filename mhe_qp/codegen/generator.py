@@ -635,7 +635,7 @@ int ${prefix}_step(${prefix}_state *s, const real_t i_ab[2], const real_t u_ab_p
     s->iy = s->iy + 1 == CG_M ? 0 : s->iy + 1;
     if (s->count < CG_M) ++s->count;
     if (s->count <= CG_N) {
-        mhe_pll(s, 0, 0, 0);
+        if (s->count > 1) mhe_pll(s, 0, 0, 0); /* init's theta0 is the angle at sample 1 */
         *theta_e = s->theta_e;
         *omega_e = s->omega_e;
         return CG_M - s->count;
