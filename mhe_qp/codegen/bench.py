@@ -296,10 +296,8 @@ def _compile(cmd: list[str], cwd: Path) -> None:
         raise CompileError(f"compile failed: {proc.stderr.strip()[:2000]}")
 
 
-def _callgrind(exe: Path, stream: Path, steps: int, symbol: str, work: Path) -> float | None:
-    if steps <= 0 or shutil.which("valgrind") is None:
-        return None
-    out = work / f"cg.{exe.name}.out"
+def _callgrind_total(exe: Path, stream: Path, steps: int, symbol: str, work: Path) -> int | None:
+    out = work / f"cg.{exe.name}.{steps}.out"
     cmd = [
         "valgrind",
         "--tool=callgrind",
@@ -314,7 +312,22 @@ def _callgrind(exe: Path, stream: Path, steps: int, symbol: str, work: Path) -> 
     if proc.returncode != 0 or not out.exists():
         return None
     m = re.search(r"^(?:summary|totals):\s*(\d+)", out.read_text(), re.M)
-    return int(m.group(1)) / steps if m else None
+    return int(m.group(1)) if m else None
+
+
+def _callgrind(exe: Path, stream: Path, steps: int, symbol: str, work: Path) -> float | None:
+    """Instructions per step: the difference of a 2·steps and a steps run, over steps.
+
+    A single run's total / steps carried a one-off ~1e6 instructions inside the first calls
+    (1,670 per step at 2,000 steps, 1,170 at 20,000); the difference removes it.
+    """
+    if steps <= 0 or shutil.which("valgrind") is None:
+        return None
+    one = _callgrind_total(exe, stream, steps, symbol, work)
+    two = _callgrind_total(exe, stream, 2 * steps, symbol, work)
+    if one is None or two is None:
+        return None
+    return (two - one) / steps
 
 
 def _osqp_bench(
