@@ -58,8 +58,11 @@ __all__ = [
     "build_estimator",
     "load_scenario",
     "parse_scenario",
+    "plot_result",
     "register_estimator_factory",
+    "result_figure",
     "run_scenario",
+    "theta_error_limit",
     "write_outputs",
 ]
 
@@ -453,41 +456,104 @@ def save_traces(result: DriveResult, path: Path) -> None:
     np.savez_compressed(path, **arrays)
 
 
-def plot_result(result: DriveResult, path: Path, title: str) -> None:
-    """PNG laid out like the paper's figures: speed, position, position error, currents."""
+#: Estimator traces take these colours in order; the current traces take others (and the
+#: truth is black), so no two traces of one panel share a colour.
+_ESTIMATOR_COLOURS = (
+    "tab:blue", "tab:orange", "tab:green", "tab:red", "tab:pink", "tab:olive", "tab:cyan",
+    "tab:gray",
+)  # fmt: skip
+_CURRENT_COLOURS = ("tab:purple", "tab:brown")
+
+
+def theta_error_limit(result: DriveResult, window: tuple[float, float] | None) -> float | None:
+    """Half-range (el. deg) of the θ-error axis: 1.2 × the largest |error| inside ``window``.
+
+    None when there is no window, no estimator, or no finite error inside it (the axis then
+    keeps matplotlib's limits, capped at ±45°).
+    """
+    if window is None or not result.estimates:
+        return None
+    sel = (result.t >= window[0]) & (result.t <= window[1])
+    peak = 0.0
+    for nm in result.estimates:
+        e = np.abs(theta_error_deg(result, nm)[sel])
+        e = e[np.isfinite(e)]
+        if e.size:
+            peak = max(peak, float(e.max()))
+    return 1.2 * peak if peak > 0 else None
+
+
+def plot_result(
+    result: DriveResult, path: Path, title: str, window: tuple[float, float] | None = None
+) -> None:
+    """PNG laid out like the paper's figures: speed, position, position error, currents.
+
+    Parameters
+    ----------
+    result : DriveResult
+    path : Path
+        PNG to write.
+    title : str
+        Scenario name.
+    window : (t0, t1), optional
+        The metrics window (s): shaded on every panel, and the θ-error axis is scaled to the
+        errors inside it (symmetric, 1.2 × the largest |error| of all estimators there), so
+        start-up transients do not hide the steady differences.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    fig = result_figure(result, title, window)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def result_figure(result: DriveResult, title: str, window: tuple[float, float] | None = None):
+    """The matplotlib figure of :func:`plot_result` (the caller closes it)."""
+    import matplotlib.pyplot as plt
+
     p = result.config.motor.pole_pairs
     fig, ax = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
     t = result.t
-    ax[0].plot(t, result.rpm_ref, "k--", lw=1, label="reference")
+    ax[0].plot(t, result.rpm_ref, "--", color="0.5", lw=1, label="reference")
     ax[0].plot(t, result.rpm, "k", lw=1.2, label="true")
     ax[1].plot(t, result.theta, "k", lw=1.2, label="true")
-    for nm, e in result.estimates.items():
-        ax[0].plot(t, e.omega / p * 60 / (2 * math.pi), lw=0.8, label=nm)
-        ax[1].plot(t, e.theta, lw=0.8, label=nm)
-        ax[2].plot(t, theta_error_deg(result, nm), lw=0.8, label=nm)
-    ax[3].plot(t, result.i_ab[:, 0], lw=0.8, label="i_α")
-    ax[3].plot(t, result.i_ab[:, 1], lw=0.8, label="i_β")
+    for j, (nm, e) in enumerate(result.estimates.items()):
+        c = _ESTIMATOR_COLOURS[j % len(_ESTIMATOR_COLOURS)]
+        ax[0].plot(t, e.omega / p * 60 / (2 * math.pi), lw=0.8, color=c, label=nm)
+        ax[1].plot(t, e.theta, lw=0.8, color=c, label=nm)
+        ax[2].plot(t, theta_error_deg(result, nm), lw=0.8, color=c, label=nm)
+    ax[3].plot(t, result.i_ab[:, 0], lw=0.8, color=_CURRENT_COLOURS[0], label="i_α")
+    ax[3].plot(t, result.i_ab[:, 1], lw=0.8, color=_CURRENT_COLOURS[1], label="i_β")
     ax[3].plot(t, result.i_dq[:, 1], "k", lw=0.8, label="i_q")
     ax[0].set_ylabel("speed (rpm)")
     ax[1].set_ylabel("θ_e (rad)")
     ax[2].set_ylabel("θ error (el. deg)")
     ax[3].set_ylabel("current (A)")
     ax[3].set_xlabel("t (s)")
-    lim = ax[2].get_ylim()
-    ax[2].set_ylim(max(lim[0], -45), min(lim[1], 45))
-    for a in ax:
+    half = theta_error_limit(result, window)
+    if half is not None:
+        ax[2].set_ylim(-half, half)
+        ax[2].set_title(
+            f"θ error, axis scaled to the metrics window (±{half:.3g}°); "
+            "earlier transients may run off the scale",
+            fontsize=8,
+        )
+    else:
+        lim = ax[2].get_ylim()
+        ax[2].set_ylim(max(lim[0], -45), min(lim[1], 45))
+    for k, a in enumerate(ax):
+        if window is not None:
+            a.axvspan(*window, color="0.85", alpha=0.5, lw=0, zorder=0,
+                      label="metrics window" if k == 0 else None)  # fmt: skip
         a.grid(alpha=0.3)
         a.legend(loc="upper right", fontsize=7)
     closing = result.closing if result.closing != TRUE_ANGLE else "true angle"
     ax[0].set_title(f"{title}: loop closed by {closing}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 def write_outputs(
@@ -501,7 +567,7 @@ def write_outputs(
         for r in outcome.results:
             stem = f"{name}_{r.closing}"
             save_traces(r, out_dir / f"{stem}.npz")
-            plot_result(r, out_dir / f"{stem}.png", name)
+            plot_result(r, out_dir / f"{stem}.png", name, outcome.scenario.window)
             written += [out_dir / f"{stem}.npz", out_dir / f"{stem}.png"]
         if json_path is None:
             json_path = out_dir / f"{name}_metrics.json"

@@ -20,7 +20,7 @@ from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import check_horizon
 from scenarios.runner import EstimatorSpec, build_estimator
 
-__all__ = ["horizon_study", "plot_horizon_study"]
+__all__ = ["horizon_figure", "horizon_study", "plot_horizon_study", "write_study"]
 
 
 def horizon_study(
@@ -136,35 +136,76 @@ def horizon_study(
 
 
 def plot_horizon_study(study: dict, path: Path) -> None:
-    """One PNG: rms θ error and step time against N, one line per speed (EKF dashed)."""
+    """One PNG: rms θ error, rms speed error and step time against N, one colour per speed.
+
+    The MHE is drawn as solid lines with markers at each studied N (the N axis is ticked at
+    exactly those integers); the EKF, which has no horizon, as a dashed level line of the
+    same colour, labelled in the legend.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
-    rpms = sorted({r["rpm"] for r in study["rows"]})
-    for rpm in rpms:
-        rows = [r for r in study["rows"] if r["rpm"] == rpm and r["horizon"] is not None]
-        n = [r["horizon"] for r in rows]
-        line = ax[0].semilogy(
-            n, [r["theta_err_deg"]["rms"] for r in rows], "o-", label=f"MHE {rpm:g} rpm"
-        )[0]
-        ax[1].plot(n, [r["step_us"]["median"] for r in rows], "o-", label=f"{rpm:g} rpm")
-        ekf = [r for r in study["rows"] if r["rpm"] == rpm and r["horizon"] is None]
-        if ekf and ekf[0]["theta_err_deg"]["rms"] is not None:
-            ax[0].axhline(ekf[0]["theta_err_deg"]["rms"], ls="--", color=line.get_color(), lw=0.8)
-    ax[0].set_xlabel("horizon N")
-    ax[0].set_ylabel("rms θ error (el. deg); dashed: EKF")
-    ax[1].set_xlabel("horizon N")
-    ax[1].set_ylabel(f"median step time (µs, {study['backend']})")
-    for a in ax:
-        a.grid(alpha=0.3, which="both")
-        a.legend(fontsize=7)
-    fig.suptitle(f"Horizon study: {study['formulation']} / {study['solver']}")
-    fig.tight_layout()
+    fig = horizon_figure(study)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def horizon_figure(study: dict):
+    """The matplotlib figure of :func:`plot_horizon_study` (the caller closes it)."""
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import ScalarFormatter
+
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.4))
+    rows = study["rows"]
+    rpms = sorted({r["rpm"] for r in rows})
+    horizons = sorted({r["horizon"] for r in rows if r["horizon"] is not None})
+    panels = (
+        (lambda r: r["theta_err_deg"]["rms"], "rms θ error (electrical °)", True),
+        (lambda r: r["speed_err_rpm"]["rms"], "rms speed error (rpm)", True),
+        (
+            lambda r: r["step_us"]["median"],
+            f"median step time (µs; MHE: {study['backend']})",
+            False,
+        ),
+    )
+    for j, rpm in enumerate(rpms):
+        colour = f"C{j % 10}"
+        mhe = [r for r in rows if r["rpm"] == rpm and r["horizon"] is not None]
+        ekf = [r for r in rows if r["rpm"] == rpm and r["horizon"] is None]
+        n = [r["horizon"] for r in mhe]
+        for a, (value, _, log) in zip(ax, panels, strict=True):
+            ys = [value(r) for r in mhe]
+            if any(y is not None for y in ys):
+                draw = a.semilogy if log else a.plot
+                draw(n, [float("nan") if y is None else y for y in ys], "o-", color=colour,
+                     label=f"MHE {rpm:g} rpm")  # fmt: skip
+            if ekf and value(ekf[0]) is not None:
+                a.axhline(value(ekf[0]), ls="--", lw=1.0, color=colour, label=f"EKF {rpm:g} rpm")
+    for a, (value, label, log) in zip(ax, panels, strict=True):
+        ys = [value(r) for r in rows if value(r) is not None and value(r) > 0]
+        if ys and log:  # the EKF's level lines do not take part in autoscaling
+            a.set_ylim(min(ys) / 1.25, max(ys) * 1.25)
+            a.yaxis.set_major_formatter(ScalarFormatter())
+            a.yaxis.set_minor_formatter(ScalarFormatter())
+            a.tick_params(axis="y", which="minor", labelsize=7)
+        elif ys:
+            a.set_ylim(0.0, max(ys) * 1.1)
+        a.set_xlabel("horizon N")
+        a.set_ylabel(label)
+        if horizons:
+            a.set_xticks(horizons)
+            a.set_xticks([], minor=True)
+        a.grid(alpha=0.3, which="both")
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=7)
+    fig.suptitle(
+        f"Horizon study: {study['formulation']} / {study['solver']} "
+        "(solid: MHE against N; dashed: EKF, no horizon)"
+    )
+    fig.tight_layout()
+    return fig
 
 
 def write_study(study: dict, json_path: Path | None, png_path: Path | None) -> None:

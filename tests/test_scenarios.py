@@ -78,6 +78,44 @@ def test_run_writes_metrics_traces_and_plot(tmp_path):
     assert any(f.suffix == ".png" for f in files) and any(f.suffix == ".npz" for f in files)
 
 
+def test_result_figure_scales_error_axis_to_the_window_and_colours_are_distinct(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from mhe_qp.drive.metrics import theta_error_deg
+    from scenarios.runner import result_figure, theta_error_limit
+
+    p = tmp_path / "tiny.toml"
+    p.write_text(GOOD, encoding="utf-8")
+    sc = load_scenario(p)
+    r = run_scenario(sc).results[0]
+    window = sc.window
+    sel = (r.t >= window[0]) & (r.t <= window[1])
+    peak = max(np.abs(theta_error_deg(r, nm)[sel]).max() for nm in r.estimates)
+    assert theta_error_limit(r, window) == pytest.approx(1.2 * peak)
+    full = max(np.abs(theta_error_deg(r, nm)).max() for nm in r.estimates)
+    assert full > 1.2 * peak  # the start-up transient would otherwise set the scale
+    fig = result_figure(r, "tiny", window)
+    try:
+        axes = fig.axes
+        lo, hi = axes[2].get_ylim()
+        assert lo == pytest.approx(-1.2 * peak) and hi == pytest.approx(1.2 * peak)
+        for a in axes:
+            colours = [matplotlib.colors.to_hex(line.get_color()) for line in a.get_lines()]
+            assert len(colours) == len(set(colours)), colours
+            spans = [q for q in a.patches if q.get_x() == pytest.approx(window[0])]
+            assert spans, "metrics window not shaded"
+        # the estimators keep their colour across panels; the currents use others
+        est = {line.get_label(): line.get_color() for line in axes[2].get_lines()}
+        cur = {line.get_color() for line in axes[3].get_lines()}
+        assert not set(est.values()) & cur
+    finally:
+        plt.close(fig)
+
+
 def test_cli_run_and_user_error_exit_code(tmp_path, capsys):
     p = tmp_path / "tiny.toml"
     p.write_text(GOOD, encoding="utf-8")
@@ -136,3 +174,31 @@ def test_cli_study_horizon(tmp_path):
     s = json.loads((tmp_path / "horizon_study.json").read_text())
     assert [r["horizon"] for r in s["rows"]] == [1, 2, None]
     assert (tmp_path / "horizon_study.png").exists()
+
+
+def test_horizon_figure_integer_ticks_speed_error_and_ekf_legend():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from scenarios.study import horizon_figure
+
+    def row(rpm, h, th, sp, us):
+        return {"rpm": rpm, "horizon": h, "theta_err_deg": {"rms": th},
+                "speed_err_rpm": {"rms": sp}, "step_us": {"median": us}}  # fmt: skip
+
+    rows = [row(rpm, h, 0.1 / (h or 3), 0.5, 40.0 + (h or 0)) for rpm in (170.0, 1000.0)
+            for h in (1, 2, None)]  # fmt: skip
+    study = {"formulation": "condensed", "solver": "condensed-chol", "backend": "python"}
+    fig = horizon_figure({**study, "rows": rows})
+    try:
+        theta, speed, step = fig.axes
+        assert "speed" in speed.get_ylabel()
+        for a in (theta, speed, step):
+            assert list(a.get_xticks()) == [1, 2]
+            labels = a.get_legend_handles_labels()[1]
+            assert "EKF 170 rpm" in labels and "MHE 1000 rpm" in labels
+        assert "EKF" not in theta.get_ylabel()
+    finally:
+        plt.close(fig)
