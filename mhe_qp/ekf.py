@@ -38,9 +38,13 @@ from __future__ import annotations
 import cmath
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.motor import MotorParams
+
+if TYPE_CHECKING:  # numpy arrays are accepted too; numpy is not needed at run time
+    import numpy as np
 
 __all__ = ["DEFAULT_P0_DIAG", "DEFAULT_Q_DIAG", "DEFAULT_R_VAR", "REFERENCE_Q_DIAG", "Ekf"]
 
@@ -167,7 +171,9 @@ class Ekf:
         # order: E, ∂i_α/∂θ, ∂i_α/∂ω, ∂i_β/∂θ, ∂i_β/∂ω
         return [E, ts * b * w * c, ts * b * s, ts * b * w * s, -ts * b * c]
 
-    def step(self, i_ab, u_ab_prev) -> tuple[float, float, int]:
+    def step(
+        self, i_ab: Sequence[float] | np.ndarray, u_ab_prev: Sequence[float] | np.ndarray
+    ) -> tuple[float, float, int]:
         """Process one sample.
 
         Parameters

@@ -17,7 +17,7 @@ import os
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -131,7 +131,9 @@ class CEstimator:
         """Forget the past; θ0 (rad) and ω0 (rad/s) are the electrical state at the next sample."""
         self._init(self._state, float(theta0), float(omega0))
 
-    def step(self, i_ab, u_ab_prev) -> tuple[float, float, int]:
+    def step(
+        self, i_ab: Sequence[float] | np.ndarray, u_ab_prev: Sequence[float] | np.ndarray
+    ) -> tuple[float, float, int]:
         """One sample: i_k (A) and u_{k−1} (V) → (θ̂_e rad, ω̂_e rad/s, status).
 
         Status as :mod:`mhe_qp.estimator`: 0 valid, > 0 filling, −1 invalid input,
@@ -144,7 +146,9 @@ class CEstimator:
         )
         return float(self._th.value), float(self._om.value), int(st)
 
-    def run(self, i_ab, u_ab_prev) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def run(
+        self, i_ab: np.ndarray, u_ab_prev: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Many samples in one C loop (continues from the current state).
 
         Parameters
