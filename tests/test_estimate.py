@@ -204,22 +204,7 @@ def test_hold_restarts_the_estimator_after_skipped_steps(tmp_path):
         assert got[k, 1] == got[k - 1, 1]
 
 
-_RESET_XFAIL = pytest.mark.xfail(
-    strict=True,
-    reason="MheEstimator.reset / mhe_init: the PLL coasts one period on the first step after "
-    "reset (θ0 taken as the angle one sample before the next) while the first window's prior "
-    "takes θ0 at the next sample; restarted at 1000 rpm one of the two is ω·T_s = 2.4° off",
-)
-
-
-@pytest.mark.parametrize(
-    "backend",
-    [
-        pytest.param("python", marks=_RESET_XFAIL),
-        pytest.param("c", marks=_RESET_XFAIL),
-        "ekf",
-    ],
-)
+@pytest.mark.parametrize("backend", ["python", "c", "ekf"])
 def test_hold_rows_after_the_refill_at_clean_level(backend, log_1000, tmp_path, capsys, request):
     """A NaN current at row 2000: after the refill the θ error is back at the clean level."""
     path, log = log_1000
