@@ -290,18 +290,27 @@ class _Restart:
 
 
 def _estimate_chunk(
-    est: Estimator, i: np.ndarray, u_prev: np.ndarray, restart: _Restart, ts: float
+    est: Estimator,
+    i: np.ndarray,
+    u_prev: np.ndarray,
+    restart: _Restart,
+    ts: float,
+    bad: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run ``est`` over a chunk, restarting it after every run of refused steps.
 
     A step is refused (status −1) when its i_k or u_{k−1} is not finite (those rows are not
     given to the estimator) or when the estimator returns −1 on it (the rest of the segment
     is then run again after the restart, which forgets what the estimator did past it).
-    The θ̂, ω̂ of refused rows are NaN here: the caller holds them.
+    The θ̂, ω̂ of refused rows are NaN here: the caller holds them. ``bad`` (rows of the
+    chunk with a non-finite i or u, when known) spares the check on clean chunks.
     """
     n = i.shape[0]
-    refused = ~(np.isfinite(i).all(axis=1) & np.isfinite(u_prev).all(axis=1))
-    cuts = [*np.flatnonzero(refused).tolist(), n]
+    if bad is not None and not bad.any() and np.isfinite(u_prev[:1]).all():
+        cuts = [n]
+    else:
+        refused = ~(np.isfinite(i).all(axis=1) & np.isfinite(u_prev).all(axis=1))
+        cuts = [*np.flatnonzero(refused).tolist(), n]
     th = om = st = None
     p = 0
     for q in cuts:
@@ -413,7 +422,7 @@ def estimate_log(
             u_prev[0] = u_last
             u_prev[1:] = chunk.u[:-1]
             u_last = chunk.u[-1].copy()
-            th, om, st = _estimate_chunk(estimator, chunk.i, u_prev, restart, stream.ts)
+            th, om, st = _estimate_chunk(estimator, chunk.i, u_prev, restart, stream.ts, chunk.bad)
             held = chunk.bad | (st == STATUS_INVALID_INPUT)
             if held.any():
                 st[held] = STATUS_INVALID_INPUT
