@@ -79,7 +79,7 @@ ANGLE_OUTPUTS = ("pll", "mhe")
 ARRIVALS = ("fixed", "kalman")
 #: Default process noise per step of ``arrival="kalman"``, diag over [i_α, i_β, φ1, φ2]
 #: (A², A², (rad/s)², (rad/s)²): the best of a grid q_i ∈ 1e-8…1e-2, q_φ ∈ 1e-7…10 at
-#: 170 rpm, FCS-MPC, seed 1 (docs/kalman_arrival.md).
+#: 170 rpm, FCS-MPC, seed 1 (formulations/README.md).
 DEFAULT_ARRIVAL_Q_DIAG: tuple[float, float, float, float] = (1e-6, 1e-6, 1e-4, 1e-4)
 #: Default current measurement variance of ``arrival="kalman"`` (A²): 0.02 A noise.
 DEFAULT_ARRIVAL_R_VAR: float = 4e-4

@@ -174,7 +174,7 @@ def run_170():
 @pytest.mark.xfail(
     strict=True,
     reason="paper Fig. 8 claim not reproduced: the tuned EKF beats the MHE at 170 rpm "
-    "(rms 0.058° vs 0.106°; the MHE does beat the reference-tuned EKF, 0.56°; docs/drive.md)",
+    "(rms 0.058° vs 0.106°; the MHE does beat the reference-tuned EKF, 0.56°; scenarios/README.md)",
 )
 def test_mhe_beats_ekf_at_170_rpm(run_170):
     mh = estimator_metrics(run_170, "mhe", (0.4, 0.8))["theta_err_deg"]["rms"]

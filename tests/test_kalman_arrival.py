@@ -184,7 +184,7 @@ def test_mhe_kalman_n10_beats_ekf_at_1000_rpm() -> None:
     Kalman arrival at N = 10 beats the tuned EKF: measured 0.033° against 0.046° rms.
 
     It is the horizon that wins here (the fixed-weight MHE with the PLL angle at N = 5/10 gets
-    0.035-0.037°); at 70 and 170 rpm neither MHE beats the EKF (docs/kalman_arrival.md).
+    0.035-0.037°); at 70 and 170 rpm neither MHE beats the EKF (formulations/README.md).
     """
     from mhe_qp.drive import DriveConfig, simulate_drive
     from mhe_qp.drive.metrics import estimator_metrics
