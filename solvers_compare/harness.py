@@ -302,6 +302,8 @@ def _sweep_one(
             sol = solve(qp, backend, settings)
             per.append(sol.solve_time_s)
         n_done += 1
+        if not note and "error" in sol.extras:  # a backend that raised: say what, once
+            note = f"raised {sol.extras['error'][:80]}"
         times.append(float(np.median(per)))
         res = sol.primal_residual()
         ok = sol.status is Status.OPTIMAL and res <= config.residual_tol * _bound_scale(qp)
@@ -311,7 +313,7 @@ def _sweep_one(
         if ref_x is not None:
             max_dev = max(max_dev, _deviation(sol.x, ref_x))
         if time.perf_counter() > t_budget and n_done < len(qps):
-            note = f"budget: {n_done} windows"
+            note = f"budget: {n_done} windows" + (f"; {note}" if note else "")
             break
     rate = n_ok / n_done
     return ComboResult(
