@@ -19,7 +19,7 @@ import numpy as np
 from formulations import condensed, condensed_kf
 from mhe_qp.drive import DriveConfig, simulate_drive
 from mhe_qp.drive.metrics import estimator_metrics
-from mhe_qp.ekf import Ekf
+from mhe_qp.ekf import REFERENCE_Q_DIAG, Ekf
 from mhe_qp.estimator import MheEstimator
 from mhe_qp.motor import MotorParams
 from mhe_qp.simulate import simulate_open_loop
@@ -71,6 +71,7 @@ def drive_table(seeds: tuple[int, ...]) -> list[str]:
     def estimators() -> dict:
         return {
             "EKF (tuned)": Ekf(),
+            "EKF (DESIGN §4 starting tuning)": Ekf(q_diag=REFERENCE_Q_DIAG),
             "MHE N=2 fixed (η_φ=1e-3, PLL 40 Hz)": MheEstimator(
                 condensed.build, "condensed-chol", 2, weights={"eta_phi": 1e-3}
             ),
