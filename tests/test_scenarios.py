@@ -202,3 +202,32 @@ def test_horizon_figure_integer_ticks_speed_error_and_ekf_legend():
         assert "EKF" not in theta.get_ylabel()
     finally:
         plt.close(fig)
+
+
+def test_fig9_realistic_is_fig9_plus_dead_time_and_mismatch():
+    """fig9_realistic parses, differs from fig9 only by its imperfections (no simulation)."""
+    from scenarios.lowspeed_study import CONDITIONS, _base, _condition, _estimators
+    from scenarios.runner import parse_scenario
+
+    real, ideal = load_scenario("fig9_realistic"), load_scenario("fig9")
+    c, c9 = real.config, ideal.config
+    assert c.dead_time == pytest.approx(2e-6) and c9.dead_time == 0.0
+    assert c.v_dc == 300.0 and c.ts == pytest.approx(1e-4)  # 6 V per leg, unmodelled
+    m = c.controller_model
+    assert m.R == pytest.approx(1.2 * c.motor.R) and m.L == pytest.approx(0.9 * c.motor.L)
+    assert m.psi_f == pytest.approx(0.95 * c.motor.psi_f) and c9.model is None
+    for k in ("speed_profile", "load_profile", "noise_std", "adc_lsb", "delay", "duration",
+              "switch_rpm", "seed", "current_controller", "motor"):  # fmt: skip
+        assert getattr(c, k) == getattr(c9, k), k
+    assert real.mode == "each" and real.window == ideal.window
+    assert [(e.name, e.options) for e in real.estimators] == [
+        (e.name, e.options) for e in ideal.estimators
+    ]
+    assert "dead time" in real.description and "mismatch" in real.description
+    # every condition of scenarios.lowspeed_study is a valid scenario
+    base = _base()
+    for _, frac, mism in CONDITIONS:
+        for e in _estimators(base):
+            sc = parse_scenario(_condition(base, frac, mism, e["name"], None), "study")
+            assert sc.closing == e["name"] and sc.config.dead_time == pytest.approx(frac * 2e-6)
+            assert (sc.config.model is not None) == mism
