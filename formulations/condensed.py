@@ -14,20 +14,26 @@ from formulations.fullspace import ArrivalWeights, arrival_cost
 from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols
 from mhe_qp.motor import MotorParams
 
-__all__ = ["build"]
+__all__ = ["build", "measurement_rollout"]
 
 
-def _build(s: Symbols) -> Built:
-    z = ca.SX.sym("x0", 4)
-    J = arrival_cost(s, z)
+def measurement_rollout(s: Symbols, z: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Σ_i ‖y_i − C x_i‖² with x_i rolled out from x_{k−N} = z, and x_k (both SX)."""
+    J = ca.SX(0)
     x = z
     for i in range(s.horizon + 1):
         e = s.Y[:, i] - x[0:2]
         J += ca.dot(e, e)
         if i < s.horizon:
             x = s.A_d @ x + s.B_d @ s.U[:, i]
+    return J, x
+
+
+def _build(s: Symbols) -> Built:
+    z = ca.SX.sym("x0", 4)
+    J_meas, x_last = measurement_rollout(s, z)
     empty = ca.SX(0, 1)
-    return Built(z, J, empty, empty, empty, z, x)
+    return Built(z, arrival_cost(s, z) + J_meas, empty, empty, empty, z, x_last)
 
 
 def build(

@@ -24,6 +24,7 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
+from formulations.condensed import measurement_rollout
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols, check_positive
 from mhe_qp.motor import MotorParams
@@ -121,15 +122,9 @@ def _build(s: Symbols) -> Built:
             W[int(j), int(i)] = s.w[k]
     z = ca.SX.sym("x0", 4)
     d = z - s.x_prior
-    J = ca.dot(d, W @ d)
-    x = z
-    for i in range(s.horizon + 1):
-        e = s.Y[:, i] - x[0:2]
-        J += ca.dot(e, e)
-        if i < s.horizon:
-            x = s.A_d @ x + s.B_d @ s.U[:, i]
+    J_meas, x_last = measurement_rollout(s, z)
     empty = ca.SX(0, 1)
-    return Built(z, J, empty, empty, empty, z, x)
+    return Built(z, ca.dot(d, W @ d) + J_meas, empty, empty, empty, z, x_last)
 
 
 def build(
