@@ -12,7 +12,6 @@ from mhe_qp.errors import (
     MheQpError,
     MotorFileError,
     SolverNotFoundError,
-    UnsupportedProblemError,
 )
 from mhe_qp.formulation import CasadiQpFormulation, QpFormulation, Window
 from mhe_qp.model import discretise, discretise_sx
@@ -36,7 +35,6 @@ __all__ = [
     "Solution",
     "SolverNotFoundError",
     "Status",
-    "UnsupportedProblemError",
     "Window",
     "__version__",
     "discretise",

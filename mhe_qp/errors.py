@@ -37,10 +37,6 @@ class FormulationNotFoundError(MheQpError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
-class UnsupportedProblemError(MheQpError, ValueError):
-    """A solver was given a QP of a kind it does not accept (inequalities for a closed form)."""
-
-
 class ScenarioError(MheQpError, ValueError):
     """A drive scenario file is missing, unreadable, or has unknown or invalid keys."""
 

@@ -294,13 +294,11 @@ class CasadiQpFormulation:
 
         # flat single-input versions, evaluated through buffers on every window
         p = ca.vertcat(*(ca.vec(s) for s in params))
-        self.n_p = p.numel()
         flat = ca.Function(
             f"{name}_qp_flat",
             [p],
             [_nz(P), ca.densify(q), _nz(Ag), ca.densify(lo), ca.densify(up)],
         )
-        self._qp_flat = flat
         self._qp_buf = _Buffer(flat)
         zs = ca.SX.sym("z", self.n_z)
         xs = ca.substitute([b.x_first, b.x_last], [z], [zs])

@@ -30,7 +30,6 @@ from mhe_qp.errors import InvalidParameterError
 from mhe_qp.motor import MotorParams
 
 __all__ = [
-    "C_OUT",
     "DISCRETISATIONS",
     "Discretisation",
     "check_discretisation",
@@ -41,9 +40,6 @@ __all__ = [
 
 Discretisation = Literal["euler", "exact"]
 DISCRETISATIONS: tuple[str, ...] = ("euler", "exact")
-
-#: Output matrix C = [I₂ 0] (the currents are measured).
-C_OUT = np.hstack([np.eye(2), np.zeros((2, 2))])
 
 
 def check_discretisation(name: str) -> str:

@@ -127,10 +127,6 @@ class MotorParams:
             data = data["motor"]
         return cls.from_dict(data, source=str(p), required=required)
 
-    def rated_omega_e(self) -> float:
-        """Rated electrical speed (rad/s)."""
-        return rpm_to_omega_e(self.rated_rpm, self.pole_pairs)
-
 
 def rpm_to_omega_e(rpm: float, pole_pairs: int) -> float:
     """Convert a mechanical speed in rpm to an electrical speed (rad/s)."""

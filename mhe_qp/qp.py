@@ -229,10 +229,6 @@ class Qp:
             y[rows[lo]] -= z_ineq[n_up:]
         return y
 
-    def objective(self, z: np.ndarray) -> float:
-        """Cost ½ zᵀ P z + qᵀ z."""
-        return float(0.5 * z @ (self.P @ z) + self.q @ z)
-
 
 @dataclass(frozen=True, eq=False)
 class Solution:
