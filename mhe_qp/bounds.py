@@ -16,6 +16,8 @@ current limit i_max         ≤ 10⁵ A             the largest inverters
 DC-link voltage             ≤ 10⁵ V             medium-voltage drives
 pole pairs                  1 … 200             torque motors have up to ~100
 R, L, ψ_f, J                10⁻⁹ … 10⁶ (SI)     any motor from a µW stepper to a MW machine
+rated speed                 0 < n ≤ 200 000 rpm as the mechanical speed
+one line of a text input    ≤ 1 MiB             a log row is ~100 bytes; a header ~1 kB
 ==========================  ==================  =============================================
 
 A measured sample (current or voltage) is *implausible* beyond :func:`plausible_limits`:
@@ -32,6 +34,7 @@ import math
 __all__ = [
     "IMPLAUSIBLE_FACTOR",
     "MAX_CURRENT_A",
+    "MAX_LINE_BYTES",
     "MAX_LOAD_NM",
     "MAX_POLE_PAIRS",
     "MAX_RPM",
@@ -53,6 +56,9 @@ MAX_VOLTAGE_V = 1e5
 MAX_POLE_PAIRS = 200
 #: Range of each of R (Ω), L (H), ψ_f (Wb), J (kg·m²).
 MOTOR_CONSTANT_RANGE = (1e-9, 1e6)
+#: Longest accepted line of a log (header or row), newline excluded (bytes). Read through
+#: the module (``bounds.MAX_LINE_BYTES``) so that tests can lower it.
+MAX_LINE_BYTES = 1 << 20
 #: Multiple of the rated back-EMF (and of rated back-EMF / R) beyond which a sample is absurd.
 IMPLAUSIBLE_FACTOR = 10.0
 _FLOOR_V = 1e3

@@ -43,3 +43,30 @@ class ScenarioError(MheQpError, ValueError):
 
 class EstimatorBackendError(MheQpError, RuntimeError):
     """An estimator backend (e.g. the compiled C MHE) is not available on this machine."""
+
+
+class OutputError(InvalidParameterError):
+    """An output file cannot be written (folder missing, read-only, a device, disk full…).
+
+    The message names the user's path, never the temporary file beside it.
+    """
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived: raised in the main thread by the CLI's handler so cleanup runs."""
+
+
+def printable(text: str) -> str:
+    r"""``text`` with control and format characters escaped (``\x1b``, ``\n``, ``\u202e``).
+
+    Messages quote file names and header cells; a terminal must never receive them raw.
+    """
+    import unicodedata
+
+    out = []
+    for ch in text:
+        if unicodedata.category(ch) in ("Cc", "Cf", "Zl", "Zp"):
+            out.append(ch.encode("unicode_escape").decode("ascii"))
+        else:
+            out.append(ch)
+    return "".join(out)

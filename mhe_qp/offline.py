@@ -2,9 +2,11 @@
 
 One pass over a :class:`~mhe_qp.logs.LogStream`: each chunk goes through an estimator
 (a vectorised ``run(i, u_prev)`` when it has one, as the compiled C estimator does, else
-``step`` per sample), its rows are appended to a temporary file next to the output, and
+``step`` per sample), its rows are appended to a hidden temporary file next to the output, and
 the file is renamed onto the output only when the whole log has passed, so a failure
-leaves no output behind.
+(a bad row, a full disk, SIGINT or SIGTERM) leaves no output and no temporary file behind
+(:mod:`mhe_qp.atomic`: symlinks are written through, a FIFO or ``/dev/null`` is written
+straight into, an existing file keeps its permission bits, a read-only one is refused).
 
 Timing (DESIGN §5): row k holds i_k and u_k (applied over [t_k, t_k + T_s)), so step k
 gets i_k and u_{k−1}; the first step after ``reset`` gets u = 0 (ignored by the estimators).
@@ -23,8 +25,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mhe_qp.atomic import AtomicOutput
+from mhe_qp.atomic import check_output as atomic_check_output
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimator import STATUS_INVALID_INPUT, Estimator
 from mhe_qp.fastcsv import FastCsv
@@ -177,7 +179,7 @@ def check_output(path: str | Path, *, input_path: str | Path | None = None) -> P
     Parameters
     ----------
     path : str or Path
-        The output file.
+        The output file (see :mod:`mhe_qp.atomic` for symlinks, devices and FIFOs).
     input_path : str or Path, optional
         The input log, which the output must not overwrite.
 
@@ -187,65 +189,17 @@ def check_output(path: str | Path, *, input_path: str | Path | None = None) -> P
 
     Raises
     ------
-    InvalidParameterError
-        If the folder does not exist or is not writable, the path is a folder, or it is the
-        input.
+    OutputError
+        (an :class:`~mhe_qp.errors.InvalidParameterError`) If the folder does not exist or
+        is not writable, the path is a folder or a read-only file, it is the input, or it is
+        ``-`` (the estimate is not streamed to stdout: the summary goes there).
     """
-    path = Path(path)
-    folder = path.parent
-    if not folder.is_dir():
-        raise InvalidParameterError(f"{path}: output folder {folder} does not exist")
-    if path.is_dir():
-        raise InvalidParameterError(f"{path}: is a folder, not an output file")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise InvalidParameterError(f"{path}: output folder {folder} is not writable")
-    if input_path is not None and path.resolve() == Path(input_path).resolve():
-        raise InvalidParameterError(f"{path}: the output would overwrite the input log")
-    return path
+    return atomic_check_output(path, input_path=input_path)
 
 
-class atomic_output:
-    """Write to a temporary file beside ``path``; rename onto it on success, delete on failure.
-
-    Parameters
-    ----------
-    path : str or Path
-        Final destination.
-
-    Raises
-    ------
-    InvalidParameterError
-        If the destination's folder does not exist or is not writable.
-    """
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = check_output(path)
-        folder = self.path.parent
-        try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=folder)
-        except OSError as exc:
-            raise InvalidParameterError(f"{self.path}: cannot write ({exc.strerror})") from None
-        self.tmp = Path(tmp)
-        self.file = os.fdopen(fd, "wb", buffering=1 << 20)
-
-    def commit(self) -> None:
-        """Close and rename onto the destination."""
-        self.file.close()
-        os.replace(self.tmp, self.path)
-
-    def discard(self) -> None:
-        """Close and delete the temporary file."""
-        self.file.close()
-        self.tmp.unlink(missing_ok=True)
-
-    def __enter__(self) -> atomic_output:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.commit()
-        else:
-            self.discard()
+def atomic_output(path: str | Path, *, input_path: str | Path | None = None) -> AtomicOutput:
+    """A temporary file beside ``path``, renamed onto it on success (:mod:`mhe_qp.atomic`)."""
+    return AtomicOutput(path, input_path=input_path)
 
 
 def _run_chunk(
@@ -410,8 +364,10 @@ def estimate_log(
     # chunk is estimated (the compiled formatter, file writes and numpy release the GIL)
     # both outputs are opened (as temporary files) before the first row is read
     with (
-        atomic_output(out_path) as out,
-        contextlib.nullcontext() if json_path is None else atomic_output(json_path) as js,
+        atomic_output(out_path, input_path=stream.path) as out,
+        contextlib.nullcontext()
+        if json_path is None
+        else atomic_output(json_path, input_path=stream.path) as js,
         ThreadPoolExecutor(max_workers=1, thread_name_prefix="mhe-qp-out") as writer,
     ):
         out.file.write(ESTIMATE_HEADER.encode("ascii"))
