@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mhe_qp.codegen import abi
 from mhe_qp.codegen.generator import (
     CodegenError,
     estimator_defaults,
@@ -108,19 +109,15 @@ class CEstimator:
         self._real = real
         lib = ctypes.CDLL(str(self.library))
         self._lib = lib
-        size_fn = getattr(lib, f"{prefix}_state_size")
-        size_fn.restype = ctypes.c_size_t
-        self._state = ctypes.create_string_buffer(int(size_fn()))
-        self._init = getattr(lib, f"{prefix}_init")
-        self._init.argtypes = [ctypes.c_void_p, real, real]
-        self._init.restype = None
-        self._step = getattr(lib, f"{prefix}_step")
-        rp = ctypes.POINTER(real)
-        self._step.argtypes = [ctypes.c_void_p, rp, rp, rp, rp]
-        self._step.restype = ctypes.c_int
-        self._run = getattr(lib, f"{prefix}_run")
-        self._run.argtypes = [ctypes.c_void_p, ctypes.c_long, rp, rp, rp, rp, ctypes.c_void_p]
-        self._run.restype = ctypes.c_long
+        fns = {}
+        for fn in abi.FUNCTIONS:  # the ABI written once, as for the header's prototypes
+            f = getattr(lib, fn.name(prefix))
+            f.argtypes, f.restype = abi.ctypes_signature(fn, real)
+            fns[fn.suffix] = f
+        self._state = ctypes.create_string_buffer(int(fns["state_size"]()))
+        self._init = fns["init"]
+        self._step = fns["step"]
+        self._run = fns["run"]
         self._i = (real * 2)()
         self._u = (real * 2)()
         self._th = real()
@@ -190,7 +187,7 @@ class CEstimator:
             u.ctypes.data_as(rp),
             th.ctypes.data_as(rp),
             om.ctypes.data_as(rp),
-            st.ctypes.data_as(ctypes.c_void_p),
+            st.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
         )
         return th.astype(float), om.astype(float), st
 

@@ -27,6 +27,7 @@ error never leaves a half-written directory.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import inspect
 import json
@@ -39,9 +40,11 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import casadi as ca
+import jinja2
 import numpy as np
 
 from mhe_qp import __version__
+from mhe_qp.codegen import abi
 from mhe_qp.errors import InvalidParameterError, MheQpError
 from mhe_qp.estimator import ANGLE_OUTPUTS, MheEstimator
 from mhe_qp.formulation import QpFormulation
@@ -206,14 +209,15 @@ def _affine(
     return _Affine(rows, offset)
 
 
-def _affine_code(target: str, a: _Affine, z: str = "z") -> str:
-    lines = []
+def _affine_rows(a: _Affine, z: str = "z") -> list[list[str]]:
+    """Per row of x = M z + v, the C terms to add (an empty row is 0)."""
+    rows = []
     for r, terms in enumerate(a.rows):
         parts = [f"{c} * {z}[{j}]" if c else f"{z}[{j}]" for c, j in terms]
         if a.offset[r] is not None:
             parts.insert(0, a.offset[r])
-        lines.append(f"    {target}[{r}] = {' + '.join(parts) if parts else '0'};")
-    return "\n".join(lines)
+        rows.append(parts)
+    return rows
 
 
 def _ccs(M: ca.SX) -> tuple[list[int], list[int]]:
@@ -232,8 +236,9 @@ class _Model:
     solver: str
     out_names: list[str]
     out_nnz: list[int]
-    solve_code: str
-    states_code: str
+    solve: dict  # template values of the solve (P entries or the KKT assembly)
+    first_rows: list[list[str]]
+    last_rows: list[list[str]]
     defines: dict[str, int]
 
 
@@ -262,11 +267,7 @@ def _build_model(form: QpFormulation, prefix: str) -> _Model:
         outs += [ca.vertcat(*Pl.nonzeros()), ca.densify(q)]
         names += ["P", "q"]
         rows, cols = _ccs(Pl)
-        fill = [f"    real_t Pd[{n_z}][{n_z}];", "    int i, j, k;"]
-        fill.append(f"    for (i = 0; i < {n_z}; ++i) for (j = 0; j < {n_z}; ++j) Pd[i][j] = 0;")
-        pairs = enumerate(zip(rows, cols, strict=True))
-        fill += [f"    Pd[{r}][{c}] = s->P[{k}];" for k, (r, c) in pairs]
-        solve_code = "\n".join(fill) + "\n" + _CHOL.replace("NZ", str(n_z))
+        solve: dict = {"p_entries": list(zip(rows, cols, strict=True))}
         defines: dict[str, int] = {}
     else:
         _check_equality(form, lba, uba, [Y, U, omega, xf, pe])
@@ -279,10 +280,9 @@ def _build_model(form: QpFormulation, prefix: str) -> _Model:
         solver = "kkt-band-ldl"
         outs += [ca.vertcat(*P.nonzeros()), ca.densify(q), ca.vertcat(*A.nonzeros()), lba]
         names += ["P", "q", "A", "l"]
-        solve_code, defines = _kkt_code(P, A, N)
+        solve, defines = _kkt_assembly(P, A)
     a_first = _affine("first", x_first, z, outs, names, n_z, st)
     a_last = _affine("last", x_last, z, outs, names, n_z, st)
-    states_code = _affine_code("s->x_first", a_first) + "\n" + _affine_code("x_new", a_last)
     outs = [ca.densify(o) for o in outs]
     window = ca.Function(
         f"{prefix}_window",
@@ -305,8 +305,9 @@ def _build_model(form: QpFormulation, prefix: str) -> _Model:
         solver,
         names,
         [int(o.numel()) for o in outs],
-        solve_code,
-        states_code,
+        solve,
+        _affine_rows(a_first),
+        _affine_rows(a_last),
         defines,
     )
 
@@ -324,535 +325,29 @@ def _check_equality(form: QpFormulation, lba: ca.SX, uba: ca.SX, params: list) -
             )
 
 
-def _kkt_code(P: ca.SX, A: ca.SX, N: int) -> tuple[str, dict[str, int]]:
-    """Assembly, banded LDLᵀ and solve of the KKT matrix in the order x₀, λ₀, x₁, …, x_N."""
+def _kkt_assembly(P: ca.SX, A: ca.SX) -> tuple[dict, dict[str, int]]:
+    """Where P, A, −q and l go in the banded KKT matrix ordered x₀, λ₀, x₁, …, x_N."""
     n_z, m = P.size1(), A.size1()
-    nk = n_z + m
     pv = [8 * (j // 4) + j % 4 for j in range(n_z)]
     pc = [8 * (r // 4) + 4 + r % 4 for r in range(m)]
-    entries: list[tuple[int, int, str]] = []
+    entries: list[tuple[int, int, str, int]] = []
     pr, pcol = _ccs(P)
     for k, (r, c) in enumerate(zip(pr, pcol, strict=True)):
         i, j = pv[r], pv[c]
         if i >= j:
-            entries.append((i, j, f"s->P[{k}]"))
+            entries.append((i, j, "P", k))
     ar, acol = _ccs(A)
     for k, (r, c) in enumerate(zip(ar, acol, strict=True)):
         i, j = pc[r], pv[c]
-        entries.append((max(i, j), min(i, j), f"s->A[{k}]"))
-    bw = max(i - j for i, j, _ in entries)
-    lines = [
-        "    int i, j, k;",
-        "    for (i = 0; i < NK * (BW + 1); ++i) s->K[i] = 0;",
-    ]
-    lines += [f"    s->K[{i * (bw + 1) + bw - (i - j)}] = {e};" for i, j, e in entries]
-    lines += [f"    s->r[{pv[j]}] = -s->q[{j}];" for j in range(n_z)]
-    lines += [f"    s->r[{pc[r]}] = s->l[{r}];" for r in range(m)]
-    lines.append(_LDL)
-    lines += [f"    z[{j}] = s->r[{pv[j]}];" for j in range(n_z)]
-    code = "\n".join(lines).replace("NK", "CG_KKT_N").replace("BW", "CG_KKT_BW")
-    return code, {"KKT_N": nk, "KKT_BW": bw}
-
-
-_CHOL = r"""    /* z = -P^-1 q by Cholesky P = L L^T, the loops of condensed_chol.chol_solve */
-    {
-        real_t Lm[NZ][NZ], b[NZ], wv[NZ], acc, sd, d;
-        for (j = 0; j < NZ; ++j) {
-            acc = 0;
-            for (k = 0; k < j; ++k) acc += Lm[j][k] * Lm[j][k];
-            sd = Pd[j][j] - acc;
-            if (!(sd > 0)) return 1;
-            d = sqrt(sd);
-            Lm[j][j] = d;
-            for (i = j + 1; i < NZ; ++i) {
-                acc = 0;
-                for (k = 0; k < j; ++k) acc += Lm[i][k] * Lm[j][k];
-                Lm[i][j] = (Pd[i][j] - acc) / d;
-            }
-        }
-        for (i = 0; i < NZ; ++i) b[i] = -s->q[i];
-        for (i = 0; i < NZ; ++i) {
-            acc = 0;
-            for (k = 0; k < i; ++k) acc += Lm[i][k] * wv[k];
-            wv[i] = (b[i] - acc) / Lm[i][i];
-        }
-        for (i = NZ - 1; i >= 0; --i) {
-            acc = 0;
-            for (k = i + 1; k < NZ; ++k) acc += Lm[k][i] * z[k];
-            z[i] = (wv[i] - acc) / Lm[i][i];
-        }
-    }"""
-
-_LDL = r"""    /* banded LDL^T, no pivoting: row i of L holds columns i-BW .. i (diagonal = D) */
-    for (i = 0; i < NK; ++i) {
-        real_t *Li = s->K + i * (BW + 1), d;
-        int j0 = i > BW ? i - BW : 0;
-        d = Li[BW];
-        for (j = j0; j < i; ++j) {
-            const real_t *Lj = s->K + j * (BW + 1);
-            real_t acc = Li[BW - (i - j)];
-            for (k = j0; k < j; ++k) acc -= Li[BW - (i - k)] * Lj[BW - (j - k)];
-            /* acc = L(i,j) D(j); Li[BW-(i-k)] for k < j already holds L(i,k) D(k) */
-            Li[BW - (i - j)] = acc;
-        }
-        for (j = j0; j < i; ++j) {
-            real_t t = Li[BW - (i - j)], lij = t / s->K[j * (BW + 1) + BW];
-            d -= t * lij;
-            Li[BW - (i - j)] = lij;
-        }
-        if (!(fabs(d) > 0) || !isfinite(d)) return 1;
-        Li[BW] = d;
+        entries.append((max(i, j), min(i, j), "A", k))
+    bw = max(i - j for i, j, _, _ in entries)
+    solve = {
+        # band storage: row i holds columns i-bw .. i, the diagonal last
+        "k_entries": [(i * (bw + 1) + bw - (i - j), mat, k) for i, j, mat, k in entries],
+        "r_q": pv,
+        "r_l": pc,
     }
-    for (i = 0; i < NK; ++i) { /* L y = r */
-        const real_t *Li = s->K + i * (BW + 1);
-        int j0 = i > BW ? i - BW : 0;
-        real_t acc = s->r[i];
-        for (k = j0; k < i; ++k) acc -= Li[BW - (i - k)] * s->r[k];
-        s->r[i] = acc;
-    }
-    for (i = 0; i < NK; ++i) s->r[i] /= s->K[i * (BW + 1) + BW];
-    for (i = NK - 1; i >= 0; --i) { /* L^T x = y */
-        int k1 = i + BW < NK - 1 ? i + BW : NK - 1;
-        real_t acc = s->r[i];
-        for (k = i + 1; k <= k1; ++k) acc -= s->K[k * (BW + 1) + BW - (k - i)] * s->r[k];
-        s->r[i] = acc;
-    }"""
-
-
-# --------------------------------------------------------------------------- C text
-_HEADER = r"""/* ${prefix}.h -- moving-horizon estimator of PMSM rotor position and speed.
- *
- * Generated by mhe-qp ${version} (CasADi ${casadi_version}); options hash ${key}.
- * Do not edit: regenerate with
- *   ${command}
- *
- * Formulation   ${formulation}, horizon N = ${N}, discretisation ${discretisation}
- * Weights       ${weights}
- * Motor         R = ${R} ohm, L = ${L} H, psi_f = ${psi_f} Wb, ${pole_pairs} pole pairs
- *               (estimator model; infinite inertia)
- * Sample time   T_s = ${ts} s
- * Speed PLL     type 2, natural frequency ${bw_hz} Hz, damping 1 (kp = ${kp} 1/s,
- *               ki = ${ki} 1/s^2); angle branch by continuity, corrected by the sign
- *               of omega after ${sign_hold} samples when |phi|, |omega| > ${sign_band} rad/s;
- *               theta_e from the ${angle_output}
- * Solver        ${solver}; arithmetic ${real}
- *
- * Call ${prefix}_step once per control period at t_k with i_k = (i_alpha, i_beta) sampled at
- * t_k (A) and the average voltage (u_alpha, u_beta) applied over [t_(k-1), t_k) (V).
- * Angles are electrical (rad, wrapped to (-pi, pi]); speeds are electrical (rad/s);
- * rpm = omega * 60 / (2 pi ${pole_pairs}).
- * Return value: 0 valid estimate; > 0 window still filling (samples missing);
- * ${PREFIX}_STATUS_INVALID_INPUT (-1) non-finite input: the state is untouched and *theta_e,
- * *omega_e receive the last valid estimate; ${PREFIX}_STATUS_SOLVER_FAILED (-2) the window
- * could not be solved: the estimate is propagated by the model and the PLL.
- * No malloc, no globals (one state per motor), C99 + libm, reentrant.
- */
-#ifndef ${PREFIX}_H
-#define ${PREFIX}_H
-
-#include <stddef.h>
-
-#ifdef __cplusplus
-extern "C" {
-#endif
-
-typedef ${real} ${prefix}_real;
-
-#define ${PREFIX}_HORIZON ${N}
-#define ${PREFIX}_TS ${ts_lit}
-#define ${PREFIX}_STATUS_OK 0
-#define ${PREFIX}_STATUS_INVALID_INPUT (-1)
-#define ${PREFIX}_STATUS_SOLVER_FAILED (-2)
-${defines}
-/* Internal sizes (CasADi work arrays of the window function). */
-#define ${PREFIX}_SZ_ARG ${sz_arg}
-#define ${PREFIX}_SZ_RES ${sz_res}
-#define ${PREFIX}_SZ_IW ${sz_iw}
-#define ${PREFIX}_SZ_W ${sz_w}
-
-/* Estimator state: allocate it (static, stack or struct member), then ${prefix}_init. */
-typedef struct {
-    ${prefix}_real y[2 * (${N} + 1)][2]; /* currents, ring stored twice: window contiguous */
-    ${prefix}_real u[2 * (${N} + 1)][2]; /* voltages u_(k-N-1) .. u_(k-1), likewise */
-    int iy, iu;                          /* ring positions */
-    int count;                           /* samples seen, saturated at N + 1 */
-    int have_first;                      /* x_first holds a window estimate */
-    ${prefix}_real theta0, omega0;       /* reset values (rad, rad/s) */
-    ${prefix}_real y0[2];                /* first current after reset (A) */
-    ${prefix}_real x_first[4];           /* x_(k-N) of the last window */
-    ${prefix}_real x_k[4];               /* newest state [i_a, i_b, phi1, phi2] */
-    ${prefix}_real omega;                /* PLL speed (rad/s), inside A_d(omega) */
-    ${prefix}_real theta_pll;            /* PLL angle (rad) */
-    int disagree;                        /* samples the branch has disagreed with sign(omega) */
-    ${prefix}_real theta_e, omega_e;     /* last valid estimate */
-    /* window function outputs and work */
-${outputs}
-    ${prefix}_real w[${PREFIX}_SZ_W > 0 ? ${PREFIX}_SZ_W : 1];
-    int iw[${PREFIX}_SZ_IW > 0 ? ${PREFIX}_SZ_IW : 1];
-} ${prefix}_state;
-
-/* Forget the past; theta0 (rad) and omega0 (rad/s) are the electrical angle and speed at
- * the next sample. */
-void ${prefix}_init(${prefix}_state *s, ${prefix}_real theta0, ${prefix}_real omega0);
-
-/* One period: see the top of this file. */
-int ${prefix}_step(${prefix}_state *s, const ${prefix}_real i_ab[2],
-                   const ${prefix}_real u_ab_prev[2], ${prefix}_real *theta_e,
-                   ${prefix}_real *omega_e);
-
-/* Offline use: n steps over row-major arrays i_ab[n][2], u_ab_prev[n][2]; writes
- * theta_out[n], omega_out[n], status_out[n] (any may be NULL). Returns n. */
-long ${prefix}_run(${prefix}_state *s, long n, const ${prefix}_real *i_ab,
-                   const ${prefix}_real *u_ab_prev, ${prefix}_real *theta_out,
-                   ${prefix}_real *omega_out, int *status_out);
-
-/* sizeof(${prefix}_state), for bindings that allocate it opaquely. */
-size_t ${prefix}_state_size(void);
-
-#ifdef __cplusplus
-}
-#endif
-
-#endif /* ${PREFIX}_H */
-"""
-
-_SOURCE = r"""/* ${prefix}.c -- generated by mhe-qp ${version}; see ${prefix}.h. */
-#include "${prefix}.h"
-#include "${prefix}_casadi.h"
-
-#include <math.h>
-#include <tgmath.h> /* sqrt, atan2, fmod, fabs for ${real} */
-
-typedef ${prefix}_real real_t;
-
-#define CG_PI ((real_t)3.141592653589793)
-#define CG_TWO_PI ((real_t)6.283185307179586)
-#define CG_HALF_PI ((real_t)1.5707963267948966)
-#define CG_TS ((real_t)${ts_lit})
-#define CG_TS_KP ((real_t)(${ts_lit} * ${kp_lit}))
-#define CG_TS_KI ((real_t)(${ts_lit} * ${ki_lit}))
-#define CG_SIGN_BAND ((real_t)${sign_band_lit})
-#define CG_SIGN_HOLD ${sign_hold}
-#define CG_ANGLE_MHE ${angle_mhe}
-#define CG_N ${N}
-#define CG_M (${N} + 1)
-${local_defines}
-/* (-pi, pi], as mhe_qp.estimator.wrap_angle */
-static real_t mhe_wrap(real_t a)
-{
-    real_t w = fmod(a + CG_PI, CG_TWO_PI);
-    if (w <= 0) w += CG_TWO_PI;
-    return w - CG_PI;
-}
-
-/* Branch choice and type-2 PLL, as MheEstimator._advance_pll; have_psi = 0 coasts.
- * psi = atan2(phi2, phi1) of the newest state, mag = |phi|. */
-static void mhe_pll(${prefix}_state *s, int have_psi, real_t psi, real_t mag)
-{
-    real_t w = s->omega, pred = s->theta_pll + CG_TS * w, e, theta_m = psi;
-    int backwards;
-    if (!have_psi) {
-        s->theta_pll = mhe_wrap(pred);
-        s->theta_e = s->theta_pll;
-        s->omega_e = w;
-        return;
-    }
-    e = mhe_wrap(theta_m - pred);
-    backwards = fabs(e) > CG_HALF_PI; /* the branch closest to the prediction is psi + pi */
-    if (backwards) {
-        theta_m = psi + CG_PI;
-        e = mhe_wrap(theta_m - pred);
-    }
-    if (mag > CG_SIGN_BAND && fabs(w) > CG_SIGN_BAND && backwards != (w < 0)) {
-        if (++s->disagree >= CG_SIGN_HOLD) { /* wrong branch: flip it, PLL angle too */
-            theta_m += CG_PI;
-            pred += CG_PI;
-            e = mhe_wrap(theta_m - pred);
-            s->disagree = 0;
-        }
-    } else {
-        s->disagree = 0;
-    }
-    s->omega = w + CG_TS_KI * e;
-    s->theta_pll = mhe_wrap(pred + CG_TS_KP * e);
-    s->theta_e = (CG_ANGLE_MHE && mag > CG_SIGN_BAND) ? mhe_wrap(theta_m) : s->theta_pll;
-    s->omega_e = s->omega;
-}
-
-/* The window's QP: z from the window function's outputs; 0 on success. */
-static int mhe_solve(${prefix}_state *s, real_t z[${n_z}])
-{
-${solve_code}
-    for (i = 0; i < ${n_z}; ++i)
-        if (!isfinite(z[i])) return 1;
-    return 0;
-}
-
-void ${prefix}_init(${prefix}_state *s, real_t theta0, real_t omega0)
-{
-    int i;
-    for (i = 0; i < 2 * CG_M; ++i) s->y[i][0] = s->y[i][1] = s->u[i][0] = s->u[i][1] = 0;
-    for (i = 0; i < 4; ++i) s->x_first[i] = 0;
-    s->iy = s->iu = 0;
-    s->count = 0;
-    s->have_first = 0;
-    s->theta0 = theta0;
-    s->omega0 = omega0;
-    s->y0[0] = s->y0[1] = 0;
-    s->theta_pll = mhe_wrap(theta0);
-    s->disagree = 0;
-    s->omega = omega0;
-    s->theta_e = mhe_wrap(theta0);
-    s->omega_e = omega0;
-    s->x_k[0] = s->x_k[1] = 0;
-    s->x_k[2] = omega0 * cos(theta0);
-    s->x_k[3] = omega0 * sin(theta0);
-}
-
-int ${prefix}_step(${prefix}_state *s, const real_t i_ab[2], const real_t u_ab_prev[2],
-                   real_t *theta_e, real_t *omega_e)
-{
-    const real_t ia = i_ab[0], ib = i_ab[1], ua = u_ab_prev[0], ub = u_ab_prev[1];
-    const casadi_real *arg[${PREFIX}_SZ_ARG];
-    casadi_real *res[${PREFIX}_SZ_RES];
-    real_t zero4[4] = {0, 0, 0, 0}, reset4[4] = {0, 0, 0, 0}, z[${n_z}], x_new[4];
-    int i;
-    if (!(isfinite(ia) && isfinite(ib) && isfinite(ua) && isfinite(ub))) {
-        *theta_e = s->theta_e;
-        *omega_e = s->omega_e;
-        return ${PREFIX}_STATUS_INVALID_INPUT;
-    }
-    if (s->count > 0) { /* the oldest voltage stays as u_(k-N-1) */
-        s->u[s->iu][0] = s->u[s->iu + CG_M][0] = ua;
-        s->u[s->iu][1] = s->u[s->iu + CG_M][1] = ub;
-        s->iu = s->iu + 1 == CG_M ? 0 : s->iu + 1;
-    } else {
-        s->y0[0] = ia;
-        s->y0[1] = ib;
-    }
-    s->y[s->iy][0] = s->y[s->iy + CG_M][0] = ia;
-    s->y[s->iy][1] = s->y[s->iy + CG_M][1] = ib;
-    s->iy = s->iy + 1 == CG_M ? 0 : s->iy + 1;
-    if (s->count < CG_M) ++s->count;
-    if (s->count <= CG_N) {
-        if (s->count > 1) mhe_pll(s, 0, 0, 0); /* init's theta0 is the angle at sample 1 */
-        *theta_e = s->theta_e;
-        *omega_e = s->omega_e;
-        return CG_M - s->count;
-    }
-    if (!s->have_first) { /* first full window: prior from init and y_(k-N) */
-        reset4[0] = s->y0[0];
-        reset4[1] = s->y0[1];
-        reset4[2] = s->omega0 * cos(s->theta0);
-        reset4[3] = s->omega0 * sin(s->theta0);
-    }
-    arg[0] = &s->y[s->iy][0];
-    arg[1] = &s->u[s->iu][0];
-    arg[2] = &s->omega;
-    arg[3] = s->have_first ? s->x_first : zero4;
-    arg[4] = reset4;
-${res_code}
-    ${prefix}_window(arg, res, s->iw, s->w, 0);
-    if (mhe_solve(s, z) != 0) { /* propagate: prior becomes the first state */
-        real_t uk[2];
-        uk[0] = ua;
-        uk[1] = ub;
-        for (i = 0; i < 4; ++i) s->x_first[i] = s->prior[i];
-        s->have_first = 1;
-        arg[0] = &s->omega;
-        arg[1] = s->x_k;
-        arg[2] = uk;
-        res[0] = x_new;
-        ${prefix}_propagate(arg, res, s->iw, s->w, 0);
-        for (i = 0; i < 4; ++i) s->x_k[i] = x_new[i];
-        mhe_pll(s, 0, 0, 0);
-        *theta_e = s->theta_e;
-        *omega_e = s->omega_e;
-        return ${PREFIX}_STATUS_SOLVER_FAILED;
-    }
-${states_code}
-    s->have_first = 1;
-    for (i = 0; i < 4; ++i) s->x_k[i] = x_new[i];
-    mhe_pll(s, 1, atan2(x_new[3], x_new[2]), sqrt(x_new[2] * x_new[2] + x_new[3] * x_new[3]));
-    *theta_e = s->theta_e;
-    *omega_e = s->omega_e;
-    return ${PREFIX}_STATUS_OK;
-}
-
-long ${prefix}_run(${prefix}_state *s, long n, const real_t *i_ab, const real_t *u_ab_prev,
-                   real_t *theta_out, real_t *omega_out, int *status_out)
-{
-    long k;
-    for (k = 0; k < n; ++k) {
-        real_t th, om;
-        int st = ${prefix}_step(s, i_ab + 2 * k, u_ab_prev + 2 * k, &th, &om);
-        if (theta_out) theta_out[k] = th;
-        if (omega_out) omega_out[k] = om;
-        if (status_out) status_out[k] = st;
-    }
-    return n;
-}
-
-size_t ${prefix}_state_size(void) { return sizeof(${prefix}_state); }
-"""
-
-_MAKEFILE = """# Makefile -- generated by mhe-qp ${version}; builds lib${prefix}.a and the example.
-CC ?= cc
-CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Werror -pedantic
-LDLIBS = -lm
-SRC = ${prefix}.c ${prefix}_casadi.c
-OBJ = $$(SRC:.c=.o)
-
-all: lib${prefix}.a example_main
-
-lib${prefix}.a: $$(OBJ)
-\t$$(AR) rcs $$@ $$(OBJ)
-
-%.o: %.c ${prefix}.h ${prefix}_casadi.h
-\t$$(CC) $$(CFLAGS) -c $$< -o $$@
-
-example_main: example_main.c lib${prefix}.a
-\t$$(CC) $$(CFLAGS) example_main.c lib${prefix}.a $$(LDLIBS) -o $$@
-
-run: example_main
-\t./example_main
-
-clean:
-\trm -f $$(OBJ) lib${prefix}.a example_main
-
-.PHONY: all run clean
-"""
-
-_CMAKE = """# CMakeLists.txt -- generated by mhe-qp ${version}.
-cmake_minimum_required(VERSION 3.10)
-project(${prefix} C)
-set(CMAKE_C_STANDARD 99)
-set(CMAKE_C_STANDARD_REQUIRED ON)
-set(CMAKE_C_EXTENSIONS OFF)
-add_library(${prefix} STATIC ${prefix}.c ${prefix}_casadi.c)
-target_include_directories(${prefix} PUBLIC $${CMAKE_CURRENT_SOURCE_DIR})
-find_library(M_LIB m)
-if(M_LIB)
-  target_link_libraries(${prefix} PUBLIC $${M_LIB})
-endif()
-if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
-  target_compile_options(${prefix} PRIVATE -Wall -Wextra -Werror -pedantic)
-endif()
-add_executable(${prefix}_example example_main.c)
-target_link_libraries(${prefix}_example PRIVATE ${prefix})
-"""
-
-_EXAMPLE = r"""/* example_main.c -- generated by mhe-qp ${version}.
- * Simulates the estimator's own motor at a constant ${rpm} rpm under a random voltage (exact
- * ZOH model plus noise), runs ${prefix}_step every period and prints the angle error.
- * Exit code 0 when the final error is below 5 electrical degrees. */
-#include <math.h>
-#include <stdio.h>
-
-#include "${prefix}.h"
-
-#define PI 3.141592653589793
-
-static double wrap(double a)
-{
-    double w = fmod(a + PI, 2.0 * PI);
-    if (w <= 0) w += 2.0 * PI;
-    return w - PI;
-}
-
-static unsigned long rng_state = 12345UL;
-static double uniform(void) /* in [-1, 1) */
-{
-    rng_state = (rng_state * 1103515245UL + 12345UL) & 0x7fffffffUL;
-    return (double)rng_state / 1073741824.0 - 1.0;
-}
-
-int main(void)
-{
-    const double R = ${R}, L = ${L}, psi_f = ${psi_f}, ts = ${ts};
-    const double omega = ${omega_e}; /* electrical rad/s */
-    const int n = 4000;
-    const int sub = 20;
-    double theta = 0.3, i_a = 0.0, i_b = 0.0, err = 0.0;
-    ${prefix}_state est;
-    ${prefix}_real i_ab[2], u_prev[2] = {0, 0}, th_hat = 0, om_hat = 0;
-    int k, j, status = 0;
-    ${prefix}_init(&est, 0, 0);
-    for (k = 0; k < n; ++k) {
-        /* steady-state voltage for i_q = 2 A plus a +-5 V excitation held over the period */
-        double c = cos(theta), s = sin(theta), h = ts / sub;
-        double u_a = -(R * 2.0 + omega * psi_f) * s + 5.0 * uniform();
-        double u_b = (R * 2.0 + omega * psi_f) * c + 5.0 * uniform();
-        i_ab[0] = (${prefix}_real)i_a;
-        i_ab[1] = (${prefix}_real)i_b;
-        status = ${prefix}_step(&est, i_ab, u_prev, &th_hat, &om_hat);
-        if (status == 0) err = wrap((double)th_hat - theta);
-        for (j = 0; j < sub; ++j) { /* forward Euler sub-steps of the continuous model */
-            double di_a = (-R * i_a + psi_f * omega * sin(theta) + u_a) / L;
-            double di_b = (-R * i_b - psi_f * omega * cos(theta) + u_b) / L;
-            i_a += h * di_a;
-            i_b += h * di_b;
-            theta += h * omega;
-        }
-        u_prev[0] = (${prefix}_real)u_a;
-        u_prev[1] = (${prefix}_real)u_b;
-    }
-    printf("${prefix}: N = %d, %d steps at %.0f rpm: status %d, speed %.2f rad/s "
-           "(true %.2f), angle error %.3f electrical degrees\n",
-           ${PREFIX}_HORIZON, n, ${rpm}, status, (double)om_hat, omega, err * 180.0 / PI);
-    return (status == 0 && fabs(err) < 5.0 * PI / 180.0) ? 0 : 1;
-}
-"""
-
-_README = """# ${prefix}: generated moving-horizon estimator (C99)
-
-Generated by mhe-qp ${version} with
-
-    ${command}
-
-| setting | value |
-|---|---|
-| formulation | `${formulation}` (solver: ${solver}) |
-| horizon N | ${N} |
-| discretisation | ${discretisation} |
-| weights | ${weights} |
-| motor | R = ${R} ohm, L = ${L} H, psi_f = ${psi_f} Wb, ${pole_pairs} pole pairs |
-| sample time | ${ts} s |
-| speed PLL | ${bw_hz} Hz natural frequency, damping 1 |
-| arithmetic | `${real}` |
-
-## Use
-
-```c
-#include "${prefix}.h"
-
-static ${prefix}_state est;              /* one per motor; no malloc */
-${prefix}_init(&est, 0.0, 0.0);          /* electrical angle (rad), speed (rad/s) */
-
-/* in the ${ts_us} us interrupt, after the ADC: */
-${prefix}_real i_ab[2] = {i_alpha, i_beta};     /* A, sampled at t_k */
-${prefix}_real u_prev[2] = {u_alpha, u_beta};   /* V, average over [t_(k-1), t_k) */
-${prefix}_real theta_e, omega_e;
-int status = ${prefix}_step(&est, i_ab, u_prev, &theta_e, &omega_e);
-/* status 0: valid; > 0: window filling; -1: non-finite input (state untouched,
-   last valid estimate returned); -2: window not solvable (model + PLL propagation) */
-```
-
-`${prefix}_run(&est, n, i_ab, u_prev, theta, omega, status)` runs n steps over arrays
-(offline estimation). Everything the estimator needs is in `${prefix}_state`
-(${state_note}); no globals, so several motors need several states.
-
-## Build
-
-    make            # lib${prefix}.a and example_main (-std=c99 -O2 -Wall -Wextra -Werror -pedantic)
-    make run        # the example: ${rpm} rpm, prints the final angle error
-    cmake -S . -B build && cmake --build build
-
-Files: `${prefix}.h` (API, parameters), `${prefix}.c` (estimator, solver, PLL),
-`${prefix}_casadi.c/.h` (CasADi-generated window data: prior, QP, state maps),
-`example_main.c`, `${prefix}_meta.json` (options and sizes)${raw_note}.
-Link with libm. Angles and speeds are electrical; rpm = omega * 60 / (2 pi p).
-"""
+    return solve, {"KKT_N": n_z + m, "KKT_BW": bw}
 
 
 def _options_command(meta: dict) -> str:
@@ -879,10 +374,33 @@ def _weights_dict(form: QpFormulation) -> dict[str, float]:
     return dict(zip(names, (float(v) for v in w.to_vector()), strict=True))
 
 
+#: The template files of the generated package (one per generated file).
+TEMPLATE_DIR = Path(__file__).with_name("templates")
+
+
+@functools.cache
+def _environment() -> jinja2.Environment:
+    return jinja2.Environment(
+        loader=jinja2.FileSystemLoader(TEMPLATE_DIR),
+        undefined=jinja2.StrictUndefined,
+        keep_trailing_newline=True,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        autoescape=False,
+    )
+
+
 def options_key(meta: dict) -> str:
-    """Short hash of generation options plus the generator's own source (cache key)."""
+    """Short hash of generation options plus the generator's own source (cache key).
+
+    The source is this module, the ABI and every template, so an edited template never
+    gets a stale library from the cache.
+    """
     h = hashlib.sha256(json.dumps(meta, sort_keys=True).encode())
     h.update(Path(__file__).read_bytes())
+    h.update(Path(abi.__file__).read_bytes())
+    for tpl in sorted(TEMPLATE_DIR.glob("*.j2")):
+        h.update(tpl.name.encode() + b"\0" + tpl.read_bytes())
     h.update(ca.__version__.encode())
     return h.hexdigest()[:16]
 
@@ -1017,16 +535,6 @@ def generate_c(
     sz_iw = max(F.sz_iw(), model.propagate.sz_iw())
     sz_w = max(F.sz_w(), model.propagate.sz_w())
     PREFIX = prefix.upper()
-    out_lines = [
-        f"    {prefix}_real {n}[{k}];" for n, k in zip(model.out_names, model.out_nnz, strict=True)
-    ]
-    defines = "".join(f"#define {PREFIX}_{k} {v}\n" for k, v in model.defines.items())
-    local_defines = "".join(f"#define CG_{k} {v}\n" for k, v in model.defines.items())
-    if model.solver == "kkt-band-ldl":
-        out_lines.append(
-            f"    {prefix}_real K[{PREFIX}_KKT_N * ({PREFIX}_KKT_BW + 1)]; /* banded LDL */"
-        )
-        out_lines.append(f"    {prefix}_real r[{PREFIX}_KKT_N];")
     m = form.motor
     wtxt = ", ".join(f"{k} = {v!r}" for k, v in meta["weights"].items())
     rpm = 1000.0
@@ -1061,26 +569,26 @@ def generate_c(
         "angle_output": "PLL (filtered)" if meta["angle_output"] == "pll" else "newest MHE state",
         "solver": model.solver,
         "real": real,
-        "defines": defines,
-        "local_defines": local_defines,
+        "defines": list(model.defines.items()),
+        "kkt_n": model.defines.get("KKT_N"),
+        "kkt_bw": model.defines.get("KKT_BW"),
         "sz_arg": str(sz_arg),
         "sz_res": str(sz_res),
         "sz_iw": str(sz_iw),
         "sz_w": str(sz_w),
-        "outputs": "\n".join(out_lines),
-        "solve_code": model.solve_code,
-        "states_code": model.states_code,
-        "res_code": "\n".join(f"    res[{i}] = s->{n};" for i, n in enumerate(model.out_names)),
+        "outputs": list(zip(model.out_names, model.out_nnz, strict=True)),
+        **model.solve,
+        "first_rows": model.first_rows,
+        "last_rows": model.last_rows,
+        "functions": [abi.prototype(fn, prefix) for fn in abi.FUNCTIONS],
         "rpm": _lit(rpm),
         "omega_e": _lit(rpm_to_omega_e(rpm, m.pole_pairs)),
         "state_note": "window, PLL and solver work arrays",
         "raw_note": ", `" + prefix + "_raw.c/.h` (bare QP Functions)" if raw else "",
     }
 
-    def render(t: str) -> str:
-        from string import Template
-
-        return Template(t).substitute(subs)
+    def render(name: str) -> str:
+        return _environment().get_template(name).render(subs)
 
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
@@ -1093,12 +601,12 @@ def generate_c(
         src = tmp / f"{prefix}_casadi.c"
         src.write_text(_silence_unused(src.read_text()))
         files = {
-            f"{prefix}.h": render(_HEADER),
-            f"{prefix}.c": render(_SOURCE),
-            "Makefile": render(_MAKEFILE),
-            "CMakeLists.txt": render(_CMAKE),
-            "example_main.c": render(_EXAMPLE),
-            "README.md": render(_README),
+            f"{prefix}.h": render("estimator.h.j2"),
+            f"{prefix}.c": render("estimator.c.j2"),
+            "Makefile": render("Makefile.j2"),
+            "CMakeLists.txt": render("CMakeLists.txt.j2"),
+            "example_main.c": render("example_main.c.j2"),
+            "README.md": render("README.md.j2"),
         }
         for name, text in files.items():
             (tmp / name).write_text(text)
