@@ -97,7 +97,7 @@ def test_mpc_two_vector_reaches_inside_the_hexagon():
 
 
 def test_unknown_controller_is_a_named_error():
-    with pytest.raises(InvalidParameterError, match="current controller"):
+    with pytest.raises(InvalidParameterError, match="current_controller"):
         DriveConfig(current_controller="hysteresis")
     with pytest.raises(InvalidParameterError, match="closing estimator"):
         simulate_drive(DriveConfig(duration=0.01), {}, closing="ekf")

@@ -1,0 +1,77 @@
+"""A small least-recently-used cache: the one the solver backends keep their set-ups in.
+
+A plain mapping with a size limit: :meth:`LruCache.get` marks an entry as recently used,
+:meth:`LruCache.put` inserts (or replaces) one and drops the least recently used entry
+beyond ``maxsize``. Not thread-safe (neither were the copies it replaces).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Hashable, Iterator
+from typing import Generic, TypeVar
+
+from mhe_qp.errors import InvalidParameterError
+
+__all__ = ["LruCache"]
+
+K = TypeVar("K", bound=Hashable)
+V = TypeVar("V")
+
+
+class LruCache(Generic[K, V]):
+    """Mapping of at most ``maxsize`` entries, evicting the least recently used.
+
+    Parameters
+    ----------
+    maxsize : int
+        Largest number of entries kept (≥ 1).
+
+    Examples
+    --------
+    >>> c = LruCache(2)
+    >>> c.put("a", 1); c.put("b", 2); c.get("a"); c.put("c", 3)
+    1
+    >>> sorted(c)
+    ['a', 'c']
+    """
+
+    def __init__(self, maxsize: int) -> None:
+        if isinstance(maxsize, bool) or not isinstance(maxsize, int) or maxsize < 1:
+            raise InvalidParameterError(f"maxsize must be an integer >= 1, got {maxsize!r}")
+        self.maxsize = maxsize
+        self._data: OrderedDict[K, V] = OrderedDict()
+
+    def get(self, key: K, default: V | None = None) -> V | None:
+        """The entry of ``key`` (now the most recently used), or ``default``."""
+        try:
+            value = self._data[key]
+        except KeyError:
+            return default
+        self._data.move_to_end(key)
+        return value
+
+    def put(self, key: K, value: V) -> None:
+        """Insert or replace ``key`` as the most recently used; evict beyond ``maxsize``."""
+        self._data[key] = value
+        self._data.move_to_end(key)
+        while len(self._data) > self.maxsize:
+            self._data.popitem(last=False)
+
+    def discard(self, key: K) -> None:
+        """Drop ``key`` if present (e.g. an entry left in an unknown state by a failure)."""
+        self._data.pop(key, None)
+
+    def clear(self) -> None:
+        """Drop every entry."""
+        self._data.clear()
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._data
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def __iter__(self) -> Iterator[K]:
+        """Keys from the least to the most recently used."""
+        return iter(self._data)
