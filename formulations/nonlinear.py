@@ -1,0 +1,292 @@
+"""The speed-state MHE's model: the EKF's nonlinear PMSM step, written symbolically in CasADi.
+
+State x = [i_α, i_β, θ, ω] (A, A, electrical rad, electrical rad/s), optionally a fifth
+state ψ_f (Wb), a slow random walk that absorbs a wrong flux (and, through it, much of a
+wrong R or L). One step over T_s with the voltage u = [u_α, u_β] (V) held (DESIGN §2, §7):
+
+``exact`` (default)
+    i⁺ = e^{−aT_s} i + (1 − e^{−aT_s})/R · u − j b ω e^{jθ} (e^{jωT_s} − e^{−aT_s})/(a + jω),
+    complex notation i = i_α + j i_β, a = R/L, b = ψ_f/L: the closed-form ZOH step at frozen
+    speed, the same as :mod:`mhe_qp.ekf`'s;
+``euler``
+    i⁺ = (1 − aT_s) i + T_s (b ω (sin θ, −cos θ) + u/L);
+
+θ⁺ = θ + ω T_s, ω⁺ = ω, ψ_f⁺ = ψ_f, each plus process noise w ~ N(0, Q). The measurement is
+y = [i_α, i_β] + v, v ~ N(0, r I₂).
+
+This is not a QP formulation (its QP depends on the linearisation trajectory, so it does not
+satisfy :class:`mhe_qp.formulation.QpFormulation`): :func:`build` returns a
+:class:`NonlinearModel` whose CasADi Function gives, for a whole window at once (the Function
+mapped over the stages), every f(x_i, u_i) and its Jacobian ∂f/∂x; the Gauss–Newton QP is
+assembled from those by :class:`mhe_qp.speed_mhe.SpeedStateMhe`. The covariances live here,
+as the other formulations keep their weights.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from mhe_qp.errors import InvalidParameterError
+from mhe_qp.formulation import check_positive
+from mhe_qp.model import check_discretisation, check_ts
+from mhe_qp.motor import MotorParams
+
+__all__ = [
+    "DEFAULT_P0_DIAG",
+    "DEFAULT_P0_PSI",
+    "DEFAULT_Q_DIAG",
+    "DEFAULT_Q_PSI",
+    "DEFAULT_R_VAR",
+    "NonlinearModel",
+    "build",
+    "step_expressions",
+]
+
+#: Process noise per step, diag over [i_α, i_β, θ, ω] (A², A², rad², (rad/s)²): the tuned
+#: EKF's (:data:`mhe_qp.ekf.DEFAULT_Q_DIAG`, reordered).
+DEFAULT_Q_DIAG: tuple[float, float, float, float] = (0.3, 0.3, 1e-4, 500.0)
+#: Current measurement variance (A²), as the EKF's default.
+DEFAULT_R_VAR: float = 0.1**2
+#: Initial covariance, diag over [i_α, i_β, θ, ω] (the EKF's default, reordered).
+DEFAULT_P0_DIAG: tuple[float, float, float, float] = (0.1, 0.1, 10.0, 200.0)
+#: Process noise of the ψ_f random walk per step (Wb²): 10 % of 0.1 Wb in about 0.05 s.
+DEFAULT_Q_PSI: float = 1e-9
+#: Initial variance of ψ_f (Wb²): a 10 % error is one standard deviation for 0.1 Wb.
+DEFAULT_P0_PSI: float = 1e-4
+
+
+def step_expressions(
+    x: ca.SX, u: ca.SX, motor: MotorParams, ts: float, discretisation: str, flux_state: bool
+) -> ca.SX:
+    """x⁺ = f(x, u) as an SX expression (see the module docstring)."""
+    ia, ib, th, w = x[0], x[1], x[2], x[3]
+    psi = x[4] if flux_state else motor.psi_f
+    R, L = motor.R, motor.L
+    a = R / L
+    b = psi / L
+    if discretisation == "exact":
+        E = math.exp(-a * ts)
+        G = (1.0 - E) / R
+        cw, sw = ca.cos(w * ts), ca.sin(w * ts)
+        den = a * a + w * w
+        m_re = ((cw - E) * a + sw * w) / den  # M = (e^{jωT_s} − E)/(a + jω)
+        m_im = (sw * a - (cw - E) * w) / den
+        ct, st = ca.cos(th), ca.sin(th)
+        p_re = ct * m_re - st * m_im  # e^{jθ} M
+        p_im = st * m_re + ct * m_im
+        ia_n = E * ia + G * u[0] + b * w * p_im  # −j b ω e^{jθ} M
+        ib_n = E * ib + G * u[1] - b * w * p_re
+    else:
+        E = 1.0 - a * ts
+        ia_n = E * ia + ts * (b * w * ca.sin(th) + u[0] / L)
+        ib_n = E * ib + ts * (-b * w * ca.cos(th) + u[1] / L)
+    out = [ia_n, ib_n, th + w * ts, w]
+    if flux_state:
+        out.append(psi)
+    return ca.vertcat(*out)
+
+
+class NonlinearModel:
+    """The speed-state model with its covariances and CasADi step Functions.
+
+    Satisfies :class:`mhe_qp.speed_mhe.NonlinearModel`. Build it with :func:`build`.
+
+    Attributes
+    ----------
+    name : str
+        ``"nonlinear"``.
+    horizon : int
+        N (0 … 500).
+    motor : MotorParams
+        Estimator model.
+    ts : float
+        Sample time (s).
+    discretisation : str
+        ``"exact"`` or ``"euler"``.
+    flux_state : bool
+        Whether ψ_f is the fifth state.
+    nx : int
+        4, or 5 with ``flux_state``.
+    q_diag, p0_diag : tuple of nx floats
+        Process noise per step and initial covariance, diag over the state (SI units, see
+        :func:`build`).
+    r_var : float
+        Current measurement variance (A²).
+    step_function : ca.Function
+        ``(x, u) -> (x_next, A)`` for one stage, A = ∂f/∂x (nx × nx).
+    """
+
+    name = "nonlinear"
+    theta_index = 2
+    omega_index = 3
+
+    def __init__(
+        self,
+        horizon: int,
+        motor: MotorParams,
+        ts: float,
+        discretisation: str,
+        flux_state: bool,
+        q_diag: Sequence[float],
+        r_var: float,
+        p0_diag: Sequence[float],
+    ) -> None:
+        if isinstance(horizon, bool) or int(horizon) != horizon or not 0 <= horizon <= 500:
+            raise InvalidParameterError(f"horizon must be an integer 0 … 500, got {horizon!r}")
+        self.horizon = int(horizon)
+        self.motor = motor
+        self.ts = check_ts(ts)
+        self.discretisation = check_discretisation(discretisation)
+        self.flux_state = bool(flux_state)
+        self.nx = 5 if self.flux_state else 4
+        self.q_diag = _check_cov("q_diag", q_diag, self.nx, allow_zero=True)
+        self.p0_diag = _check_cov("p0_diag", p0_diag, self.nx, allow_zero=False)
+        self.r_var = check_positive("r_var", r_var)
+        x = ca.SX.sym("x", self.nx)
+        u = ca.SX.sym("u", 2)
+        xn = step_expressions(x, u, motor, self.ts, self.discretisation, self.flux_state)
+        self.step_function = ca.Function(
+            "pmsm_speed_step",
+            [x, u],
+            [xn, ca.densify(ca.jacobian(xn, x))],
+            ["x", "u"],
+            ["x_next", "A"],
+        )
+        self._maps: dict[int, _MappedStep] = {}
+
+    def initial_state(self, theta0: float, omega0: float) -> np.ndarray:
+        """[0, 0, θ0, ω0] (and ψ_f of the model): the state a reset starts from."""
+        x = [0.0, 0.0, float(theta0), float(omega0)]
+        if self.flux_state:
+            x.append(self.motor.psi_f)
+        return np.array(x)
+
+    def step(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The steps f(x_i, u_i) and their Jacobians ∂f/∂x at n stages at once.
+
+        Parameters
+        ----------
+        X : ndarray (n, nx)
+            States (SI units, see the module docstring).
+        U : ndarray (n, 2)
+            Voltages held over each stage (V).
+
+        Returns
+        -------
+        F : ndarray (n, nx)
+            f(x_i, u_i).
+        A : ndarray (n, nx, nx)
+            ∂f/∂x at (x_i, u_i).
+        """
+        n = X.shape[0]
+        ev = self._maps.get(n)
+        if ev is None:
+            ev = self._maps[n] = _MappedStep(self.step_function, n)
+        return ev(X, U)
+
+    def __repr__(self) -> str:
+        return (
+            f"NonlinearModel(horizon={self.horizon}, discretisation={self.discretisation!r}, "
+            f"flux_state={self.flux_state})"
+        )
+
+
+class _MappedStep:
+    """The step Function mapped over n stages, evaluated through a CasADi buffer (no DM)."""
+
+    def __init__(self, f: ca.Function, n: int) -> None:
+        self.n, self.nx = n, f.size1_out(0)
+        self.f = f.map(n)
+        self._buf, self._eval = self.f.buffer()
+        self._x = np.zeros(self.nx * n)
+        self._u = np.zeros(2 * n)
+        self._F = np.zeros(self.nx * n)
+        self._A = np.zeros(self.nx * self.nx * n)
+        for i, a in enumerate((self._x, self._u)):
+            self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate((self._F, self._A)):
+            self._buf.set_res(i, memoryview(a))
+
+    def __call__(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # column-major nx×n inputs: column i is stage i, i.e. X row by row
+        self._x[:] = X.ravel()
+        self._u[:] = U.ravel()
+        self._eval()
+        n, nx = self.n, self.nx
+        F = self._F.reshape(n, nx).copy()
+        # nx × (nx·n) column-major: entry (r, i·nx + c) at (i·nx + c)·nx + r
+        A = self._A.reshape(n, nx, nx).transpose(0, 2, 1).copy()
+        return F, A
+
+
+def _check_cov(name: str, values: Sequence[float], n: int, *, allow_zero: bool) -> tuple:
+    try:
+        v = tuple(float(x) for x in values)
+    except (TypeError, ValueError):
+        raise InvalidParameterError(f"{name} must be {n} numbers, got {values!r}") from None
+    ok = len(v) == n and all(math.isfinite(x) and (x >= 0.0 if allow_zero else x > 0.0) for x in v)
+    if not ok:
+        bound = ">= 0" if allow_zero else "> 0"
+        raise InvalidParameterError(f"{name} must be {n} finite numbers {bound}, got {values!r}")
+    return v
+
+
+def build(
+    horizon: int,
+    *,
+    motor: MotorParams | None = None,
+    ts: float = 1e-4,
+    discretisation: str = "exact",
+    flux_state: bool = False,
+    q_diag: Sequence[float] = DEFAULT_Q_DIAG,
+    r_var: float = DEFAULT_R_VAR,
+    p0_diag: Sequence[float] = DEFAULT_P0_DIAG,
+    q_psi: float = DEFAULT_Q_PSI,
+    p0_psi: float = DEFAULT_P0_PSI,
+) -> NonlinearModel:
+    """Build the speed-state model (the builder signature of the other formulations).
+
+    Parameters
+    ----------
+    horizon : int
+        N (0 … 500; 0 makes the MHE the EKF).
+    motor : MotorParams, optional
+        Estimator model (default: the paper's motor).
+    ts : float
+        Sample time (s).
+    discretisation : {"exact", "euler"}
+        Current step (see the module docstring).
+    flux_state : bool
+        Add ψ_f as a random-walk state.
+    q_diag : 4 floats
+        Process noise per step, diag over [i_α, i_β, θ, ω] (A², A², rad², (rad/s)²), ≥ 0.
+    r_var : float
+        Current measurement variance (A²), > 0.
+    p0_diag : 4 floats
+        Initial covariance after a reset, same order and units, > 0.
+    q_psi, p0_psi : float
+        With ``flux_state``: process noise per step and initial variance of ψ_f (Wb²).
+
+    Returns
+    -------
+    NonlinearModel
+
+    Raises
+    ------
+    InvalidParameterError
+        On a bad horizon, sample time, discretisation or covariance.
+    """
+    q, p0 = tuple(q_diag), tuple(p0_diag)
+    if len(q) != 4 or len(p0) != 4:
+        raise InvalidParameterError(
+            f"q_diag and p0_diag need 4 entries [i_α, i_β, θ, ω], got {q!r}, {p0!r}"
+        )
+    if flux_state:
+        q, p0 = (*q, q_psi), (*p0, p0_psi)
+    return NonlinearModel(
+        horizon, motor or MotorParams(), ts, discretisation, flux_state, q, r_var, p0
+    )

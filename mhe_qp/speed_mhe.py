@@ -1,0 +1,428 @@
+"""Speed-state MHE: the EKF's state [i_α, i_β, θ, ω], Gauss–Newton real-time iteration (DESIGN §7).
+
+Model (supplied by a :class:`NonlinearModel`, e.g. ``formulations.nonlinear.build``):
+x_{i+1} = f(x_i, u_i) + w_i, w_i ~ N(0, Q), y_i = C x_i + v_i, v_i ~ N(0, r I₂), C = [I₂ 0]
+(the first two states are the measured currents). Window at sample k: states x_s … x_k,
+s = k − N (once full), measurements y_s … y_k, voltages u_s … u_{k−1}. Cost
+
+    J = ‖x_s − x̄_s‖²_{P̄⁻¹} + Σ_{i=s..k} ‖y_i − C x_i‖²_{R⁻¹} + Σ_{i=s..k−1} ‖w_i‖²_{Q⁻¹}
+
+subject to x_{i+1} = f(x_i, u_i) + w_i. States with q = 0 get no noise variable (hard model).
+
+Arrival cost: the *filtering prior*. An EKF on the same model runs N samples behind the
+window: (x̄_s, P̄_s) is its prediction x_{s|s−1}, P_{s|s−1}, linearised along its own filtered
+trajectory; when the window slides, the EKF takes y_s (measurement update) and u_s (time
+update). With a linear model this MHE returns the Kalman filter's x̂_{k|k} at every N
+(Rao, Rawlings & Lee 2001; tests/test_speed_mhe.py). The *smoothed* prior (the previous
+window's x̂_{s|k−1}) is deliberately not offered: it counts y_s … y_{k−1} twice and on PMSM logs
+started at θ0 = 0 it can lock onto ω̂ ≈ −0.6 ω.
+
+Real-time iteration (Diehl et al.): per sample, one Gauss–Newton QP, the dynamics linearised
+at the previous solution shifted by one sample (its last state pushed through f with u_{k−1});
+``iterations=k`` relinearises k times per sample at the new iterate (a reference mode, k → ∞
+is the exact NLP solution). With N = 0 the window is x_k alone and the QP is exactly the EKF's
+measurement update, so the estimate is the EKF's. For N ≥ 1 the RTI estimate differs from the
+EKF's by second-order terms only (the EKF linearises at x̂_{i|i}, the RTI at x̂_{i|k−1}); the QP
+linearised at the EKF's filtered trajectory returns the EKF's x̂_{k|k} exactly.
+
+The QP (decision z = [x_s … x_k; w_s … w_{k−1}], equality constraints for the linearised
+dynamics, cost scaled by r so each current residual has unit weight) is a :class:`~mhe_qp.qp.Qp`
+solved through the solver registry (default ``kkt-ldl``, a direct LDLᵀ of the KKT matrix).
+
+θ is kept continuous inside the window (rebased by multiples of 2π when it leaves (−π, π] at the
+window start); the prior's θ is taken within π of the linearisation point; θ̂ is returned
+wrapped to (−π, π].
+
+Timing (DESIGN §5): ``step`` at t_k takes i_k and u_{k−1}. Sample 0 after :meth:`reset` sets the
+measured states to y_0 (their covariance unchanged, as :class:`mhe_qp.ekf.Ekf` does); the window
+then grows from s = 1 until it holds N + 1 samples.
+
+Status codes (as :class:`mhe_qp.estimator.MheEstimator`): 0 valid; > 0 while the window fills
+(the number of samples still missing; the estimate is the shorter window's); −1 invalid input
+(non-finite, or beyond ``i_max``/``u_max``), the state untouched and the last θ̂, ω̂ returned;
+−2 the solver failed: the window's state is propagated by the model, the arrival EKF advances.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from mhe_qp.angles import wrap_angle
+from mhe_qp.bounds import plausible_limits
+from mhe_qp.errors import InvalidParameterError
+from mhe_qp.formulation import check_positive
+from mhe_qp.motor import MotorParams
+from mhe_qp.qp import Ccs, Qp
+from mhe_qp.solvers import SolverSettings, get_backend, solve
+
+__all__ = [
+    "STATUS_INVALID_INPUT",
+    "STATUS_SOLVER_FAILED",
+    "NonlinearModel",
+    "SpeedStateMhe",
+    "window_qp",
+]
+
+STATUS_INVALID_INPUT = -1
+STATUS_SOLVER_FAILED = -2
+_TWO_PI = 2.0 * math.pi
+
+
+@runtime_checkable
+class NonlinearModel(Protocol):
+    """What :class:`SpeedStateMhe` needs of a model (``formulations.nonlinear`` makes one).
+
+    The first two states are the measured currents; ``theta_index`` and ``omega_index`` name
+    the angle (rad, 2π-periodic in f) and speed states.
+    """
+
+    horizon: int
+    nx: int
+    ts: float
+    q_diag: tuple[float, ...]
+    r_var: float
+    p0_diag: tuple[float, ...]
+    theta_index: int
+    omega_index: int
+
+    def initial_state(self, theta0: float, omega0: float) -> np.ndarray:
+        """State a reset starts from (nx,)."""
+        ...
+
+    def step(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(f(x_i, u_i) (n, nx), ∂f/∂x (n, nx, nx)) for X (n, nx), U (n, 2)."""
+        ...
+
+
+class _QpLayout:
+    """Fixed sparsity of the window QP for n dynamics steps (values filled per solve).
+
+    z = [x_0 … x_n (nx each); w_0 … w_{n−1} (nw each)]. P is diagonal except the prior block;
+    A rows i·nx … (i+1)·nx − 1 hold [−A_i, I, −S] (S selects the noisy states).
+    """
+
+    def __init__(self, n: int, nx: int, noisy: np.ndarray) -> None:
+        nw = noisy.size
+        self.n, self.nx, self.nw = n, nx, nw
+        self.n_z = nz = (n + 1) * nx + n * nw
+        self.m = n * nx
+        # P: dense nx×nx block at the top left, then the diagonal
+        rows, cols = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
+        pr = np.concatenate([rows.ravel(), np.arange(nx, nz)])
+        pc = np.concatenate([cols.ravel(), np.arange(nx, nz)])
+        self.P_csc, self.P_perm = _pattern(pr, pc, (nz, nz))
+        # A: −A_i (nx×nx) at (i·nx, i·nx), I at (i·nx, (i+1)·nx), −S at (i·nx, wcol)
+        ar, ac = [], []
+        for i in range(n):
+            r0, c0 = i * nx, i * nx
+            ar.append((r0 + rows).ravel())
+            ac.append((c0 + cols).ravel())
+        for i in range(n):
+            ar.append(i * nx + np.arange(nx))
+            ac.append((i + 1) * nx + np.arange(nx))
+        w0 = (n + 1) * nx
+        for i in range(n):
+            ar.append(i * nx + noisy)
+            ac.append(w0 + i * nw + np.arange(nw))
+        ar_c = np.concatenate(ar) if ar else np.zeros(0, dtype=np.int64)
+        ac_c = np.concatenate(ac) if ac else np.zeros(0, dtype=np.int64)
+        self.A_csc, self.A_perm = _pattern(ar_c, ac_c, (self.m, nz))
+        self._n_jac = n * nx * nx
+
+    def qp(
+        self,
+        P_block: np.ndarray,
+        diag: np.ndarray,
+        q: np.ndarray,
+        jac: np.ndarray,
+        b: np.ndarray,
+    ) -> Qp:
+        """The Qp of these values.
+
+        ``P_block`` is the prior block (nx × nx), ``diag`` the diagonal of P after it (z[nx:]),
+        ``q`` the linear cost, ``jac`` the Jacobians (n, nx, nx), ``b`` the right-hand side.
+        """
+        pdata = np.concatenate([P_block.ravel(), diag])[self.P_perm]
+        n, nx, nw = self.n, self.nx, self.nw
+        adata = np.concatenate([-jac.ravel(), np.ones(n * nx), -np.ones(n * nw)])[self.A_perm]
+        P = Ccs((self.n_z, self.n_z), self.P_csc[0], self.P_csc[1], pdata)
+        A = Ccs((self.m, self.n_z), self.A_csc[0], self.A_csc[1], adata)
+        return Qp(P, q, A, b, b, {"formulation": "speed-state", "horizon": n})
+
+
+def _pattern(
+    rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
+) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """CSC (indptr, indices) of entries (rows, cols) and the permutation into CSC order."""
+    order = np.lexsort((rows, cols))
+    indptr = np.zeros(shape[1] + 1, dtype=np.int64)
+    np.add.at(indptr, cols + 1, 1)
+    return (np.cumsum(indptr), rows[order].astype(np.int64)), order
+
+
+def window_qp(
+    layout: _QpLayout,
+    x_prior: np.ndarray,
+    P_prior: np.ndarray,
+    Y: np.ndarray,
+    X_lin: np.ndarray,
+    F: np.ndarray,
+    A: np.ndarray,
+    r_var: float,
+    q_noisy: np.ndarray,
+) -> Qp:
+    """Gauss–Newton QP of one window, cost multiplied by r (same minimiser).
+
+    Parameters
+    ----------
+    layout : _QpLayout
+        Sparsity for n = len(Y) − 1 steps.
+    x_prior, P_prior : ndarray (nx,), (nx, nx)
+        Arrival prior and its covariance.
+    Y : ndarray (n+1, 2)
+        Measured currents (A).
+    X_lin : ndarray (n+1, nx)
+        Linearisation trajectory (only its first n states are used).
+    F, A : ndarray (n, nx), (n, nx, nx)
+        f and ∂f/∂x at X_lin[:n].
+    r_var : float
+        Measurement variance (A²).
+    q_noisy : ndarray (nw,)
+        Process-noise variances of the noisy states.
+    """
+    n, nx = layout.n, layout.nx
+    W0 = r_var * np.linalg.inv(P_prior)
+    W0 = 0.5 * (W0 + W0.T)
+    W0[0, 0] += 1.0
+    W0[1, 1] += 1.0
+    cx = np.zeros(nx)
+    cx[:2] = 1.0
+    diag = np.concatenate([np.tile(cx, n), np.tile(r_var / q_noisy, n)])
+    q = np.zeros(layout.n_z)
+    q[:nx] = -(W0 - np.diag(cx)) @ x_prior
+    qx = q[: (n + 1) * nx].reshape(n + 1, nx)
+    qx[:, :2] -= Y
+    b = (F - np.einsum("ijk,ik->ij", A, X_lin[:n])).ravel()
+    return layout.qp(W0, diag, q, A, b)
+
+
+class SpeedStateMhe:
+    """Speed-state MHE with the filtering arrival prior and real-time iteration.
+
+    Parameters
+    ----------
+    model : NonlinearModel or callable
+        A built model, or a builder ``build(horizon, motor=, ts=, discretisation=, **weights)``
+        such as ``formulations.nonlinear.build``.
+    horizon : int
+        N ≥ 0 (used only with a builder; 0 is the EKF).
+    motor : MotorParams, optional
+        Estimator model (with a builder; default: the paper's motor).
+    ts : float
+        Sample time (s) (with a builder).
+    weights : mapping, optional
+        Keyword arguments of the builder (``q_diag``, ``r_var``, ``p0_diag``, ``flux_state``, …).
+    discretisation : {"exact", "euler"}
+        With a builder.
+    iterations : int
+        Gauss–Newton iterations per sample: 1 is the RTI, more is a reference mode.
+    solver : str
+        Registry name of a backend for equality-constrained QPs (``"kkt-ldl"``, ``"kkt"``,
+        ``"osqp"``, …).
+    settings : SolverSettings, optional
+        Solver settings (default: high accuracy, no time limit).
+    i_max, u_max : float, optional
+        Largest plausible |current| (A) and |voltage| (V) of one component; a sample beyond
+        is refused (status −1). Default: :func:`mhe_qp.bounds.plausible_limits` of the motor
+        (``motor`` here, or the model's ``motor`` attribute, or the paper's motor).
+
+    Raises
+    ------
+    InvalidParameterError
+        On a bad iteration count, limits, or weights given with a built model.
+    SolverNotFoundError
+        On an unknown solver.
+    """
+
+    def __init__(
+        self,
+        model: NonlinearModel | Callable[..., NonlinearModel],
+        horizon: int = 2,
+        motor: MotorParams | None = None,
+        ts: float = 1e-4,
+        weights: Mapping[str, object] | None = None,
+        discretisation: str = "exact",
+        *,
+        iterations: int = 1,
+        solver: str = "kkt-ldl",
+        settings: SolverSettings | None = None,
+        i_max: float | None = None,
+        u_max: float | None = None,
+    ) -> None:
+        if isinstance(model, NonlinearModel):
+            if weights:
+                raise InvalidParameterError(
+                    "weights apply to a model builder; this model is already built"
+                )
+            mod = model
+        elif callable(model):
+            mod = model(
+                horizon,
+                motor=motor or MotorParams(),
+                ts=ts,
+                discretisation=discretisation,
+                **dict(weights or {}),
+            )
+        else:
+            raise InvalidParameterError(f"model must be a built model or a builder, got {model!r}")
+        self.model = mod
+        self.horizon = int(mod.horizon)
+        self.ts = float(mod.ts)
+        if isinstance(iterations, bool) or int(iterations) != iterations or iterations < 1:
+            raise InvalidParameterError(f"iterations must be an integer >= 1, got {iterations!r}")
+        self.iterations = int(iterations)
+        self.backend = get_backend(solver)
+        self.settings = settings or SolverSettings(time_limit_s=0.0)
+        m = motor or getattr(mod, "motor", None) or MotorParams()
+        i_lim, u_lim = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
+        self.i_max = check_positive("i_max", i_lim if i_max is None else i_max)
+        self.u_max = check_positive("u_max", u_lim if u_max is None else u_max)
+        nx = self.nx = int(mod.nx)
+        q = np.asarray(mod.q_diag, dtype=float)
+        self._noisy = np.flatnonzero(q > 0.0)
+        self._q_noisy = q[self._noisy]
+        self._Q = np.diag(q)
+        self._r = float(mod.r_var)
+        self._ith, self._iom = int(mod.theta_index), int(mod.omega_index)
+        self._layouts: dict[int, _QpLayout] = {}
+        self._eye = np.eye(nx)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
+        """Forget the past; start from electrical angle θ0 (rad) and speed ω0 (rad/s)."""
+        x0 = np.asarray(self.model.initial_state(float(theta0), float(omega0)), dtype=float)
+        x0[self._ith] = wrap_angle(x0[self._ith])
+        self._x_filt = x0  # arrival EKF: filtered state at s − 1 …
+        self._P_filt = np.diag(np.asarray(self.model.p0_diag, dtype=float))
+        self._x_bar: np.ndarray | None = None  # … and its prediction at s
+        self._P_bar: np.ndarray | None = None
+        self._Y = np.zeros((0, 2))  # y_s … y_k
+        self._U = np.zeros((0, 2))  # u_s … u_{k−1}
+        self._X: np.ndarray | None = None  # last solution x_s … x_k
+        self._count = 0
+        self.theta_e = float(x0[self._ith])
+        self.omega_e = float(x0[self._iom])
+        self.x_k = x0.copy()
+        self.last_solution = None
+
+    def _plausible(self, ia: float, ib: float, ua: float, ub: float) -> bool:
+        if not all(map(math.isfinite, (ia, ib, ua, ub))):
+            return False
+        return max(abs(ia), abs(ib)) <= self.i_max and max(abs(ua), abs(ub)) <= self.u_max
+
+    def _predict_arrival(self, u: np.ndarray) -> None:
+        """Time update of the arrival EKF: filtered at s − 1 → prediction at s."""
+        F, A = self.model.step(self._x_filt[None, :], u[None, :])
+        self._x_bar = F[0]
+        P = A[0] @ self._P_filt @ A[0].T + self._Q
+        self._P_bar = 0.5 * (P + P.T)
+
+    def _update_arrival(self, y: np.ndarray) -> None:
+        """Measurement update of the arrival EKF with y_s: prediction at s → filtered at s."""
+        P, x = self._P_bar, self._x_bar
+        S = P[:2, :2] + self._r * np.eye(2)
+        K = np.linalg.solve(S, P[:2, :]).T
+        x = x + K @ (y - x[:2])
+        x[self._ith] = wrap_angle(x[self._ith])
+        P = P - K @ P[:2, :]
+        self._x_filt, self._P_filt = x, 0.5 * (P + P.T)
+
+    def step(self, i_ab: Sequence[float], u_ab_prev: Sequence[float]) -> tuple[float, float, int]:
+        """Process one sample.
+
+        Parameters
+        ----------
+        i_ab : sequence of 2 floats
+            Currents i_α, i_β sampled at t_k (A).
+        u_ab_prev : sequence of 2 floats
+            Average voltages u_α, u_β over [t_{k−1}, t_k) (V); ignored on the first call
+            after :meth:`reset`.
+
+        Returns
+        -------
+        theta_e : float
+            Electrical angle estimate, wrapped to (−π, π] (rad).
+        omega_e : float
+            Electrical speed estimate (rad/s).
+        status : int
+            See the module docstring.
+        """
+        ia, ib = float(i_ab[0]), float(i_ab[1])
+        ua, ub = float(u_ab_prev[0]), float(u_ab_prev[1])
+        if not self._plausible(ia, ib, ua, ub):
+            return self.theta_e, self.omega_e, STATUS_INVALID_INPUT
+        y, u = np.array([ia, ib]), np.array([ua, ub])
+        N = self.horizon
+        self._count += 1
+        if self._count == 1:
+            # as the EKF: the measured states are taken from y_0, their covariance kept
+            self._x_filt = self._x_filt.copy()
+            self._x_filt[:2] = y
+            self.x_k = self._x_filt.copy()
+            return self.theta_e, self.omega_e, N + 1
+        if self._x_bar is None:  # sample 1: the window starts here
+            self._predict_arrival(u)
+            self._Y, self._U = y[None, :], np.zeros((0, 2))
+            X_lin = self._x_bar[None, :].copy()
+        else:
+            F_ext, _ = self.model.step(self._X[-1:], u[None, :])
+            X_lin = np.vstack([self._X, F_ext])
+            self._Y = np.vstack([self._Y, y])
+            self._U = np.vstack([self._U, u])
+            if self._Y.shape[0] > N + 1:  # slide: the arrival EKF takes y_s and u_s
+                self._update_arrival(self._Y[0])
+                self._predict_arrival(self._U[0])
+                self._Y, self._U, X_lin = self._Y[1:], self._U[1:], X_lin[1:]
+        # θ continuous in the window, near (−π, π] at its start
+        shift = _TWO_PI * round(X_lin[0, self._ith] / _TWO_PI)
+        if shift:
+            X_lin[:, self._ith] -= shift
+        x_bar = self._x_bar.copy()
+        x_bar[self._ith] = X_lin[0, self._ith] + wrap_angle(x_bar[self._ith] - X_lin[0, self._ith])
+        X, ok = self._gauss_newton(x_bar, X_lin)
+        missing = N + 1 - self._Y.shape[0]
+        if not ok:
+            X = X_lin  # the prediction
+        self._X = X
+        self.x_k = X[-1].copy()
+        self.theta_e = wrap_angle(float(X[-1, self._ith]))
+        self.omega_e = float(X[-1, self._iom])
+        if not ok:
+            return self.theta_e, self.omega_e, STATUS_SOLVER_FAILED
+        return self.theta_e, self.omega_e, missing
+
+    def _gauss_newton(self, x_bar: np.ndarray, X_lin: np.ndarray) -> tuple[np.ndarray, bool]:
+        """``iterations`` Gauss–Newton QPs from X_lin; (solution, solved)."""
+        n = X_lin.shape[0] - 1
+        layout = self._layouts.get(n)
+        if layout is None:
+            layout = self._layouts[n] = _QpLayout(n, self.nx, self._noisy)
+        nx = self.nx
+        X = X_lin
+        for _ in range(self.iterations):
+            if n:
+                F, A = self.model.step(X[:n], self._U)
+            else:
+                F, A = np.zeros((0, nx)), np.zeros((0, nx, nx))
+            qp = window_qp(layout, x_bar, self._P_bar, self._Y, X, F, A, self._r, self._q_noisy)
+            sol = solve(qp, self.backend, self.settings)
+            self.last_solution = sol
+            if not sol.found or not np.all(np.isfinite(sol.x)):
+                return X_lin, False
+            X = sol.x[: (n + 1) * nx].reshape(n + 1, nx)
+        return X, True
