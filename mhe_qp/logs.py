@@ -12,10 +12,16 @@ holds blank lines, it is parsed again line by line so that every error names the
 the line (1-based, the header is line 1) and the column (1-based, and its name).
 
 Checks, each a :class:`LogDataError`: file missing or unreadable, empty file, header only,
-a required column missing or repeated, a row too short, a cell that is not a number, a
-non-finite current or voltage (unless the bad-sample policy is ``hold``: the row is then
-flagged), a non-finite or non-increasing ``t``, and a sampling step that differs from T_s
-by more than 1 %. T_s is the ``ts`` given, else the median step of the first block.
+a line longer than :data:`mhe_qp.bounds.MAX_LINE_BYTES` (the file is read in bounded
+pieces, so a file with no newline costs no more memory than one block), a required column
+missing or repeated, a row too short, a cell that is not a number or longer than the csv
+module's field limit, a non-finite or implausible current or voltage (beyond ``i_max`` /
+``u_max``, by default :func:`mhe_qp.bounds.plausible_limits` of the motor; unless the
+bad-sample policy is ``hold``: the row is then flagged and its bad cells read as NaN, so
+the estimator treats it exactly as a NaN), a non-finite or non-increasing ``t``, and a
+sampling step that differs from T_s by more than 1 %. T_s is the ``ts`` given, else the
+median step of the first block. Control characters of the file (a header cell holding
+ESC) are escaped in messages.
 """
 
 from __future__ import annotations
@@ -32,10 +38,12 @@ from typing import TYPE_CHECKING, BinaryIO, Literal
 
 import numpy as np
 
-from mhe_qp.errors import InvalidDataError, InvalidParameterError
+from mhe_qp import bounds
+from mhe_qp.errors import InvalidDataError, InvalidParameterError, printable
 
 if TYPE_CHECKING:
     from mhe_qp.fastcsv import FastCsv
+    from mhe_qp.motor import MotorParams
 
 __all__ = [
     "BAD_SAMPLE_POLICIES",
@@ -53,7 +61,7 @@ __all__ = [
 REQUIRED_COLUMNS: tuple[str, ...] = ("t", "u_alpha", "u_beta", "i_alpha", "i_beta")
 #: Optional truth columns (electrical rad, electrical rad/s).
 TRUTH_COLUMNS: tuple[str, ...] = ("theta_e", "omega_e")
-#: What to do with a non-finite current or voltage.
+#: What to do with a non-finite or implausible current or voltage.
 BAD_SAMPLE_POLICIES: tuple[str, ...] = ("fail", "hold")
 #: Largest accepted relative deviation of a sampling step from T_s.
 JITTER_LIMIT = 0.01
@@ -93,15 +101,15 @@ class LogDataError(InvalidDataError):
         name: str | None = None,
     ) -> None:
         self.path, self.line, self.column, self.name = str(path), line, column, name
-        where = [self.path]
+        where = [printable(self.path)]
         if line is not None:
             loc = f"line {line}"
             if column is not None:
                 loc += f", column {column}"
                 if name:
-                    loc += f" ({name})"
+                    loc += f" ({printable(name)})"
             where.append(loc)
-        super().__init__(": ".join([*where, message]))
+        super().__init__(": ".join([*where, printable(message)]))
 
 
 @dataclass(frozen=True)
@@ -119,7 +127,8 @@ class LogChunk:
     theta_e, omega_e : ndarray (m,) or None
         Truth (electrical rad, electrical rad/s) when the log has it; may hold NaN.
     bad : ndarray (m,) of bool
-        Rows with a non-finite current or voltage (only under the ``hold`` policy).
+        Rows with a non-finite or implausible current or voltage (only under the ``hold``
+        policy; their bad cells are NaN in ``u`` and ``i``).
     first_line : int
         Line number of the first row.
     """
@@ -159,7 +168,16 @@ class LogStream:
     ts : float, optional
         Sample time T_s (s); default: the median step of ``t`` over the first block.
     on_bad_sample : {"fail", "hold"}
-        A non-finite current or voltage raises (``fail``) or flags the row (``hold``).
+        A non-finite or implausible current or voltage raises (``fail``) or flags the row
+        (``hold``; the bad cells then read as NaN).
+    motor : MotorParams, optional
+        Gives the default ``i_max`` and ``u_max`` (:func:`mhe_qp.bounds.plausible_limits`);
+        without it they default to :data:`~mhe_qp.bounds.MAX_CURRENT_A` and
+        :data:`~mhe_qp.bounds.MAX_VOLTAGE_V`.
+    i_max : float, optional
+        Largest plausible |i_α|, |i_β| (A); a larger finite current is a bad sample.
+    u_max : float, optional
+        Largest plausible |u_α|, |u_β| (V); a larger finite voltage is a bad sample.
     block_bytes : int
         Size of the blocks read (bytes); memory use scales with it, not with the file.
     fast : FastCsv, optional
@@ -185,7 +203,7 @@ class LogStream:
     LogDataError
         On every problem listed in the module docstring found in the header or first block.
     InvalidParameterError
-        On a bad ``ts`` or policy.
+        On a bad ``ts``, ``i_max``, ``u_max`` or policy.
     """
 
     def __init__(
@@ -196,6 +214,9 @@ class LogStream:
         on_bad_sample: BadSamplePolicy = "fail",
         block_bytes: int = _DEFAULT_BLOCK_BYTES,
         fast: FastCsv | None = None,
+        motor: MotorParams | None = None,
+        i_max: float | None = None,
+        u_max: float | None = None,
     ) -> None:
         if on_bad_sample not in BAD_SAMPLE_POLICIES:
             raise InvalidParameterError(
@@ -204,6 +225,20 @@ class LogStream:
             )
         if ts is not None and not (math.isfinite(ts) and ts > 0):
             raise InvalidParameterError(f"T_s must be positive (s), got {ts!r}")
+        if motor is not None:
+            i_lim, u_lim = bounds.plausible_limits(
+                motor.R, motor.psi_f, motor.pole_pairs, motor.rated_rpm
+            )
+        else:
+            i_lim, u_lim = bounds.MAX_CURRENT_A, bounds.MAX_VOLTAGE_V
+        for name, value in (("i_max", i_max), ("u_max", u_max)):
+            if value is not None and not (
+                isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+            ):
+                raise InvalidParameterError(f"{name} must be a positive number, got {value!r}")
+        #: Largest plausible |current| (A) and |voltage| (V) of one αβ component.
+        self.i_max = float(i_lim if i_max is None else i_max)
+        self.u_max = float(u_lim if u_max is None else u_max)
         self.path = Path(path)
         self.policy = on_bad_sample
         self._fast = fast
@@ -238,8 +273,11 @@ class LogStream:
 
     # ------------------------------------------------------------------ header
     def _read_header(self) -> None:
+        limit = bounds.MAX_LINE_BYTES
         while True:
-            raw = self._f.readline()
+            raw = self._f.readline(limit + 2)  # never unbounded: a line, or limit + 2 bytes
+            if len(raw) > limit and not (raw.endswith(b"\n") and len(raw.rstrip(b"\r\n")) <= limit):
+                raise self._too_long(self._line + 1)
             self.bytes_done += len(raw)
             if not raw:
                 raise LogDataError(
@@ -258,7 +296,7 @@ class LogStream:
         text = text.rstrip("\r\n")
         counts = {d: text.count(d) for d in _DELIMITERS}
         self.delimiter = max(_DELIMITERS, key=lambda d: (counts[d], d == ","))
-        names = next(csv.reader([text], delimiter=self.delimiter))
+        names = self._split(text, self._header_line)
         self.columns = [c.strip() for c in names]
         index: dict[str, int] = {}
         for j, name in enumerate(self.columns):
@@ -274,10 +312,13 @@ class LogStream:
             index.setdefault(key, j)
         missing = [c for c in REQUIRED_COLUMNS if c not in index]
         if missing:
+            found = ", ".join(self.columns)
+            if len(found) > 200:
+                found = found[:200] + "…"
             raise LogDataError(
                 self.path,
                 f"required column(s) {', '.join(map(repr, missing))} missing from the header "
-                f"(found: {', '.join(self.columns) or 'nothing'})",
+                f"(found: {found or 'nothing'})",
                 line=self._header_line,
             )
         self.has_truth = all(c in index for c in TRUTH_COLUMNS)
@@ -286,6 +327,36 @@ class LogStream:
         self._usecols = tuple(index[c] for c in used)
 
     # ------------------------------------------------------------------ blocks
+    def _too_long(self, line: int) -> LogDataError:
+        return LogDataError(
+            self.path,
+            f"line longer than {bounds.MAX_LINE_BYTES} bytes (the limit of one row or header); "
+            "is this a text log with one row per line?",
+            line=line,
+        )
+
+    def _split(self, text: str, line: int) -> list[str]:
+        try:
+            return next(csv.reader([text], delimiter=self.delimiter))
+        except csv.Error as exc:  # e.g. a field over the csv module's 128 KiB limit
+            raise LogDataError(
+                self.path, f"cannot split the line into cells ({exc})", line=line
+            ) from None
+
+    def _check_line_lengths(self, data: bytes) -> None:
+        """Refuse a line of ``data`` (whose first line is line ``self._line + 1``) over the limit.
+
+        Steps one limit at a time: at each line start, the last newline within the next
+        limit + 1 bytes must exist, so a few ``rfind`` per block do, not one per line.
+        """
+        limit = bounds.MAX_LINE_BYTES
+        pos, n = 0, len(data)
+        while n - pos > limit:
+            j = data.rfind(b"\n", pos, pos + limit + 1)
+            if j < 0:
+                raise self._too_long(self._line + 1 + data.count(b"\n", 0, pos))
+            pos = j + 1
+
     def _next_block(self) -> tuple[bytes, int, int] | None:
         """Next run of whole lines, the number of its first line, and its line count."""
         while True:
@@ -296,6 +367,7 @@ class LogStream:
                 block, self._rest = self._rest + b"\n", b""
                 break
             data = self._rest + data
+            self._check_line_lengths(data)
             cut = data.rfind(b"\n")
             if cut < 0:
                 self._rest = data
@@ -335,7 +407,7 @@ class LogStream:
             if not s.strip():
                 continue
             line_no = first + j
-            cells = next(csv.reader([s], delimiter=self.delimiter))
+            cells = self._split(s, line_no)
             vals = []
             for name, col in zip(self._used, self._usecols, strict=True):
                 if col >= len(cells):
@@ -399,18 +471,30 @@ class LogStream:
             raise self._cell_error(
                 r, 0, first, line_nos, f"t is {t[r]}; time stamps must be finite"
             )
-        bad = ~fin[:, 1:].all(axis=1)
+        # a finite but absurd current or voltage (1e200 A) is a bad sample, like a NaN
+        with np.errstate(invalid="ignore"):
+            sane = fin[:, 1:].copy()
+            sane[:, :2] &= np.abs(arr[:, 1:3]) <= self.u_max
+            sane[:, 2:] &= np.abs(arr[:, 3:5]) <= self.i_max
+        bad = ~sane.all(axis=1)
         if bad.any() and self.policy == "fail":
             r = int(np.argmax(bad))
-            c = 1 + int(np.argmin(fin[r, 1:]))
-            raise self._cell_error(
-                r,
-                c,
-                first,
-                line_nos,
-                f"non-finite value {arr[r, c]} (use --on-bad-sample hold to keep the last "
-                "estimate over bad samples)",
-            )
+            c = 1 + int(np.argmin(sane[r]))
+            hint = "(use --on-bad-sample hold to keep the last estimate over bad samples)"
+            if fin[r, c]:
+                unit, lim, opt = (
+                    ("V", self.u_max, "u_max") if c <= 2 else ("A", self.i_max, "i_max")
+                )
+                what = (
+                    f"implausible value {arr[r, c]:g} {unit}, beyond {opt} = {lim:g} {unit} "
+                    "(the motor's plausible limit, or as configured)"
+                )
+            else:
+                what = f"non-finite value {arr[r, c]}"
+            raise self._cell_error(r, c, first, line_nos, f"{what} {hint}")
+        if bad.any():  # hold: the estimator sees NaN, exactly as for a non-finite cell
+            cells = arr[:, 1:5]
+            cells[~sane] = np.nan
         prev = self._last_t
         dt = np.diff(t) if prev is None else np.diff(t, prepend=prev)
         off = 0 if prev is None else 1  # dt[j] ends at row j + 1 - off

@@ -11,6 +11,7 @@ import sys
 from dataclasses import dataclass, fields
 from pathlib import Path
 
+from mhe_qp.bounds import MAX_POLE_PAIRS, MAX_RPM, MOTOR_CONSTANT_RANGE
 from mhe_qp.errors import MotorFileError
 
 if sys.version_info >= (3, 11):
@@ -19,6 +20,11 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 __all__ = ["MotorParams", "omega_e_to_rpm", "rpm_to_omega_e"]
+
+# checked against bounds.MOTOR_CONSTANT_RANGE (a typo such as L = 1e300 with R = 1e-300 made
+# R/L underflow to 0 and the discretisation divide by zero)
+_CONSTANTS = ("R", "L", "psi_f", "J")
+_UNITS = {"R": "Ω", "L": "H", "psi_f": "Wb", "J": "kg·m²"}
 
 
 @dataclass(frozen=True)
@@ -39,6 +45,13 @@ class MotorParams:
         Rotor inertia (kg·m²).
     rated_rpm : float
         Rated mechanical speed (rpm).
+
+    Raises
+    ------
+    MotorFileError
+        If a value is not a number, or is out of its range in :mod:`mhe_qp.bounds`
+        (R, L, ψ_f, J within ``MOTOR_CONSTANT_RANGE``; pole pairs an integer
+        1 … ``MAX_POLE_PAIRS``; 0 < rated speed ≤ ``MAX_RPM``); the message names the key.
     """
 
     R: float = 1.9
@@ -49,15 +62,30 @@ class MotorParams:
     rated_rpm: float = 2000.0
 
     def __post_init__(self) -> None:
+        lo, hi = MOTOR_CONSTANT_RANGE
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise MotorFileError(f"motor parameter {f.name!r} must be a number, got {value!r}")
             if not math.isfinite(value) or value <= 0:
                 raise MotorFileError(f"motor parameter {f.name!r} must be positive, got {value!r}")
-        if int(self.pole_pairs) != self.pole_pairs:
+        for name in _CONSTANTS:
+            value = getattr(self, name)
+            if not lo <= value <= hi:
+                raise MotorFileError(
+                    f"motor parameter {name!r} must be within {lo:g} … {hi:g} "
+                    f"({_UNITS[name]}), got {value!r}"
+                )
+        p = self.pole_pairs
+        if int(p) != p or not 1 <= p <= MAX_POLE_PAIRS:
             raise MotorFileError(
-                f"motor parameter 'pole_pairs' must be an integer, got {self.pole_pairs!r}"
+                f"motor parameter 'pole_pairs' must be an integer 1 … {MAX_POLE_PAIRS}, got {p!r}"
+            )
+        object.__setattr__(self, "pole_pairs", int(p))
+        if self.rated_rpm > MAX_RPM:
+            raise MotorFileError(
+                f"motor parameter 'rated_rpm' must be at most {MAX_RPM:g} rpm (mechanical), "
+                f"got {self.rated_rpm!r}"
             )
 
     @classmethod
@@ -78,7 +106,7 @@ class MotorParams:
         Raises
         ------
         MotorFileError
-            On an unknown key, a missing required key, or a non-positive value.
+            On an unknown key, a missing required key, or a value out of its range.
         """
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
