@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mhe_qp.angles import wrap_angle, wrap_angle_array
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import check_positive
 from mhe_qp.model import check_ts
@@ -264,10 +265,10 @@ def simulate_drive_log(
                 / complex(a, w_mid)
             )
             th_seg += w_mid * h
-        th = math.remainder(th + w_mid * ts, _TWO_PI)
+        th = wrap_angle(th + w_mid * ts)
         w_m = w_m_next
         w = p * w_m
-    wrapped = np.angle(np.exp(1j * out_th))
+    wrapped = wrap_angle_array(out_th)
     return DriveLog(t, out_u, out_i, wrapped, out_w, ts)
 
 

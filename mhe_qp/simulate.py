@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mhe_qp.angles import wrap_angle_array
 from mhe_qp.formulation import Window, check_horizon
 from mhe_qp.model import check_ts
 from mhe_qp.motor import MotorParams, rpm_to_omega_e
@@ -144,7 +145,7 @@ def simulate_open_loop(
             i = i + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
     x = np.column_stack([cur, w * np.cos(theta), w * np.sin(theta)])
     y = cur + rng.normal(0.0, noise_std, size=cur.shape)
-    wrapped = np.angle(np.exp(1j * theta))
+    wrapped = wrap_angle_array(theta)
     return OpenLoopTrace(t, y, u, x, wrapped, w, ts)
 
 

@@ -1,17 +1,21 @@
 """Closed-loop sensorless PMSM drive simulation (paper Fig. 2).
 
 ``plant``: motor with mechanics, inverter, ADC. ``control``: speed PI, current PI, FCS-MPC,
-V/f start-up. ``sim``: the sample-by-sample loop with several estimators at once.
-``metrics``: error statistics, loss of control, lowest stable speed.
+V/f start-up. ``sim``: the validated :class:`DriveConfig` and the :class:`Drive` object
+(plant + controllers + estimators + :class:`Recorder`) run sample by sample with several
+estimators at once by :func:`simulate_drive`. ``metrics``: error statistics
+(:mod:`mhe_qp.stats`), loss of control, lowest stable speed.
 """
 
 from mhe_qp.drive.control import CurrentPi, FcsMpc, SpeedPi, VfStartup
 from mhe_qp.drive.plant import Adc, Inverter, Pmsm
 from mhe_qp.drive.sim import (
     TRUE_ANGLE,
+    Drive,
     DriveConfig,
     DriveResult,
     EstimatorTrace,
+    Recorder,
     model_with_mismatch,
     simulate_drive,
 )
@@ -20,12 +24,14 @@ __all__ = [
     "TRUE_ANGLE",
     "Adc",
     "CurrentPi",
+    "Drive",
     "DriveConfig",
     "DriveResult",
     "EstimatorTrace",
     "FcsMpc",
     "Inverter",
     "Pmsm",
+    "Recorder",
     "SpeedPi",
     "VfStartup",
     "model_with_mismatch",

@@ -13,6 +13,7 @@ from __future__ import annotations
 import cmath
 import math
 
+from mhe_qp.angles import wrap_angle
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.motor import MotorParams
 
@@ -321,5 +322,5 @@ class VfStartup:
         """αβ voltage (V) for electrical frequency ``omega_ref`` (rad/s); advances the angle."""
         v = self.boost + self.ratio * abs(omega_ref)
         th = self.theta + 0.5 * omega_ref * self.ts  # mid-period angle
-        self.theta = math.remainder(self.theta + omega_ref * self.ts, 2.0 * math.pi)
+        self.theta = wrap_angle(self.theta + omega_ref * self.ts)
         return v * math.cos(th), v * math.sin(th)

@@ -1,7 +1,8 @@
 """Accuracy metrics of a drive run: angle and speed errors, loss of control, lowest stable speed.
 
 Angle errors are θ̂ − θ wrapped to (−180°, 180°], in electrical degrees; speed errors are
-estimated minus true mechanical speed, in rpm (DESIGN §5).
+estimated minus true mechanical speed, in rpm (DESIGN §5); both, and their mean/rms/max,
+as defined once in :mod:`mhe_qp.stats`.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import math
 
 import numpy as np
 
+from mhe_qp import stats
 from mhe_qp.drive.sim import DriveResult
 
 __all__ = [
@@ -17,30 +19,20 @@ __all__ = [
     "lowest_stable_rpm",
     "plateaus",
     "shadow_lost",
+    "speed_error_rpm",
     "theta_error_deg",
 ]
 
 
 def theta_error_deg(result: DriveResult, name: str) -> np.ndarray:
     """θ̂ − θ of estimator ``name`` at every sample, wrapped, electrical degrees."""
-    e = result.estimates[name].theta - result.theta
-    return np.degrees(np.angle(np.exp(1j * e)))
+    return stats.theta_error_deg(result.estimates[name].theta, result.theta)
 
 
 def speed_error_rpm(result: DriveResult, name: str) -> np.ndarray:
     """Estimated minus true mechanical speed of estimator ``name`` (rpm)."""
-    p = result.config.motor.pole_pairs
-    return (result.estimates[name].omega - result.omega) / p * 60.0 / (2.0 * math.pi)
-
-
-def _stats(x: np.ndarray) -> dict[str, float | None]:
-    if x.size == 0:
-        return {"mean": None, "rms": None, "max": None}
-    return {
-        "mean": float(np.mean(x)),
-        "rms": float(np.sqrt(np.mean(x * x))),
-        "max": float(np.max(np.abs(x))),
-    }
+    pole_pairs = result.config.motor.pole_pairs
+    return stats.speed_error_rpm(result.estimates[name].omega, result.omega, pole_pairs)
 
 
 def shadow_lost(
@@ -131,12 +123,12 @@ def estimator_metrics(
         ``lowest_stable_rpm``, ``closed_loop``, ``step_us`` {median, p99}, ``samples``.
     """
     sel = (result.t >= window[0]) & (result.t <= window[1])
-    th = _stats(theta_error_deg(result, name)[sel])
-    sp = _stats(speed_error_rpm(result, name)[sel])
+    th = stats.ErrorStats.of(theta_error_deg(result, name)[sel])
+    sp = stats.ErrorStats.of(speed_error_rpm(result, name)[sel])
     ns = result.estimates[name].step_ns
     return {
-        "theta_err_deg": th,
-        "speed_err_rpm": {"rms": sp["rms"]},
+        "theta_err_deg": th.as_dict(),
+        "speed_err_rpm": {"rms": sp.rms},
         "lost_control": shadow_lost(result, name),
         "lowest_stable_rpm": lowest_stable_rpm(result, name),
         "closed_loop": name == result.closing,

@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from mhe_qp.angles import wrap_angle
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.motor import MotorParams
 
@@ -146,7 +147,7 @@ class Pmsm:
         dw1 = self._domega(i_a, i_b, th1, w0 + ts * dw0, t_load)
         self.i_a, self.i_b = i_a, i_b
         self.omega = w0 + 0.5 * ts * (dw0 + dw1)
-        self.theta = math.remainder(th1, 2.0 * math.pi)
+        self.theta = wrap_angle(th1)
 
     def _f(self, i_a, i_b, th, w, u_a, u_b, t_load):
         s, c = math.sin(th), math.cos(th)
@@ -171,7 +172,7 @@ class Pmsm:
             k4 = f(*x4, u_a, u_b, t_load)
             x = [x[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) for j in range(4)]
         self.i_a, self.i_b, self.omega = x[0], x[1], x[3]
-        self.theta = math.remainder(x[2], 2.0 * math.pi)
+        self.theta = wrap_angle(x[2])
 
 
 class Inverter:
