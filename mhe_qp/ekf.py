@@ -28,9 +28,19 @@ load step 0.1 → 0.4 N·m) at 1000 rpm (PI current control) and 170 rpm (FCS-MP
 q_θ trusts the θ = ∫ω model; with a poor initial angle the filter then converges slowly and can
 lock onto θ + π, so the drive should only close the loop once it has converged.
 
+Innovation gate (``gate``, off by default). With the innovation ν = y_k − i_{k|k−1} and its
+covariance S = H P⁻ Hᵀ + r I₂, the squared Mahalanobis distance d² = νᵀ S⁻¹ ν is χ²-distributed
+with 2 degrees of freedom when the model holds, so P(d > g) = exp(−g²/2): ``gate=3.5`` rejects
+0.2 % of good samples, 4.0 rejects 0.03 %, 5.0 rejects 4·10⁻⁶. A sample with d > ``gate`` is not
+used: the estimate is the prediction (status 0; :attr:`Ekf.n_gated` counts them). After
+``gate_max_skips`` consecutive rejections the next sample is used whatever its distance, so a
+filter that has really lost the rotor (a wrong start, a real step) is not locked out for good.
+
 Status codes: 1 on the first call after :meth:`Ekf.reset` (no voltage history yet: the
-currents are taken from the measurement, no prediction), 0 valid, −1 non-finite input (the
-state untouched, the last estimate returned).
+currents are taken from the measurement, no prediction), 0 valid, −1 invalid input: non-finite,
+or implausible (a current component beyond ``i_max`` or a voltage beyond ``u_max``, by default
+:func:`mhe_qp.bounds.plausible_limits` of the motor); the state is untouched and the last
+estimate returned.
 """
 
 from __future__ import annotations
@@ -40,6 +50,8 @@ import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
+from mhe_qp.angles import wrap_angle
+from mhe_qp.bounds import plausible_limits
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.motor import MotorParams
 
@@ -56,12 +68,6 @@ REFERENCE_Q_DIAG: tuple[float, float, float, float] = (0.3, 0.4, 5.0, 0.1)
 DEFAULT_R_VAR: float = 0.1**2
 #: Initial covariance, diag over [i_α, i_β, ω, θ].
 DEFAULT_P0_DIAG: tuple[float, float, float, float] = (0.1, 0.1, 200.0, 10.0)
-
-_TWO_PI = 2.0 * math.pi
-
-
-def _wrap(a: float) -> float:
-    return math.remainder(a, _TWO_PI)
 
 
 def _check_diag(name: str, values: Sequence[float]) -> tuple[float, float, float, float]:
@@ -92,12 +98,20 @@ class Ekf:
         Initial covariance after :meth:`reset`, same order and units as ``q_diag``.
     discretisation : {"exact", "euler"}
         Prediction model (see the module docstring).
+    gate : float or None
+        Innovation gate: the Mahalanobis distance (-) of the innovation above which the
+        measurement update is skipped (see the module docstring); None = no gate.
+    gate_max_skips : int
+        Consecutive gated samples after which the next one is used anyway (≥ 1).
+    i_max, u_max : float, optional
+        Largest plausible |current| (A) and |voltage| (V) of one αβ component; default
+        :func:`mhe_qp.bounds.plausible_limits` of ``motor``.
 
     Raises
     ------
     InvalidParameterError
-        On negative or non-finite covariances, a non-positive ``r_var`` or ``ts``, or an
-        unknown discretisation.
+        On negative or non-finite covariances, a non-positive ``r_var``, ``ts``, ``gate``,
+        ``i_max`` or ``u_max``, a bad ``gate_max_skips``, or an unknown discretisation.
     """
 
     def __init__(
@@ -108,6 +122,11 @@ class Ekf:
         r_var: float = DEFAULT_R_VAR,
         p0_diag: Sequence[float] = DEFAULT_P0_DIAG,
         discretisation: str = "exact",
+        *,
+        gate: float | None = None,
+        gate_max_skips: int = 5,
+        i_max: float | None = None,
+        u_max: float | None = None,
     ) -> None:
         self.motor = motor or MotorParams()
         if not (isinstance(ts, (int, float)) and math.isfinite(ts) and ts > 0):
@@ -124,6 +143,26 @@ class Ekf:
         self.r_var = float(r_var)
         self.discretisation = discretisation
         m = self.motor
+        if gate is not None and not (
+            isinstance(gate, (int, float)) and math.isfinite(gate) and gate > 0
+        ):
+            raise InvalidParameterError(
+                f"gate must be None or a positive Mahalanobis distance, got {gate!r}"
+            )
+        self.gate = None if gate is None else float(gate)
+        if isinstance(gate_max_skips, bool) or not (
+            isinstance(gate_max_skips, int) and gate_max_skips >= 1
+        ):
+            raise InvalidParameterError(
+                f"gate_max_skips must be an integer >= 1, got {gate_max_skips!r}"
+            )
+        self.gate_max_skips = gate_max_skips
+        i_lim, u_lim = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
+        for name, v in (("i_max", i_max), ("u_max", u_max)):
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InvalidParameterError(f"{name} must be a positive number, got {v!r}")
+        self.i_max = float(i_lim if i_max is None else i_max)
+        self.u_max = float(u_lim if u_max is None else u_max)
         self._a, self._b = m.R / m.L, m.psi_f / m.L
         self._inv_l = 1.0 / m.L
         self._E = math.exp(-self._a * self.ts)
@@ -132,10 +171,13 @@ class Ekf:
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Forget the past; start from electrical angle θ0 (rad) and speed ω0 (rad/s)."""
-        self.x = [0.0, 0.0, float(omega0), _wrap(float(theta0))]
+        self.x = [0.0, 0.0, float(omega0), wrap_angle(float(theta0))]
         d = self.p0_diag
         self.P = [[d[i] if i == j else 0.0 for j in range(4)] for i in range(4)]
         self._first = True
+        self._skips = 0
+        self.n_gated = 0
+        self.last_gated = False
         self.theta_e, self.omega_e = self.x[3], self.x[2]
 
     def _predict(self, ua: float, ub: float) -> list[list[float]]:
@@ -155,7 +197,7 @@ class Ekf:
                 E * ia + self._G * ua + f.real,
                 E * ib + self._G * ub + f.imag,
                 w,
-                _wrap(th + w * ts),
+                wrap_angle(th + w * ts),
             ]
             # ∂f/∂θ = j f
             return [E, -f.imag, dfw.real, f.real, dfw.imag]
@@ -166,7 +208,7 @@ class Ekf:
             E * ia + ts * (b * w * s + ua * self._inv_l),
             E * ib + ts * (-b * w * c + ub * self._inv_l),
             w,
-            _wrap(th + w * ts),
+            wrap_angle(th + w * ts),
         ]
         # order: E, ∂i_α/∂θ, ∂i_α/∂ω, ∂i_β/∂θ, ∂i_β/∂ω
         return [E, ts * b * w * c, ts * b * s, ts * b * w * s, -ts * b * c]
@@ -191,13 +233,16 @@ class Ekf:
         omega_e : float
             Electrical speed estimate ω̂_k (rad/s).
         status : int
-            0 valid, 1 first sample after reset, −1 non-finite input.
+            0 valid (also when the gate rejected the sample), 1 first sample after reset,
+            −1 non-finite or implausible input.
         """
         ya, yb = float(i_ab[0]), float(i_ab[1])
         ua, ub = float(u_ab_prev[0]), float(u_ab_prev[1])
         if not (
             math.isfinite(ya) and math.isfinite(yb) and math.isfinite(ua) and math.isfinite(ub)
         ):
+            return self.theta_e, self.omega_e, -1
+        if max(abs(ya), abs(yb)) > self.i_max or max(abs(ua), abs(ub)) > self.u_max:
             return self.theta_e, self.omega_e, -1
         if self._first:
             self._first = False
@@ -234,11 +279,23 @@ class Ekf:
         K = [(row[0] * i00 + row[1] * i01, row[0] * i01 + row[1] * i11) for row in Pm]
         x = self.x
         na, nb = ya - x[0], yb - x[1]
+        self.last_gated = False
+        if self.gate is not None:
+            d2 = i00 * na * na + 2.0 * i01 * na * nb + i11 * nb * nb
+            if d2 > self.gate * self.gate and self._skips < self.gate_max_skips:
+                # outlier: keep the prediction x_{k|k−1}, P_{k|k−1}
+                self._skips += 1
+                self.n_gated += 1
+                self.last_gated = True
+                self.P = [[0.5 * (Pm[i][j] + Pm[j][i]) for j in range(4)] for i in range(4)]
+                self.theta_e, self.omega_e = self.x[3], self.x[2]
+                return self.theta_e, self.omega_e, 0
+            self._skips = 0
         self.x = [
             x[0] + K[0][0] * na + K[0][1] * nb,
             x[1] + K[1][0] * na + K[1][1] * nb,
             x[2] + K[2][0] * na + K[2][1] * nb,
-            _wrap(x[3] + K[3][0] * na + K[3][1] * nb),
+            wrap_angle(x[3] + K[3][0] * na + K[3][1] * nb),
         ]
         # P = P⁻ − K H P⁻, symmetrised
         h0, h1 = Pm[0], Pm[1]

@@ -77,7 +77,8 @@ class NonlinearModel(Protocol):
     """What :class:`SpeedStateMhe` needs of a model (``formulations.nonlinear`` makes one).
 
     The first two states are the measured currents; ``theta_index`` and ``omega_index`` name
-    the angle (rad, 2π-periodic in f) and speed states.
+    the angle (rad, f 2π-periodic in it) and speed states; ``theta_index = None`` marks a model
+    with no periodic state (nothing is wrapped; θ̂ is then reported as NaN).
     """
 
     horizon: int
@@ -86,7 +87,7 @@ class NonlinearModel(Protocol):
     q_diag: tuple[float, ...]
     r_var: float
     p0_diag: tuple[float, ...]
-    theta_index: int
+    theta_index: int | None
     omega_index: int
 
     def initial_state(self, theta0: float, omega0: float) -> np.ndarray:
@@ -297,7 +298,8 @@ class SpeedStateMhe:
         self._q_noisy = q[self._noisy]
         self._Q = np.diag(q)
         self._r = float(mod.r_var)
-        self._ith, self._iom = int(mod.theta_index), int(mod.omega_index)
+        self._ith = None if mod.theta_index is None else int(mod.theta_index)
+        self._iom = int(mod.omega_index)
         self._layouts: dict[int, _QpLayout] = {}
         self._eye = np.eye(nx)
         self.reset()
@@ -306,7 +308,8 @@ class SpeedStateMhe:
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Forget the past; start from electrical angle θ0 (rad) and speed ω0 (rad/s)."""
         x0 = np.asarray(self.model.initial_state(float(theta0), float(omega0)), dtype=float)
-        x0[self._ith] = wrap_angle(x0[self._ith])
+        if self._ith is not None:
+            x0[self._ith] = wrap_angle(x0[self._ith])
         self._x_filt = x0  # arrival EKF: filtered state at s − 1 …
         self._P_filt = np.diag(np.asarray(self.model.p0_diag, dtype=float))
         self._x_bar: np.ndarray | None = None  # … and its prediction at s
@@ -315,7 +318,7 @@ class SpeedStateMhe:
         self._U = np.zeros((0, 2))  # u_s … u_{k−1}
         self._X: np.ndarray | None = None  # last solution x_s … x_k
         self._count = 0
-        self.theta_e = float(x0[self._ith])
+        self.theta_e = math.nan if self._ith is None else float(x0[self._ith])
         self.omega_e = float(x0[self._iom])
         self.x_k = x0.copy()
         self.last_solution = None
@@ -338,7 +341,8 @@ class SpeedStateMhe:
         S = P[:2, :2] + self._r * np.eye(2)
         K = np.linalg.solve(S, P[:2, :]).T
         x = x + K @ (y - x[:2])
-        x[self._ith] = wrap_angle(x[self._ith])
+        if self._ith is not None:
+            x[self._ith] = wrap_angle(x[self._ith])
         P = P - K @ P[:2, :]
         self._x_filt, self._P_filt = x, 0.5 * (P + P.T)
 
@@ -388,19 +392,21 @@ class SpeedStateMhe:
                 self._update_arrival(self._Y[0])
                 self._predict_arrival(self._U[0])
                 self._Y, self._U, X_lin = self._Y[1:], self._U[1:], X_lin[1:]
-        # θ continuous in the window, near (−π, π] at its start
-        shift = _TWO_PI * round(X_lin[0, self._ith] / _TWO_PI)
-        if shift:
-            X_lin[:, self._ith] -= shift
         x_bar = self._x_bar.copy()
-        x_bar[self._ith] = X_lin[0, self._ith] + wrap_angle(x_bar[self._ith] - X_lin[0, self._ith])
+        ith = self._ith
+        if ith is not None:
+            # θ continuous in the window, near (−π, π] at its start; the prior within π of it
+            shift = _TWO_PI * round(X_lin[0, ith] / _TWO_PI)
+            if shift:
+                X_lin[:, ith] -= shift
+            x_bar[ith] = X_lin[0, ith] + wrap_angle(x_bar[ith] - X_lin[0, ith])
         X, ok = self._gauss_newton(x_bar, X_lin)
         missing = N + 1 - self._Y.shape[0]
         if not ok:
             X = X_lin  # the prediction
         self._X = X
         self.x_k = X[-1].copy()
-        self.theta_e = wrap_angle(float(X[-1, self._ith]))
+        self.theta_e = math.nan if ith is None else wrap_angle(float(X[-1, ith]))
         self.omega_e = float(X[-1, self._iom])
         if not ok:
             return self.theta_e, self.omega_e, STATUS_SOLVER_FAILED
