@@ -1,8 +1,9 @@
 """MHE formulations, one module each, written symbolically in CasADi.
 
-Every module exposes one builder ``build(horizon, *, motor, ts, discretisation, **weights)``
-returning a :class:`mhe_qp.formulation.CasadiQpFormulation` (which satisfies
-:class:`mhe_qp.formulation.QpFormulation`).
+Every module registers its builder with :func:`mhe_qp.registry.register_formulation`
+(``build(horizon, *, motor, ts, discretisation, **weights)`` returning a
+:class:`mhe_qp.formulation.CasadiQpFormulation`); importing this package imports every module
+in it, so a new formulation is one new file.
 
 ============  ======================================================================  =========
 name          decision and constraints                                               QP kind
@@ -18,12 +19,14 @@ bounded       ``noise`` plus |φ1|, |φ2| ≤ ω_max and |i_α|, |i_β| ≤ i_ma
 
 from __future__ import annotations
 
+import importlib
+import pkgutil
 from collections.abc import Callable
 
-from formulations import bounded, condensed, condensed_kf, fullspace, noise, paper
-from mhe_qp.errors import FormulationNotFoundError
 from mhe_qp.estimator import MheEstimator
 from mhe_qp.formulation import CasadiQpFormulation
+from mhe_qp.registry import FORMULATIONS as _REGISTRY
+from mhe_qp.registry import formulation_info
 
 __all__ = [
     "FORMULATIONS",
@@ -33,14 +36,15 @@ __all__ = [
     "make_estimator",
 ]
 
-#: Builder of every formulation, by name.
+for _mod in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
+    importlib.import_module(f"{__name__}.{_mod.name}")
+
+_ORDER = ("paper", "fullspace", "condensed", "condensed-kf", "noise", "bounded")
+
+#: Builder of every registered formulation, by name (the paper's first, then the newer ones).
 FORMULATIONS: dict[str, Callable[..., CasadiQpFormulation]] = {
-    "paper": paper.build,
-    "fullspace": fullspace.build,
-    "condensed": condensed.build,
-    "condensed-kf": condensed_kf.build,
-    "noise": noise.build,
-    "bounded": bounded.build,
+    name: _REGISTRY[name].build
+    for name in sorted(_REGISTRY, key=lambda n: (_ORDER.index(n) if n in _ORDER else 99, n))
 }
 
 
@@ -57,12 +61,7 @@ def get_builder(name: str) -> Callable[..., CasadiQpFormulation]:
     FormulationNotFoundError
         If ``name`` is unknown; the message lists the formulations.
     """
-    try:
-        return FORMULATIONS[name]
-    except KeyError:
-        raise FormulationNotFoundError(
-            f"unknown formulation {name!r}; available: {', '.join(FORMULATIONS)}"
-        ) from None
+    return formulation_info(name).build
 
 
 def build_formulation(name: str, horizon: int, **kwargs) -> CasadiQpFormulation:
@@ -79,16 +78,19 @@ def build_formulation(name: str, horizon: int, **kwargs) -> CasadiQpFormulation:
 
 
 def make_estimator(
-    name: str = "condensed", solver: str = "condensed-chol", horizon: int = 2, **kwargs
+    name: str = "condensed", solver: str | None = None, horizon: int = 2, **kwargs
 ) -> MheEstimator:
     """A streaming :class:`~mhe_qp.estimator.MheEstimator` of formulation ``name``.
+
+    A convenience for scripts and tests; commands build estimators from a configuration with
+    :func:`mhe_qp.factory.build_estimator`.
 
     Parameters
     ----------
     name : str
         Formulation name.
-    solver : str
-        Backend registry name.
+    solver : str, optional
+        Backend registry name (default: the formulation's).
     horizon : int
         N.
     **kwargs
@@ -100,4 +102,5 @@ def make_estimator(
     FormulationNotFoundError
         If ``name`` is unknown.
     """
-    return MheEstimator(get_builder(name), solver, horizon, **kwargs)
+    info = formulation_info(name)
+    return MheEstimator(info.build, solver or info.default_solver, horizon, **kwargs)

@@ -13,8 +13,10 @@ import casadi as ca
 import numpy as np
 
 from formulations.noise import noise_problem
+from mhe_qp.config import DEFAULT_DISCRETISATION, DEFAULT_TS
 from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols, check_positive
 from mhe_qp.motor import MotorParams
+from mhe_qp.registry import register_formulation
 
 __all__ = ["BoundedWeights", "build"]
 
@@ -67,12 +69,13 @@ def _build(s: Symbols) -> Built:
     )
 
 
+@register_formulation("bounded", default_solver="osqp")
 def build(
     horizon: int,
     *,
     motor: MotorParams | None = None,
-    ts: float = 1e-4,
-    discretisation: str = "exact",
+    ts: float = DEFAULT_TS,
+    discretisation: str = DEFAULT_DISCRETISATION,
     r: float = 1e-4,
     q_i: float = 1e-4,
     q_phi: float = 1e-2,

@@ -11,8 +11,10 @@ from __future__ import annotations
 import casadi as ca
 
 from formulations.fullspace import ArrivalWeights, arrival_cost
+from mhe_qp.config import DEFAULT_DISCRETISATION, DEFAULT_TS
 from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols
 from mhe_qp.motor import MotorParams
+from mhe_qp.registry import register_formulation
 
 __all__ = ["build", "measurement_rollout"]
 
@@ -36,12 +38,13 @@ def _build(s: Symbols) -> Built:
     return Built(z, arrival_cost(s, z) + J_meas, empty, empty, empty, z, x_last)
 
 
+@register_formulation("condensed", default_solver="condensed-chol")
 def build(
     horizon: int,
     *,
     motor: MotorParams | None = None,
-    ts: float = 1e-4,
-    discretisation: str = "exact",
+    ts: float = DEFAULT_TS,
+    discretisation: str = DEFAULT_DISCRETISATION,
     eta_i: float = 1.0,
     eta_phi: float = 1e-4,
 ) -> CasadiQpFormulation:

@@ -25,9 +25,11 @@ import casadi as ca
 import numpy as np
 
 from formulations.condensed import measurement_rollout
+from mhe_qp.config import DEFAULT_DISCRETISATION, DEFAULT_TS
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols, check_positive
 from mhe_qp.motor import MotorParams
+from mhe_qp.registry import register_formulation
 
 __all__ = ["TRIU", "MatrixArrivalWeights", "build"]
 
@@ -127,12 +129,13 @@ def _build(s: Symbols) -> Built:
     return Built(z, ca.dot(d, W @ d) + J_meas, empty, empty, empty, z, x_last)
 
 
+@register_formulation("condensed-kf", default_solver="kkt-ldl")
 def build(
     horizon: int,
     *,
     motor: MotorParams | None = None,
-    ts: float = 1e-4,
-    discretisation: str = "exact",
+    ts: float = DEFAULT_TS,
+    discretisation: str = DEFAULT_DISCRETISATION,
     W=None,
     eta_i: float | None = None,
     eta_phi: float | None = None,

@@ -17,8 +17,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from mhe_qp.config import DEFAULT_DISCRETISATION, DEFAULT_TS
 from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols, check_positive
 from mhe_qp.motor import MotorParams
+from mhe_qp.registry import register_formulation
 
 __all__ = ["ArrivalWeights", "arrival_cost", "build"]
 
@@ -65,12 +67,13 @@ def _build(s: Symbols) -> Built:
     return Built(ca.vec(X), J, g, rhs, rhs, X[:, 0], X[:, N])
 
 
+@register_formulation("fullspace", default_solver="kkt-ldl")
 def build(
     horizon: int,
     *,
     motor: MotorParams | None = None,
-    ts: float = 1e-4,
-    discretisation: str = "exact",
+    ts: float = DEFAULT_TS,
+    discretisation: str = DEFAULT_DISCRETISATION,
     eta_i: float = 1.0,
     eta_phi: float = 1e-4,
 ) -> CasadiQpFormulation:

@@ -20,8 +20,10 @@ from dataclasses import dataclass, fields
 import casadi as ca
 import numpy as np
 
+from mhe_qp.config import DEFAULT_DISCRETISATION, DEFAULT_TS
 from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols, check_positive
 from mhe_qp.motor import MotorParams
+from mhe_qp.registry import register_formulation
 
 __all__ = ["NoiseWeights", "build", "noise_problem"]
 
@@ -84,12 +86,13 @@ def _build(s: Symbols) -> Built:
     return Built(z, J, g, rhs, rhs, X[:, 0], X[:, s.horizon])
 
 
+@register_formulation("noise", default_solver="kkt-ldl")
 def build(
     horizon: int,
     *,
     motor: MotorParams | None = None,
-    ts: float = 1e-4,
-    discretisation: str = "exact",
+    ts: float = DEFAULT_TS,
+    discretisation: str = DEFAULT_DISCRETISATION,
     r: float = 1e-4,
     q_i: float = 1e-4,
     q_phi: float = 1e-2,

@@ -18,9 +18,11 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from mhe_qp.config import DEFAULT_TS
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols, check_positive
 from mhe_qp.motor import MotorParams
+from mhe_qp.registry import register_formulation
 
 __all__ = ["PaperWeights", "build"]
 
@@ -66,11 +68,12 @@ def _build(s: Symbols) -> Built:
     return Built(ca.vec(X), J, g, rhs, rhs, X[:, 0], X[:, N])
 
 
+@register_formulation("paper", default_solver="kkt-ldl")
 def build(
     horizon: int,
     *,
     motor: MotorParams | None = None,
-    ts: float = 1e-4,
+    ts: float = DEFAULT_TS,
     discretisation: str = "euler",
     eta: float = 1e-4,
     eps: float = 1e-8,

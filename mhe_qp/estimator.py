@@ -30,7 +30,8 @@ for the next window: measurement update with y_{k−N} (C = [I₂ 0], variance r
 P ← A_d(ω̂) P A_d(ω̂)ᵀ + Q. P starts at ``p0_diag`` when the first window is full.
 
 Status codes: 0 valid; > 0 while the window fills (the number of samples still missing);
-−1 invalid (non-finite) input, the state untouched and the last valid θ̂, ω̂ returned;
+−1 invalid input (non-finite, or beyond the plausibility bounds ``i_max``/``u_max``), the
+state untouched and the last valid θ̂, ω̂ returned;
 −2 the solver failed, the estimate is propagated by the model and the PLL.
 """
 
@@ -38,10 +39,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from typing import Protocol, runtime_checkable
+from typing import Protocol, get_args, runtime_checkable
 
 import numpy as np
 
+from mhe_qp.angles import wrap_angle
+from mhe_qp.bounds import plausible_limits
+from mhe_qp.config import DEFAULT_DISCRETISATION, DEFAULT_TS, ArrivalConfig, PllConfig
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import QpFormulation, check_horizon, check_positive
 from mhe_qp.model import discretise
@@ -65,38 +69,28 @@ __all__ = [
     "wrap_angle",
 ]
 
+# The defaults live in mhe_qp.config; these names are kept for the code that reads them.
+_PLL, _ARRIVAL = PllConfig(), ArrivalConfig()
 #: Default natural frequency of the speed PLL (Hz).
-DEFAULT_SPEED_BANDWIDTH_HZ = 40.0
+DEFAULT_SPEED_BANDWIDTH_HZ = _PLL.speed_bandwidth_hz
 #: Default speed (electrical rad/s) above which |φ̂| and |ω̂| must both be for the sign of ω̂
-#: to correct the angle branch (15 rad/s = 36 rpm for the paper's 4 pole pairs).
-DEFAULT_SIGN_BAND = 15.0
+#: to correct the angle branch.
+DEFAULT_SIGN_BAND = _PLL.sign_band
 #: Default time the branch must disagree with the sign of ω̂ before it flips (s).
-DEFAULT_SIGN_HOLD_S = 5e-3
+DEFAULT_SIGN_HOLD_S = _PLL.sign_hold_s
 #: Default source of θ̂: the PLL's angle, or the MHE's own ("mhe").
-DEFAULT_ANGLE_OUTPUT = "pll"
-ANGLE_OUTPUTS = ("pll", "mhe")
+DEFAULT_ANGLE_OUTPUT = _PLL.angle_output
+ANGLE_OUTPUTS = get_args(PllConfig.model_fields["angle_output"].annotation)
 #: Arrival-cost modes: the formulation's fixed weights, or the Kalman covariance recursion.
-ARRIVALS = ("fixed", "kalman")
-#: Default process noise per step of ``arrival="kalman"``, diag over [i_α, i_β, φ1, φ2]
-#: (A², A², (rad/s)², (rad/s)²): the best of a grid q_i ∈ 1e-8…1e-2, q_φ ∈ 1e-7…10 at
-#: 170 rpm, FCS-MPC, seed 1 (formulations/README.md).
-DEFAULT_ARRIVAL_Q_DIAG: tuple[float, float, float, float] = (1e-6, 1e-6, 1e-4, 1e-4)
-#: Default current measurement variance of ``arrival="kalman"`` (A²): 0.02 A noise.
-DEFAULT_ARRIVAL_R_VAR: float = 4e-4
-#: Default initial arrival covariance of ``arrival="kalman"`` (A², A², (rad/s)², (rad/s)²).
-DEFAULT_ARRIVAL_P0_DIAG: tuple[float, float, float, float] = (1e-2, 1e-2, 1e4, 1e4)
+ARRIVALS = get_args(ArrivalConfig.model_fields["mode"].annotation)
+#: Defaults of ``arrival="kalman"`` (see :class:`mhe_qp.config.ArrivalConfig`).
+DEFAULT_ARRIVAL_Q_DIAG = _ARRIVAL.q_diag
+DEFAULT_ARRIVAL_R_VAR = _ARRIVAL.r_var
+DEFAULT_ARRIVAL_P0_DIAG = _ARRIVAL.p0_diag
 STATUS_INVALID_INPUT = -1
 STATUS_SOLVER_FAILED = -2
 
 _TWO_PI = 2.0 * math.pi
-
-
-def wrap_angle(a: float) -> float:
-    """Wrap an angle to (−π, π] (rad)."""
-    w = math.fmod(a + math.pi, _TWO_PI)
-    if w <= 0.0:
-        w += _TWO_PI
-    return w - math.pi
 
 
 @runtime_checkable
@@ -155,6 +149,10 @@ class MheEstimator:
     p0_diag : 4 floats
         ``arrival="kalman"``: covariance of the first window's prior, same units as
         ``q_diag``, each > 0.
+    i_max, u_max : float, optional
+        Plausibility bounds of a sample: |i_α|, |i_β| > i_max (A) or |u_α|, |u_β| > u_max (V)
+        is refused like a NaN (status −1); default :func:`mhe_qp.bounds.plausible_limits`
+        of the motor.
 
     Raises
     ------
@@ -172,9 +170,9 @@ class MheEstimator:
         solver: str = "condensed-chol",
         horizon: int = 2,
         motor: MotorParams | None = None,
-        ts: float = 1e-4,
+        ts: float = DEFAULT_TS,
         weights: Mapping[str, float] | None = None,
-        discretisation: str = "exact",
+        discretisation: str = DEFAULT_DISCRETISATION,
         *,
         speed_bandwidth_hz: float = DEFAULT_SPEED_BANDWIDTH_HZ,
         sign_band: float = DEFAULT_SIGN_BAND,
@@ -185,6 +183,8 @@ class MheEstimator:
         q_diag: Sequence[float] = DEFAULT_ARRIVAL_Q_DIAG,
         r_var: float = DEFAULT_ARRIVAL_R_VAR,
         p0_diag: Sequence[float] = DEFAULT_ARRIVAL_P0_DIAG,
+        i_max: float | None = None,
+        u_max: float | None = None,
     ) -> None:
         if isinstance(formulation, QpFormulation):
             if weights:
@@ -221,10 +221,22 @@ class MheEstimator:
                 f"angle_output must be one of {', '.join(ANGLE_OUTPUTS)}, got {angle_output!r}"
             )
         self.angle_output = angle_output
-        # layout of the formulation's flat parameter vector (CasadiQpFormulation.pack)
-        self._iy, self._iu = 0, 2 * (N + 1)
-        self._iw = self._iu + 2 * N
-        self._ix = self._iw + 1
+        # layout of the formulation's flat parameter vector (QpFormulation.layout)
+        lay = form.layout
+        self._iy, self._iu, self._iw, self._ix = lay.y, lay.u, lay.omega, lay.x_prior
+        if (lay.u - lay.y, lay.omega - lay.u, lay.x_prior - lay.omega, lay.w - lay.x_prior) != (
+            2 * (N + 1),
+            2 * N,
+            1,
+            4,
+        ):
+            raise InvalidParameterError(
+                f"formulation {form.name!r}: parameter layout {lay} is not [y, u, ω, x_prior, w]"
+            )
+        m = self.motor
+        auto_i, auto_u = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
+        self.i_max = check_positive("i_max", auto_i if i_max is None else i_max)
+        self.u_max = check_positive("u_max", auto_u if u_max is None else u_max)
         w = np.asarray(form.weights.to_vector(), dtype=float)
         self._p = np.concatenate([np.zeros(self._ix + 4), w])
         if arrival not in ARRIVALS:
@@ -235,9 +247,7 @@ class MheEstimator:
         self.q_diag = _check_diag("q_diag", q_diag, allow_zero=True)
         self.p0_diag = _check_diag("p0_diag", p0_diag, allow_zero=False)
         self.r_var = check_positive("r_var", r_var)
-        if arrival == "kalman" and not (
-            getattr(form.weights, "full_arrival_matrix", False) is True and w.shape == (10,)
-        ):
+        if arrival == "kalman" and not (form.full_arrival_matrix and w.shape == (10,)):
             raise InvalidParameterError(
                 f"arrival='kalman' needs a formulation whose weights are a full 4×4 arrival "
                 f"matrix W (e.g. 'condensed-kf'); {form.name!r} has "
@@ -292,7 +302,9 @@ class MheEstimator:
         """
         ia, ib = float(i_ab[0]), float(i_ab[1])
         ua, ub = float(u_ab_prev[0]), float(u_ab_prev[1])
-        if not all(map(math.isfinite, (ia, ib, ua, ub))):
+        # "not <=" also refuses NaN; an absurd finite sample is treated like a NaN
+        im, um = self.i_max, self.u_max
+        if not (abs(ia) <= im and abs(ib) <= im and abs(ua) <= um and abs(ub) <= um):
             return self.theta_e, self.omega_e, STATUS_INVALID_INPUT
         N, p = self.horizon, self._p
         iy, iu, iw = self._iy, self._iu, self._iw

@@ -32,6 +32,7 @@ from mhe_qp.qp import Ccs, Qp
 __all__ = [
     "MAX_HORIZON",
     "CasadiQpFormulation",
+    "ParamLayout",
     "QpFormulation",
     "Symbols",
     "Weights",
@@ -118,6 +119,29 @@ class Window:
         return self.u.shape[0]
 
 
+@dataclass(frozen=True)
+class ParamLayout:
+    """Offsets of the blocks of a formulation's flat parameter vector p.
+
+    p = [vec y (2(N+1)), vec u (2N), ω (1), x_prior (4), w (n_w)]: each attribute is the index
+    of its block's first entry, ``size`` the length of p.
+    """
+
+    y: int
+    u: int
+    omega: int
+    x_prior: int
+    w: int
+    size: int
+
+    @classmethod
+    def of(cls, horizon: int, n_w: int) -> ParamLayout:
+        """The standard layout for horizon N and ``n_w`` weights."""
+        u = 2 * (horizon + 1)
+        omega = u + 2 * horizon
+        return cls(0, u, omega, omega + 1, omega + 5, omega + 5 + n_w)
+
+
 class Weights(Protocol):
     """A formulation's weights: a frozen dataclass that flattens to the Function's ``w`` input."""
 
@@ -128,7 +152,13 @@ class Weights(Protocol):
 
 @runtime_checkable
 class QpFormulation(Protocol):
-    """What the estimator, the harness and the code generator need of a formulation."""
+    """What the estimator, the harness and the code generator need of a formulation.
+
+    An object with these members runs in :class:`~mhe_qp.estimator.MheEstimator` (the
+    streaming estimator uses ``layout``, ``weights``, ``full_arrival_matrix``,
+    ``qp_from_vector`` and ``states_from_vector`` only); the code generator also needs the
+    CasADi ``qp_function`` and ``state_function``.
+    """
 
     name: str
     horizon: int
@@ -137,8 +167,22 @@ class QpFormulation(Protocol):
     discretisation: str
     weights: Weights
     n_z: int
+    n_w: int
+    #: Offsets of the flat parameter vector's blocks.
+    layout: ParamLayout
+    #: True when the weights are the 10 upper-triangular entries of a full 4×4 arrival matrix
+    #: W (``arrival="kalman"`` writes r·P⁻¹ there every window).
+    full_arrival_matrix: bool
     qp_function: ca.Function
     state_function: ca.Function
+
+    def qp_from_vector(self, p: np.ndarray) -> Qp:
+        """The numeric QP of a flat parameter vector p (see ``layout``)."""
+        ...
+
+    def states_from_vector(self, z: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x_{k−N}, x_k) from a solution z and the flat parameter vector p."""
+        ...
 
     def pack(self, window: Window, weights: Weights | None = None) -> np.ndarray:
         """Flat parameter vector p of one window."""
@@ -256,6 +300,8 @@ class CasadiQpFormulation:
         self.weights = weights
         w0 = np.asarray(weights.to_vector(), dtype=float)
         self.n_w = w0.shape[0]
+        self.layout = ParamLayout.of(N, self.n_w)
+        self.full_arrival_matrix = bool(getattr(weights, "full_arrival_matrix", False))
 
         Y = ca.SX.sym("y", 2, N + 1)
         U = ca.SX.sym("u", 2, N)

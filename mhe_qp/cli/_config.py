@@ -1,0 +1,145 @@
+"""Shared by every command that builds an estimator: ``--config FILE``, ``--set``, named overrides.
+
+Precedence: the defaults (:mod:`mhe_qp.config`) < the estimator file (``--config``) < the
+named options (``--horizon``, ``--angle-output``, …) < ``--set TABLE.KEY=VALUE`` (any field).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from mhe_qp.config import EstimatorConfig, apply_overrides, load_config, parse_assignment
+from mhe_qp.errors import InvalidParameterError
+
+__all__ = ["CONFIG_OPTION", "SET_OPTION", "parse_eta", "resolve_config"]
+
+CONFIG_OPTION = typer.Option(
+    None, "--config", help="Estimator file (TOML; `mhe-qp config show` writes one; - = stdin)."
+)
+SET_OPTION = typer.Option(
+    [], "--set", help="Override any configuration field: TABLE.KEY=VALUE (repeatable)."
+)
+
+#: Named options that only an MHE has (refused with kind = "ekf").
+_MHE_ONLY = ("formulation", "solver", "horizon", "speed_bandwidth", "angle_output", "eta")
+_PRIMARY_ETA = ("eta", "eta_phi")
+
+
+def parse_eta(values: list[str], formulation: str) -> dict[str, float]:
+    """Turn ``--eta`` values into weights of ``formulation``.
+
+    Parameters
+    ----------
+    values : list of str
+        Each ``NAME=VALUE`` or a bare number (the formulation's main arrival weight:
+        ``eta`` for ``paper``, ``eta_phi`` for ``fullspace``/``condensed``).
+    formulation : str
+        Registered formulation name.
+
+    Raises
+    ------
+    InvalidParameterError
+        On an unknown name, a malformed or non-positive value, or a repeated weight.
+    """
+    from mhe_qp.registry import formulation_info
+
+    names = list(formulation_info(formulation).weight_defaults())
+    out: dict[str, float] = {}
+    for raw in values:
+        if "=" in raw:
+            name, _, text = raw.partition("=")
+            name = name.strip().replace("-", "_")
+        else:
+            name = next((n for n in _PRIMARY_ETA if n in names), "")
+            text = raw
+            if not name:
+                raise InvalidParameterError(
+                    f"--eta {raw}: this formulation has no single arrival weight; "
+                    f"write NAME=VALUE with NAME one of {', '.join(names)}"
+                )
+        if name not in names:
+            raise InvalidParameterError(
+                f"--eta {raw}: unknown weight {name!r}; this formulation takes {', '.join(names)}"
+            )
+        try:
+            value = float(text)
+        except ValueError:
+            raise InvalidParameterError(f"--eta {raw}: {text!r} is not a number") from None
+        if not (math.isfinite(value) and value > 0):
+            raise InvalidParameterError(f"--eta {raw}: weights must be positive")
+        if name in out:
+            raise InvalidParameterError(f"--eta: weight {name!r} given twice")
+        out[name] = value
+    return out
+
+
+def resolve_config(
+    config_path: Path | None,
+    sets: list[str] | None = None,
+    *,
+    motor: Path | None = None,
+    motor_required: tuple[str, ...] = (),
+    estimator: str | None = None,
+    backend: str | None = None,
+    formulation: str | None = None,
+    solver: str | None = None,
+    horizon: int | None = None,
+    ts: float | None = None,
+    discretisation: str | None = None,
+    speed_bandwidth: float | None = None,
+    angle_output: str | None = None,
+    float32: bool | None = None,
+    eta: list[str] | None = None,
+) -> EstimatorConfig:
+    """The configuration a command's options describe.
+
+    Raises
+    ------
+    ConfigError
+        On a bad file or override (one line naming the key).
+    InvalidParameterError
+        On MHE options given with ``--estimator ekf``.
+    """
+    cfg = load_config(config_path)
+    named: dict[str, Any] = {
+        "kind": estimator,
+        "backend": backend,
+        "mhe.formulation": formulation,
+        "mhe.solver": solver,
+        "mhe.horizon": horizon,
+        "ts": ts,
+        "discretisation": discretisation,
+        "pll.speed_bandwidth_hz": speed_bandwidth,
+        "pll.angle_output": angle_output,
+        "mhe.float32": float32 or None,
+    }
+    if motor is not None:
+        from mhe_qp.motor import MotorParams
+
+        named["motor"] = MotorParams.from_toml(motor, required=motor_required).__dict__
+    cfg = apply_overrides(cfg, named, source="command line")
+    if eta:
+        cfg = apply_overrides(
+            cfg, {"mhe.weights": parse_eta(eta, cfg.mhe.formulation)}, source="--eta"
+        )
+    if sets:
+        cfg = apply_overrides(cfg, [parse_assignment(s) for s in sets], source="--set")
+    if cfg.kind == "ekf":
+        given = {
+            "formulation": formulation,
+            "solver": solver,
+            "horizon": horizon,
+            "speed_bandwidth": speed_bandwidth,
+            "angle_output": angle_output,
+            "eta": eta or None,
+        }
+        bad = [f"--{k.replace('_', '-')}" for k in _MHE_ONLY if given.get(k) is not None]
+        if bad:
+            verb = "does" if len(bad) == 1 else "do"
+            names = bad[0] if len(bad) == 1 else f"{', '.join(bad[:-1])} and {bad[-1]}"
+            raise InvalidParameterError(f"{names} {verb} not apply to --estimator ekf")
+    return cfg

@@ -1,0 +1,447 @@
+"""One estimator configuration: the only place where an estimator's defaults live.
+
+An *estimator file* is a TOML document of :class:`EstimatorConfig`; every command that builds
+an estimator (``estimate``, ``codegen``, ``run``'s scenarios, ``study``) reads one with
+``--config FILE``, and single fields are overridden on the command line (named options such as
+``--horizon``, or ``--set TABLE.KEY=VALUE`` for any field). ``mhe-qp config show`` prints the
+fully resolved configuration, every default written out; feeding it back gives the same
+results as the defaults. :func:`mhe_qp.factory.build_estimator` is the only code that turns a
+configuration into a running estimator.
+
+Layout of an estimator file (units SI; angles and speeds electrical)::
+
+    kind = "mhe"              # "mhe" | "ekf"
+    backend = "python"        # "python" | "c" (the generated C, compiled and loaded)
+    ts = "auto"               # sample time (s), or "auto": the log's (estimate), the scenario's
+                              # (run), 1e-4 s (codegen, compare)
+    discretisation = "exact"  # "exact" (ZOH) | "euler" (the paper's eq. 4)
+
+    [mhe]
+    formulation = "condensed" # a registered formulation (mhe-qp compare lists them)
+    horizon = 2               # N, samples in the window minus one
+    solver = "auto"           # a solver backend, or "auto": the formulation's default
+    float32 = false           # backend "c": single precision
+    weights = {}              # the formulation's weights (empty: its defaults)
+
+    [pll]                     # angle output and speed tracking after the MHE
+    speed_bandwidth_hz = 40.0 # natural frequency of the type-2 speed PLL (Hz), ζ = 1
+    sign_band = 15.0          # |φ̂|, |ω̂| (rad/s) above which sign(ω̂) may correct the branch
+    sign_hold_s = 0.005       # time the branch must disagree before it flips (s)
+    angle_output = "pll"      # θ̂ from the PLL, or the newest MHE state ("mhe")
+
+    [arrival]                 # arrival cost of the MHE
+    mode = "fixed"            # "fixed" (the formulation's weights) | "kalman" (W = r·P⁻¹)
+    q_diag = [1e-6, 1e-6, 1e-4, 1e-4]   # process noise per step over [i_α, i_β, φ1, φ2]
+    r_var = 4e-4              # current measurement variance (A²)
+    p0_diag = [1e-2, 1e-2, 1e4, 1e4]    # covariance of the first window's prior
+
+    [ekf]                     # the EKF baseline, state [i_α, i_β, ω, θ]
+    q_diag = [0.3, 0.4, 5.0, 0.1]
+    r_var = 0.01
+    p0_diag = [0.1, 0.1, 200.0, 10.0]
+
+    [limits]                  # plausibility of a measured sample (mhe_qp.bounds)
+    i_max = "auto"            # |i_α|, |i_β| above this (A) is refused like a NaN;
+                              # "auto": from the motor (mhe_qp.bounds.plausible_limits)
+    u_max = "auto"            # |u_α|, |u_β| (V), likewise
+
+    [motor]                   # the estimator's model: R (Ω), L (H), psi_f (Wb), pole_pairs,
+                              # J (kg·m²), rated_rpm
+
+Every table and key is optional; an unknown key or a wrong type is refused with one line
+naming it (:class:`ConfigError`).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import tomli_w
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+)
+
+from mhe_qp.bounds import MAX_TS_S, MIN_TS_S, plausible_limits
+from mhe_qp.errors import MheQpError, MotorFileError
+from mhe_qp.formulation import MAX_HORIZON
+from mhe_qp.motor import MotorParams
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = [
+    "DEFAULT_DISCRETISATION",
+    "DEFAULT_TS",
+    "ArrivalConfig",
+    "ConfigError",
+    "EkfConfig",
+    "EstimatorConfig",
+    "LimitsConfig",
+    "MheConfig",
+    "PllConfig",
+    "apply_overrides",
+    "format_validation_error",
+    "load_config",
+    "parse_assignment",
+]
+
+#: Sample time used where nothing gives one (codegen and compare without --ts) (s).
+DEFAULT_TS = 1e-4
+#: Model discretisation of every estimator unless configured.
+DEFAULT_DISCRETISATION = "exact"
+
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+
+
+def _list_to_tuple(v: Any) -> Any:
+    return tuple(v) if isinstance(v, list) else v  # TOML arrays are lists
+
+
+Diag4 = Annotated[
+    tuple[NonNegative, NonNegative, NonNegative, NonNegative], BeforeValidator(_list_to_tuple)
+]
+PosDiag4 = Annotated[tuple[Positive, Positive, Positive, Positive], BeforeValidator(_list_to_tuple)]
+Auto = Literal["auto"]
+
+
+class ConfigError(MheQpError, ValueError):
+    """An estimator configuration (file or override) has an unknown key or an invalid value."""
+
+
+class _Section(BaseModel):
+    """Frozen, strict, closed: unknown keys and wrong types are errors."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
+
+
+class MheConfig(_Section):
+    """The MHE's window problem and its solver.
+
+    Attributes
+    ----------
+    formulation : str
+        Registered formulation name (``condensed``, ``fullspace``, ``paper``, …).
+    horizon : int
+        N, 1 … 500.
+    solver : str
+        Solver backend name, or ``"auto"`` (the formulation's default backend).
+    float32 : bool
+        Single precision in the generated C (``backend = "c"``).
+    weights : dict
+        The formulation's weights by name; empty: the formulation's defaults.
+    """
+
+    formulation: str = "condensed"
+    horizon: int = Field(2, ge=1, le=MAX_HORIZON)
+    solver: str = "auto"
+    float32: bool = False
+    weights: dict[str, Positive] = Field(default_factory=dict)
+
+
+class PllConfig(_Section):
+    """Angle and speed after the MHE: the type-2 PLL and the branch (sign) logic.
+
+    Attributes
+    ----------
+    speed_bandwidth_hz : float
+        Natural frequency of the speed PLL (Hz), damping 1.
+    sign_band : float
+        Speed (electrical rad/s) that |φ̂| and |ω̂| must both exceed for the sign of ω̂ to
+        correct the angle branch θ ∈ {ψ, ψ + π} (15 rad/s = 36 rpm at 4 pole pairs).
+    sign_hold_s : float
+        Time the branch must disagree with the sign of ω̂ before it flips (s).
+    angle_output : {"pll", "mhe"}
+        θ̂ from the PLL (filtered, the default) or the MHE's newest state (the paper's).
+    """
+
+    speed_bandwidth_hz: Positive = 40.0
+    sign_band: Positive = 15.0
+    sign_hold_s: Positive = 5e-3
+    angle_output: Literal["pll", "mhe"] = "pll"
+
+
+class ArrivalConfig(_Section):
+    """Arrival cost of the MHE.
+
+    Attributes
+    ----------
+    mode : {"fixed", "kalman"}
+        The formulation's fixed weights, or W = r·P⁻¹ from the Kalman covariance recursion
+        (Rao, Rawlings & Lee 2001; needs a formulation with a full arrival matrix,
+        ``condensed-kf``).
+    q_diag : 4 floats
+        Process noise per step, diag over [i_α, i_β, φ1, φ2] (A², A², (rad/s)², (rad/s)²):
+        the best of a grid at 170 rpm, FCS-MPC, seed 1 (formulations/README.md).
+    r_var : float
+        Current measurement variance (A²): 0.02 A noise.
+    p0_diag : 4 floats
+        Covariance of the first window's prior, units as ``q_diag``.
+    """
+
+    mode: Literal["fixed", "kalman"] = "fixed"
+    q_diag: Diag4 = (1e-6, 1e-6, 1e-4, 1e-4)
+    r_var: Positive = 4e-4
+    p0_diag: PosDiag4 = (1e-2, 1e-2, 1e4, 1e4)
+
+
+class EkfConfig(_Section):
+    """The EKF baseline (Bolognani et al. 2003), state [i_α, i_β, ω, θ].
+
+    Attributes
+    ----------
+    q_diag : 4 floats
+        Process noise covariance per step (A², A², (rad/s)², rad²).
+    r_var : float
+        Current measurement variance (A²).
+    p0_diag : 4 floats
+        Initial covariance, units as ``q_diag``.
+    """
+
+    q_diag: Diag4 = (0.3, 0.4, 5.0, 0.1)
+    r_var: Positive = 0.01
+    p0_diag: PosDiag4 = (0.1, 0.1, 200.0, 10.0)
+
+
+class LimitsConfig(_Section):
+    """Plausibility bounds of a measured sample (see :mod:`mhe_qp.bounds`).
+
+    Attributes
+    ----------
+    i_max : float or "auto"
+        |i_α|, |i_β| above this (A) is refused like a NaN; ``"auto"``: from the motor.
+    u_max : float or "auto"
+        |u_α|, |u_β| above this (V) likewise.
+    """
+
+    i_max: Positive | Auto = "auto"
+    u_max: Positive | Auto = "auto"
+
+
+class EstimatorConfig(_Section):
+    """A whole estimator: kind, backend, model, the MHE, its angle output, the EKF.
+
+    See the module docstring for the file layout and :mod:`mhe_qp.factory` for what each
+    field becomes.
+    """
+
+    kind: Literal["mhe", "ekf"] = "mhe"
+    backend: Literal["python", "c"] = "python"
+    ts: Annotated[float, Field(ge=MIN_TS_S, le=MAX_TS_S)] | Auto = "auto"
+    discretisation: Literal["exact", "euler"] = DEFAULT_DISCRETISATION
+    mhe: MheConfig = MheConfig()
+    pll: PllConfig = PllConfig()
+    arrival: ArrivalConfig = ArrivalConfig()
+    ekf: EkfConfig = EkfConfig()
+    limits: LimitsConfig = LimitsConfig()
+    motor: MotorParams = MotorParams()
+
+    @field_validator("motor", mode="before")
+    @classmethod
+    def _motor(cls, v: Any) -> MotorParams:
+        if isinstance(v, MotorParams):
+            return v
+        if not isinstance(v, Mapping):
+            raise ValueError(f"must be a table, got {type(v).__name__}")
+        try:
+            return MotorParams.from_dict(dict(v), source="[motor]")
+        except MotorFileError as exc:
+            raise ValueError(str(exc).removeprefix("[motor]: ")) from None
+
+    # ------------------------------------------------------------------ resolution
+    def resolved_ts(self, fallback: float = DEFAULT_TS) -> float:
+        """T_s (s): the configured one, else ``fallback`` (the log's, the scenario's)."""
+        return fallback if self.ts == "auto" else float(self.ts)
+
+    def resolved_limits(self) -> tuple[float, float]:
+        """(i_max A, u_max V), ``"auto"`` replaced by :func:`~mhe_qp.bounds.plausible_limits`."""
+        m = self.motor
+        auto_i, auto_u = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
+        i_max = auto_i if self.limits.i_max == "auto" else float(self.limits.i_max)
+        u_max = auto_u if self.limits.u_max == "auto" else float(self.limits.u_max)
+        return i_max, u_max
+
+    def resolved(self, ts: float | None = None) -> EstimatorConfig:
+        """The same configuration with every ``"auto"`` and empty default written out.
+
+        Parameters
+        ----------
+        ts : float, optional
+            T_s to write when the configuration says ``"auto"`` (default :data:`DEFAULT_TS`).
+
+        Raises
+        ------
+        FormulationNotFoundError, SolverNotFoundError
+            On an unknown formulation or solver name.
+        ConfigError
+            On a weight the formulation does not have.
+        """
+        from mhe_qp.registry import formulation_info
+
+        info = formulation_info(self.mhe.formulation)
+        weights = info.resolve_weights(self.mhe.weights)
+        solver = info.default_solver if self.mhe.solver == "auto" else self.mhe.solver
+        from mhe_qp.solvers import get_backend
+
+        get_backend(solver)
+        i_max, u_max = self.resolved_limits()
+        return self.model_copy(
+            update={
+                "ts": self.resolved_ts(DEFAULT_TS if ts is None else ts),
+                "mhe": self.mhe.model_copy(update={"weights": weights, "solver": solver}),
+                "limits": LimitsConfig(i_max=i_max, u_max=u_max),
+            }
+        )
+
+    # ------------------------------------------------------------------ files
+    def to_dict(self) -> dict:
+        """Plain mapping (TOML-ready: tuples as lists, the motor as a table)."""
+        data = self.model_dump(mode="python")
+        data["motor"] = dict(self.motor.__dict__)
+        return _lists(data)
+
+    def to_toml(self) -> str:
+        """The configuration as an estimator file."""
+        return tomli_w.dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, data: Mapping, *, source: str = "configuration") -> EstimatorConfig:
+        """Validate a mapping (as read from TOML).
+
+        Raises
+        ------
+        ConfigError
+            One line naming ``source``, the table and the key.
+        """
+        try:
+            return cls.model_validate(dict(data))
+        except ValidationError as exc:
+            raise ConfigError(format_validation_error(exc, source)) from None
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> EstimatorConfig:
+        """Load an estimator file (``-`` or ``/dev/stdin`` read standard input).
+
+        Raises
+        ------
+        ConfigError
+            If the file cannot be read, is not TOML, or is invalid.
+        """
+        p = Path(path)
+        try:
+            text = sys.stdin.read() if str(path) == "-" else p.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"{p}: cannot read estimator file ({exc.strerror})") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"{p}: estimator file is not UTF-8 text") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{p}: invalid TOML ({exc})") from None
+        return cls.from_dict(data, source=str(p))
+
+
+def _lists(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _lists(x) for k, x in v.items()}
+    if isinstance(v, (tuple, list)):
+        return [_lists(x) for x in v]
+    return v
+
+
+def format_validation_error(exc: ValidationError, source: str) -> str:
+    """One line from a pydantic error: ``source: [table] key: message`` (+ how many more)."""
+    errs = exc.errors()
+    e = errs[0]
+    loc = [str(x) for x in e["loc"]]
+    # drop pydantic's union-branch tags (e.g. "literal['auto']", "float")
+    loc = [x for x in loc if not x.startswith(("literal[", "constrained-")) and x != "float"]
+    if len(loc) >= 2:
+        where = f"[{'.'.join(loc[:-1])}] {loc[-1]}"
+    elif loc:
+        where = loc[0]
+    else:
+        where = "top level"
+    msg = e["msg"]
+    if e["type"] == "extra_forbidden":
+        msg = "unknown key"
+    elif "input" in e and e["type"] not in ("missing",):
+        msg = f"{msg}, got {e['input']!r}"
+    more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
+    return f"{source}: {where}: {msg}{more}"
+
+
+def load_config(path: str | Path | None) -> EstimatorConfig:
+    """The estimator file at ``path``, or the defaults when ``path`` is None."""
+    return EstimatorConfig() if path is None else EstimatorConfig.from_toml(path)
+
+
+def parse_assignment(text: str) -> tuple[list[str], Any]:
+    """``TABLE.KEY=VALUE`` → (path, value); VALUE is TOML (``2``, ``[1, 2]``) or a bare word.
+
+    Raises
+    ------
+    ConfigError
+        If there is no ``=`` or no key.
+    """
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ConfigError(f"--set {text!r}: write TABLE.KEY=VALUE, e.g. pll.angle_output=mhe")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # a bare word: a string
+    return key.split("."), value
+
+
+def apply_overrides(
+    config: EstimatorConfig,
+    overrides: Mapping[str, Any] | Iterable[tuple[list[str] | str, Any]],
+    *,
+    source: str = "command line",
+) -> EstimatorConfig:
+    """A copy of ``config`` with fields replaced, validated like a file.
+
+    Parameters
+    ----------
+    config : EstimatorConfig
+    overrides : mapping or iterable of (path, value)
+        Dotted paths (``"mhe.horizon"``) or key lists; a value of None is skipped.
+    source : str
+        Where the overrides come from, for error messages.
+
+    Raises
+    ------
+    ConfigError
+        On an unknown key or an invalid value.
+    """
+    items = overrides.items() if isinstance(overrides, Mapping) else overrides
+    data = config.model_dump(mode="python")
+    data["motor"] = dict(config.motor.__dict__)
+    for path, value in items:
+        if value is None:
+            continue
+        keys = path.split(".") if isinstance(path, str) else list(path)
+        node = data
+        for k in keys[:-1]:
+            nxt = node.get(k)
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"{source}: {'.'.join(keys)}: {k!r} is not a table")
+            node = nxt
+        if keys[-1] == "weights" and isinstance(value, Mapping):
+            node[keys[-1]] = {**node.get(keys[-1], {}), **value}
+        else:
+            node[keys[-1]] = value
+    return EstimatorConfig.from_dict(data, source=source)

@@ -1,0 +1,178 @@
+"""The one factory: an :class:`~mhe_qp.config.EstimatorConfig` in, a running estimator out.
+
+Every command, scenario and study builds its estimators here, so an option added to the
+configuration reaches all of them. Backends: ``"python"`` (:class:`~mhe_qp.estimator.MheEstimator`
+or :class:`~mhe_qp.ekf.Ekf`) and ``"c"`` (the generated C, compiled and loaded through
+:mod:`mhe_qp.codegen.binding`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mhe_qp.config import DEFAULT_TS, EstimatorConfig
+from mhe_qp.errors import EstimatorBackendError, InvalidParameterError
+from mhe_qp.estimator import Estimator, MheEstimator
+from mhe_qp.registry import formulation_info
+
+__all__ = ["build_estimator", "describe"]
+
+
+def build_estimator(
+    config: EstimatorConfig, backend: str | None = None, *, ts: float | None = None
+) -> Estimator:
+    """Build the estimator ``config`` describes.
+
+    Parameters
+    ----------
+    config : EstimatorConfig
+        The estimator.
+    backend : {"python", "c"}, optional
+        Overrides ``config.backend``.
+    ts : float, optional
+        T_s (s) used when the configuration says ``ts = "auto"`` (the log's, the scenario's);
+        default :data:`~mhe_qp.config.DEFAULT_TS`.
+
+    Returns
+    -------
+    Estimator
+        ``reset(θ0, ω0)`` / ``step(i_k, u_{k−1})``; the C backend also has ``run``.
+
+    Raises
+    ------
+    InvalidParameterError
+        On options that do not apply to the kind or backend (named in the message), or a
+        solver that does not accept the formulation's QPs.
+    FormulationNotFoundError, SolverNotFoundError
+        On unknown names.
+    EstimatorBackendError
+        If the C backend is not available.
+    """
+    backend = config.backend if backend is None else backend
+    if backend not in ("python", "c"):
+        raise InvalidParameterError(f"backend must be python or c, got {backend!r}")
+    T = config.resolved_ts(DEFAULT_TS if ts is None else ts)
+    i_max, u_max = config.resolved_limits()
+    if config.kind == "ekf":
+        if backend != "python":
+            raise InvalidParameterError("kind = 'ekf' has only the python backend")
+        from mhe_qp.ekf import Ekf
+
+        e = config.ekf
+        return Ekf(
+            config.motor,
+            T,
+            q_diag=e.q_diag,
+            r_var=e.r_var,
+            p0_diag=e.p0_diag,
+            discretisation=config.discretisation,
+            **_limits_kwargs(Ekf, i_max, u_max),
+        )
+
+    m = config.mhe
+    info = formulation_info(m.formulation)
+    weights = info.resolve_weights(m.weights)
+    pll = config.pll.model_dump()
+    if backend == "c":
+        if config.arrival.mode != "fixed":
+            raise InvalidParameterError(
+                "arrival.mode = 'kalman' has no C backend yet; use backend = 'python'"
+            )
+        if m.solver not in ("auto", info.default_solver):
+            raise InvalidParameterError(
+                "mhe.solver does not apply to backend c (the generated code has its own solver)"
+            )
+        try:
+            from mhe_qp.codegen.binding import make_c_estimator
+        except ImportError as exc:  # pragma: no cover - a broken installation
+            raise EstimatorBackendError(f"the C backend is not available ({exc})") from None
+        return make_c_estimator(
+            info.build,
+            m.horizon,
+            config.motor,
+            T,
+            weights,
+            config.discretisation,
+            m.float32,
+            **_c_options(make_c_estimator, pll, i_max, u_max),
+        )
+    if m.float32:
+        raise InvalidParameterError(
+            "mhe.float32 applies to backend c only (the python backend is double)"
+        )
+    solver = info.default_solver if m.solver == "auto" else m.solver
+    a = config.arrival
+    est = MheEstimator(
+        info.build,
+        solver,
+        m.horizon,
+        config.motor,
+        T,
+        weights,
+        config.discretisation,
+        **pll,
+        arrival=a.mode,
+        q_diag=a.q_diag,
+        r_var=a.r_var,
+        p0_diag=a.p0_diag,
+        i_max=i_max,
+        u_max=u_max,
+    )
+    _check_solver_accepts(est, solver)
+    return est
+
+
+def describe(config: EstimatorConfig, backend: str | None = None) -> dict:
+    """A short JSON-ready description of the estimator (for summaries and results files)."""
+    backend = config.backend if backend is None else backend
+    if config.kind == "ekf":
+        return {"estimator": "ekf", "backend": backend}
+    m = config.mhe
+    info = formulation_info(m.formulation)
+    out = {
+        "estimator": "mhe",
+        "backend": backend,
+        "formulation": m.formulation,
+        "horizon": m.horizon,
+        "weights": info.resolve_weights(m.weights),
+        "speed_bandwidth_hz": config.pll.speed_bandwidth_hz,
+        "angle_output": config.pll.angle_output,
+        "arrival": config.arrival.mode,
+    }
+    if backend == "python":
+        out["solver"] = info.default_solver if m.solver == "auto" else m.solver
+    return out
+
+
+def _limits_kwargs(cls: type, i_max: float, u_max: float) -> dict:
+    import inspect
+
+    params = inspect.signature(cls).parameters
+    return {"i_max": i_max, "u_max": u_max} if "i_max" in params else {}
+
+
+def _c_options(fn, pll: dict, i_max: float, u_max: float) -> dict:
+    """The PLL and limit options the C generator takes (it grows; pass what it accepts)."""
+    import inspect
+
+    params = inspect.signature(fn).parameters
+    opts = {**pll, "i_max": i_max, "u_max": u_max}
+    missing = [k for k in opts if k not in params]
+    defaults = EstimatorConfig().pll.model_dump()
+    for k in missing:
+        if k in defaults and opts[k] != defaults[k]:
+            raise InvalidParameterError(f"pll.{k} is not supported by backend c yet")
+    return {k: v for k, v in opts.items() if k in params}
+
+
+def _check_solver_accepts(est: MheEstimator, solver: str) -> None:
+    from mhe_qp.formulation import Window
+
+    N = est.horizon
+    probe = Window(np.zeros((N + 1, 2)), np.zeros((N, 2)), 100.0, np.zeros(4))
+    kind = est.formulation.qp(probe).kind
+    if kind not in est.backend.accepts:
+        raise InvalidParameterError(
+            f"solver {solver!r} does not accept the {kind.value} QPs of formulation "
+            f"{est.formulation.name!r}"
+        )
