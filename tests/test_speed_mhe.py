@@ -1,0 +1,236 @@
+"""Speed-state MHE (mhe_qp.speed_mhe, formulations.nonlinear): Kalman equality, EKF limit, logs."""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+
+import numpy as np
+import pytest
+
+from formulations import nonlinear
+from mhe_qp.angles import wrap_angle_array
+from mhe_qp.ekf import Ekf
+from mhe_qp.errors import InvalidParameterError, SolverNotFoundError
+from mhe_qp.logsim import DriveLog, simulate_drive_log
+from mhe_qp.motor import MotorParams
+from mhe_qp.speed_mhe import NonlinearModel, SpeedStateMhe
+
+EKF_ORDER = [0, 1, 3, 2]  # Ekf state [i_α, i_β, ω, θ] → [i_α, i_β, θ, ω]
+
+
+# ---------------------------------------------------------------- a linear Gaussian model
+class LinearModel:
+    """x⁺ = A x + B u + w, y = [x_0, x_1] + v: the MHE's model Protocol, nothing periodic."""
+
+    theta_index = None
+    omega_index = 3
+    nx = 4
+    ts = 1e-4
+
+    def __init__(self, horizon: int, seed: int = 0) -> None:
+        rng = np.random.default_rng(seed)
+        self.horizon = horizon
+        M = rng.normal(size=(4, 4))
+        self.A = 0.95 * M / max(abs(np.linalg.eigvals(M)))  # stable, coupled
+        self.B = rng.normal(size=(4, 2))
+        self.q_diag = (0.02, 0.03, 0.05, 0.01)
+        self.r_var = 0.04
+        self.p0_diag = (1.0, 2.0, 3.0, 4.0)
+
+    def initial_state(self, theta0: float, omega0: float) -> np.ndarray:
+        return np.array([0.0, 0.0, theta0, omega0])
+
+    def step(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = X.shape[0]
+        return X @ self.A.T + U @ self.B.T, np.broadcast_to(self.A, (n, 4, 4)).copy()
+
+
+def kalman_filter(model: LinearModel, y: np.ndarray, u: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """x̂_{k|k}; sample 0 takes the measured states from y_0 (P unchanged), as the MHE does."""
+    x = x0.copy()
+    x[:2] = y[0]
+    P = np.diag(model.p0_diag)
+    Q, r = np.diag(model.q_diag), model.r_var
+    C = np.eye(2, 4)
+    out = [x.copy()]
+    for k in range(1, y.shape[0]):
+        x = model.A @ x + model.B @ u[k - 1]
+        P = model.A @ P @ model.A.T + Q
+        K = P @ C.T @ np.linalg.inv(C @ P @ C.T + r * np.eye(2))
+        x = x + K @ (y[k] - C @ x)
+        P = (np.eye(4) - K @ C) @ P
+        out.append(x.copy())
+    return np.array(out)
+
+
+def _linear_data(model: LinearModel, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    u = rng.normal(size=(n, 2))
+    x = rng.normal(size=4)
+    y = np.empty((n, 2))
+    for k in range(n):
+        y[k] = x[:2] + rng.normal(scale=math.sqrt(model.r_var), size=2)
+        x = model.A @ x + model.B @ u[k] + rng.normal(size=4) * np.sqrt(model.q_diag)
+    return y, u
+
+
+@pytest.mark.parametrize("horizon", [1, 2, 5])
+def test_linear_model_equals_kalman_filter_at_every_horizon(horizon: int) -> None:
+    """Rao, Rawlings & Lee 2001: the filtering arrival cost makes MHE the Kalman filter."""
+    model = LinearModel(horizon)
+    assert isinstance(model, NonlinearModel)
+    y, u = _linear_data(model, 40, seed=horizon)
+    mhe = SpeedStateMhe(model)
+    mhe.reset(0.3, -0.2)
+    ref = kalman_filter(model, y, u, model.initial_state(0.3, -0.2))
+    for k in range(y.shape[0]):
+        _, _, status = mhe.step(y[k], u[k - 1] if k else u[0])
+        assert status == max(0, horizon + 1 - k)
+        np.testing.assert_allclose(mhe.x_k, ref[k], rtol=0, atol=1e-9)
+
+
+def test_linear_model_many_iterations_change_nothing() -> None:
+    """With a linear model Gauss–Newton converges in one iteration."""
+    model = LinearModel(3)
+    y, u = _linear_data(model, 20, seed=7)
+    a, b = SpeedStateMhe(model), SpeedStateMhe(model, iterations=3)
+    for k in range(y.shape[0]):
+        a.step(y[k], u[k - 1] if k else u[0])
+        b.step(y[k], u[k - 1] if k else u[0])
+        np.testing.assert_allclose(a.x_k, b.x_k, rtol=0, atol=1e-9)
+
+
+# ---------------------------------------------------------------- the PMSM model
+@cache
+def _log(rpm: float, duration: float, theta0: float, seed: int) -> DriveLog:
+    return simulate_drive_log(MotorParams(), rpm, duration, theta0=theta0, seed=seed)
+
+
+def _run(est, log: DriveLog) -> np.ndarray:
+    est.reset(0.0, 0.0)
+    out = np.empty((log.t.size, 3))
+    for k in range(log.t.size):
+        out[k] = est.step(log.i[k], log.u[k - 1] if k else log.u[0])
+    return out
+
+
+def test_model_matches_the_ekf_step_and_jacobian() -> None:
+    """formulations.nonlinear's CasADi step is mhe_qp.ekf's analytic one."""
+    for disc in ("exact", "euler"):
+        model = nonlinear.build(2, discretisation=disc)
+        ekf = Ekf(discretisation=disc)
+        x = np.array([1.2, -0.7, 0.9, 300.0])
+        ekf.x = [x[0], x[1], x[3], x[2]]
+        E, da_th, da_w, db_th, db_w = ekf._predict(20.0, -10.0)
+        F, A = model.step(x[None, :], np.array([[20.0, -10.0]]))
+        np.testing.assert_allclose(F[0], np.array(ekf.x)[EKF_ORDER], rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(A[0][0], [E, 0, da_th, da_w], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(A[0][1], [0, E, db_th, db_w], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(A[0][2:], [[0, 0, 1, 1e-4], [0, 0, 0, 1]], atol=0)
+
+
+@pytest.mark.parametrize("horizon", [0, 1])
+def test_rti_is_the_ekf_for_horizons_0_and_1(horizon: int) -> None:
+    """N = 0: the QP is the EKF's measurement update. N = 1: the one dynamics step is
+    linearised at x̂_{k−1|k−1} (the previous window's newest state, the EKF's own point), so by
+    induction every window is the EKF's linearised Kalman problem: equal to rounding."""
+    log = _log(1000.0, 0.05, 1.0, 1)
+    ekf = _run(Ekf(), log)
+    mhe = _run(SpeedStateMhe(nonlinear.build, horizon), log)
+    assert np.abs(wrap_angle_array(mhe[:, 0] - ekf[:, 0])).max() < 1e-9
+    assert np.abs(mhe[:, 1] - ekf[:, 1]).max() < 1e-9 * 500.0
+
+
+def test_rti_differs_from_the_ekf_for_horizon_2() -> None:
+    """N ≥ 2 linearises at smoothed states x̂_{i|k−1} ≠ x̂_{i|i}: not the EKF, but close once
+    converged (on this clean log)."""
+    log = _log(1000.0, 0.05, 1.0, 1)
+    ekf = _run(Ekf(), log)
+    mhe = _run(SpeedStateMhe(nonlinear.build, 2), log)
+    d = np.abs(wrap_angle_array(mhe[:, 0] - ekf[:, 0]))
+    assert d.max() > 1e-6  # the transient from θ0 = 0 differs
+    assert d[300:].max() < math.radians(0.05)
+
+
+@pytest.mark.parametrize("horizon", [2, 5])
+def test_converges_on_a_log_and_tracks_like_the_ekf(horizon: int) -> None:
+    """From θ0 = 0, ω0 = 0 (true θ0 = 1 rad): θ rms after 0.1 s within 1.5× the EKF's."""
+    log = _log(1000.0, 0.2, 1.0, 2)
+    n0 = round(0.1 / log.ts)
+
+    def rms(out: np.ndarray) -> float:
+        e = wrap_angle_array(out[n0:, 0] - log.theta_e[n0:])
+        return float(np.degrees(np.sqrt(np.mean(e**2))))
+
+    ekf, mhe = rms(_run(Ekf(), log)), rms(_run(SpeedStateMhe(nonlinear.build, horizon), log))
+    assert mhe < 1.0
+    assert mhe < 1.5 * ekf
+
+
+def test_flux_state_removes_the_bias_of_a_wrong_flux() -> None:
+    """ψ_f +10 % in the estimator model: the ψ_f random-walk state absorbs it."""
+    log = _log(1000.0, 0.2, 0.0, 3)
+    wrong = MotorParams(psi_f=0.11)
+    n0 = round(0.1 / log.ts)
+
+    def rms(est) -> float:
+        e = wrap_angle_array(_run(est, log)[n0:, 0] - log.theta_e[n0:])
+        return float(np.degrees(np.sqrt(np.mean(e**2))))
+
+    plain = rms(SpeedStateMhe(nonlinear.build, 2, motor=wrong))
+    flux = rms(SpeedStateMhe(nonlinear.build, 2, motor=wrong, weights={"flux_state": True}))
+    assert flux < 0.5 * plain
+
+
+# ---------------------------------------------------------------- invalid input, arguments
+@pytest.mark.parametrize(
+    "i_ab, u_ab",
+    [
+        ((math.nan, 0.0), (0.0, 0.0)),
+        ((0.0, 0.0), (math.inf, 0.0)),
+        ((5e3, 0.0), (0.0, 0.0)),  # beyond plausible_limits' 1 kA floor
+        ((0.0, 0.0), (0.0, -2e4)),
+    ],
+)
+def test_invalid_or_implausible_input_leaves_the_state_untouched(i_ab, u_ab) -> None:
+    log = _log(1000.0, 0.05, 1.0, 1)
+    mhe = SpeedStateMhe(nonlinear.build, 2)
+    mhe.reset()
+    for k in range(20):
+        th, w, _ = mhe.step(log.i[k], log.u[k - 1] if k else log.u[0])
+    before = (mhe._X.copy(), mhe._x_bar.copy(), mhe._P_bar.copy(), mhe._Y.copy(), mhe._count)
+    assert mhe.step(i_ab, u_ab) == (th, w, -1)
+    after = (mhe._X, mhe._x_bar, mhe._P_bar, mhe._Y, mhe._count)
+    for a, b in zip(before[:4], after[:4], strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert before[4] == after[4]
+    # and it carries on as if the bad sample had never come
+    ref = SpeedStateMhe(nonlinear.build, 2)
+    ref.reset()
+    for k in range(22):
+        ref_out = ref.step(log.i[k], log.u[k - 1] if k else log.u[0])
+        if k >= 20:
+            assert mhe.step(log.i[k], log.u[k - 1]) == ref_out
+
+
+def test_limits_are_configurable() -> None:
+    mhe = SpeedStateMhe(nonlinear.build, 1, i_max=50.0)
+    mhe.reset()
+    assert mhe.step((60.0, 0.0), (0.0, 0.0))[2] == -1
+    assert mhe.step((40.0, 0.0), (0.0, 0.0))[2] == 2
+
+
+def test_bad_arguments_are_refused() -> None:
+    with pytest.raises(InvalidParameterError):
+        SpeedStateMhe(nonlinear.build, 2, iterations=0)
+    with pytest.raises(InvalidParameterError):
+        SpeedStateMhe(nonlinear.build(2), weights={"r_var": 1.0})
+    with pytest.raises(InvalidParameterError):
+        nonlinear.build(2, q_diag=(1.0, 1.0, -1.0, 1.0))
+    with pytest.raises(InvalidParameterError):
+        nonlinear.build(-1)
+    with pytest.raises(SolverNotFoundError):
+        SpeedStateMhe(nonlinear.build, 2, solver="no-such-solver")
+    with pytest.raises(TypeError):
+        SpeedStateMhe(nonlinear.build, 2, weights={"eta": 1.0})
