@@ -3,20 +3,16 @@
 The C source below (``_C_SOURCE``) parses a block of log lines and formats estimate rows
 several times faster than ``numpy.loadtxt`` and the vectorised numpy formatter, which lets
 ``mhe-qp estimate --backend c`` stream at the C estimator's speed. It is compiled once
-with the system C compiler into the same cache as the generated estimators
-(``$MHE_QP_CACHE``, default ``~/.cache/mhe-qp``). It only ever takes the easy cases: any
-block it declines (quotes, blank lines, short rows, cells that are not plain numbers) is
-parsed by the careful Python path, which names the line and column of the problem; its
-output is byte-identical to the numpy formatter's.
+with the system C compiler by :mod:`mhe_qp.codegen.build` into the same self-repairing
+cache as the generated estimators (``$MHE_QP_CACHE``, default the user cache dir). It only
+ever takes the easy cases: any block it declines (quotes, blank lines, short rows, cells
+that are not plain numbers) is parsed by the careful Python path, which names the line and
+column of the problem; its output is byte-identical to the numpy formatter's.
 """
 
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -99,39 +95,31 @@ class FastCsv:
         return memoryview(buf)[:size]
 
 
-def _cache_root() -> Path:
-    env = os.environ.get("MHE_QP_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "mhe-qp"
+def load_fastcsv(cache: Path | None = None) -> FastCsv | None:
+    """Compile (once, cached) and load the fast path; None when there is no C compiler.
 
+    Parameters
+    ----------
+    cache : Path, optional
+        Cache root (default :func:`mhe_qp.codegen.build.cache_root`).
+    """
+    from mhe_qp.codegen.build import cached_build
+    from mhe_qp.errors import MheQpError
 
-def load_fastcsv() -> FastCsv | None:
-    """Compile (once, cached) and load the fast path; None when there is no C compiler."""
-    try:
-        from mhe_qp.codegen.binding import compile_shared
-    except ImportError:
-        return None
     src = _C_SOURCE.encode("utf-8")
-    h = hashlib.sha256(src + " ".join(_CFLAGS).encode()).hexdigest()[:16]
-    final = _cache_root() / f"fastcsv-{h}"
-    lib = final / "libfastcsv.so"
-    if not lib.exists():
-        try:
-            final.parent.mkdir(parents=True, exist_ok=True)
-            work = Path(tempfile.mkdtemp(prefix=".fastcsv.", dir=final.parent))
-            try:
-                (work / "fastcsv.c").write_bytes(src)
-                compile_shared(work, ("fastcsv.c",), work / "libfastcsv.so", _CFLAGS)
-                try:
-                    os.replace(work, final)
-                except OSError:  # another process built it first
-                    if not lib.exists():
-                        raise
-            finally:
-                shutil.rmtree(work, ignore_errors=True)
-        except Exception:  # no compiler, no cache folder: the numpy path does the job
-            return None
+
+    def populate(work: Path) -> tuple[str, ...]:
+        (work / "fastcsv.c").write_bytes(src)
+        return ("fastcsv.c",)
+
     try:
-        return FastCsv(lib)
+        entry = cached_build(
+            "fastcsv", src, populate, cflags=_CFLAGS, library="libfastcsv.so", cache=cache
+        )
+    except (MheQpError, OSError):  # no compiler, no cache folder: the numpy path does the job
+        return None
+    try:
+        return FastCsv(entry.library)
     except OSError:
         return None
 

@@ -1,9 +1,10 @@
 """ctypes binding of the generated C estimator, compiled at run time and cached.
 
 :func:`make_c_estimator` generates the C of a formulation (:func:`~mhe_qp.codegen.generate_c`),
-compiles it with the system C compiler into ``$MHE_QP_CACHE`` (default ``~/.cache/mhe-qp``)
-under a folder named by a hash of the options, the compiler flags and the generator's own
-source, and loads it. A second call with the same options only loads the library.
+compiles it with the system C compiler into the cache of :mod:`mhe_qp.codegen.build`
+(``$MHE_QP_CACHE``, default the user cache dir) under a folder named by a hash of the options,
+the generator's own source and templates, the compiler and its flags, and loads it. A second
+call with the same options only loads the library.
 
 :class:`CEstimator` has the :class:`mhe_qp.estimator.Estimator` interface (``reset``,
 ``step``) and a vectorised :meth:`CEstimator.run` that loops in C.
@@ -12,19 +13,16 @@ source, and loads it. A second call with the same options only loads the library
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import os
-import shutil
-import subprocess
-import tempfile
+import json
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from mhe_qp.codegen import abi
+from mhe_qp.codegen.build import cache_root, cached_build, compile_shared, find_compiler
+from mhe_qp.codegen.errors import CompileError
 from mhe_qp.codegen.generator import (
-    CodegenError,
     estimator_defaults,
     generate_c,
     generation_meta,
@@ -34,52 +32,21 @@ from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import QpFormulation, check_horizon
 from mhe_qp.motor import MotorParams
 
-__all__ = ["CEstimator", "CompileError", "cache_dir", "compile_shared", "make_c_estimator"]
+__all__ = [
+    "CEstimator",
+    "CompileError",
+    "build_library",
+    "cache_dir",
+    "compile_shared",
+    "find_compiler",
+    "make_c_estimator",
+]
 
 #: Flags of the run-time build: ISO C, no FMA contraction, so double results match Python's.
 DEFAULT_CFLAGS: tuple[str, ...] = ("-std=c99", "-O2", "-fPIC", "-ffp-contract=off")
 
-
-class CompileError(CodegenError, RuntimeError):
-    """The system C compiler is missing or rejected the generated code."""
-
-
-def cache_dir() -> Path:
-    """Root of the compiled-estimator cache: ``$MHE_QP_CACHE`` or ``~/.cache/mhe-qp``."""
-    env = os.environ.get("MHE_QP_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "mhe-qp"
-
-
-def find_compiler() -> str:
-    """The C compiler: ``$CC``, else ``cc``, ``gcc`` or ``clang`` on the PATH.
-
-    Raises
-    ------
-    CompileError
-        If none is found.
-    """
-    for cand in (os.environ.get("CC"), "cc", "gcc", "clang"):
-        if cand and shutil.which(cand):
-            return cand
-    raise CompileError("no C compiler found (set $CC or install gcc/clang)")
-
-
-def compile_shared(
-    src_dir: Path, sources: tuple[str, ...], output: Path, cflags: tuple[str, ...] = DEFAULT_CFLAGS
-) -> Path:
-    """Compile ``sources`` in ``src_dir`` into the shared library ``output``.
-
-    Raises
-    ------
-    CompileError
-        If the compiler fails (its stderr is in the message).
-    """
-    cmd = [find_compiler(), *cflags, "-shared", *(str(src_dir / s) for s in sources)]
-    cmd += ["-o", str(output), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
-        raise CompileError(f"compiling the generated estimator failed: {proc.stderr.strip()}")
-    return output
+#: Root of the compiled-estimator cache (see :mod:`mhe_qp.codegen.build`).
+cache_dir = cache_root
 
 
 class CEstimator:
@@ -235,35 +202,30 @@ def build_library(
         sign_band=sign_band,
         angle_output=angle_output,
     )
-    h = hashlib.sha256((options_key(meta) + " ".join(cflags)).encode()).hexdigest()[:20]
-    root = Path(cache) if cache is not None else cache_dir()
-    final = root / h
-    lib = final / f"lib{prefix}.so"
-    if not lib.exists():
-        root.mkdir(parents=True, exist_ok=True)
-        work = Path(tempfile.mkdtemp(prefix=f".{h}.", dir=root))
-        try:
-            gen = generate_c(
-                form,
-                work / "src",
-                prefix=prefix,
-                float32=float32,
-                speed_bandwidth_hz=speed_bandwidth_hz,
-                sign_band=sign_band,
-                angle_output=angle_output,
-            )
-            compile_shared(gen.out_dir, gen.sources, work / "src" / f"lib{prefix}.so", cflags)
-            try:
-                os.replace(work / "src", final)
-            except OSError:  # another process won the race: use its build
-                if not lib.exists():
-                    raise
-        finally:
-            shutil.rmtree(work, ignore_errors=True)
-    import json
 
-    full = json.loads((final / f"{prefix}_meta.json").read_text())
-    return lib, full
+    def populate(src: Path) -> tuple[str, ...]:
+        gen = generate_c(
+            form,
+            src,
+            prefix=prefix,
+            float32=float32,
+            speed_bandwidth_hz=speed_bandwidth_hz,
+            sign_band=sign_band,
+            angle_output=angle_output,
+        )
+        return gen.sources
+
+    entry = cached_build(
+        prefix,
+        options_key(meta),
+        populate,
+        cflags=tuple(cflags),
+        library=f"lib{prefix}.so",
+        keep=(f"{prefix}_meta.json",),
+        cache=Path(cache) if cache is not None else None,
+    )
+    full = json.loads((entry.path / f"{prefix}_meta.json").read_text())
+    return entry.library, full
 
 
 def make_c_estimator(

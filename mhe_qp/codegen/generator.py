@@ -45,7 +45,8 @@ import numpy as np
 
 from mhe_qp import __version__
 from mhe_qp.codegen import abi
-from mhe_qp.errors import InvalidParameterError, MheQpError
+from mhe_qp.codegen.errors import CodegenError
+from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimator import ANGLE_OUTPUTS, MheEstimator
 from mhe_qp.formulation import QpFormulation
 from mhe_qp.model import discretise_sx
@@ -66,10 +67,6 @@ _C_KEYWORDS = frozenset(
     "inline int long register restrict return short signed sizeof static struct switch typedef "
     "union unsigned void volatile while main".split()
 )
-
-
-class CodegenError(MheQpError):
-    """C code generation failed for a reason the user can act on."""
 
 
 class UnsupportedFormulationError(CodegenError, ValueError):
