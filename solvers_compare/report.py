@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 import os
 import platform
-import tempfile
 from dataclasses import asdict
 from importlib import metadata
 from pathlib import Path
 
 from rich.table import Table
 
+from mhe_qp.atomic import atomic_write, write_text
 from solvers_compare.harness import CompareResult
 
 __all__ = ["cpu_name", "make_table", "to_json_dict", "write_json", "write_plot"]
@@ -72,22 +72,10 @@ def to_json_dict(res: CompareResult) -> dict:
     }
 
 
-def _atomic_write(path: Path, write) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_json(res: CompareResult, path: str | Path) -> None:
-    """Write the JSON document atomically (temporary file, then rename)."""
+    """Write the JSON document atomically (:mod:`mhe_qp.atomic`)."""
     doc = to_json_dict(res)
-    _atomic_write(Path(path), lambda p: p.write_text(json.dumps(doc, indent=2) + "\n"))
+    write_text(path, json.dumps(doc, indent=2) + "\n")
 
 
 def _fmt(v: float, digits: int = 1) -> str:
@@ -205,5 +193,7 @@ def write_plot(res: CompareResult, path: str | Path) -> None:
         fontsize=10,
     )
     fig.tight_layout(rect=(0, 0, 1 - 2.4 / (5.0 * ncol + 2.6), 0.96))
-    _atomic_write(Path(path), lambda p: fig.savefig(p, dpi=110, format="png"))
-    plt.close(fig)
+    try:
+        atomic_write(path, lambda f: fig.savefig(f, dpi=110, format="png"))
+    finally:
+        plt.close(fig)

@@ -8,6 +8,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from mhe_qp.atomic import check_output
 from mhe_qp.errors import InvalidParameterError
 
 __all__ = ["compare", "register"]
@@ -60,6 +61,10 @@ def compare(
     for opt, p in (("--json", json_path), ("--plot", plot)):
         if p is not None and not p.parent.resolve().is_dir():
             raise InvalidParameterError(f"{opt}: folder {str(p.parent)!r} does not exist")
+        if p is not None:  # writable, not read-only, not a folder: before the sweep
+            check_output(p, option=opt)
+    if json_path is not None and plot is not None and json_path.resolve() == plot.resolve():
+        raise InvalidParameterError(f"--json and --plot are the same file ({json_path})")
     config = CompareConfig(
         horizons=_parse_horizons(horizons),
         solvers=parse_names(solvers, available_solvers(), "solver"),

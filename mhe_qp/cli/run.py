@@ -60,9 +60,17 @@ def register(app: typer.Typer) -> None:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
         from rich.table import Table
 
+        from mhe_qp.atomic import check_output, check_output_dir
         from scenarios.runner import load_scenario, run_scenario, write_outputs
 
+        # outputs are checked before the scenario runs (as ``estimate`` does)
+        if out is not None:
+            check_output_dir(out, option="--out")
+        if json_path is not None:
+            check_output(json_path, option="--json")
         sc = load_scenario(scenario)
+        if out is not None and json_path is None and out.is_dir():
+            check_output(out / f"{sc.name}_metrics.json", option="--out")
         console = Console(stderr=True)
         if not console.is_terminal:  # files and pipes get whole lines, not 80 columns
             console = Console(stderr=True, width=_PIPE_WIDTH)

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from mhe_qp.cli._config import CONFIG_OPTION, SET_OPTION, resolve_config
+
 from mhe_qp.errors import InvalidParameterError
 
 __all__ = ["register"]
@@ -38,9 +40,11 @@ def register(app: typer.Typer) -> None:
     def horizon(
         horizons: str = typer.Option("1,2,3,5,10,20", "--horizons", help="Horizons N."),
         rpm: str = typer.Option("70,170,500,1000", "--rpm", help="Mechanical speeds (rpm)."),
-        formulation: str = typer.Option("condensed", "--formulation"),
-        solver: str = typer.Option("condensed-chol", "--solver"),
-        backend: str = typer.Option("python", "--backend", help="python or c."),
+        config: Path | None = CONFIG_OPTION,
+        sets: list[str] = SET_OPTION,
+        formulation: str | None = typer.Option(None, "--formulation", help="MHE formulation."),
+        solver: str | None = typer.Option(None, "--solver", help="QP backend."),
+        backend: str | None = typer.Option(None, "--backend", help="python or c."),
         duration: float = typer.Option(0.6, "--duration", help="Simulated time per speed (s)."),
         load: float = typer.Option(0.2, "--load", help="Load torque (N·m)."),
         controller: str = typer.Option("pi", "--controller", help="pi or mpc."),
@@ -51,17 +55,25 @@ def register(app: typer.Typer) -> None:
         from rich.progress import BarColumn, Progress, TextColumn
         from rich.table import Table
 
+        from mhe_qp.atomic import check_output, check_output_dir
         from scenarios.study import horizon_study, write_study
 
+        # the outputs are checked before the study runs (as ``estimate`` does)
+        check_output_dir(out, option="--out")
+        if out.is_dir():
+            for name in ("horizon_study.json", "horizon_study.png"):
+                check_output(out / name, option="--out")
+        cfg = resolve_config(
+            config, sets, formulation=formulation, solver=solver, backend=backend
+        ).resolved()
+        formulation, solver, backend = cfg.mhe.formulation, cfg.mhe.solver, cfg.backend
         console = Console(stderr=True)
         with Progress(TextColumn("horizon study"), BarColumn(), console=console) as bar:
             task = bar.add_task("study", total=1.0)
             res = horizon_study(
                 _ints(horizons),
                 _floats(rpm),
-                formulation=formulation,
-                solver=solver,
-                backend=backend,
+                estimator=cfg,
                 duration=duration,
                 load=load,
                 current_controller=controller,

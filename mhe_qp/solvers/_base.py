@@ -24,10 +24,13 @@ class SolverSettings:
     eps_rel : float
         Relative tolerance (high accuracy: 0).
     max_iter : int
-        Iteration cap of iterative solvers.
+        Iteration cap of iterative solvers (the only cap: a solve's outcome never depends
+        on the machine's load; direct solvers have none).
     time_limit_s : float
-        Per-solve time cap (s); backends that support it stop there, and the registry
-        marks any slower solve ``TIME_LIMIT``; 0 or less means no cap.
+        Benchmarks only (``mhe-qp compare``): when > 0 the registry marks an ``OPTIMAL``
+        solve whose wall time exceeds it ``TIME_LIMIT``. Never handed to a solver; 0, the
+        default, is off, and estimators leave it off (a 50 ms wall-clock cap made solves
+        fail, and trajectories change, on a loaded machine).
     verbose : bool
         Let the solver print.
     """
@@ -35,7 +38,7 @@ class SolverSettings:
     eps_abs: float = 1e-9
     eps_rel: float = 0.0
     max_iter: int = 20_000
-    time_limit_s: float = 0.05
+    time_limit_s: float = 0.0
     verbose: bool = False
 
 

@@ -18,7 +18,8 @@ and piqp do. Left out on purpose:
 High accuracy as close to qpbenchmark's as each interface allows: eps_abs = 1e-9,
 eps_rel = 0 where the plugin exposes them (CasADi's proxqp interface rejects the
 duality-gap settings, so it stops with complementarity met to ~1e-7 only; its osqp
-interface has no time limit).
+interface has no time limit). No plugin gets a wall-clock limit (qpOASES' CPUtime
+included): iteration caps only, so a solve's outcome does not depend on the machine's load).
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ def plugin_options(plugin: str, settings: SolverSettings, m: int = 1) -> dict:
     plugin : str
         CasADi conic plugin name.
     settings : SolverSettings
-        eps_abs, eps_rel, max_iter, time_limit_s (s; 0 disables), verbose.
+        eps_abs, eps_rel, max_iter (the only cap: no wall-clock limit), verbose.
     m : int
         Number of constraint rows (OSQP polishes only when there are some).
 
@@ -72,13 +73,7 @@ def plugin_options(plugin: str, settings: SolverSettings, m: int = 1) -> dict:
     dict
         Options for ``ca.conic(name, plugin, sparsity, options)``.
     """
-    ea, er, it, tl, v = (
-        settings.eps_abs,
-        settings.eps_rel,
-        settings.max_iter,
-        settings.time_limit_s,
-        settings.verbose,
-    )
+    ea, er, it, v = settings.eps_abs, settings.eps_rel, settings.max_iter, settings.verbose
     opts: dict = {"error_on_fail": False, "print_time": v}
     if plugin == "qrqp":
         opts.update(
@@ -103,9 +98,9 @@ def plugin_options(plugin: str, settings: SolverSettings, m: int = 1) -> dict:
     elif plugin == "daqp":
         opts["daqp"] = {"primal_tol": ea, "dual_tol": ea, "iter_limit": it}
     elif plugin == "qpoases":
+        # nWSR (working-set recalculations) is the cap; no "CPUtime": a wall-clock cap
+        # makes the answer depend on the machine's load
         opts.update(printLevel="high" if v else "none", nWSR=it)
-        if tl > 0:
-            opts["CPUtime"] = tl
     elif plugin == "highs":
         h = {
             "primal_feasibility_tolerance": ea,
@@ -116,8 +111,7 @@ def plugin_options(plugin: str, settings: SolverSettings, m: int = 1) -> dict:
         }
         # no "time_limit": HiGHS counts it over the life of the (cached) solver object, so
         # after ~10 ms of earlier solves every call stopped at once with "Time limit
-        # reached" (measured: half the compare windows failed); the registry marks slow
-        # solves TIME_LIMIT itself
+        # reached" (measured: half the compare windows failed)
         opts["highs"] = h
     elif plugin == "piqp":
         opts["piqp"] = {

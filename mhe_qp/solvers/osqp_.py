@@ -77,8 +77,8 @@ def _options(qp: Qp, settings: SolverSettings) -> dict:
         "warm_starting": False,
         "rho": _RHO0,
     }
-    if settings.time_limit_s > 0:
-        options["time_limit"] = settings.time_limit_s
+    # no "time_limit": a wall-clock cap makes the answer depend on the machine's load;
+    # max_iter is the cap
     return options
 
 
@@ -170,8 +170,8 @@ def osqp_solve_problem(qp: Qp, settings: SolverSettings) -> Solution:
     qp : Qp
         Any convex QP.
     settings : SolverSettings
-        ``eps_abs``, ``eps_rel``, ``max_iter``, ``time_limit_s`` (s; 0 disables) and
-        ``verbose`` are passed to OSQP; they are part of the cache key.
+        ``eps_abs``, ``eps_rel``, ``max_iter`` and ``verbose`` are passed to OSQP (no
+        wall-clock limit); the settings are part of the cache key.
 
     Returns
     -------

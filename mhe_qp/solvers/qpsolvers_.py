@@ -7,7 +7,8 @@ gives x, y (equalities) and z (inequalities), mapped back to OSQP's y with
 :meth:`~mhe_qp.qp.Qp.multipliers_from_split`.
 
 Each solver gets qpbenchmark's "high accuracy" settings (its ``SolverSettings.set_eps_abs``,
-``set_eps_rel``, ``set_time_limit``, ``qpbenchmark/solver_settings.py``): the same
+``set_eps_rel``, ``qpbenchmark/solver_settings.py``; its ``set_time_limit`` is left out:
+a wall-clock cap makes a solve's outcome depend on the machine's load): the same
 eps_abs = 1e-9, eps_rel = 0 under each solver's own option names. quadprog (Goldfarb–Idnani,
 exact up to rounding) has no tolerance to set. One addition to qpbenchmark's list: HiGHS's
 Hessian regularisation is switched off (see :func:`high_accuracy_kwargs`). "qpsolvers:osqp"
@@ -57,7 +58,7 @@ def high_accuracy_kwargs(solver: str, settings: SolverSettings) -> dict:
     solver : str
         qpsolvers name (``"daqp"``, ``"osqp"``, …).
     settings : SolverSettings
-        eps_abs, eps_rel, max_iter, time_limit_s (s; 0 disables).
+        eps_abs, eps_rel, max_iter (the only cap: no solver gets a wall-clock limit).
 
     Returns
     -------
@@ -66,7 +67,6 @@ def high_accuracy_kwargs(solver: str, settings: SolverSettings) -> dict:
         tolerance settings (quadprog) or one not in the table.
     """
     ea, er, it = settings.eps_abs, settings.eps_rel, settings.max_iter
-    tl = settings.time_limit_s
     table: dict[str, dict] = {
         "clarabel": {"tol_feas": ea, "tol_gap_abs": ea, "tol_gap_rel": er, "max_iter": it},
         "daqp": {"primal_tol": ea, "dual_tol": ea, "iter_limit": it},
@@ -95,10 +95,7 @@ def high_accuracy_kwargs(solver: str, settings: SolverSettings) -> dict:
             "max_iter": it,
         },
     }
-    kw = dict(table.get(solver, {}))
-    if tl > 0 and solver in ("clarabel", "highs", "osqp", "daqp"):
-        kw["time_limit"] = tl
-    return kw
+    return dict(table.get(solver, {}))
 
 
 def _raw_status(solver: str, sol) -> str:
