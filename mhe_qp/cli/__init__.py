@@ -64,7 +64,15 @@ def _root(
 
 
 #: Sub-command modules, in help order.
-COMMAND_MODULES: tuple[str, ...] = ("compare", "run", "study", "codegen", "bench_c", "estimate")
+COMMAND_MODULES: tuple[str, ...] = (
+    "compare",
+    "run",
+    "study",
+    "codegen",
+    "bench_c",
+    "estimate",
+    "config",
+)
 
 for _name in COMMAND_MODULES:
     importlib.import_module(f"mhe_qp.cli.{_name}").register(app)
