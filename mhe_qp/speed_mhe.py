@@ -20,10 +20,16 @@ started at θ0 = 0 it can lock onto ω̂ ≈ −0.6 ω.
 Real-time iteration (Diehl et al.): per sample, one Gauss–Newton QP, the dynamics linearised
 at the previous solution shifted by one sample (its last state pushed through f with u_{k−1});
 ``iterations=k`` relinearises k times per sample at the new iterate (a reference mode, k → ∞
-is the exact NLP solution). With N = 0 the window is x_k alone and the QP is exactly the EKF's
-measurement update, so the estimate is the EKF's. For N ≥ 1 the RTI estimate differs from the
-EKF's by second-order terms only (the EKF linearises at x̂_{i|i}, the RTI at x̂_{i|k−1}); the QP
-linearised at the EKF's filtered trajectory returns the EKF's x̂_{k|k} exactly.
+is the exact NLP solution). What equals the EKF (tests/test_speed_mhe.py):
+
+- N = 0: the window is x_k alone and the QP is exactly the EKF's measurement update;
+- N = 1, one iteration: the window's one dynamics step is linearised at the previous window's
+  newest state x̂_{k−1|k−1}, the EKF's own linearisation point, and the prior is the EKF's
+  x_{k−1|k−2}; so every window is the EKF's linearised Kalman problem (Rao et al. on that
+  affine model) and, by induction, x̂_k is the EKF's to rounding;
+- N ≥ 2: stages are linearised at smoothed states x̂_{i|k−1} ≠ x̂_{i|i}, and the estimate
+  differs from the EKF's by second-order terms (visibly only in transients at 10 kHz). A QP
+  linearised at the EKF's filtered trajectory would return the EKF's x̂_{k|k} exactly.
 
 The QP (decision z = [x_s … x_k; w_s … w_{k−1}], equality constraints for the linearised
 dynamics, cost scaled by r so each current residual has unit weight) is a :class:`~mhe_qp.qp.Qp`
