@@ -36,7 +36,7 @@ Layout of an estimator file (units SI; angles and speeds electrical)::
     p0_diag = [1e-2, 1e-2, 1e4, 1e4]    # covariance of the first window's prior
 
     [ekf]                     # the EKF baseline, state [i_α, i_β, ω, θ]
-    q_diag = [0.3, 0.4, 5.0, 0.1]
+    q_diag = [0.3, 0.3, 500.0, 1e-4]
     r_var = 0.01
     p0_diag = [0.1, 0.1, 200.0, 10.0]
 
@@ -91,6 +91,7 @@ __all__ = [
     "PllConfig",
     "apply_overrides",
     "format_validation_error",
+    "list_to_tuple",
     "load_config",
     "parse_assignment",
 ]
@@ -104,14 +105,15 @@ Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 
 
-def _list_to_tuple(v: Any) -> Any:
-    return tuple(v) if isinstance(v, list) else v  # TOML arrays are lists
+def list_to_tuple(v: Any) -> Any:
+    """A TOML array (list) as a tuple, for tuple-typed fields in strict mode."""
+    return tuple(v) if isinstance(v, list) else v
 
 
 Diag4 = Annotated[
-    tuple[NonNegative, NonNegative, NonNegative, NonNegative], BeforeValidator(_list_to_tuple)
+    tuple[NonNegative, NonNegative, NonNegative, NonNegative], BeforeValidator(list_to_tuple)
 ]
-PosDiag4 = Annotated[tuple[Positive, Positive, Positive, Positive], BeforeValidator(_list_to_tuple)]
+PosDiag4 = Annotated[tuple[Positive, Positive, Positive, Positive], BeforeValidator(list_to_tuple)]
 Auto = Literal["auto"]
 
 
@@ -201,15 +203,17 @@ class EkfConfig(_Section):
     Attributes
     ----------
     q_diag : 4 floats
-        Process noise covariance per step (A², A², (rad/s)², rad²).
+        Process noise covariance per step (A², A², (rad/s)², rad²): a grid search on the
+        project's logs (``mhe_qp/ekf.py``); DESIGN §4's starting tuning is
+        (0.3, 0.4, 5, 0.1).
     r_var : float
         Current measurement variance (A²).
     p0_diag : 4 floats
         Initial covariance, units as ``q_diag``.
     """
 
-    q_diag: Diag4 = (0.3, 0.4, 5.0, 0.1)
-    r_var: Positive = 0.01
+    q_diag: Diag4 = (0.3, 0.3, 500.0, 1e-4)
+    r_var: Positive = 0.1**2
     p0_diag: PosDiag4 = (0.1, 0.1, 200.0, 10.0)
 
 
@@ -271,36 +275,29 @@ class EstimatorConfig(_Section):
         u_max = auto_u if self.limits.u_max == "auto" else float(self.limits.u_max)
         return i_max, u_max
 
-    def resolved(self, ts: float | None = None) -> EstimatorConfig:
-        """The same configuration with every ``"auto"`` and empty default written out.
+    def resolved(self) -> EstimatorConfig:
+        """The same configuration with the solver and the weights written out.
 
-        Parameters
-        ----------
-        ts : float, optional
-            T_s to write when the configuration says ``"auto"`` (default :data:`DEFAULT_TS`).
+        ``solver = "auto"`` becomes the formulation's default backend and the weights are
+        completed with the formulation's defaults. ``ts`` and ``limits`` keep ``"auto"``:
+        they follow the log and the motor (:meth:`resolved_ts`, :meth:`resolved_limits`).
 
         Raises
         ------
         FormulationNotFoundError, SolverNotFoundError
             On an unknown formulation or solver name.
-        ConfigError
+        InvalidParameterError
             On a weight the formulation does not have.
         """
         from mhe_qp.registry import formulation_info
+        from mhe_qp.solvers import get_backend
 
         info = formulation_info(self.mhe.formulation)
         weights = info.resolve_weights(self.mhe.weights)
         solver = info.default_solver if self.mhe.solver == "auto" else self.mhe.solver
-        from mhe_qp.solvers import get_backend
-
         get_backend(solver)
-        i_max, u_max = self.resolved_limits()
         return self.model_copy(
-            update={
-                "ts": self.resolved_ts(DEFAULT_TS if ts is None else ts),
-                "mhe": self.mhe.model_copy(update={"weights": weights, "solver": solver}),
-                "limits": LimitsConfig(i_max=i_max, u_max=u_max),
-            }
+            update={"mhe": self.mhe.model_copy(update={"weights": weights, "solver": solver})}
         )
 
     # ------------------------------------------------------------------ files

@@ -16,29 +16,23 @@ from scenarios.runner import EstimatorSpec, build_estimator
 
 __all__ = ["CASES", "main"]
 
-_MHE = {"horizon": 2, "speed_bandwidth_hz": 80.0, "weights": {"eta_phi": 1e-3}}
+_MHE = {"mhe.horizon": 2, "pll.speed_bandwidth_hz": 80.0, "mhe.weights": {"eta_phi": 1e-3}}
+_MHE_C = {**_MHE, "backend": "c"}
+_EKF = EstimatorSpec.of("ekf", {"kind": "ekf"})
 
 #: (label, closing spec, shadow specs)
 CASES = [
     ("true angle, no estimator", None, []),
-    ("EKF closing", EstimatorSpec("ekf", "ekf", "python"), []),
-    ("MHE N=2 python closing", EstimatorSpec("mhe", "mhe", "python", _MHE), []),
-    ("MHE N=2 C closing", EstimatorSpec("mhe", "mhe", "c", _MHE), []),
-    (
-        "MHE N=2 C closing + EKF shadow",
-        EstimatorSpec("mhe", "mhe", "c", _MHE),
-        [EstimatorSpec("ekf", "ekf", "python")],
-    ),
+    ("EKF closing", _EKF, []),
+    ("MHE N=2 python closing", EstimatorSpec.of("mhe", _MHE), []),
+    ("MHE N=2 C closing", EstimatorSpec.of("mhe", _MHE_C), []),
+    ("MHE N=2 C closing + EKF shadow", EstimatorSpec.of("mhe", _MHE_C), [_EKF]),
     (
         "MHE N=10 C closing + EKF shadow",
-        EstimatorSpec("mhe", "mhe", "c", {**_MHE, "horizon": 10, "weights": {"eta_phi": 1e-2}}),
-        [EstimatorSpec("ekf", "ekf", "python")],
+        EstimatorSpec.of("mhe", {**_MHE_C, "mhe.horizon": 10, "mhe.weights": {"eta_phi": 1e-2}}),
+        [_EKF],
     ),
-    (
-        "MHE N=2 python closing + EKF shadow",
-        EstimatorSpec("mhe", "mhe", "python", _MHE),
-        [EstimatorSpec("ekf", "ekf", "python")],
-    ),
+    ("MHE N=2 python closing + EKF shadow", EstimatorSpec.of("mhe", _MHE), [_EKF]),
 ]
 
 

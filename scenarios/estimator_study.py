@@ -16,18 +16,19 @@ import argparse
 
 import numpy as np
 
-from formulations import condensed, condensed_kf
+from mhe_qp.config import EstimatorConfig, apply_overrides
 from mhe_qp.drive import DriveConfig, simulate_drive
 from mhe_qp.drive.metrics import estimator_metrics
-from mhe_qp.ekf import REFERENCE_Q_DIAG, Ekf
-from mhe_qp.estimator import MheEstimator
+from mhe_qp.ekf import REFERENCE_Q_DIAG
+from mhe_qp.estimator import Estimator
+from mhe_qp.factory import build_estimator
 from mhe_qp.motor import MotorParams
 from mhe_qp.simulate import simulate_open_loop
 
 R_VAR = 0.02**2 + 0.005**2 / 12  # noise + quantisation variance of the drive's ADC (A²)
 
 
-def _theta_err_deg(est: MheEstimator, trace) -> np.ndarray:
+def _theta_err_deg(est: Estimator, trace) -> np.ndarray:
     est.reset(0.3, 0.0)
     n = trace.y.shape[0]
     th = np.empty(n)
@@ -61,39 +62,37 @@ def open_loop_table() -> list[str]:
     return lines
 
 
-def _mhe(angle_output: str) -> MheEstimator:
-    return MheEstimator(condensed.build, "condensed-chol", 2, angle_output=angle_output)
+def _est(overrides: dict) -> Estimator:
+    """An estimator of the defaults with dotted ``overrides``, built by the one factory."""
+    return build_estimator(apply_overrides(EstimatorConfig(), overrides))
+
+
+def _mhe(angle_output: str) -> Estimator:
+    return _est({"pll.angle_output": angle_output})
 
 
 def drive_table(seeds: tuple[int, ...]) -> list[str]:
     """Part 2 as markdown lines."""
 
     def estimators() -> dict:
+        kalman = {
+            "mhe.formulation": "condensed-kf",
+            "mhe.solver": "condensed-chol",
+            "arrival.mode": "kalman",
+            "arrival.q_diag": [1e-6, 1e-6, 1e-4, 1e-4],
+            "arrival.r_var": R_VAR,
+            "pll.angle_output": "mhe",
+        }
         return {
-            "EKF (tuned)": Ekf(),
-            "EKF (DESIGN §4 starting tuning)": Ekf(q_diag=REFERENCE_Q_DIAG),
-            "MHE N=2 fixed (η_φ=1e-3, PLL 40 Hz)": MheEstimator(
-                condensed.build, "condensed-chol", 2, weights={"eta_phi": 1e-3}
+            "EKF (tuned)": _est({"kind": "ekf"}),
+            "EKF (DESIGN §4 starting tuning)": _est(
+                {"kind": "ekf", "ekf.q_diag": list(REFERENCE_Q_DIAG)}
             ),
-            "MHE N=2 Kalman arrival (PLL 10 Hz, window angle)": MheEstimator(
-                condensed_kf.build,
-                "condensed-chol",
-                2,
-                arrival="kalman",
-                q_diag=(1e-6, 1e-6, 1e-4, 1e-4),
-                r_var=R_VAR,
-                speed_bandwidth_hz=10.0,
-                angle_output="mhe",
+            "MHE N=2 fixed (η_φ=1e-3, PLL 40 Hz)": _est({"mhe.weights": {"eta_phi": 1e-3}}),
+            "MHE N=2 Kalman arrival (PLL 10 Hz, window angle)": _est(
+                {**kalman, "pll.speed_bandwidth_hz": 10.0}
             ),
-            "MHE N=5 Kalman arrival (PLL 40 Hz, window angle)": MheEstimator(
-                condensed_kf.build,
-                "condensed-chol",
-                5,
-                arrival="kalman",
-                q_diag=(1e-6, 1e-6, 1e-4, 1e-4),
-                r_var=R_VAR,
-                angle_output="mhe",
-            ),
+            "MHE N=5 Kalman arrival (PLL 40 Hz, window angle)": _est({**kalman, "mhe.horizon": 5}),
         }
 
     speeds = (70, 170, 500, 1000)

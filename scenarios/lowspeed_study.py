@@ -57,9 +57,8 @@ EXTRA_ESTIMATORS: tuple[dict, ...] = (
     {
         "name": "mhe2_eta1e-4",
         "kind": "mhe",
-        "horizon": 2,
-        "speed_bandwidth_hz": 80.0,
-        "weights": {"eta_i": 1.0, "eta_phi": 1e-4},
+        "mhe": {"horizon": 2, "weights": {"eta_i": 1.0, "eta_phi": 1e-4}},
+        "pll": {"speed_bandwidth_hz": 80.0},
     },
 )
 

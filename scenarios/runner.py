@@ -12,36 +12,45 @@ A scenario file has these tables (unknown keys anywhere raise :class:`ScenarioEr
     [run]        # closing = "<estimator name>"|"true"; mode = "single"|"each"
                  #   ("each": one run per estimator, each closing the loop in turn)
     [metrics]    # window = [t0, t1] (s): the steady part the error statistics cover
-    [[estimators]]   # name, kind = "mhe"|"ekf", and the kind's options:
-                 # mhe: formulation, solver, horizon, backend = "python"|"c", discretisation,
-                 #      speed_bandwidth_hz, angle_output (pll|mhe), float32 (C only),
-                 #      [estimators.weights]
-                 # ekf: q_diag, r_var, p0_diag, discretisation
+    [[estimators]]   # name, optionally config = "estimator.toml" (relative to the scenario),
+                 # and any estimator-configuration field (mhe_qp.config), e.g.
+                 #   kind = "mhe", backend = "c", mhe.horizon = 2, pll.speed_bandwidth_hz = 80.0,
+                 #   mhe.weights = { eta_phi = 1e-3 }; kind = "ekf", ekf.q_diag = [...]
+                 # the estimators' motor is the scenario's [motor] with its [mismatch]
 
-The estimators are built by factories registered in :data:`ESTIMATOR_FACTORIES` under
-``"<kind>/<backend>"`` (``"mhe/python"``, ``"mhe/c"``, ``"ekf/python"``), so a compiled backend
-plugs in with :func:`register_estimator_factory`.
+The file is validated by schema types (pydantic, as the estimator configuration): unknown keys,
+wrong types and out-of-range values are refused with one line naming the table and key
+(:class:`~mhe_qp.errors.ScenarioError`). Every estimator is built by
+:func:`mhe_qp.factory.build_estimator`. ``name`` becomes the stem of the output files, so it
+must be a plain file name (letters, digits, ``_``, ``-``, ``.``).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
-from formulations import get_builder
+from mhe_qp.config import (
+    EstimatorConfig,
+    apply_overrides,
+    format_validation_error,
+    list_to_tuple,
+)
 from mhe_qp.drive.metrics import estimator_metrics, theta_error_deg
 from mhe_qp.drive.sim import TRUE_ANGLE, DriveConfig, DriveResult, model_with_mismatch
 from mhe_qp.drive.sim import simulate_drive as _simulate
-from mhe_qp.ekf import DEFAULT_P0_DIAG, DEFAULT_Q_DIAG, DEFAULT_R_VAR, Ekf
-from mhe_qp.errors import EstimatorBackendError, MheQpError, MotorFileError, ScenarioError
-from mhe_qp.estimator import DEFAULT_ANGLE_OUTPUT, DEFAULT_SPEED_BANDWIDTH_HZ, MheEstimator
+from mhe_qp.errors import MheQpError, MotorFileError, ScenarioError
+from mhe_qp.factory import build_estimator as _build
 from mhe_qp.motor import MotorParams
 
 if sys.version_info >= (3, 11):
@@ -50,7 +59,6 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 __all__ = [
-    "ESTIMATOR_FACTORIES",
     "EstimatorSpec",
     "Scenario",
     "ScenarioOutcome",
@@ -59,51 +67,46 @@ __all__ = [
     "load_scenario",
     "parse_scenario",
     "plot_result",
-    "register_estimator_factory",
     "result_figure",
     "run_scenario",
     "theta_error_limit",
     "write_outputs",
 ]
 
-_TOP_KEYS = {"name", "description", "motor", "mismatch", "drive", "run", "metrics", "estimators"}
 _DRIVE_KEYS = {f.name for f in fields(DriveConfig)} - {"motor", "model"}
-_MHE_KEYS = {
-    "name",
-    "kind",
-    "formulation",
-    "solver",
-    "horizon",
-    "backend",
-    "discretisation",
-    "speed_bandwidth_hz",
-    "angle_output",
-    "weights",
-    "float32",
-}
-_EKF_KEYS = {"name", "kind", "backend", "q_diag", "r_var", "p0_diag", "discretisation"}
+#: A scenario name is a file stem: no separators, no "..", no leading dot.
+_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$"
 
 
 @dataclass(frozen=True)
 class EstimatorSpec:
-    """One ``[[estimators]]`` entry.
+    """One ``[[estimators]]`` entry: a name and an estimator configuration.
 
     Attributes
     ----------
     name : str
         Unique name (used in traces, plots and the metrics JSON).
-    kind : str
-        ``"mhe"`` or ``"ekf"``.
-    backend : str
-        ``"python"`` or ``"c"``.
-    options : dict
-        The remaining keys of the entry.
+    config : EstimatorConfig
+        The estimator (its motor is replaced by the scenario's model when it is built).
     """
 
     name: str
-    kind: str
-    backend: str
-    options: dict = field(default_factory=dict)
+    config: EstimatorConfig = field(default_factory=EstimatorConfig)
+
+    @classmethod
+    def of(cls, name: str, overrides: Mapping[str, object] | None = None) -> EstimatorSpec:
+        """A spec from dotted overrides of the defaults (``{"mhe.horizon": 10}``)."""
+        return cls(name, apply_overrides(EstimatorConfig(), overrides or {}, source=name))
+
+    @property
+    def kind(self) -> str:
+        """``"mhe"`` or ``"ekf"``."""
+        return self.config.kind
+
+    @property
+    def backend(self) -> str:
+        """``"python"`` or ``"c"``."""
+        return self.config.backend
 
 
 @dataclass(frozen=True)
@@ -120,146 +123,115 @@ class Scenario:
     source: str
 
 
-Factory = Callable[[EstimatorSpec, MotorParams, float], object]
-
-
-def _mhe_python(spec: EstimatorSpec, model: MotorParams, ts: float) -> object:
-    o = spec.options
-    return MheEstimator(
-        get_builder(o.get("formulation", "condensed")),
-        o.get("solver", "condensed-chol"),
-        o.get("horizon", 2),
-        model,
-        ts,
-        dict(o.get("weights", {})),
-        o.get("discretisation", "exact"),
-        speed_bandwidth_hz=o.get("speed_bandwidth_hz", DEFAULT_SPEED_BANDWIDTH_HZ),
-        angle_output=o.get("angle_output", DEFAULT_ANGLE_OUTPUT),
-    )
-
-
-def _mhe_c(spec: EstimatorSpec, model: MotorParams, ts: float) -> object:
-    # the compiled estimator of issue 3 (mhe_qp.codegen.binding), imported lazily
-    try:
-        from mhe_qp.codegen.binding import make_c_estimator
-    except ImportError as exc:
-        raise EstimatorBackendError(
-            f"estimator {spec.name!r}: the C MHE backend is not available ({exc}); "
-            'use backend = "python"'
-        ) from None
-    o = spec.options
-    return make_c_estimator(
-        get_builder(o.get("formulation", "condensed")),
-        o.get("horizon", 2),
-        model,
-        ts,
-        dict(o.get("weights", {})),
-        o.get("discretisation", "exact"),
-        bool(o.get("float32", False)),
-        speed_bandwidth_hz=o.get("speed_bandwidth_hz", DEFAULT_SPEED_BANDWIDTH_HZ),
-        angle_output=o.get("angle_output", DEFAULT_ANGLE_OUTPUT),
-    )
-
-
-def _ekf_python(spec: EstimatorSpec, model: MotorParams, ts: float) -> object:
-    o = spec.options
-    return Ekf(
-        model,
-        ts,
-        q_diag=o.get("q_diag", DEFAULT_Q_DIAG),
-        r_var=o.get("r_var", DEFAULT_R_VAR),
-        p0_diag=o.get("p0_diag", DEFAULT_P0_DIAG),
-        discretisation=o.get("discretisation", "exact"),
-    )
-
-
-#: Estimator factories by ``"<kind>/<backend>"``.
-ESTIMATOR_FACTORIES: dict[str, Factory] = {
-    "mhe/python": _mhe_python,
-    "mhe/c": _mhe_c,
-    "ekf/python": _ekf_python,
-}
-
-
-def register_estimator_factory(key: str, factory: Factory) -> None:
-    """Register (or replace) the factory of ``"<kind>/<backend>"``.
+def build_estimator(spec: EstimatorSpec, model: MotorParams, ts: float) -> object:
+    """Build one estimator of a scenario (through :func:`mhe_qp.factory.build_estimator`).
 
     Parameters
     ----------
-    key : str
-        E.g. ``"mhe/c"``.
-    factory : callable
-        ``factory(spec, model, ts) -> Estimator`` with ``model`` the estimator's motor model
-        (mismatch applied) and ``ts`` the sample time (s).
-    """
-    ESTIMATOR_FACTORIES[key] = factory
-
-
-def build_estimator(spec: EstimatorSpec, model: MotorParams, ts: float) -> object:
-    """Build one estimator from its spec.
+    spec : EstimatorSpec
+    model : MotorParams
+        The estimators' motor model (the scenario's motor with its mismatch).
+    ts : float
+        The drive's sample time (s).
 
     Raises
     ------
     ScenarioError
-        If no factory exists for the spec's kind and backend.
-    EstimatorBackendError
-        If the backend exists but cannot run here.
+        If the estimator's configuration sets a T_s other than the drive's.
+    MheQpError
+        From the factory (unknown names, options that do not apply, no compiler …).
     """
-    key = f"{spec.kind}/{spec.backend}"
-    try:
-        factory = ESTIMATOR_FACTORIES[key]
-    except KeyError:
+    cfg = spec.config
+    if cfg.ts != "auto" and float(cfg.ts) != ts:
         raise ScenarioError(
-            f"estimator {spec.name!r}: no {spec.backend!r} backend for kind {spec.kind!r}; "
-            f"available: {', '.join(ESTIMATOR_FACTORIES)}"
-        ) from None
-    try:
-        return factory(spec, model, ts)
-    except TypeError as exc:
-        raise ScenarioError(f"estimator {spec.name!r}: {exc}") from None
-
-
-# ---------------------------------------------------------------------------- parsing
-def _unknown(source: str, where: str, data: Mapping, known: set[str]) -> None:
-    bad = sorted(set(data) - known)
-    if bad:
-        raise ScenarioError(
-            f"{source}: unknown key(s) {', '.join(map(repr, bad))} in {where}; "
-            f"known keys are {', '.join(sorted(known))}"
+            f"estimator {spec.name!r}: ts = {cfg.ts} differs from the drive's ts = {ts}; "
+            'leave it "auto"'
         )
+    try:
+        return _build(cfg.model_copy(update={"motor": model}), ts=ts)
+    except MheQpError as exc:
+        raise type(exc)(f"estimator {spec.name!r}: {exc}") from None
 
 
-def _table(source: str, data: Mapping, key: str) -> dict:
-    v = data.get(key, {})
-    if not isinstance(v, dict):
-        raise ScenarioError(f"{source}: [{key}] must be a table, got {type(v).__name__}")
+# ---------------------------------------------------------------------------- schema
+class _Table(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
+
+
+class _Mismatch(_Table):
+    """Factors on the estimators' and controller's R, L, ψ_f (1 = exact model)."""
+
+    r: float = Field(1.0, gt=0.0, le=100.0, allow_inf_nan=False)
+    l: float = Field(1.0, gt=0.0, le=100.0, allow_inf_nan=False)
+    psi_f: float = Field(1.0, gt=0.0, le=100.0, allow_inf_nan=False)
+
+
+class _Run(_Table):
+    closing: str = TRUE_ANGLE
+    mode: str = Field("single", pattern="^(single|each)$")
+
+
+class _Metrics(_Table):
+    window: Annotated[tuple[float, float], BeforeValidator(list_to_tuple)] | None = None
+
+
+class _ScenarioFile(_Table):
+    name: str | None = Field(None, pattern=_NAME_PATTERN)
+    description: str = ""
+    motor: dict = Field(default_factory=dict)
+    mismatch: _Mismatch = _Mismatch()
+    drive: dict = Field(default_factory=dict)
+    run: _Run = _Run()
+    metrics: _Metrics = _Metrics()
+    estimators: list[dict] = Field(default_factory=list)
+
+
+def _lists_to_tuples(v: object) -> object:
+    if isinstance(v, dict):
+        return {k: _lists_to_tuples(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return tuple(_lists_to_tuples(x) for x in v)
     return v
 
 
-def _parse_estimator(source: str, i: int, e: object) -> EstimatorSpec:
-    if not isinstance(e, dict):
-        raise ScenarioError(f"{source}: [[estimators]] entry {i} must be a table")
-    kind = e.get("kind")
-    if kind not in ("mhe", "ekf"):
-        raise ScenarioError(
-            f"{source}: [[estimators]] entry {i}: kind must be 'mhe' or 'ekf', got {kind!r}"
-        )
-    name = e.get("name", f"{kind}{i}")
+def _parse_estimator(source: str, i: int, e: Mapping) -> EstimatorSpec:
+    e = dict(e)
+    name = e.pop("name", f"{e.get('kind', 'mhe')}{i}")
     if not isinstance(name, str) or not name or name == TRUE_ANGLE:
         raise ScenarioError(
             f"{source}: [[estimators]] entry {i}: name must be a non-empty string other than "
             f"{TRUE_ANGLE!r}, got {name!r}"
         )
-    _unknown(source, f"estimator {name!r}", e, _MHE_KEYS if kind == "mhe" else _EKF_KEYS)
-    backend = e.get("backend", "python")
-    if backend not in ("python", "c"):
+    if "motor" in e:
         raise ScenarioError(
-            f"{source}: estimator {name!r}: backend must be 'python' or 'c', got {backend!r}"
+            f"{source}: estimator {name!r}: motor: unknown key (the estimators' motor is the "
+            "scenario's [motor] with its [mismatch])"
         )
-    opts = {k: v for k, v in e.items() if k not in ("name", "kind", "backend")}
-    if "weights" in opts and not isinstance(opts["weights"], dict):
-        raise ScenarioError(f"{source}: estimator {name!r}: weights must be a table")
-    return EstimatorSpec(name, kind, backend, opts)
+    where = f"{source} estimator {name!r}"
+    base = EstimatorConfig()
+    path = e.pop("config", None)
+    if path is not None:
+        if not isinstance(path, str):
+            raise ScenarioError(f"{where}: config must be a path string, got {path!r}")
+        p = Path(path)
+        if not p.is_absolute():
+            p = Path(source).parent / p
+        base = EstimatorConfig.from_toml(p)
+    flat = []
+
+    def walk(prefix: list[str], d: Mapping) -> None:
+        for k, v in d.items():
+            if isinstance(v, dict) and k not in ("weights", "motor"):
+                walk([*prefix, k], v)
+            else:
+                flat.append(([*prefix, k], v))
+
+    walk([], e)
+    try:
+        cfg = apply_overrides(base, flat, source=where)
+    except MheQpError as exc:
+        raise ScenarioError(str(exc)) from None
+    return EstimatorSpec(name, cfg)
 
 
 def parse_scenario(data: Mapping, source: str = "scenario") -> Scenario:
@@ -268,65 +240,56 @@ def parse_scenario(data: Mapping, source: str = "scenario") -> Scenario:
     Raises
     ------
     ScenarioError
-        On unknown keys, wrong types, duplicate estimator names, an unknown closing
-        estimator, or invalid drive settings (the message names the file and the key).
+        On unknown keys, wrong types, out-of-range values, duplicate estimator names, an
+        unknown closing estimator, or invalid drive settings (the message names the file,
+        the table and the key).
     """
-    _unknown(source, "the top level", data, _TOP_KEYS)
     try:
-        motor = MotorParams.from_dict(_table(source, data, "motor"), source=f"{source} [motor]")
+        top = _ScenarioFile.model_validate(dict(data))
+    except ValidationError as exc:
+        raise ScenarioError(format_validation_error(exc, source)) from None
+    try:
+        motor = MotorParams.from_dict(top.motor, source=f"{source} [motor]")
     except MotorFileError as exc:
         raise ScenarioError(str(exc)) from None
-    mism = _table(source, data, "mismatch")
-    _unknown(source, "[mismatch]", mism, {"r", "l", "psi_f"})
-    drive = dict(_table(source, data, "drive"))
-    _unknown(source, "[drive]", drive, _DRIVE_KEYS)
+    bad = sorted(set(top.drive) - _DRIVE_KEYS)
+    if bad:
+        raise ScenarioError(
+            f"{source}: [drive] {', '.join(bad)}: unknown key(s); known keys are "
+            f"{', '.join(sorted(_DRIVE_KEYS))}"
+        )
+    mism = top.mismatch
     try:
-        factors = {k: float(v) for k, v in mism.items()}
-        if any(not (math.isfinite(v) and v > 0) for v in factors.values()):
-            raise ValueError("factors must be positive")
-        model = model_with_mismatch(motor, **factors) if factors else None
-        config = DriveConfig(motor=motor, model=model, **drive)
+        exact = (mism.r, mism.l, mism.psi_f) == (1.0, 1.0, 1.0)
+        model = None if exact else model_with_mismatch(motor, mism.r, mism.l, mism.psi_f)
+        config = DriveConfig(motor=motor, model=model, **_lists_to_tuples(top.drive))
     except (MheQpError, TypeError, ValueError) as exc:
-        raise ScenarioError(f"{source}: invalid [drive] or [mismatch]: {exc}") from None
-    ests = tuple(_parse_estimator(source, i, e) for i, e in enumerate(data.get("estimators", [])))
+        raise ScenarioError(f"{source}: [drive]: {exc}") from None
+    ests = tuple(_parse_estimator(source, i, e) for i, e in enumerate(top.estimators))
     names = [e.name for e in ests]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise ScenarioError(f"{source}: duplicate estimator name(s) {', '.join(dup)}")
-    run = _table(source, data, "run")
-    _unknown(source, "[run]", run, {"closing", "mode"})
-    closing = run.get("closing", TRUE_ANGLE)
-    mode = run.get("mode", "single")
-    if mode not in ("single", "each"):
-        raise ScenarioError(f"{source}: [run] mode must be 'single' or 'each', got {mode!r}")
+    closing, mode = top.run.closing, top.run.mode
     if mode == "single" and closing != TRUE_ANGLE and closing not in names:
         raise ScenarioError(
             f"{source}: [run] closing = {closing!r} is neither {TRUE_ANGLE!r} nor an estimator "
             f"({', '.join(names) or 'none defined'})"
         )
-    met = _table(source, data, "metrics")
-    _unknown(source, "[metrics]", met, {"window"})
     dur = config.duration
-    win = met.get("window", [0.6 * dur, dur])
-    try:
-        t0, t1 = (float(v) for v in win)
-    except (TypeError, ValueError):
+    t0, t1 = top.metrics.window if top.metrics.window is not None else (0.6 * dur, dur)
+    if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 <= t0 < t1 <= dur):
         raise ScenarioError(
-            f"{source}: [metrics] window must be [t0, t1] in s, got {win!r}"
-        ) from None
-    if not 0.0 <= t0 < t1:
-        raise ScenarioError(f"{source}: [metrics] window needs 0 <= t0 < t1, got {win!r}")
-    name = data.get("name", Path(source).stem)
-    return Scenario(
-        str(name),
-        str(data.get("description", "")),
-        config,
-        ests,
-        closing,
-        mode,
-        (t0, min(t1, dur)),
-        source,
-    )
+            f"{source}: [metrics] window: needs 0 <= t0 < t1 <= duration = {dur:g} s, "
+            f"got {[t0, t1]}"
+        )
+    name = top.name if top.name is not None else Path(source).stem
+    if not re.match(_NAME_PATTERN, name) or ".." in name:
+        raise ScenarioError(
+            f"{source}: name {name!r} is not a plain file name (letters, digits, _ - .); "
+            'set name = "..."'
+        )
+    return Scenario(name, top.description, config, ests, closing, mode, (t0, t1), source)
 
 
 def available_scenarios() -> list[str]:

@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from mhe_qp.config import EstimatorConfig, apply_overrides
 from mhe_qp.drive.metrics import estimator_metrics
 from mhe_qp.drive.sim import DriveConfig, simulate_drive
 from mhe_qp.errors import InvalidParameterError
@@ -27,15 +28,12 @@ def horizon_study(
     horizons: Sequence[int] = (1, 2, 3, 5, 10, 20),
     rpms: Sequence[float] = (70.0, 170.0, 500.0, 1000.0),
     *,
-    formulation: str = "condensed",
-    solver: str = "condensed-chol",
-    backend: str = "python",
+    estimator: EstimatorConfig | None = None,
     duration: float = 0.6,
     load: float = 0.2,
     current_controller: str = "pi",
     noise_std: float = 0.02,
     seed: int = 0,
-    mhe_options: dict | None = None,
     include_ekf: bool = True,
     progress: Callable[[float], None] | None = None,
 ) -> dict:
@@ -47,8 +45,8 @@ def horizon_study(
         Horizons N (1 … 500).
     rpms : sequence of float
         Mechanical speeds (rpm), non-zero.
-    formulation, solver, backend : str
-        MHE variant under study.
+    estimator : EstimatorConfig, optional
+        The MHE under study (its horizon is replaced by each N; default: the defaults).
     duration : float
         Simulated time per speed (s); statistics over its second half.
     load : float
@@ -59,8 +57,6 @@ def horizon_study(
         Current measurement noise (A).
     seed : int
         Noise seed.
-    mhe_options : dict, optional
-        Extra MHE options (``weights``, ``speed_bandwidth_hz``, ``discretisation``).
     include_ekf : bool
         Also run the EKF (reported with ``horizon`` = null).
     progress : callable, optional
@@ -78,6 +74,10 @@ def horizon_study(
         On an invalid horizon or a zero speed.
     """
     hs = [check_horizon(h) for h in horizons]
+    base = (estimator or EstimatorConfig()).resolved()
+    if base.kind != "mhe":
+        raise InvalidParameterError("the horizon study needs an MHE configuration (kind = 'mhe')")
+    formulation, solver, backend = base.mhe.formulation, base.mhe.solver, base.backend
     if not rpms or any(not math.isfinite(r) or r == 0 for r in rpms):
         raise InvalidParameterError(f"speeds must be finite and non-zero rpm, got {list(rpms)}")
     window = (0.5 * duration, duration)
@@ -92,17 +92,9 @@ def horizon_study(
             noise_std=noise_std,
             seed=seed,
         )
-        specs = [
-            EstimatorSpec(
-                f"mhe_N{h}",
-                "mhe",
-                backend,
-                {"formulation": formulation, "solver": solver, "horizon": h, **(mhe_options or {})},
-            )
-            for h in hs
-        ]
+        specs = [EstimatorSpec(f"mhe_N{h}", apply_overrides(base, {"mhe.horizon": h})) for h in hs]
         if include_ekf:
-            specs.append(EstimatorSpec("ekf", "ekf", "python", {}))
+            specs.append(EstimatorSpec("ekf", EstimatorConfig(kind="ekf")))
         ests = {s.name: build_estimator(s, cfg.controller_model, cfg.ts) for s in specs}
 
         def prog(f: float, j: int = j) -> None:
@@ -115,7 +107,7 @@ def horizon_study(
             rows.append(
                 {
                     "rpm": float(rpm),
-                    "horizon": s.options.get("horizon"),
+                    "horizon": s.config.mhe.horizon if s.kind == "mhe" else None,
                     "estimator": s.name,
                     "theta_err_deg": m["theta_err_deg"],
                     "speed_err_rpm": m["speed_err_rpm"],

@@ -23,7 +23,7 @@ window = [0.02, 0.05]
 [[estimators]]
 name = "mhe"
 kind = "mhe"
-horizon = 2
+mhe.horizon = 2
 [[estimators]]
 name = "ekf"
 kind = "ekf"
@@ -41,10 +41,15 @@ def test_every_paper_scenario_parses():
 @pytest.mark.parametrize(
     ("text", "match"),
     [
-        ("bogus = 1\n" + GOOD, "unknown key.*'bogus'.*top level"),
-        (GOOD.replace("[drive]", "[drive]\nspeeed = 3"), "unknown key.*'speeed'.*drive"),
-        (GOOD.replace('kind = "ekf"', 'kind = "ekf"\nhorizon = 3'), "'horizon'.*estimator 'ekf'"),
-        (GOOD.replace('kind = "ekf"', 'kind = "kalman"'), "kind must be"),
+        ("bogus = 1\n" + GOOD, "bad.toml: bogus: unknown key"),
+        (GOOD.replace("[drive]", "[drive]\nspeeed = 3"), r"\[drive\] speeed: unknown key"),
+        (GOOD.replace('kind = "ekf"', 'kind = "ekf"\nhorizon = 3'), "'ekf': horizon: unknown key"),
+        (GOOD.replace('kind = "ekf"', 'kind = "kalman"'), "'ekf'.*kind: Input should be 'mhe'"),
+        (GOOD.replace("mhe.horizon = 2", "mhe.horizon = 2.5"), r"\[mhe\] horizon: .*integer"),
+        (GOOD.replace("mhe.horizon = 2", 'mhe.float32 = "yes"'), r"\[mhe\] float32: .*bool"),
+        (GOOD.replace('name = "tiny"', 'name = "../../x"'), "not a plain file name|name: String"),
+        (GOOD.replace('name = "tiny"', 'name = "/abs/x"'), "name: String should match"),
+        (GOOD.replace("window = [0.02, 0.05]", "window = [0.02, 9.0]"), "window: needs"),
         (GOOD.replace('closing = "true"', 'closing = "nope"'), "closing = 'nope'"),
         (GOOD.replace('name = "ekf"', 'name = "mhe"'), "duplicate estimator"),
         (GOOD.replace("duration = 0.05", "duration = -1"), "duration"),
@@ -220,8 +225,8 @@ def test_fig9_realistic_is_fig9_plus_dead_time_and_mismatch():
               "switch_rpm", "seed", "current_controller", "motor"):  # fmt: skip
         assert getattr(c, k) == getattr(c9, k), k
     assert real.mode == "each" and real.window == ideal.window
-    assert [(e.name, e.options) for e in real.estimators] == [
-        (e.name, e.options) for e in ideal.estimators
+    assert [(e.name, e.config) for e in real.estimators] == [
+        (e.name, e.config) for e in ideal.estimators
     ]
     assert "dead time" in real.description and "mismatch" in real.description
     # every condition of scenarios.lowspeed_study is a valid scenario

@@ -55,9 +55,6 @@ def register(app: typer.Typer) -> None:
             angle_output=angle_output,
             eta=eta,
         )
-        full = cfg.resolved()
-        # keep the log- and motor-derived values symbolic unless they were set
-        full = full.model_copy(update={"ts": cfg.ts, "limits": cfg.limits})
-        sys.stdout.write(full.to_toml())
+        sys.stdout.write(cfg.resolved().to_toml())
 
     app.add_typer(group, name="config")

@@ -7,7 +7,6 @@ from pathlib import Path
 import typer
 
 from mhe_qp.cli._config import CONFIG_OPTION, SET_OPTION, resolve_config
-
 from mhe_qp.errors import InvalidParameterError
 
 __all__ = ["register"]
