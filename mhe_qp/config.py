@@ -360,9 +360,12 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
     """One line from a pydantic error: ``source: [table] key: message`` (+ how many more)."""
     errs = exc.errors()
     e = errs[0]
-    loc = [str(x) for x in e["loc"]]
-    # drop pydantic's union-branch tags (e.g. "literal['auto']", "float")
-    loc = [x for x in loc if not x.startswith(("literal[", "constrained-")) and x != "float"]
+    loc: list[str] = []
+    for x in e["loc"]:
+        if isinstance(x, int) and loc:
+            loc[-1] += f"[{x}]"  # an array entry: q_diag[3]
+        elif not str(x).startswith(("literal[", "constrained-")) and x != "float":
+            loc.append(str(x))  # (pydantic's union-branch tags dropped)
     if len(loc) >= 2:
         where = f"[{'.'.join(loc[:-1])}] {loc[-1]}"
     elif loc:

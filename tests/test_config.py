@@ -1,0 +1,182 @@
+"""The one estimator configuration: files, overrides, config show, the factory, the Protocol."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mhe_qp.cli import main
+from mhe_qp.config import ConfigError, EstimatorConfig, apply_overrides, parse_assignment
+from mhe_qp.estimator import MheEstimator
+from mhe_qp.factory import build_estimator
+from mhe_qp.formulation import QpFormulation
+from mhe_qp.logsim import simulate_drive_log, write_log_csv
+from mhe_qp.motor import MotorParams
+from mhe_qp.registry import available_formulations, formulation_info
+
+
+@pytest.fixture(scope="module")
+def log_csv(tmp_path_factory):
+    log = simulate_drive_log(MotorParams(), [(0.0, 0.0), (0.05, 400.0)], 0.12, seed=3)
+    return write_log_csv(tmp_path_factory.mktemp("log") / "log.csv", log)
+
+
+def _cli(*args: str) -> None:
+    try:
+        main(list(args))
+    except SystemExit as exc:  # the CLI exits 0 on success
+        assert exc.code in (0, None), exc.code
+
+
+def _show(capsys, *args: str) -> str:
+    capsys.readouterr()
+    _cli("config", "show", *args)
+    return capsys.readouterr().out
+
+
+def test_show_round_trips(tmp_path, capsys):
+    text = _show(capsys)
+    assert "[mhe.weights]" in text and "eta_phi" in text and 'solver = "condensed-chol"' in text
+    p = tmp_path / "est.toml"
+    p.write_text(text, encoding="utf-8")
+    assert _show(capsys, "--config", str(p)) == text
+    assert EstimatorConfig.from_toml(p) == EstimatorConfig().resolved()
+
+
+def test_show_applies_named_options_and_set(capsys):
+    text = _show(capsys, "--horizon", "7", "--angle-output", "mhe", "--set", "arrival.r_var=1e-3")
+    cfg = EstimatorConfig.from_dict(__import__("tomllib").loads(text))
+    assert (cfg.mhe.horizon, cfg.pll.angle_output, cfg.arrival.r_var) == (7, "mhe", 1e-3)
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("horizon = 3\n", "horizon: unknown key"),
+        ("[mhe]\nhorizon = 2.5\n", r"\[mhe\] horizon: .*integer"),
+        ("[mhe]\nhorizon = 0\n", r"\[mhe\] horizon: .*greater than or equal to 1"),
+        ('[pll]\nangle_output = "both"\n', r"\[pll\] angle_output"),
+        ("[arrival]\nq_diag = [1, 2, 3]\n", r"\[arrival\] q_diag\[3\]: Field required"),
+        ('[arrival]\nq_diag = [1, 2, "x", 3]\n', r"\[arrival\] q_diag\[2\]: .*number"),
+        ('[mhe]\nfloat32 = "yes"\n', r"\[mhe\] float32: .*bool"),
+        ("[motor]\nR = -1.0\n", r"motor"),
+        ("[motor]\nRs = 1.0\n", r"motor.*Rs"),
+        ('kind = "kalman"\n', "kind"),
+        ("ts = 1.0\n", "ts"),
+        ("[limits]\ni_max = -3.0\n", r"\[limits\] i_max"),
+        ("not toml [", "invalid TOML"),
+    ],
+)
+def test_bad_estimator_file_is_one_line(tmp_path, text, match):
+    p = tmp_path / "bad.toml"
+    p.write_text(text, encoding="utf-8")
+    with pytest.raises(ConfigError, match=match) as info:
+        EstimatorConfig.from_toml(p)
+    assert "\n" not in str(info.value) and str(p) in str(info.value)
+
+
+def test_set_parses_toml_values_and_bare_words():
+    assert parse_assignment("mhe.horizon=3") == (["mhe", "horizon"], 3)
+    assert parse_assignment("pll.angle_output=mhe") == (["pll", "angle_output"], "mhe")
+    assert parse_assignment("ekf.q_diag=[1, 2, 3, 4]")[1] == [1, 2, 3, 4]
+    with pytest.raises(ConfigError, match=r"TABLE\.KEY=VALUE"):
+        parse_assignment("horizon")
+    with pytest.raises(ConfigError, match=r"\[pll\] nope: unknown key"):
+        apply_overrides(EstimatorConfig(), {"pll.nope": 1})
+
+
+def test_unknown_weight_is_named():
+    with pytest.raises(Exception, match=r"has no weight.*eta; its weights are eta_i, eta_phi"):
+        EstimatorConfig.from_dict({"mhe": {"weights": {"eta": 1.0}}}).resolved()
+
+
+def test_factory_reaches_every_option():
+    cfg = apply_overrides(
+        EstimatorConfig(),
+        {
+            "mhe.horizon": 3,
+            "pll.speed_bandwidth_hz": 25.0,
+            "pll.sign_band": 20.0,
+            "pll.sign_hold_s": 2e-3,
+            "pll.angle_output": "mhe",
+            "limits.i_max": 50.0,
+            "mhe.weights": {"eta_phi": 1e-3},
+        },
+    )
+    est = build_estimator(cfg, ts=2e-4)
+    assert isinstance(est, MheEstimator)
+    assert (est.horizon, est.ts, est.speed_bandwidth_hz, est.sign_band) == (3, 2e-4, 25.0, 20.0)
+    assert (est.sign_hold_s, est.angle_output, est.i_max) == (2e-3, "mhe", 50.0)
+    assert est.formulation.weights.eta_phi == 1e-3
+    ekf = build_estimator(apply_overrides(cfg, {"kind": "ekf", "ekf.r_var": 0.02}))
+    assert type(ekf).__name__ == "Ekf" and ekf.r_var == 0.02
+    with pytest.raises(Exception, match="float32 applies to backend c"):
+        build_estimator(apply_overrides(cfg, {"mhe.float32": True}))
+    with pytest.raises(Exception, match="does not accept"):
+        build_estimator(
+            EstimatorConfig.from_dict({"mhe": {"formulation": "bounded", "solver": "kkt"}})
+        )
+
+
+def test_estimate_with_shown_config_is_byte_identical(tmp_path, capsys, log_csv):
+    text = _show(capsys)
+    cfg = tmp_path / "est.toml"
+    cfg.write_text(text, encoding="utf-8")
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    _cli("estimate", "-i", str(log_csv), "-o", str(a), "--no-progress")
+    _cli("estimate", "-i", str(log_csv), "-o", str(b), "--no-progress", "--config", str(cfg))
+    assert a.read_bytes() == b.read_bytes()
+    c = tmp_path / "c.csv"
+    _cli("estimate", "-i", str(log_csv), "-o", str(c), "--no-progress", "--angle-output", "mhe")
+    assert c.read_bytes() != a.read_bytes()
+
+
+def test_every_registered_formulation_resolves():
+    for name in available_formulations():
+        cfg = EstimatorConfig.from_dict({"mhe": {"formulation": name}}).resolved()
+        assert cfg.mhe.solver == formulation_info(name).default_solver
+
+
+class _ProtocolOnly:
+    """A formulation that implements the Protocol by hand (no CasadiQpFormulation)."""
+
+    def __init__(self, inner) -> None:
+        self._inner = inner
+        for k in ("name", "horizon", "motor", "ts", "discretisation", "weights", "n_z", "n_w"):
+            setattr(self, k, getattr(inner, k))
+        self.layout = inner.layout
+        self.full_arrival_matrix = False
+        self.qp_function = inner.qp_function
+        self.state_function = inner.state_function
+        self.calls = 0
+
+    def qp_from_vector(self, p):
+        self.calls += 1
+        return self._inner.qp_from_vector(p)
+
+    def states_from_vector(self, z, p):
+        return self._inner.states_from_vector(z, p)
+
+    # the window-level members of the Protocol (used by the harness, not the estimator)
+    def pack(self, window, weights=None):
+        return self._inner.pack(window, weights)
+
+    def qp(self, window, weights=None):
+        return self.qp_from_vector(self.pack(window, weights))
+
+    def states(self, z, window, weights=None):
+        return self.states_from_vector(z, self.pack(window, weights))
+
+
+def test_a_protocol_only_formulation_runs_in_the_estimator():
+    from formulations import condensed
+
+    form = _ProtocolOnly(condensed.build(2))
+    assert isinstance(form, QpFormulation)
+    ref = MheEstimator(condensed.build(2), "condensed-chol")
+    est = MheEstimator(form, "condensed-chol")
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        i, u = rng.normal(size=2), rng.normal(size=2) * 10
+        assert est.step(i, u) == ref.step(i, u)
+    assert form.calls == 48
