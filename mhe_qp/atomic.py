@@ -16,8 +16,9 @@ existing regular file      replaced; keeps its permission bits (and owner, where
 read-only regular file     refused (no write bit in its mode: checked on the bits, so root
                            is refused too), never replaced
 symlink                    written through: the file it points to is replaced, the link stays
-FIFO, character device     written straight into, no temporary file (``/dev/null``,
-                           ``/dev/stdout``, a named pipe); not atomic, never replaced
+FIFO, character device,    written straight into, no temporary file (``/dev/null``,
+anything under /dev, /proc ``/dev/stdout``, ``/dev/fd/3``, a named pipe); not atomic,
+                           never replaced
 block device, socket       refused
 folder                     refused
 ``-``                      stdout, where the caller allows it (``allow_stdout=True``);
@@ -121,6 +122,19 @@ def _kind(mode: int) -> str:
     return "other"
 
 
+def _direct(path: Path, st: os.stat_result | None) -> bool:
+    """Whether to write straight into ``path`` rather than rename a file over it.
+
+    True for a FIFO, a character device, or anything under /dev or /proc: ``/dev/stdout``
+    or ``/dev/fd/3`` may name a regular file, the caller's stream, never to be replaced.
+    """
+    if st is None:
+        return False
+    if _kind(st.st_mode) in ("fifo", "char"):
+        return True
+    return _kind(st.st_mode) == "file" and os.path.abspath(path).startswith(("/dev/", "/proc/"))
+
+
 def _real(path: Path) -> Path:
     """The file a write to ``path`` lands in: symlinks (also dangling ones) followed."""
     return Path(os.path.realpath(path))
@@ -163,23 +177,23 @@ def check_output(
             raise OutputError(f"{pre}-: writing to stdout is not supported here; give a file path")
         return Path(STDOUT)
     path = Path(path)
-    real = _real(path)
-    try:
-        st = os.stat(real)
+    try:  # the kernel follows the links (also /dev/stdout's, which realpath cannot)
+        st = os.stat(path)
     except FileNotFoundError:
         st = None
     except OSError as exc:
         raise _cannot(f"{pre}{path}", exc) from None
+    real = _real(path)
     if st is not None:
         kind = _kind(st.st_mode)
         if kind == "dir":
             raise OutputError(f"{pre}{path}: is a folder, not an output file")
         if kind == "other":
             raise OutputError(f"{pre}{path}: is not a regular file (a block device or a socket)")
+        if _direct(path, st):
+            return path
         if kind == "file" and (st.st_mode & 0o222 == 0 or not os.access(real, os.W_OK)):
             raise OutputError(f"{pre}{path}: is read-only; not replaced")
-        if kind in ("fifo", "char"):
-            return path
     folder = real.parent
     if not folder.is_dir():
         raise OutputError(f"{pre}{path}: output folder {path.parent} does not exist")
@@ -253,23 +267,25 @@ class AtomicOutput:
             self.file: BinaryIO = sys.stdout.buffer
             self._mode = "stdout"
             return
-        real = _real(self.path)
         try:
-            st = os.stat(real)
+            st = os.stat(self.path)
         except FileNotFoundError:
             st = None
         except OSError as exc:
             raise _cannot(self.path, exc) from None
-        if st is not None and _kind(st.st_mode) in ("fifo", "char"):
+        if _direct(self.path, st):
             self._mode = "direct"
             try:
-                raw = _GuardedFileIO(real, "wb")
+                # a regular file behind /dev/fd/N is the caller's stream: append, not truncate
+                mode = "ab" if _kind(st.st_mode) == "file" else "wb"
+                raw = _GuardedFileIO(self.path, mode)
             except OSError as exc:
                 raise _cannot(self.path, exc) from None
             raw.user_path = str(self.path)
             self.file = io.BufferedWriter(raw, buffer_size=_BUFFER)
             return
         self._mode = "atomic"
+        real = _real(self.path)
         self._target = real
         with _signals_deferred():
             fd = self._create_temp(real)

@@ -199,3 +199,13 @@ def test_sigterm_mid_write_leaves_no_temp_file(tmp_path):
     assert proc.returncode == 143, err
     assert "Traceback" not in err and err.strip() == "mhe-qp: terminated"
     assert hidden(tmp_path) == [] and not out.exists()
+
+
+def test_dev_stdout_on_a_regular_file_is_written_into(tmp_path):
+    captured = tmp_path / "captured.txt"
+    code = "from mhe_qp.atomic import write_bytes; write_bytes('/dev/stdout', b'hi\\n')"
+    with open(captured, "wb") as f:
+        ino = os.fstat(f.fileno()).st_ino
+        subprocess.run([sys.executable, "-c", code], stdout=f, check=True, timeout=120)
+    assert captured.read_bytes() == b"hi\n" and captured.stat().st_ino == ino
+    assert hidden(tmp_path) == []
