@@ -6,6 +6,8 @@ or, under ``--on-bad-sample hold``, the same output as a NaN in the same cell.
 
 from __future__ import annotations
 
+import tracemalloc
+
 import numpy as np
 import pytest
 
@@ -98,10 +100,16 @@ def test_long_line_without_newline_is_refused_with_its_line(tmp_path, monkeypatc
     log = tmp_path / "long.csv"
     rows = "".join(f"{k * 1e-4:.4f},1,2,0.1,0.2\n" for k in range(50))
     log.write_bytes((HEADER + rows).encode() + b"9" * (3 << 20))  # 3 MB, no newline
-    with pytest.raises(LogDataError, match=r"long\.csv: line 52: line longer than 4096 bytes"):
-        with LogStream(log, block_bytes=1 << 16) as s:
-            for _ in s:
-                pass
+    tracemalloc.start()
+    try:
+        with pytest.raises(LogDataError, match=r"long\.csv: line 52: line longer than 4096"):
+            with LogStream(log, block_bytes=1 << 16) as s:
+                for _ in s:
+                    pass
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1 << 20  # read in bounded pieces: not the 3 MB line
     mid = tmp_path / "mid.csv"
     mid.write_bytes((HEADER + rows + "1," * 5000 + "\n" + rows).encode())
     with pytest.raises(LogDataError, match=r"line 52: line longer"):
