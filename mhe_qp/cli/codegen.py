@@ -34,6 +34,33 @@ def _parse_weights(
     return out
 
 
+def _command_line(ctx: typer.Context) -> str:
+    """The codegen command as given, for the header and README.
+
+    ``sys.argv`` when this process is ``mhe-qp codegen ...``; otherwise (the CLI called as
+    ``mhe_qp.cli.main([...])`` from another program, whose argv it is) rebuilt from the
+    options set on the command line.
+    """
+    name = ctx.info_name or "codegen"
+    if sys.argv[1:2] == [name]:
+        return "mhe-qp " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    parts = ["mhe-qp", name]
+    for param in ctx.command.params:
+        source = ctx.get_parameter_source(param.name)
+        if source is None or source.name != "COMMANDLINE":
+            continue
+        value = ctx.params[param.name]
+        flag = max(param.opts, key=len)
+        if getattr(param, "is_flag", False):
+            names = param.opts if value else (param.secondary_opts or param.opts)
+            parts.append(max(names, key=len))
+        elif isinstance(value, list | tuple):
+            parts += [f"{flag} {shlex.quote(str(v))}" for v in value]
+        else:
+            parts.append(f"{flag} {shlex.quote(str(value))}")
+    return " ".join(parts)
+
+
 def build_cli_formulation(
     formulation: str,
     horizon: int | None,
@@ -80,6 +107,7 @@ def build_cli_formulation(
 
 
 def codegen(
+    ctx: typer.Context,
     formulation: str = typer.Option("condensed", help="condensed, fullspace or paper."),
     horizon: int | None = typer.Option(None, "--horizon", "-N", help="Horizon N (default 2)."),
     prefix: str = typer.Option("mhe", help="C prefix of files and symbols."),
@@ -118,7 +146,7 @@ def codegen(
         angle_output=angle_output,
         raw=raw,
         overwrite=force,
-        command="mhe-qp " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+        command=_command_line(ctx),
     )
     typer.echo(
         f"wrote {len(gen.files)} files to {gen.out_dir} ({form.name}, N = {form.horizon}, "

@@ -34,6 +34,7 @@ import json
 import math
 import os
 import re
+import secrets
 import shutil
 import tempfile
 from dataclasses import dataclass, field, fields
@@ -46,7 +47,7 @@ import numpy as np
 from mhe_qp import __version__
 from mhe_qp.codegen import abi
 from mhe_qp.codegen.errors import CodegenError
-from mhe_qp.errors import InvalidParameterError
+from mhe_qp.errors import InvalidParameterError, MheQpError
 from mhe_qp.estimator import ANGLE_OUTPUTS, MheEstimator
 from mhe_qp.formulation import QpFormulation
 from mhe_qp.model import discretise_sx
@@ -57,15 +58,43 @@ __all__ = [
     "GeneratedCode",
     "OutputExistsError",
     "UnsupportedFormulationError",
+    "check_output_dir",
+    "check_prefix",
+    "comment_text",
     "estimator_defaults",
     "generate_c",
 ]
 
-_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,30}$")
+# A letter, then letters and digits in '_'-separated groups: no leading underscore (reserved
+# identifiers, CasADi rejects it), no '__' (reserved in C++, rejected by CasADi), no trailing
+# '_' (it would make '<prefix>__init').
+_IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9]*(?:_[A-Za-z0-9]+)*$")
+_MAX_PREFIX = 31
 _C_KEYWORDS = frozenset(
+    # C99, C11 and C23 keywords (and main)
     "auto break case char const continue default do double else enum extern float for goto if "
     "inline int long register restrict return short signed sizeof static struct switch typedef "
-    "union unsigned void volatile while main".split()
+    "union unsigned void volatile while main alignas alignof bool constexpr false nullptr "
+    "static_assert thread_local true typeof typeof_unqual".split()
+)
+#: File-scope names the templates use besides the prefixed ones (estimator.c.j2,
+#: example_main.c.j2): a prefix whose own names would produce one of them is refused.
+_LOCAL_NAMES = frozenset(
+    "CG_PI CG_TWO_PI CG_HALF_PI CG_TS CG_TS_KP CG_TS_KI CG_SIGN_BAND CG_SIGN_HOLD "
+    "CG_ANGLE_MHE CG_N CG_M CG_KKT_N CG_KKT_BW real_t mhe_wrap mhe_pll mhe_solve "
+    "PI wrap uniform rng_state".split()
+)
+#: Suffixes of the names the package defines for a prefix p: p_<lower>, P_<UPPER>.
+_LOWER_SUFFIXES = ("real", "state", *(fn.suffix for fn in abi.FUNCTIONS), "window", "propagate")
+_UPPER_SUFFIXES = (
+    "H HORIZON TS STATUS_OK STATUS_INVALID_INPUT STATUS_SOLVER_FAILED KKT_N KKT_BW "
+    "SZ_ARG SZ_RES SZ_IW SZ_W I_MAX U_MAX".split()
+)
+#: CMake's reserved target names (the library target is named after the prefix).
+_CMAKE_RESERVED = frozenset(
+    "all ALL_BUILD clean edit_cache help install INSTALL install_local install_strip "
+    "list_install_components package PACKAGE package_source preinstall rebuild_cache "
+    "RUN_TESTS test ZERO_CHECK".split()
 )
 
 
@@ -74,7 +103,7 @@ class UnsupportedFormulationError(CodegenError, ValueError):
 
 
 class OutputExistsError(CodegenError, FileExistsError):
-    """The output directory exists and is not empty (pass ``overwrite=True`` / ``--force``)."""
+    """The output directory must not be written or replaced (see :func:`check_output_dir`)."""
 
 
 def estimator_defaults() -> dict[str, object]:
@@ -137,17 +166,63 @@ def _lit(x: float) -> str:
 def check_prefix(prefix: str) -> str:
     """Return ``prefix`` if it is a usable C identifier prefix, else raise.
 
+    A prefix is refused when it is not a C identifier of at most 31 characters made of
+    letters and digits in ``_``-separated groups starting with a letter (so no reserved
+    identifier ``_X…``, no ``__``, no trailing ``_``), is a C keyword, starts with ``casadi``
+    (CasADi's own namespace), names a generated file or a reserved CMake target, or would
+    define a name the generated code already uses (``cg`` would define ``CG_TS``).
+
     Raises
     ------
     InvalidParameterError
-        If it is not a C identifier of at most 31 characters, or a keyword.
+        With the reason, in one line.
     """
-    if not isinstance(prefix, str) or not _IDENT.match(prefix) or prefix in _C_KEYWORDS:
+    if not isinstance(prefix, str) or not _IDENT.match(prefix) or len(prefix) > _MAX_PREFIX:
         raise InvalidParameterError(
-            f"prefix must be a C identifier (letters, digits, '_', at most 31 characters, "
-            f"not a keyword), got {prefix!r}"
+            "prefix must be a C identifier of at most 31 characters: a letter, then letters, "
+            f"digits and single '_' between them (no leading, trailing or double '_'), got "
+            f"{prefix!r}"
+        )
+    if prefix in _C_KEYWORDS:
+        raise InvalidParameterError(f"prefix must not be a C keyword, got {prefix!r}")
+    if prefix.lower().startswith("casadi"):
+        raise InvalidParameterError(
+            f"prefix must not start with 'casadi' (CasADi's own names), got {prefix!r}"
+        )
+    if prefix == "example_main" or prefix in _CMAKE_RESERVED:
+        raise InvalidParameterError(
+            f"prefix {prefix!r} names a generated file or a reserved CMake target; choose another"
+        )
+    own = {f"{prefix}_{s}" for s in _LOWER_SUFFIXES}
+    own |= {f"{prefix.upper()}_{s}" for s in _UPPER_SUFFIXES}
+    clash = sorted(own & _LOCAL_NAMES)
+    if clash:
+        raise InvalidParameterError(
+            f"prefix {prefix!r} would define {clash[0]}, a name the generated code uses "
+            "internally; choose another prefix"
         )
     return prefix
+
+
+def comment_text(text: object) -> str:
+    r"""``text`` made safe inside a C block comment (and on one line of Markdown).
+
+    Non-printable characters (newlines, tabs, escapes) become ``\xNN`` / ``\uNNNN``,
+    ``*/`` and ``/*`` are broken up (``* /``, ``/ *``) and ``??`` is written ``?\?`` (C99
+    has trigraphs; ``??/`` at a line end would splice lines).
+    """
+    out = []
+    for ch in str(text):
+        if ch.isprintable():
+            out.append(ch)
+        elif ord(ch) < 0x100:
+            out.append(f"\\x{ord(ch):02x}")
+        else:
+            out.append(f"\\u{ord(ch):04x}")
+    s = "".join(out)
+    while "*/" in s or "/*" in s or "??" in s:
+        s = s.replace("*/", "* /").replace("/*", "/ *").replace("??", "?\\?")
+    return s
 
 
 def _silence_unused(source: str) -> str:
@@ -356,7 +431,11 @@ def _options_command(meta: dict) -> str:
         f"--discretisation {meta['discretisation']}",
         f"--ts {meta['ts']!r}",
     ]
-    parts += [f"--{k.replace('_', '-')} {v!r}" for k, v in meta["weights"].items()]
+    for k, v in meta["weights"].items():
+        if k.isidentifier():
+            parts.append(f"--{k.replace('_', '-')} {v!r}")
+        else:
+            parts.append(f"--weight '{k}={v!r}'")
     if meta["float32"]:
         parts.append("--float")
     return " ".join(parts)
@@ -364,11 +443,15 @@ def _options_command(meta: dict) -> str:
 
 def _weights_dict(form: QpFormulation) -> dict[str, float]:
     w = form.weights
+    values = [float(v) for v in np.asarray(w.to_vector(), dtype=float).ravel()]
     try:
         names = [f.name for f in fields(w)]
     except TypeError:  # not a dataclass: positional names
-        names = [f"w{i}" for i in range(len(w.to_vector()))]
-    return dict(zip(names, (float(v) for v in w.to_vector()), strict=True))
+        names = []
+    if len(names) != len(values):  # e.g. one field holding a matrix (condensed-kf's W)
+        base = names[0] if len(names) == 1 else "w"
+        names = [f"{base}[{i}]" for i in range(len(values))]
+    return dict(zip(names, values, strict=True))
 
 
 #: The template files of the generated package (one per generated file).
@@ -377,7 +460,7 @@ TEMPLATE_DIR = Path(__file__).with_name("templates")
 
 @functools.cache
 def _environment() -> jinja2.Environment:
-    return jinja2.Environment(
+    env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(TEMPLATE_DIR),
         undefined=jinja2.StrictUndefined,
         keep_trailing_newline=True,
@@ -385,6 +468,8 @@ def _environment() -> jinja2.Environment:
         lstrip_blocks=True,
         autoescape=False,
     )
+    env.filters["comment"] = comment_text
+    return env
 
 
 def options_key(meta: dict) -> str:
@@ -400,6 +485,105 @@ def options_key(meta: dict) -> str:
         h.update(tpl.name.encode() + b"\0" + tpl.read_bytes())
     h.update(ca.__version__.encode())
     return h.hexdigest()[:16]
+
+
+def _forbidden_dirs() -> list[Path]:
+    out = [Path.cwd().resolve(), Path("/").resolve()]
+    try:
+        out.append(Path.home().resolve())
+    except RuntimeError:  # no home directory
+        pass
+    return out
+
+
+def _listed_files(out: Path) -> set[str] | None:
+    """Files a previous codegen recorded in ``out/<prefix>_meta.json``, or None."""
+    for meta_file in sorted(out.glob("*_meta.json")):
+        try:
+            meta = json.loads(meta_file.read_text())
+            files = meta["files"]
+            prefix = meta["prefix"]
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if (
+            isinstance(files, list)
+            and all(isinstance(f, str) for f in files)
+            and meta_file.name == f"{prefix}_meta.json"
+            and meta_file.name in files
+        ):
+            return set(files)
+    return None
+
+
+def check_output_dir(out: Path, *, overwrite: bool = False) -> None:
+    """Refuse an output directory :func:`generate_c` must not write or replace.
+
+    ``out`` may be absent or empty. A non-empty ``out`` needs ``overwrite`` and must be a
+    package a previous codegen wrote: every entry is a file its ``<prefix>_meta.json``
+    lists (no other file, no subfolder). The working directory, an ancestor of it, ``/``,
+    the home directory and a folder holding ``.git`` are never accepted.
+
+    Raises
+    ------
+    OutputExistsError
+        With the reason, in one line.
+    """
+    out = Path(out)
+    if not out.exists() and not out.is_symlink():
+        return
+    if out.is_symlink() or not out.is_dir():
+        raise OutputExistsError(f"{out} exists and is not a directory; choose another --out")
+    real = out.resolve()
+    cwd = Path.cwd().resolve()
+    if real in _forbidden_dirs() or real in cwd.parents:
+        raise OutputExistsError(
+            f"refusing to write into {out} (the working directory, one of its parents, / or "
+            "home); choose a new folder for --out"
+        )
+    entries = list(out.iterdir())
+    if not entries:
+        return
+    if (out / ".git").exists():
+        raise OutputExistsError(f"{out} holds a .git folder; refusing to replace it")
+    if not overwrite:
+        raise OutputExistsError(f"{out} exists and is not empty; choose another --out or --force")
+    listed = _listed_files(out)
+    if listed is None:
+        raise OutputExistsError(
+            f"{out} was not written by mhe-qp codegen (no <prefix>_meta.json listing its "
+            "files); --force only replaces a generated package"
+        )
+    extra = sorted(
+        p.name + ("/" if p.is_dir() else "")
+        for p in entries
+        if p.is_dir() or p.is_symlink() or p.name not in listed
+    )
+    if extra:
+        raise OutputExistsError(
+            f"{out} holds {extra[0]!r}"
+            + (f" and {len(extra) - 1} more" if len(extra) > 1 else "")
+            + ", which codegen did not write; remove it (make clean, rm -r build) or choose "
+            "another --out"
+        )
+
+
+def _swap_in(new: Path, out: Path) -> None:
+    """Put the finished package ``new`` at ``out``, replacing a previous one atomically.
+
+    The old package is renamed aside, the new one renamed in, then the old one deleted; an
+    error in between renames the old one back, so ``out`` always holds one whole package.
+    """
+    if not out.exists():
+        os.replace(new, out)
+        return
+    aside = out.with_name(f".{out.name}.old-{os.getpid()}-{secrets.token_hex(4)}")
+    os.replace(out, aside)
+    try:
+        os.replace(new, out)
+    except BaseException:
+        os.replace(aside, out)
+        raise
+    shutil.rmtree(aside, ignore_errors=True)
 
 
 def _check_angle_output(value: str) -> str:
@@ -519,9 +703,18 @@ def generate_c(
         angle_output=angle_output,
     )
     out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
-        raise OutputExistsError(f"{out} exists and is not empty; choose another --out or --force")
-    model = _build_model(form, prefix)
+    check_output_dir(out, overwrite=overwrite)
+    try:
+        model = _build_model(form, prefix)
+    except MheQpError:
+        raise
+    except (RuntimeError, ValueError, TypeError, NotImplementedError) as exc:
+        # CasADi and shape errors of a formulation the generator does not know how to write
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[-1]
+        raise UnsupportedFormulationError(
+            f"formulation {form.name!r} cannot be generated as C ({type(exc).__name__}: "
+            f"{first[:200]})"
+        ) from exc
     real = "float" if float32 else "double"
     key = options_key(meta)
     wn = 2.0 * math.pi * meta["speed_bandwidth_hz"]  # as MheEstimator: ζ = 1
@@ -623,14 +816,15 @@ def generate_c(
             "outputs": dict(zip(model.out_names, model.out_nnz, strict=True)),
             **{k.lower(): v for k, v in model.defines.items()},
         }
-        (tmp / f"{prefix}_meta.json").write_text(json.dumps(full_meta, indent=2) + "\n")
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
+        meta_name = f"{prefix}_meta.json"
+        # what this run wrote: the only files a later --force may replace
+        full_meta["files"] = sorted({p.name for p in tmp.iterdir()} | {meta_name})
+        (tmp / meta_name).write_text(json.dumps(full_meta, indent=2) + "\n")
+        _swap_in(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    names = tuple(sorted(p.name for p in out.iterdir()))
+    names = tuple(full_meta["files"])
     return GeneratedCode(
         out,
         prefix,
