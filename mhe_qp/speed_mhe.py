@@ -181,6 +181,7 @@ def window_qp(
     A: np.ndarray,
     r_var: float,
     q_noisy: np.ndarray,
+    used: np.ndarray | None = None,
 ) -> Qp:
     """Gauss–Newton QP of one window, cost multiplied by r (same minimiser).
 
@@ -200,19 +201,23 @@ def window_qp(
         Measurement variance (A²).
     q_noisy : ndarray (nw,)
         Process-noise variances of the noisy states.
+    used : ndarray of bool (n+1,), optional
+        Which measurements enter the cost (False: rejected by the gate); default all.
     """
     n, nx = layout.n, layout.nx
+    m = np.ones(n + 1) if used is None else np.asarray(used, dtype=float)
     W0 = r_var * np.linalg.inv(P_prior)
     W0 = 0.5 * (W0 + W0.T)
-    W0[0, 0] += 1.0
-    W0[1, 1] += 1.0
-    cx = np.zeros(nx)
-    cx[:2] = 1.0
-    diag = np.concatenate([np.tile(cx, n), np.tile(r_var / q_noisy, n)])
+    Wp = W0.copy()
+    W0[0, 0] += m[0]
+    W0[1, 1] += m[0]
+    cx = np.zeros((n, nx))
+    cx[:, :2] = m[1:, None]
+    diag = np.concatenate([cx.ravel(), np.tile(r_var / q_noisy, n)])
     q = np.zeros(layout.n_z)
-    q[:nx] = -(W0 - np.diag(cx)) @ x_prior
+    q[:nx] = -Wp @ x_prior
     qx = q[: (n + 1) * nx].reshape(n + 1, nx)
-    qx[:, :2] -= Y
+    qx[:, :2] -= Y * m[:, None]
     b = (F - np.einsum("ijk,ik->ij", A, X_lin[:n])).ravel()
     return layout.qp(W0, diag, q, A, b)
 
@@ -246,6 +251,12 @@ class SpeedStateMhe:
         Largest plausible |current| (A) and |voltage| (V) of one component; a sample beyond
         is refused (status −1). Default: :func:`mhe_qp.bounds.plausible_limits` of the motor
         (``motor`` here, or the model's ``motor`` attribute, or the paper's motor).
+    gate : float or None
+        Innovation gate, as :class:`mhe_qp.ekf.Ekf`'s: y_k is left out of every window (and
+        of the arrival EKF) when the Mahalanobis distance of its innovation against the
+        prediction x_{k|k−1} exceeds ``gate``; None = no gate.
+    gate_max_skips : int
+        Consecutive rejections after which the next sample is used anyway.
 
     Raises
     ------
@@ -269,6 +280,8 @@ class SpeedStateMhe:
         settings: SolverSettings | None = None,
         i_max: float | None = None,
         u_max: float | None = None,
+        gate: float | None = None,
+        gate_max_skips: int = 5,
     ) -> None:
         if isinstance(model, NonlinearModel):
             if weights:
@@ -298,6 +311,14 @@ class SpeedStateMhe:
         i_lim, u_lim = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
         self.i_max = check_positive("i_max", i_lim if i_max is None else i_max)
         self.u_max = check_positive("u_max", u_lim if u_max is None else u_max)
+        self.gate = None if gate is None else check_positive("gate", gate)
+        if isinstance(gate_max_skips, bool) or not (
+            isinstance(gate_max_skips, int) and gate_max_skips >= 1
+        ):
+            raise InvalidParameterError(
+                f"gate_max_skips must be an integer >= 1, got {gate_max_skips!r}"
+            )
+        self.gate_max_skips = gate_max_skips
         nx = self.nx = int(mod.nx)
         q = np.asarray(mod.q_diag, dtype=float)
         self._noisy = np.flatnonzero(q > 0.0)
@@ -328,6 +349,10 @@ class SpeedStateMhe:
         self.omega_e = float(x0[self._iom])
         self.x_k = x0.copy()
         self.last_solution = None
+        self._used = np.zeros(0, dtype=bool)  # which of y_s … y_k the gate let in
+        self._P_head: np.ndarray | None = None  # covariance of x_k given y_s … y_k (gate)
+        self._skips = 0
+        self.n_gated = 0
 
     def _plausible(self, ia: float, ib: float, ua: float, ub: float) -> bool:
         if not all(map(math.isfinite, (ia, ib, ua, ub))):
@@ -341,9 +366,12 @@ class SpeedStateMhe:
         P = A[0] @ self._P_filt @ A[0].T + self._Q
         self._P_bar = 0.5 * (P + P.T)
 
-    def _update_arrival(self, y: np.ndarray) -> None:
+    def _update_arrival(self, y: np.ndarray, used: bool) -> None:
         """Measurement update of the arrival EKF with y_s: prediction at s → filtered at s."""
         P, x = self._P_bar, self._x_bar
+        if not used:  # the gate rejected y_s: the prediction stands
+            self._x_filt, self._P_filt = x.copy(), P
+            return
         S = P[:2, :2] + self._r * np.eye(2)
         K = np.linalg.solve(S, P[:2, :]).T
         x = x + K @ (y - x[:2])
@@ -389,15 +417,21 @@ class SpeedStateMhe:
             self._predict_arrival(u)
             self._Y, self._U = y[None, :], np.zeros((0, 2))
             X_lin = self._x_bar[None, :].copy()
+            P_pred = self._P_bar
         else:
-            F_ext, _ = self.model.step(self._X[-1:], u[None, :])
+            F_ext, A_ext = self.model.step(self._X[-1:], u[None, :])
             X_lin = np.vstack([self._X, F_ext])
+            if self.gate is not None:
+                P_pred = A_ext[0] @ self._P_head @ A_ext[0].T + self._Q
             self._Y = np.vstack([self._Y, y])
             self._U = np.vstack([self._U, u])
-            if self._Y.shape[0] > N + 1:  # slide: the arrival EKF takes y_s and u_s
-                self._update_arrival(self._Y[0])
-                self._predict_arrival(self._U[0])
-                self._Y, self._U, X_lin = self._Y[1:], self._U[1:], X_lin[1:]
+        used = True if self.gate is None else self._gate(y, X_lin[-1], P_pred)
+        self._used = np.append(self._used, used)
+        if self._Y.shape[0] > N + 1:  # slide: the arrival EKF takes y_s and u_s
+            self._update_arrival(self._Y[0], bool(self._used[0]))
+            self._predict_arrival(self._U[0])
+            self._Y, self._U, X_lin = self._Y[1:], self._U[1:], X_lin[1:]
+            self._used = self._used[1:]
         x_bar = self._x_bar.copy()
         ith = self._ith
         if ith is not None:
@@ -418,6 +452,26 @@ class SpeedStateMhe:
             return self.theta_e, self.omega_e, STATUS_SOLVER_FAILED
         return self.theta_e, self.omega_e, missing
 
+    def _gate(self, y: np.ndarray, x_pred: np.ndarray, P_pred: np.ndarray) -> bool:
+        """Innovation gate on y_k (as :class:`mhe_qp.ekf.Ekf`'s); advances the head covariance.
+
+        The head covariance is an EKF covariance recursion at the window's newest state,
+        linearised along the MHE's own prediction; ν = y_k − C x_{k|k−1}, S = C P Cᵀ + r I₂.
+        """
+        S = P_pred[:2, :2] + self._r * np.eye(2)
+        nu = y - x_pred[:2]
+        d2 = float(nu @ np.linalg.solve(S, nu))
+        if d2 > self.gate * self.gate and self._skips < self.gate_max_skips:
+            self._skips += 1
+            self.n_gated += 1
+            self._P_head = P_pred
+            return False
+        self._skips = 0
+        K = np.linalg.solve(S, P_pred[:2, :]).T
+        P = P_pred - K @ P_pred[:2, :]
+        self._P_head = 0.5 * (P + P.T)
+        return True
+
     def _gauss_newton(self, x_bar: np.ndarray, X_lin: np.ndarray) -> tuple[np.ndarray, bool]:
         """``iterations`` Gauss–Newton QPs from X_lin; (solution, solved)."""
         n = X_lin.shape[0] - 1
@@ -431,7 +485,9 @@ class SpeedStateMhe:
                 F, A = self.model.step(X[:n], self._U)
             else:
                 F, A = np.zeros((0, nx)), np.zeros((0, nx, nx))
-            qp = window_qp(layout, x_bar, self._P_bar, self._Y, X, F, A, self._r, self._q_noisy)
+            qp = window_qp(
+                layout, x_bar, self._P_bar, self._Y, X, F, A, self._r, self._q_noisy, self._used
+            )
             sol = solve(qp, self.backend, self.settings)
             self.last_solution = sol
             if not sol.found or not np.all(np.isfinite(sol.x)):

@@ -23,7 +23,7 @@ EKF with an innovation gate (4.0, see :mod:`mhe_qp.ekf`), the paper's φ-form MH
 (:mod:`mhe_qp.speed_mhe`, RTI, the tuned EKF's Q and R, filtering prior) at N = 2 and 10,
 plus, on the wrong-model case, N = 2 with the ψ_f state and N = 0 with it (exactly an EKF on
 [i, θ, ω, ψ_f]). A last case adds one-sample current glitches (±3 A every 20 ms) to the
-1000 rpm log, where the gate matters. Seeds fixed (seed 1 for every log and the glitches).
+1000 rpm log, where the gate matters (there the speed-state MHE also runs with the same gate). Seeds fixed (seed 1 for every log and the glitches).
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ EVENT_S = 0.1
 #: Innovation gate of the gated EKF (Mahalanobis distance; 6·10⁻⁴ false rejections).
 GATE = 4.0
 #: EKF tuning grid, diag over [i_α, i_β, ω, θ] (A², A², (rad/s)², rad²).
-Q_I_GRID = (0.003, 0.03, 0.3)
+Q_I_GRID = (3e-4, 0.003, 0.03, 0.3)
 Q_OMEGA_GRID = (50.0, 500.0, 5000.0)
 Q_THETA_GRID = (1e-6, 1e-4)
 #: Current glitches of the glitch case: one every GLITCH_EVERY_S, ±GLITCH_A on one component.
@@ -193,7 +193,9 @@ def tune_ekf(logs: list[tuple[Case, Log]], quick: bool) -> tuple[tuple, list[str
     return scores[0][1], lines
 
 
-def estimators(q_diag: tuple, model: MotorParams | None, flux: bool) -> dict[str, Callable]:
+def estimators(
+    q_diag: tuple, model: MotorParams | None, flux: bool, gated: bool
+) -> dict[str, Callable]:
     """Factories of the battery's estimators for one case (``model``: the estimators')."""
     m = model or MotorParams()
     qn = (q_diag[0], q_diag[1], q_diag[3], q_diag[2])  # [i_α, i_β, θ, ω]
@@ -208,6 +210,11 @@ def estimators(q_diag: tuple, model: MotorParams | None, flux: bool) -> dict[str
         "speed MHE N=2 (RTI)": lambda: SpeedStateMhe(nonlinear.build, 2, motor=m, weights=sw),
         "speed MHE N=10 (RTI)": lambda: SpeedStateMhe(nonlinear.build, 10, motor=m, weights=sw),
     }
+    if gated:
+        for n in (2, 10):
+            out[f"speed MHE N={n} (RTI, gate {GATE})"] = lambda n=n: SpeedStateMhe(
+                nonlinear.build, n, motor=m, weights=sw, gate=GATE
+            )
     if flux:
         sf = {**sw, "flux_state": True}
         out["speed MHE N=2 + ψ_f state"] = lambda: SpeedStateMhe(
@@ -232,7 +239,7 @@ def battery(quick: bool) -> list[str]:
     )
     lines.append("|---|---|---|---|---|---|---|")
     for c, lg in logs:
-        for name, make in estimators(q_diag, c.model, c.model is not None).items():
+        for name, make in estimators(q_diag, c.model, c.model is not None, c.glitches).items():
             th, w, us = run_estimator(make(), lg)
             m = metrics(th, w, lg, c.events)
             ev = "–" if math.isnan(m["event_rms"]) else f"{m['event_rms']:.3f}"

@@ -234,3 +234,37 @@ def test_bad_arguments_are_refused() -> None:
         SpeedStateMhe(nonlinear.build, 2, solver="no-such-solver")
     with pytest.raises(TypeError):
         SpeedStateMhe(nonlinear.build, 2, weights={"eta": 1.0})
+
+
+# ---------------------------------------------------------------- innovation gate
+def _glitched(log: DriveLog, every: int = 150, amp: float = 3.0) -> DriveLog:
+    i = log.i.copy()
+    i[every // 2 :: every, 0] += amp
+    return DriveLog(log.t, log.u, i, log.theta_e, log.omega_e, log.ts)
+
+
+@pytest.mark.parametrize("horizon", [0, 1])
+def test_gated_mhe_is_the_gated_ekf_for_horizons_0_and_1(horizon: int) -> None:
+    log = _glitched(_log(1000.0, 0.05, 1.0, 1))
+    ekf = Ekf(gate=4.0)
+    ref = _run(ekf, log)
+    mhe = SpeedStateMhe(nonlinear.build, horizon, gate=4.0)
+    out = _run(mhe, log)
+    assert ekf.n_gated == mhe.n_gated > 0
+    assert np.abs(wrap_angle_array(out[:, 0] - ref[:, 0])).max() < 1e-9
+
+
+def test_gate_protects_the_mhe_from_glitches() -> None:
+    log = _log(1000.0, 0.2, 1.0, 2)
+    bad = _glitched(log)
+    n0 = round(0.1 / log.ts)
+
+    def rms(est, lg) -> float:
+        e = wrap_angle_array(_run(est, lg)[n0:, 0] - lg.theta_e[n0:])
+        return float(np.degrees(np.sqrt(np.mean(e**2))))
+
+    clean = rms(SpeedStateMhe(nonlinear.build, 5), log)
+    plain = rms(SpeedStateMhe(nonlinear.build, 5), bad)
+    gated = rms(SpeedStateMhe(nonlinear.build, 5, gate=4.0), bad)
+    assert plain > 3.0 * clean
+    assert gated < 1.2 * clean
