@@ -23,7 +23,8 @@ EKF with an innovation gate (4.0, see :mod:`mhe_qp.ekf`), the paper's φ-form MH
 (:mod:`mhe_qp.speed_mhe`, RTI, the tuned EKF's Q and R, filtering prior) at N = 2 and 10,
 plus, on the wrong-model case, N = 2 with the ψ_f state and N = 0 with it (exactly an EKF on
 [i, θ, ω, ψ_f]). A last case adds one-sample current glitches (±3 A every 20 ms) to the
-1000 rpm log, where the gate matters (there the speed-state MHE also runs with the same gate). Seeds fixed (seed 1 for every log and the glitches).
+1000 rpm log, where the gate matters (there the speed-state MHE also runs with the same
+gate). Seeds fixed (seed 1 for every log and for the glitches).
 """
 
 from __future__ import annotations
