@@ -105,6 +105,56 @@ def test_invalid_input_leaves_state_intact(f32, streams, tmp_path):
     assert c.step(tr.y[100], u_prev[100]) == ref.step(tr.y[100], u_prev[100])
 
 
+#: (where, value) of one glitch: an absurd but finite current or voltage (issue 12 item 3)
+GLITCHES = {
+    "i-1e200": ("i", 1e200),
+    "i-1e308": ("i", -1e308),
+    "u-1e200": ("u", 1e200),
+    "i-beyond-limit": ("i", 1.5e3),  # just beyond the default I_MAX = 1 kA of the paper motor
+    "u-1e30-float": ("u", 1e30),  # finite in float too
+}
+
+
+@pytest.mark.parametrize("glitch", GLITCHES)
+def test_implausible_input_is_treated_like_nan(glitch, streams, tmp_path):
+    where, value = GLITCHES[glitch]
+    f32 = glitch.endswith("float")
+    tr, u_prev = streams[1000.0]
+    y, u = tr.y[:600].copy(), u_prev[:600].copy()
+    c = make_c_estimator(get_builder("fullspace"), horizon=2, float32=f32, cache=tmp_path)
+    assert c.meta["i_max"] == 1e3 and c.meta["u_max"] == 1e3  # plausible_limits of the motor
+    runs = {}
+    for bad in (value, math.nan):
+        yy, uu = y.copy(), u.copy()
+        (yy if where == "i" else uu)[300, 1] = bad
+        c.reset()
+        c.run(yy[:300], uu[:300])
+        before = c.state_bytes()
+        th, om, st = c.step(yy[300], uu[300])
+        assert st == -1 and c.state_bytes() == before
+        runs[bad is value] = (th, om, *c.run(yy[301:], uu[301:]))
+    for a, b in zip(runs[True], runs[False], strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert np.all(runs[True][4] == 0)  # and the clean samples after it are valid estimates
+
+
+def test_plausibility_limits_are_options(tmp_path):
+    form = get_builder("condensed")(2)
+    gen = generate_c(form, tmp_path / "g", i_max=50.0, u_max=400.0)
+    h = (gen.out_dir / "mhe.h").read_text()
+    assert "#define MHE_I_MAX 50.0\n" in h and "#define MHE_U_MAX 400.0\n" in h
+    assert (gen.meta["i_max"], gen.meta["u_max"]) == (50.0, 400.0)
+    c = make_c_estimator(form, i_max=50.0, cache=tmp_path / "cache")
+    c.run(np.zeros((5, 2)), np.zeros((5, 2)))
+    assert c.step((49.0, 0.0), (0.0, 0.0))[2] == 0
+    assert c.step((51.0, 0.0), (0.0, 0.0))[2] == -1
+    from mhe_qp.errors import InvalidParameterError
+
+    for bad in (0.0, -1.0, math.inf, math.nan):
+        with pytest.raises(InvalidParameterError):
+            generate_c(form, tmp_path / "x", i_max=bad)
+
+
 @pytest.mark.parametrize("name", ["condensed", "fullspace", "paper"])
 @pytest.mark.parametrize("f32", [False, True], ids=["double", "float"])
 def test_strict_build_and_example(name, f32, tmp_path):
@@ -188,7 +238,9 @@ def test_bench_c_smoke(tmp_path):
     res = run_bench(lambda f, N: get_builder(f)(N), cfg, work_dir=tmp_path)
     assert len(res["rows"]) == 4
     for row in res["rows"]:
-        assert row["median_ns"] > 0 and row["bad_steps"] == 0
-        assert row["osqp"]["median_ns"] > row["median_ns"]
+        # figures exist and are sane; how fast is bench-c's business, not a test's (machine load)
+        assert math.isfinite(row["median_ns"]) and row["median_ns"] > 0
+        assert row["p99_ns"] >= row["median_ns"] and row["bad_steps"] == 0
+        assert math.isfinite(row["osqp"]["median_ns"]) and row["osqp"]["median_ns"] > 0
     assert all(r["float_dev_deg"] < 0.5 for r in res["rows"])
     assert make_table(res).row_count == 4

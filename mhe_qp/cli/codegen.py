@@ -128,6 +128,12 @@ def codegen(
     angle_output: str | None = typer.Option(
         None, help="θ from the PLL ('pll', default) or the newest MHE state ('mhe')."
     ),
+    i_max: float | None = typer.Option(
+        None, "--i-max", help="Largest plausible |i_α|, |i_β| (A); default from the motor."
+    ),
+    u_max: float | None = typer.Option(
+        None, "--u-max", help="Largest plausible |u_α|, |u_β| (V); default from the motor."
+    ),
     raw: bool = typer.Option(False, help="Also emit the bare QP Functions (<prefix>_raw.c)."),
     force: bool = typer.Option(False, help="Replace a non-empty output directory."),
 ) -> None:
@@ -146,6 +152,8 @@ def codegen(
         angle_output=angle_output,
         raw=raw,
         overwrite=force,
+        i_max=i_max,
+        u_max=u_max,
         command=_command_line(ctx),
     )
     typer.echo(

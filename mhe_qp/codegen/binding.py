@@ -180,8 +180,12 @@ def build_library(
     angle_output: str | None = None,
     cflags: tuple[str, ...] = DEFAULT_CFLAGS,
     cache: Path | None = None,
+    i_max: float | None = None,
+    u_max: float | None = None,
 ) -> tuple[Path, dict]:
     """Generate and compile (or find in the cache) the shared library of ``form``.
+
+    The options are those of :func:`make_c_estimator`.
 
     Returns
     -------
@@ -201,6 +205,8 @@ def build_library(
         speed_bandwidth_hz=speed_bandwidth_hz,
         sign_band=sign_band,
         angle_output=angle_output,
+        i_max=i_max,
+        u_max=u_max,
     )
 
     def populate(src: Path) -> tuple[str, ...]:
@@ -212,6 +218,8 @@ def build_library(
             speed_bandwidth_hz=speed_bandwidth_hz,
             sign_band=sign_band,
             angle_output=angle_output,
+            i_max=i_max,
+            u_max=u_max,
         )
         return gen.sources
 
@@ -243,6 +251,8 @@ def make_c_estimator(
     prefix: str = "mhe",
     cflags: tuple[str, ...] = DEFAULT_CFLAGS,
     cache: str | Path | None = None,
+    i_max: float | None = None,
+    u_max: float | None = None,
 ) -> CEstimator:
     """Compile (or load from the cache) the C estimator and return it.
 
@@ -273,6 +283,9 @@ def make_c_estimator(
         Compiler flags (must include ``-fPIC``).
     cache : path, optional
         Cache root (default :func:`cache_dir`).
+    i_max, u_max : float, optional
+        Largest plausible |i_α|, |i_β| (A) and |u_α|, |u_β| (V); beyond them a sample gets
+        status −1 like a NaN. Default: :func:`mhe_qp.bounds.plausible_limits` of the motor.
 
     Returns
     -------
@@ -319,5 +332,7 @@ def make_c_estimator(
         angle_output=angle_output,
         cflags=cflags,
         cache=Path(cache) if cache is not None else None,
+        i_max=i_max,
+        u_max=u_max,
     )
     return CEstimator(lib, prefix, float32, meta)

@@ -45,6 +45,7 @@ import jinja2
 import numpy as np
 
 from mhe_qp import __version__
+from mhe_qp.bounds import plausible_limits
 from mhe_qp.codegen import abi
 from mhe_qp.codegen.errors import CodegenError
 from mhe_qp.errors import InvalidParameterError, MheQpError
@@ -602,10 +603,13 @@ def generation_meta(
     speed_bandwidth_hz: float | None = None,
     sign_band: float | None = None,
     angle_output: str | None = None,
+    i_max: float | None = None,
+    u_max: float | None = None,
 ) -> dict:
     """The options that determine the generated code (JSON-serialisable).
 
-    Parameters are those of :func:`generate_c`; ``None`` takes the estimator's default.
+    Parameters are those of :func:`generate_c`; ``None`` takes the estimator's default
+    (for ``i_max``, ``u_max``: :func:`mhe_qp.bounds.plausible_limits` of the motor).
     """
     d = estimator_defaults()
     bw = float(d["speed_bandwidth_hz"] if speed_bandwidth_hz is None else speed_bandwidth_hz)
@@ -615,6 +619,13 @@ def generation_meta(
     if not (math.isfinite(float(sb)) and float(sb) >= 0):
         raise InvalidParameterError(f"sign_band must be >= 0, got {sb!r}")
     m = form.motor
+    i_def, u_def = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
+    limits = {}
+    for name, value, default in (("i_max", i_max, i_def), ("u_max", u_max, u_def)):
+        v = float(default if value is None else value)
+        if not (math.isfinite(v) and v > 0):
+            raise InvalidParameterError(f"{name} must be a positive finite number, got {value!r}")
+        limits[name] = v
     return {
         "formulation": form.name,
         "horizon": int(form.horizon),
@@ -630,6 +641,8 @@ def generation_meta(
         "angle_output": _check_angle_output(
             d["angle_output"] if angle_output is None else angle_output
         ),
+        "i_max": limits["i_max"],
+        "u_max": limits["u_max"],
         "mhe_qp_version": __version__,
         # the formulation's mathematics itself, so that an edited formulation or model never
         # gets a stale library from the cache (the options alone do not change)
@@ -651,6 +664,8 @@ def generate_c(
     raw: bool = False,
     overwrite: bool = False,
     command: str | None = None,
+    i_max: float | None = None,
+    u_max: float | None = None,
 ) -> GeneratedCode:
     """Write the C estimator of a built formulation into ``out_dir``.
 
@@ -678,6 +693,10 @@ def generate_c(
         Replace an existing non-empty ``out_dir``.
     command : str, optional
         Command line written into the header comment (default: reconstructed).
+    i_max, u_max : float, optional
+        Largest plausible |i_α|, |i_β| (A) and |u_α|, |u_β| (V): a sample beyond them gets
+        status −1 like a NaN (state untouched). Default:
+        :func:`mhe_qp.bounds.plausible_limits` of the formulation's motor.
 
     Returns
     -------
@@ -701,6 +720,8 @@ def generate_c(
         speed_bandwidth_hz=speed_bandwidth_hz,
         sign_band=sign_band,
         angle_output=angle_output,
+        i_max=i_max,
+        u_max=u_max,
     )
     out = Path(out_dir)
     check_output_dir(out, overwrite=overwrite)
@@ -755,6 +776,10 @@ def generate_c(
         "sign_band": repr(meta["sign_band"]),
         "sign_band_lit": _lit(meta["sign_band"]),
         "sign_hold": str(meta["sign_hold"]),
+        "i_max": repr(meta["i_max"]),
+        "u_max": repr(meta["u_max"]),
+        "i_max_lit": _lit(meta["i_max"]),
+        "u_max_lit": _lit(meta["u_max"]),
         "angle_mhe": "1" if meta["angle_output"] == "mhe" else "0",
         "angle_output": "PLL (filtered)" if meta["angle_output"] == "pll" else "newest MHE state",
         "solver": model.solver,
