@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import tempfile
 from pathlib import Path
 
 import typer
@@ -11,7 +13,7 @@ from rich.table import Table
 
 from mhe_qp.errors import InvalidParameterError
 
-__all__ = ["bench_c", "make_table", "register"]
+__all__ = ["bench_c", "make_table", "register", "write_json_atomic"]
 
 
 def _ints(spec: str, what: str) -> list[int]:
@@ -103,6 +105,8 @@ def bench_c(
     )
     for f in cfg.formulations:
         get_builder(f)  # unknown names fail before any build
+    if json_path is not None and json_path.is_dir():  # refuse before the long run, not after
+        raise InvalidParameterError(f"--json {json_path} is a directory; give a file name")
     console = Console(stderr=True)
     result = run_bench(
         lambda f, N: get_builder(f)(N),
@@ -113,11 +117,26 @@ def bench_c(
     out = Console() if Console().is_terminal else Console(width=200)
     out.print(make_table(result))
     if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = json_path.with_name(json_path.name + ".tmp")
-        tmp.write_text(json.dumps(result, indent=2) + "\n")
-        tmp.replace(json_path)
+        write_json_atomic(json_path, result)
         out.print(f"wrote {json_path}")
+
+
+def write_json_atomic(path: Path, data: object) -> None:
+    """Write ``data`` as JSON to ``path`` through a temporary file renamed into place.
+
+    The temporary file is removed on any failure or interrupt, so neither a partial
+    ``path`` nor a stray temporary file is ever left.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = Path(name)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(json.dumps(data, indent=2) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def register(app: typer.Typer) -> None:

@@ -454,7 +454,8 @@ def run_bench(
         raise InvalidParameterError(f"calls must be >= 1000, got {cfg.calls}")
     say = progress or (lambda _msg: None)
     own = work_dir is None
-    work = Path(tempfile.mkdtemp(prefix="mhe-bench-")) if own else Path(work_dir)
+    # absolute: the builds and runs below change into sub-folders of it
+    work = Path(tempfile.mkdtemp(prefix="mhe-bench-")) if own else Path(work_dir).absolute()
     work.mkdir(parents=True, exist_ok=True)
     try:
         motor = MotorParams()
