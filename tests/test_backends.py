@@ -20,6 +20,8 @@ from solvers_compare.tolerances import (
 )
 
 SETTINGS = SolverSettings(time_limit_s=2.0)  # no spurious TIME_LIMIT on a loaded CI machine
+#: What a backend may answer to an infeasible QP (some stop at their iteration limit).
+FLAGGED_INFEASIBLE = frozenset({Status.INFEASIBLE, Status.FAILED, Status.MAX_ITER})
 
 
 def _spd(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -139,13 +141,21 @@ def test_backend_on_known_qp(solver: str, case: str) -> None:
     "solver", [s for s, b in SOLVERS.items() if QpKind.INEQUALITY in b.accepts]
 )
 def test_infeasible_problem_is_flagged_not_raised(solver: str) -> None:
-    # x1 ≥ 1 and x1 ≤ 0
+    # the feasible half alone (x1 ≥ 1): optimal at x* = (1, −1), so the backend can say "optimal"
+    half = Qp.from_matrices(np.eye(2), [1.0, 1.0], np.array([[1.0, 0.0]]), [1.0], [np.inf])
+    ok = solve(half, solver, SETTINGS)
+    assert ok.status is Status.OPTIMAL and "error" not in ok.extras, (ok.status, ok.extras)
+    assert ok.x == pytest.approx([1.0, -1.0], abs=1e-4)
+    # x1 ≥ 1 and x1 ≤ 0: the backend itself reports a non-optimal status; it did not raise
+    # (solve() turns an exception into FAILED with extras["error"]: that is not "flagged")
     qp = Qp.from_matrices(
         np.eye(2), [1.0, 1.0], np.array([[1.0, 0.0], [1.0, 0.0]]), [1.0, -np.inf], [np.inf, 0.0]
     )
     sol = solve(qp, solver, SETTINGS)
     assert isinstance(sol, Solution)
-    assert not sol.is_optimal(1e-6), (sol.status, sol.x)
+    assert "error" not in sol.extras, sol.extras
+    assert sol.status in FLAGGED_INFEASIBLE, (sol.status, sol.x)
+    assert not sol.found
 
 
 @pytest.mark.parametrize("solver", [s for s, b in SOLVERS.items() if b.family == "closed-form"])
@@ -292,3 +302,27 @@ def test_kkt_banded_equals_kkt_ldl(formulation: str, N: int) -> None:
         assert deviation(banded.y, ldl.y) <= 1e3 * tolerance("kkt-banded")
     # the reordering makes the band independent of the horizon
     assert band_layout(qp).kl <= 13, band_layout(qp).kl
+
+
+# ------------------------------------------------------------------ the one LRU helper
+def test_lru_cache_evicts_the_least_recently_used() -> None:
+    from mhe_qp.errors import InvalidParameterError
+    from mhe_qp.lru import LruCache
+
+    c: LruCache[str, int] = LruCache(2)
+    c.put("a", 1)
+    c.put("b", 2)
+    assert c.get("a") == 1  # "a" is now the most recent: "b" goes first
+    c.put("c", 3)
+    assert list(c) == ["a", "c"] and "b" not in c and c.get("b") is None
+    c.put("a", 10)  # replacing refreshes too
+    c.put("d", 4)
+    assert list(c) == ["a", "d"] and c.get("a") == 10 and len(c) == 2
+    c.discard("a")
+    c.discard("zzz")
+    assert list(c) == ["d"]
+    c.clear()
+    assert len(c) == 0 and c.get("d", -1) == -1
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(InvalidParameterError, match="maxsize"):
+            LruCache(bad)

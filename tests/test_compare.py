@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from mhe_qp.cli import main
@@ -73,17 +74,74 @@ def test_blas_is_single_threaded_during_a_sweep():
     assert seen and set(seen) == {1}
 
 
-def test_windows_are_shared_and_reference_agrees():
+def _dense_kkt_solution(qp) -> np.ndarray:
+    """x* of an equality-constrained (or unconstrained) QP from numpy's dense KKT solve."""
+    P = qp.P.dense
+    if qp.m == 0:
+        return np.linalg.solve(P, -qp.q)
+    A = qp.A.dense
+    assert np.array_equal(qp.l, qp.u), "the study's QPs here are equality-constrained"
+    K = np.block([[P, A.T], [A, np.zeros((qp.m, qp.m))]])
+    return np.linalg.solve(K, np.concatenate([-qp.q, qp.l]))[: qp.n]
+
+
+def test_windows_are_shared_and_reference_agrees(monkeypatch):
+    """Every formulation sees the same windows; the reference is right by an independent solve."""
+    import solvers_compare.harness as harness
+
+    seen: dict[str, list] = {}
+    refs: list = []
+    build, reference = harness.build_formulation, harness.reference_solve
+
+    class Recording:
+        def __init__(self, form, name):
+            self._form, self._log = form, seen.setdefault(name, [])
+
+        def __getattr__(self, attr):
+            return getattr(self._form, attr)
+
+        def qp(self, w, *args, **kwargs):
+            self._log.append(w)
+            return self._form.qp(w, *args, **kwargs)
+
+    def recording_build(name, *args, **kwargs):
+        return Recording(build(name, *args, **kwargs), name)
+
+    def recording_reference(qp):
+        ref = reference(qp)
+        refs.append((qp, ref))
+        return ref
+
+    monkeypatch.setattr(harness, "build_formulation", recording_build)
+    monkeypatch.setattr(harness, "reference_solve", recording_reference)
     cfg = CompareConfig(
         horizons=[2],
-        solvers=["kkt-ldl"],
+        solvers=["kkt-ldl", "osqp"],
         formulations=["condensed", "fullspace"],
         windows=5,
         repeats=1,
     )
     res = run_compare(cfg)
-    assert [r.success_rate for r in res.results] == [1.0, 1.0]
-    assert all(r.max_deviation < 1e-12 for r in res.results)
+    # the same windows, in the same order, for both formulations (after one warm-up window)
+    a, b = seen["condensed"], seen["fullspace"]
+    assert len(a) == len(b) == cfg.windows + 1
+    for wa, wb in zip(a, b, strict=True):
+        for f in ("y", "u", "x_prior"):
+            np.testing.assert_array_equal(getattr(wa, f), getattr(wb, f))
+        assert wa.omega_e == wb.omega_e
+    assert len({w.y.tobytes() for w in a[1:]}) == cfg.windows  # distinct windows
+    # the reference each solver is judged against is the dense-KKT optimum
+    assert len(refs) == 2 * cfg.windows
+    for qp, ref in refs:
+        x = _dense_kkt_solution(qp)
+        assert ref.found
+        np.testing.assert_allclose(ref.x, x, rtol=1e-9, atol=1e-9 * max(1.0, np.abs(x).max()))
+    rows = {(r.formulation, r.solver): r for r in res.results}
+    assert len(rows) == 4 and all(r.success_rate == 1.0 for r in rows.values())
+    # kkt-ldl is the reference's own method: exact; OSQP, an independent one, is close, not exact
+    for f in cfg.formulations:
+        assert rows[(f, "kkt-ldl")].max_deviation <= 1e-12
+        assert 0.0 < rows[(f, "osqp")].max_deviation < 1e-5
 
 
 @pytest.mark.parametrize(

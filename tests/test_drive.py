@@ -200,3 +200,99 @@ def test_mhe_n2_holds_70_rpm():
     tail = r.t > 0.8
     assert abs(np.mean(r.rpm[tail]) - 70.0) < 7.0
     assert np.sqrt(np.mean(theta_error_deg(r, "mhe")[tail] ** 2)) < 10.0
+
+
+# ------------------------------------------------------------------ DriveConfig at the root
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"duration": 1e9}, "duration"),  # 10¹³ samples: out of memory before
+        ({"ts": 1e-12}, "ts"),
+        ({"ts": 1.0}, "ts"),
+        ({"ts": math.nan}, "ts"),
+        ({"duration": math.inf}, "duration"),
+        ({"duration": 1e-5}, "duration"),  # shorter than one period: no sample at all
+        ({"noise_std": "x"}, "noise_std"),
+        ({"noise_std": -0.1}, "noise_std"),
+        ({"seed": 1.5}, "seed"),
+        ({"seed": -1}, "seed"),
+        ({"seed": True}, "seed"),
+        ({"delay": "yes"}, "delay"),
+        ({"delay": 1}, "delay"),
+        ({"speed_profile": ((0.0, math.nan),)}, "speed_profile"),
+        ({"speed_profile": ((math.inf, 100.0),)}, "speed_profile"),
+        ({"speed_profile": ((0.0, 1e12),)}, "speed_profile"),
+        ({"speed_profile": ((0.0, "100"),)}, "speed_profile"),
+        ({"speed_profile": ()}, "speed_profile"),
+        ({"speed_profile": ((1.0, 0.0), (0.0, 1.0))}, "speed_profile"),
+        ({"load_profile": ((0.0, 1e30),)}, "load_profile"),
+        ({"i_max": 1e300}, "i_max"),
+        ({"i_max": 0.0}, "i_max"),
+        ({"v_dc": 1e6}, "v_dc"),
+        ({"dead_time": 1e-3}, "dead_time"),  # longer than the period
+        ({"current_pi_bandwidth_hz": True}, "current_pi_bandwidth_hz"),
+        ({"speed_pi_bandwidth_hz": -1.0}, "speed_pi_bandwidth_hz"),
+        ({"switch_rpm": 1e12}, "switch_rpm"),
+        ({"substeps": 0}, "substeps"),
+        ({"substeps": 2.0}, "substeps"),
+        ({"theta0": math.nan}, "theta0"),
+        ({"integrator": "euler"}, "integrator"),
+        ({"startup": "fast"}, "startup"),
+        ({"motor": "paper"}, "motor"),
+        ({"speed_bandwidth_hz": 15.0}, "speed_bandwidth_hz"),  # the old name: unknown now
+    ],
+)
+def test_drive_config_rejects_bad_values_naming_the_field(kwargs, field):
+    with pytest.raises(InvalidParameterError, match=field) as exc:
+        DriveConfig(**kwargs)
+    assert "\n" not in str(exc.value)
+
+
+def test_drive_config_accepts_what_toml_gives_and_keeps_its_dataclass_interface():
+    import dataclasses
+
+    from mhe_qp.drive.sim import config_fields
+
+    cfg = DriveConfig(duration=1, v_dc=300, speed_profile=[[0, 100], [0.5, 200.0]], seed=3)
+    assert cfg.duration == 1.0 and isinstance(cfg.duration, float)
+    assert cfg.speed_profile == ((0.0, 100.0), (0.5, 200.0))
+    assert cfg.n_samples == 10_000
+    assert dataclasses.replace(cfg, duration=0.5).n_samples == 5000
+    assert "speed_pi_bandwidth_hz" in config_fields() and "ts" in config_fields()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.ts = 1e-3  # type: ignore[misc]
+
+
+def test_longest_period_runs_and_a_short_loss_time_is_one_sample():
+    # ts at its bound and loss_time_s below one period: the loss count needs ≥ 1 bad sample
+    cfg = DriveConfig(ts=1e-2, duration=0.1, startup="none", loss_time_s=1e-3)
+    r = simulate_drive(cfg, {}, "true")
+    assert r.t.size == 10 and r.lost_time is None
+
+
+def test_recorder_rows_match_the_drive_steps():
+    from mhe_qp.drive import Drive
+
+    cfg = DriveConfig(duration=0.01, startup="none", speed_profile=((0.0, 500.0),))
+    d = Drive(cfg, {}, "true")
+    for k in range(3):
+        d.step(k)
+    r = d.result()
+    assert r.t.size == r.theta.size == r.i_ab.shape[0] == 3
+    assert r.theta[0] == cfg.theta0 and r.rpm_ref[1] == pytest.approx(500.0)
+
+
+def test_stats_wrap_and_statistics_are_the_documented_ones():
+    from mhe_qp.stats import ErrorStats, RunningStats, speed_error_rpm, theta_error_deg
+
+    e = theta_error_deg(np.radians([190.0, -180.0, 10.0]), np.zeros(3))
+    np.testing.assert_allclose(e, [-170.0, 180.0, 10.0], atol=1e-12)  # (−180°, 180°]
+    assert speed_error_rpm(np.array([4 * 2 * math.pi]), np.zeros(1), 4)[0] == pytest.approx(60.0)
+    s = ErrorStats.of(np.array([3.0, -4.0]))
+    assert (s.n, s.mean, s.max) == (2, -0.5, 4.0) and s.rms == pytest.approx(math.sqrt(12.5))
+    assert ErrorStats.of(np.zeros(0)).as_dict() == {"mean": None, "rms": None, "max": None}
+    run = RunningStats()
+    run.add(np.array([3.0]))
+    run.add(np.array([-4.0]))
+    got = run.result()
+    assert (got.n, got.mean, got.max) == (2, -0.5, 4.0) and got.rms == pytest.approx(s.rms)

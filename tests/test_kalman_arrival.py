@@ -1,8 +1,9 @@
 """Kalman arrival cost: the ``condensed-kf`` formulation and ``MheEstimator(arrival="kalman")``.
 
 condensed-kf with a diagonal W is ``condensed``; the covariance recursion keeps P symmetric
-positive definite and converges on a linear-Gaussian stream of the estimator's own model; the
-complex-scalar (isotropic) recursion equals the dense 4×4 one; bad options are named errors.
+positive definite and converges to the Riccati solution on a linear-Gaussian stream of the
+estimator's own model; the complex-scalar (isotropic) recursion equals the dense 4×4 one;
+bad options are named errors.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.linalg import solve_discrete_are
 
 from formulations import build_formulation, condensed, condensed_kf, make_estimator
 from mhe_qp.errors import InvalidParameterError
@@ -115,10 +117,12 @@ def test_kalman_arrival_converges_and_p_stays_spd() -> None:
     err = np.degrees(np.angle(np.exp(1j * (th - th_true))))
     assert np.sqrt(np.mean(err[2000:] ** 2)) < 1.0
     assert est.omega_e == pytest.approx(omega, rel=0.02)
-    # P converges to the stationary Riccati solution at this speed
-    P1 = est.P
-    est.step(y[-1], u[-2])
-    assert np.max(np.abs(est.P - P1)) <= 1e-6 * np.max(np.abs(P1))
+    # P converges to the stationary Riccati solution at this speed: the predicted covariance
+    # of the Kalman filter of x⁺ = A_d x + ξ, y = C x + v (the discrete algebraic Riccati eq.)
+    A, _ = discretise(MOTOR, 1e-4, omega, "exact")
+    C = np.hstack([np.eye(2), np.zeros((2, 2))])
+    P_are = solve_discrete_are(A.T, C.T, np.diag(q), r * np.eye(2))
+    np.testing.assert_allclose(est.P, P_are, rtol=1e-3, atol=1e-12)
 
 
 def test_isotropic_recursion_equals_dense() -> None:

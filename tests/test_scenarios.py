@@ -84,25 +84,41 @@ def test_run_writes_metrics_traces_and_plot(tmp_path):
 
 
 def test_result_figure_scales_error_axis_to_the_window_and_colours_are_distinct(tmp_path):
+    import dataclasses
+    import math
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from mhe_qp.drive.metrics import theta_error_deg
+    from mhe_qp.drive import EstimatorTrace
     from scenarios.runner import result_figure, theta_error_limit
 
     p = tmp_path / "tiny.toml"
     p.write_text(GOOD, encoding="utf-8")
     sc = load_scenario(p)
-    r = run_scenario(sc).results[0]
+    run = run_scenario(sc).results[0]
     window = sc.window
-    sel = (r.t >= window[0]) & (r.t <= window[1])
-    peak = max(np.abs(theta_error_deg(r, nm)[sel]).max() for nm in r.estimates)
-    assert theta_error_limit(r, window) == pytest.approx(1.2 * peak)
-    full = max(np.abs(theta_error_deg(r, nm)).max() for nm in r.estimates)
-    assert full > 1.2 * peak  # the start-up transient would otherwise set the scale
+    # known errors (el. deg) in place of the estimates: the largest one inside the window is
+    # 10° (entered as −350°, so only a wrapped error gives it), a 40° transient lies outside
+    # it and a NaN inside it is ignored; then the axis half-range is 1.2 × 10° = 12°
+    inside = np.flatnonzero((run.t >= window[0]) & (run.t <= window[1]))
+    outside = np.flatnonzero(run.t < window[0])
+    errs = {"mhe": np.zeros(run.t.size), "ekf": np.zeros(run.t.size)}
+    errs["mhe"][inside[3]] = -350.0
+    errs["mhe"][inside[4]] = math.nan
+    errs["ekf"][inside[5]] = -7.0
+    errs["ekf"][outside[2]] = 40.0
+    estimates = {
+        nm: EstimatorTrace(run.theta + np.radians(e), run.omega, tr.status, tr.step_ns)
+        for (nm, tr), e in zip(run.estimates.items(), errs.values(), strict=True)
+    }
+    r = dataclasses.replace(run, estimates=estimates)
+    peak = 10.0
+    assert theta_error_limit(r, window) == pytest.approx(12.0, abs=1e-9)
+    assert theta_error_limit(r, None) is None
     fig = result_figure(r, "tiny", window)
     try:
         axes = fig.axes

@@ -212,39 +212,6 @@ class DriveConfig:
     raises :class:`~mhe_qp.errors.InvalidParameterError` naming the field.
     """
 
-    motor: MotorParams = field(default_factory=MotorParams)
-    ts: float = 1e-4
-    duration: float = 1.0
-    speed_profile: tuple[tuple[float, float], ...] = ((0.0, 1000.0),)
-    load_profile: tuple[tuple[float, float], ...] = ((0.0, 0.0),)
-    speed_ramp_rpm_per_s: float = 0.0
-    current_controller: str = "pi"
-    mpc_mode: str = "two"
-    current_bandwidth_hz: float = 300.0
-    speed_bandwidth_hz: float = 15.0
-    i_max: float = 10.0
-    speed_filter_hz: float = 300.0
-    v_dc: float = 300.0
-    dead_time: float = 0.0
-    delay: bool = True
-    noise_std: float = 0.01
-    adc_lsb: float = 0.0
-    seed: int = 0
-    integrator: str = "exact"
-    substeps: int = 10
-    friction: float = 0.0
-    theta0: float = 0.0
-    startup: str = "vf"
-    vf_boost_v: float = 2.0
-    vf_ratio: float | None = None
-    vf_accel_rpm_per_s: float = 2000.0
-    switch_rpm: float = 300.0
-    id_ramp_s: float = 0.02
-    model: MotorParams | None = None
-    loss_theta_deg: float = 90.0
-    loss_speed_frac: float = 0.5
-    loss_time_s: float = 0.05
-
     motor: InstanceOf[MotorParams] = field(default_factory=MotorParams)
     ts: Annotated[float, Field(ge=MIN_TS_S, le=MAX_TS_S)] = 1e-4
     duration: _Pos = 1.0
