@@ -135,7 +135,9 @@ def codegen(
         None, "--u-max", help="Largest plausible |u_α|, |u_β| (V); default from the motor."
     ),
     raw: bool = typer.Option(False, help="Also emit the bare QP Functions (<prefix>_raw.c)."),
-    force: bool = typer.Option(False, help="Replace a non-empty output directory."),
+    force: bool = typer.Option(
+        False, help="Replace a package an earlier codegen wrote in --out (and nothing else)."
+    ),
 ) -> None:
     """Generate the C99 estimator: <prefix>.h/.c, CasADi source, Makefile, CMake, example."""
     from mhe_qp.codegen import generate_c
