@@ -1,4 +1,4 @@
-"""Throughput of ``mhe-qp estimate`` (not a test: run ``python tests/bench_estimate.py``).
+"""Throughput of ``mhe-qp estimate``: run ``python -m scenarios.benchmarks.bench_estimate``.
 
 Simulates a drive log (switching PWM, 1000 rpm) of ``--samples`` rows into a temporary
 folder (or ``--log``; ``--truth`` adds the truth columns, which are then scored), then times

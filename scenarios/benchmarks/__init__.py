@@ -1,0 +1,5 @@
+"""Benchmarks and quality tables: helpers run by hand, not tests.
+
+``python -m scenarios.benchmarks.quality_estimate`` prints the default quality of
+``mhe-qp estimate``; ``python -m scenarios.benchmarks.bench_estimate`` its throughput.
+"""
