@@ -138,6 +138,19 @@ def test_implausible_input_is_treated_like_nan(glitch, streams, tmp_path):
     assert np.all(runs[True][4] == 0)  # and the clean samples after it are valid estimates
 
 
+def test_implausible_input_same_status_as_python(streams, tmp_path):
+    tr, u_prev = streams[1000.0]
+    y, u = tr.y[:400].copy(), u_prev[:400].copy()
+    y[150, 0], u[250, 1], y[300, 1] = 1e200, -1e308, 2e3
+    c = make_c_estimator(get_builder("condensed"), horizon=2, cache=tmp_path)
+    py = make_estimator("condensed", "condensed-chol", horizon=2)
+    th_c, _, st_c = c.run(y, u)
+    res = [py.step(y[k], u[k]) for k in range(len(y))]
+    np.testing.assert_array_equal(st_c, [r[2] for r in res])
+    assert list(np.flatnonzero(st_c < 0)) == [150, 250, 300]
+    assert np.max(np.abs(_wrapped(th_c - [r[0] for r in res]))) < THETA_TOL["double"]
+
+
 def test_plausibility_limits_are_options(tmp_path):
     form = get_builder("condensed")(2)
     gen = generate_c(form, tmp_path / "g", i_max=50.0, u_max=400.0)
