@@ -22,6 +22,7 @@ import numpy as np
 from mhe_qp.cli import main
 from mhe_qp.logsim import simulate_drive_log, write_log_csv
 from mhe_qp.motor import MotorParams
+from mhe_qp.stats import theta_error_deg
 
 MOTOR = MotorParams()
 
@@ -45,7 +46,7 @@ def theta_rms(log, folder: Path, *, skip: float, until: float | None = None, mot
     sel = log.t >= skip
     if until is not None:
         sel &= log.t <= until
-    e = np.degrees(np.angle(np.exp(1j * (est[sel, 1] - log.theta_e[sel]))))
+    e = theta_error_deg(est[sel, 1], log.theta_e[sel])
     return float(np.sqrt(np.mean(e**2)))
 
 
