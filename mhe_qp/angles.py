@@ -12,15 +12,21 @@ _TWO_PI = 2.0 * math.pi
 
 
 def wrap_angle(a: float) -> float:
-    """Wrap an angle to (−π, π] (rad): −π maps to +π, +π stays +π."""
-    w = math.fmod(a + math.pi, _TWO_PI)
-    if w <= 0.0:
+    """Wrap an angle to (−π, π] (rad): −π maps to +π, +π stays +π.
+
+    Exact in floating point: ``fmod`` is exact, and the one correction by 2π is a
+    subtraction of numbers within a factor two (Sterbenz), so an angle already in range is
+    returned unchanged (``(a + π) − π`` would round it).
+    """
+    w = math.fmod(a, _TWO_PI)
+    if w > math.pi:
+        w -= _TWO_PI
+    elif w <= -math.pi:
         w += _TWO_PI
-    return w - math.pi
+    return w
 
 
 def wrap_angle_array(a: np.ndarray) -> np.ndarray:
-    """Element-wise :func:`wrap_angle` of an array (rad), range (−π, π]."""
-    w = np.fmod(np.asarray(a, dtype=float) + math.pi, _TWO_PI)
-    w = np.where(w <= 0.0, w + _TWO_PI, w)
-    return w - math.pi
+    """Element-wise :func:`wrap_angle` of an array (rad), range (−π, π], exact."""
+    w = np.fmod(np.asarray(a, dtype=float), _TWO_PI)
+    return np.where(w > math.pi, w - _TWO_PI, np.where(w <= -math.pi, w + _TWO_PI, w))

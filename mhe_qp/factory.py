@@ -66,13 +66,13 @@ def build_estimator(
             r_var=e.r_var,
             p0_diag=e.p0_diag,
             discretisation=config.discretisation,
-            **_limits_kwargs(Ekf, i_max, u_max),
+            i_max=i_max,
+            u_max=u_max,
         )
 
     m = config.mhe
     info = formulation_info(m.formulation)
     weights = info.resolve_weights(m.weights)
-    pll = config.pll.model_dump()
     if backend == "c":
         if config.arrival.mode != "fixed":
             raise InvalidParameterError(
@@ -94,7 +94,9 @@ def build_estimator(
             weights,
             config.discretisation,
             m.float32,
-            **_c_options(make_c_estimator, pll, i_max, u_max),
+            pll=config.pll,
+            i_max=i_max,
+            u_max=u_max,
         )
     if m.float32:
         raise InvalidParameterError(
@@ -110,7 +112,7 @@ def build_estimator(
         T,
         weights,
         config.discretisation,
-        **pll,
+        **config.pll.model_dump(),
         arrival=a.mode,
         q_diag=a.q_diag,
         r_var=a.r_var,
@@ -142,27 +144,6 @@ def describe(config: EstimatorConfig, backend: str | None = None) -> dict:
     if backend == "python":
         out["solver"] = info.default_solver if m.solver == "auto" else m.solver
     return out
-
-
-def _limits_kwargs(cls: type, i_max: float, u_max: float) -> dict:
-    import inspect
-
-    params = inspect.signature(cls).parameters
-    return {"i_max": i_max, "u_max": u_max} if "i_max" in params else {}
-
-
-def _c_options(fn, pll: dict, i_max: float, u_max: float) -> dict:
-    """The PLL and limit options the C generator takes (it grows; pass what it accepts)."""
-    import inspect
-
-    params = inspect.signature(fn).parameters
-    opts = {**pll, "i_max": i_max, "u_max": u_max}
-    missing = [k for k in opts if k not in params]
-    defaults = EstimatorConfig().pll.model_dump()
-    for k in missing:
-        if k in defaults and opts[k] != defaults[k]:
-            raise InvalidParameterError(f"pll.{k} is not supported by backend c yet")
-    return {k: v for k, v in opts.items() if k in params}
 
 
 def _check_solver_accepts(est: MheEstimator, solver: str) -> None:

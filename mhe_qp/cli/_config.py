@@ -94,6 +94,9 @@ def resolve_config(
     angle_output: str | None = None,
     float32: bool | None = None,
     eta: list[str] | None = None,
+    weights: dict[str, float] | None = None,
+    i_max: float | None = None,
+    u_max: float | None = None,
 ) -> EstimatorConfig:
     """The configuration a command's options describe.
 
@@ -116,12 +119,16 @@ def resolve_config(
         "pll.speed_bandwidth_hz": speed_bandwidth,
         "pll.angle_output": angle_output,
         "mhe.float32": float32 or None,
+        "limits.i_max": i_max,
+        "limits.u_max": u_max,
     }
     if motor is not None:
         from mhe_qp.motor import MotorParams
 
         named["motor"] = MotorParams.from_toml(motor, required=motor_required).__dict__
     cfg = apply_overrides(cfg, named, source="command line")
+    if weights:
+        cfg = apply_overrides(cfg, {"mhe.weights": weights}, source="command line")
     if eta:
         cfg = apply_overrides(
             cfg, {"mhe.weights": parse_eta(eta, cfg.mhe.formulation)}, source="--eta"

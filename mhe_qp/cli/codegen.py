@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import inspect
 import shlex
 import sys
 from pathlib import Path
 
 import typer
 
+from mhe_qp.cli._config import CONFIG_OPTION, SET_OPTION, resolve_config
+from mhe_qp.config import DEFAULT_TS, EstimatorConfig
 from mhe_qp.errors import InvalidParameterError
 
 __all__ = ["build_cli_formulation", "codegen", "register"]
@@ -61,63 +62,55 @@ def _command_line(ctx: typer.Context) -> str:
     return " ".join(parts)
 
 
-def build_cli_formulation(
-    formulation: str,
-    horizon: int | None,
-    motor_file: Path | None,
-    ts: float | None,
-    discretisation: str | None,
-    weights: dict[str, float],
-):
-    """Build a formulation from CLI options; defaults are the Python estimator's.
+def build_cli_formulation(cfg: EstimatorConfig):
+    """The formulation an estimator configuration describes, built for code generation.
 
     Raises
     ------
     FormulationNotFoundError
         On an unknown formulation.
     InvalidParameterError
-        On a weight the formulation does not take (the message lists its weights).
-    MotorFileError
-        On a bad motor file.
+        On a weight the formulation does not have (the message lists its weights), or a
+        configuration the generated C cannot implement.
     """
-    from formulations import get_builder
-    from mhe_qp.codegen.generator import estimator_defaults
-    from mhe_qp.formulation import check_horizon
-    from mhe_qp.motor import MotorParams
+    from mhe_qp.registry import formulation_info
 
-    builder = get_builder(formulation)
-    d = estimator_defaults()
-    params = inspect.signature(builder).parameters
-    known = [n for n, p in params.items() if p.kind is inspect.Parameter.KEYWORD_ONLY]
-    known = [n for n in known if n not in ("motor", "ts", "discretisation")]
-    bad = sorted(set(weights) - set(known))
-    if bad:
+    if cfg.kind != "mhe":
+        raise InvalidParameterError("codegen writes the MHE; kind = 'ekf' has no C backend")
+    if cfg.arrival.mode != "fixed":
         raise InvalidParameterError(
-            f"formulation {formulation!r} has no weight(s) {', '.join(bad)}; "
-            f"its weights are {', '.join(known) or 'none'}"
+            "arrival.mode = 'kalman' has no C backend yet; codegen writes fixed arrival weights"
         )
-    motor = MotorParams.from_toml(motor_file) if motor_file is not None else MotorParams()
-    return builder(
-        check_horizon(d["horizon"] if horizon is None else horizon),
-        motor=motor,
-        ts=d["ts"] if ts is None else ts,
-        discretisation=d["discretisation"] if discretisation is None else discretisation,
-        **weights,
+    info = formulation_info(cfg.mhe.formulation)
+    return info.build(
+        cfg.mhe.horizon,
+        motor=cfg.motor,
+        ts=cfg.resolved_ts(DEFAULT_TS),
+        discretisation=cfg.discretisation,
+        **info.resolve_weights(cfg.mhe.weights),
     )
 
 
 def codegen(
     ctx: typer.Context,
-    formulation: str = typer.Option("condensed", help="condensed, fullspace or paper."),
+    config: Path | None = CONFIG_OPTION,
+    sets: list[str] = SET_OPTION,
+    formulation: str | None = typer.Option(
+        None, help="A registered formulation (default condensed)."
+    ),
     horizon: int | None = typer.Option(None, "--horizon", "-N", help="Horizon N (default 2)."),
     prefix: str = typer.Option("mhe", help="C prefix of files and symbols."),
     out: Path = typer.Option(..., "--out", "-o", help="Output directory (created)."),
-    float32: bool = typer.Option(False, "--float", help="Single precision (float)."),
+    float32: bool = typer.Option(
+        False, "--float", help="Single precision (float); or mhe.float32 in the estimator file."
+    ),
     discretisation: str | None = typer.Option(
         None, help="euler or exact (default: the estimator's, exact)."
     ),
     motor: Path | None = typer.Option(None, help="Motor TOML (default: the paper's motor)."),
-    ts: float | None = typer.Option(None, help="Sample time T_s (s), default 1e-4."),
+    ts: float | None = typer.Option(
+        None, help="Sample time T_s (s); default the estimator file's, else 1e-4 (printed)."
+    ),
     eta: float | None = typer.Option(None, help="Arrival weight η (paper)."),
     eta_i: float | None = typer.Option(None, help="Arrival weight on the currents."),
     eta_phi: float | None = typer.Option(None, help="Arrival weight on φ."),
@@ -142,25 +135,40 @@ def codegen(
     """Generate the C99 estimator: <prefix>.h/.c, CasADi source, Makefile, CMake, example."""
     from mhe_qp.codegen import generate_c
 
-    form = build_cli_formulation(
-        formulation, horizon, motor, ts, discretisation, _parse_weights(eta, eta_i, eta_phi, weight)
+    cfg = resolve_config(
+        config,
+        sets,
+        motor=motor,
+        formulation=formulation,
+        horizon=horizon,
+        ts=ts,
+        discretisation=discretisation,
+        speed_bandwidth=speed_bandwidth_hz,
+        angle_output=angle_output,
+        float32=float32,
+        weights=_parse_weights(eta, eta_i, eta_phi, weight),
+        i_max=i_max,
+        u_max=u_max,
     )
+    form = build_cli_formulation(cfg)
+    lim_i, lim_u = cfg.resolved_limits()
     gen = generate_c(
         form,
         out,
         prefix=prefix,
-        float32=float32,
-        speed_bandwidth_hz=speed_bandwidth_hz,
-        angle_output=angle_output,
+        float32=cfg.mhe.float32,
+        pll=cfg.pll,
         raw=raw,
         overwrite=force,
-        i_max=i_max,
-        u_max=u_max,
+        i_max=lim_i,
+        u_max=lim_u,
         command=_command_line(ctx),
     )
+    ts_note = "" if cfg.ts != "auto" else " (the default: set ts in the estimator file or --ts)"
     typer.echo(
         f"wrote {len(gen.files)} files to {gen.out_dir} ({form.name}, N = {form.horizon}, "
-        f"{'float' if float32 else 'double'}, {gen.solver}); build with: make -C {gen.out_dir}"
+        f"T_s = {form.ts:g} s{ts_note}, {'float' if cfg.mhe.float32 else 'double'}, "
+        f"{gen.solver}); build with: make -C {gen.out_dir}"
     )
 
 

@@ -68,6 +68,18 @@ def register(app: typer.Typer) -> None:
         angle_output: str | None = typer.Option(
             None, "--angle-output", help="θ from the PLL ('pll', default) or the MHE ('mhe')."
         ),
+        i_max: float | None = typer.Option(
+            None,
+            "--i-max",
+            help="Largest plausible |i_alpha|, |i_beta| (A); beyond it a sample is bad "
+            "(default: from the motor, mhe_qp/bounds.py).",
+        ),
+        u_max: float | None = typer.Option(
+            None,
+            "--u-max",
+            help="Largest plausible |u_alpha|, |u_beta| (V); beyond it a sample is bad "
+            "(default: from the motor).",
+        ),
         skip: float = typer.Option(
             0.1, "--skip", help="Seconds at the start not scored against the truth."
         ),
@@ -77,7 +89,8 @@ def register(app: typer.Typer) -> None:
         on_bad_sample: str = typer.Option(
             "fail",
             "--on-bad-sample",
-            help="NaN/Inf current or voltage: fail, or hold the last estimate (status -1); "
+            help="NaN/Inf or implausible (beyond --i-max/--u-max) current or voltage: fail, "
+            "or hold the last estimate (status -1); "
             "after held rows the estimator restarts at the angle and speed the last estimate "
             "predicts, and its window refills (status > 0 rows).",
         ),
@@ -125,8 +138,11 @@ def register(app: typer.Typer) -> None:
             speed_bandwidth=speed_bandwidth,
             angle_output=angle_output,
             eta=eta,
+            i_max=i_max,
+            u_max=u_max,
         )
         model = cfg.motor
+        lim_i, lim_u = cfg.resolved_limits()
         fast = None
         if cfg.backend == "c":  # the compiler is needed anyway: compile the fast CSV path too
             from mhe_qp.fastcsv import load_fastcsv
@@ -134,7 +150,14 @@ def register(app: typer.Typer) -> None:
             fast = load_fastcsv()
         cfg_ts = None if cfg.ts == "auto" else float(cfg.ts)
         with LogStream(
-            input, ts=cfg_ts, on_bad_sample=on_bad_sample, block_bytes=block_bytes, fast=fast
+            input,
+            ts=cfg_ts,
+            on_bad_sample=on_bad_sample,
+            block_bytes=block_bytes,
+            fast=fast,
+            motor=model,
+            i_max=lim_i,
+            u_max=lim_u,
         ) as stream:
             est = build_estimator(cfg, ts=stream.ts)
             desc = describe(cfg)

@@ -28,6 +28,7 @@ from mhe_qp.codegen.generator import (
     generation_meta,
     options_key,
 )
+from mhe_qp.config import PllConfig
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import QpFormulation, check_horizon
 from mhe_qp.motor import MotorParams
@@ -175,9 +176,7 @@ def build_library(
     *,
     prefix: str = "mhe",
     float32: bool = False,
-    speed_bandwidth_hz: float | None = None,
-    sign_band: float | None = None,
-    angle_output: str | None = None,
+    pll: PllConfig | None = None,
     cflags: tuple[str, ...] = DEFAULT_CFLAGS,
     cache: Path | None = None,
     i_max: float | None = None,
@@ -202,9 +201,7 @@ def build_library(
         form,
         prefix=prefix,
         float32=float32,
-        speed_bandwidth_hz=speed_bandwidth_hz,
-        sign_band=sign_band,
-        angle_output=angle_output,
+        pll=pll,
         i_max=i_max,
         u_max=u_max,
     )
@@ -215,9 +212,7 @@ def build_library(
             src,
             prefix=prefix,
             float32=float32,
-            speed_bandwidth_hz=speed_bandwidth_hz,
-            sign_band=sign_band,
-            angle_output=angle_output,
+            pll=pll,
             i_max=i_max,
             u_max=u_max,
         )
@@ -245,9 +240,7 @@ def make_c_estimator(
     discretisation: str | None = None,
     float32: bool = False,
     *,
-    speed_bandwidth_hz: float | None = None,
-    sign_band: float | None = None,
-    angle_output: str | None = None,
+    pll: PllConfig | None = None,
     prefix: str = "mhe",
     cflags: tuple[str, ...] = DEFAULT_CFLAGS,
     cache: str | Path | None = None,
@@ -273,10 +266,9 @@ def make_c_estimator(
         Default: the estimator's.
     float32 : bool
         Single precision.
-    speed_bandwidth_hz, sign_band : float, optional
-        PLL natural frequency (Hz) and branch band (rad/s); default: the estimator's.
-    angle_output : {"pll", "mhe"}, optional
-        θ̂ from the PLL or the newest MHE state; default: the estimator's.
+    pll : PllConfig, optional
+        The angle output after the MHE (:class:`mhe_qp.config.PllConfig`); default: its
+        defaults.
     prefix : str
         C prefix.
     cflags : tuple of str
@@ -327,9 +319,7 @@ def make_c_estimator(
         form,
         prefix=prefix,
         float32=float32,
-        speed_bandwidth_hz=speed_bandwidth_hz,
-        sign_band=sign_band,
-        angle_output=angle_output,
+        pll=pll,
         cflags=cflags,
         cache=Path(cache) if cache is not None else None,
         i_max=i_max,

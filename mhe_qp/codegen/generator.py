@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import inspect
 import json
 import math
 import os
@@ -48,8 +47,8 @@ from mhe_qp import __version__
 from mhe_qp.bounds import plausible_limits
 from mhe_qp.codegen import abi
 from mhe_qp.codegen.errors import CodegenError
+from mhe_qp.config import DEFAULT_TS, EstimatorConfig, PllConfig
 from mhe_qp.errors import InvalidParameterError, MheQpError
-from mhe_qp.estimator import ANGLE_OUTPUTS, MheEstimator
 from mhe_qp.formulation import QpFormulation
 from mhe_qp.model import discretise_sx
 from mhe_qp.motor import rpm_to_omega_e
@@ -108,19 +107,20 @@ class OutputExistsError(CodegenError, FileExistsError):
 
 
 def estimator_defaults() -> dict[str, object]:
-    """Keyword defaults of :class:`~mhe_qp.estimator.MheEstimator` (read, not duplicated).
+    """The estimator's defaults that the generator uses, from :mod:`mhe_qp.config`.
 
     Returns
     -------
     dict
-        Parameter name → default, e.g. ``horizon``, ``ts``, ``discretisation``,
-        ``speed_bandwidth_hz`` (Hz) and, when the estimator has it, ``sign_band`` (rad/s).
+        ``horizon``, ``ts`` (s), ``discretisation`` and the ``[pll]`` fields
+        (``speed_bandwidth_hz`` Hz, ``sign_band`` rad/s, ``sign_hold_s`` s, ``angle_output``).
     """
-    sig = inspect.signature(MheEstimator.__init__)
+    d = EstimatorConfig()
     return {
-        name: p.default
-        for name, p in sig.parameters.items()
-        if p.default is not inspect.Parameter.empty
+        "horizon": d.mhe.horizon,
+        "ts": DEFAULT_TS,
+        "discretisation": d.discretisation,
+        **d.pll.model_dump(),
     }
 
 
@@ -587,37 +587,23 @@ def _swap_in(new: Path, out: Path) -> None:
     shutil.rmtree(aside, ignore_errors=True)
 
 
-def _check_angle_output(value: str) -> str:
-    if value not in ANGLE_OUTPUTS:
-        raise InvalidParameterError(
-            f"angle_output must be one of {', '.join(ANGLE_OUTPUTS)}, got {value!r}"
-        )
-    return str(value)
-
-
 def generation_meta(
     form: QpFormulation,
     *,
     prefix: str = "mhe",
     float32: bool = False,
-    speed_bandwidth_hz: float | None = None,
-    sign_band: float | None = None,
-    angle_output: str | None = None,
+    pll: PllConfig | None = None,
     i_max: float | None = None,
     u_max: float | None = None,
 ) -> dict:
     """The options that determine the generated code (JSON-serialisable).
 
-    Parameters are those of :func:`generate_c`; ``None`` takes the estimator's default
-    (for ``i_max``, ``u_max``: :func:`mhe_qp.bounds.plausible_limits` of the motor).
+    Parameters are those of :func:`generate_c`; ``pll=None`` takes the configuration's
+    defaults, ``i_max``/``u_max`` None :func:`mhe_qp.bounds.plausible_limits` of the motor.
     """
-    d = estimator_defaults()
-    bw = float(d["speed_bandwidth_hz"] if speed_bandwidth_hz is None else speed_bandwidth_hz)
-    sb = sign_band if sign_band is not None else d.get("sign_band", 0.0)
-    if not (math.isfinite(bw) and bw > 0):
-        raise InvalidParameterError(f"speed_bandwidth_hz must be positive, got {bw!r}")
-    if not (math.isfinite(float(sb)) and float(sb) >= 0):
-        raise InvalidParameterError(f"sign_band must be >= 0, got {sb!r}")
+    pll = PllConfig() if pll is None else pll
+    if not isinstance(pll, PllConfig):
+        raise InvalidParameterError(f"pll must be a PllConfig, got {pll!r}")
     m = form.motor
     i_def, u_def = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
     limits = {}
@@ -635,12 +621,12 @@ def generation_meta(
         "motor": {f.name: getattr(m, f.name) for f in fields(m)},
         "prefix": check_prefix(prefix),
         "float32": bool(float32),
-        "speed_bandwidth_hz": bw,
-        "sign_band": float(sb),
-        "sign_hold": max(1, round(float(d["sign_hold_s"]) / float(form.ts))),
-        "angle_output": _check_angle_output(
-            d["angle_output"] if angle_output is None else angle_output
-        ),
+        "speed_bandwidth_hz": pll.speed_bandwidth_hz,
+        "sign_band": pll.sign_band,
+        "sign_hold": max(1, round(pll.sign_hold_s / float(form.ts))),
+        "angle_output": pll.angle_output,
+        # every [pll] field (the templates read them as ``pll.<name>``)
+        "pll": pll.model_dump(),
         "i_max": limits["i_max"],
         "u_max": limits["u_max"],
         "mhe_qp_version": __version__,
@@ -658,9 +644,7 @@ def generate_c(
     *,
     prefix: str = "mhe",
     float32: bool = False,
-    speed_bandwidth_hz: float | None = None,
-    sign_band: float | None = None,
-    angle_output: str | None = None,
+    pll: PllConfig | None = None,
     raw: bool = False,
     overwrite: bool = False,
     command: str | None = None,
@@ -680,13 +664,9 @@ def generate_c(
         C symbol and file prefix.
     float32 : bool
         Generate single precision (``float``) instead of ``double``.
-    speed_bandwidth_hz : float, optional
-        PLL natural frequency (Hz); default: :class:`~mhe_qp.estimator.MheEstimator`'s.
-    sign_band : float, optional
-        Speed (electrical rad/s) above which the sign of ω̂ corrects the angle branch;
-        default: the estimator's.
-    angle_output : {"pll", "mhe"}, optional
-        θ̂ from the PLL or from the newest MHE state; default: the estimator's.
+    pll : PllConfig, optional
+        The angle output: PLL natural frequency, branch band and hold, θ̂ from the PLL or
+        from the newest MHE state (:class:`mhe_qp.config.PllConfig`; default its defaults).
     raw : bool
         Also emit the formulation's bare QP and state Functions (``<prefix>_raw.c/.h``).
     overwrite : bool
@@ -717,9 +697,7 @@ def generate_c(
         form,
         prefix=prefix,
         float32=float32,
-        speed_bandwidth_hz=speed_bandwidth_hz,
-        sign_band=sign_band,
-        angle_output=angle_output,
+        pll=pll,
         i_max=i_max,
         u_max=u_max,
     )
@@ -798,6 +776,7 @@ def generate_c(
         "functions": [abi.prototype(fn, prefix) for fn in abi.FUNCTIONS],
         "rpm": _lit(rpm),
         "omega_e": _lit(rpm_to_omega_e(rpm, m.pole_pairs)),
+        "pll": meta["pll"],
         "state_note": "window, PLL and solver work arrays",
         "raw_note": ", `" + prefix + "_raw.c/.h` (bare QP Functions)" if raw else "",
     }
