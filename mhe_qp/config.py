@@ -39,6 +39,8 @@ Layout of an estimator file (units SI; angles and speeds electrical)::
     q_diag = [0.3, 0.3, 500.0, 1e-4]
     r_var = 0.01
     p0_diag = [0.1, 0.1, 200.0, 10.0]
+    gate = 0.0                # innovation gate (Mahalanobis distance), 0 = off
+    gate_max_skips = 5
 
     [limits]                  # plausibility of a measured sample (mhe_qp.bounds)
     i_max = "auto"            # |i_α|, |i_β| above this (A) is refused like a NaN;
@@ -210,11 +212,20 @@ class EkfConfig(_Section):
         Current measurement variance (A²).
     p0_diag : 4 floats
         Initial covariance, units as ``q_diag``.
+    gate : float
+        Innovation gate: the Mahalanobis distance of the innovation above which the
+        measurement update is skipped (d² is χ²(2): 4.0 rejects 0.03 % of good samples);
+        0 = no gate.
+    gate_max_skips : int
+        Consecutive gated samples after which the next one is used anyway (≥ 1), so that a
+        filter started from a wrong angle still converges.
     """
 
     q_diag: Diag4 = (0.3, 0.3, 500.0, 1e-4)
     r_var: Positive = 0.1**2
     p0_diag: PosDiag4 = (0.1, 0.1, 200.0, 10.0)
+    gate: NonNegative = 0.0
+    gate_max_skips: int = Field(5, ge=1, le=1_000_000)
 
 
 class LimitsConfig(_Section):

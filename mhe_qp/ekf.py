@@ -52,6 +52,7 @@ from typing import TYPE_CHECKING
 
 from mhe_qp.angles import wrap_angle
 from mhe_qp.bounds import plausible_limits
+from mhe_qp.config import DEFAULT_DISCRETISATION, DEFAULT_TS, EkfConfig
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.motor import MotorParams
 
@@ -60,14 +61,16 @@ if TYPE_CHECKING:  # numpy arrays are accepted too; numpy is not needed at run t
 
 __all__ = ["DEFAULT_P0_DIAG", "DEFAULT_Q_DIAG", "DEFAULT_R_VAR", "REFERENCE_Q_DIAG", "Ekf"]
 
+# The defaults live in mhe_qp.config (EkfConfig); these names are kept for the code reading them.
+_DEFAULTS = EkfConfig()
 #: Tuned process-noise covariance per step, diag over [i_α, i_β, ω, θ] (A², A², (rad/s)², rad²).
-DEFAULT_Q_DIAG: tuple[float, float, float, float] = (0.3, 0.3, 500.0, 1e-4)
+DEFAULT_Q_DIAG: tuple[float, float, float, float] = _DEFAULTS.q_diag
 #: The starting tuning of DESIGN §4 (one public EKF for this motor), kept for comparison.
 REFERENCE_Q_DIAG: tuple[float, float, float, float] = (0.3, 0.4, 5.0, 0.1)
 #: Measurement-noise variance of each current (A²).
-DEFAULT_R_VAR: float = 0.1**2
+DEFAULT_R_VAR: float = _DEFAULTS.r_var
 #: Initial covariance, diag over [i_α, i_β, ω, θ].
-DEFAULT_P0_DIAG: tuple[float, float, float, float] = (0.1, 0.1, 200.0, 10.0)
+DEFAULT_P0_DIAG: tuple[float, float, float, float] = _DEFAULTS.p0_diag
 
 
 def _check_diag(name: str, values: Sequence[float]) -> tuple[float, float, float, float]:
@@ -117,14 +120,14 @@ class Ekf:
     def __init__(
         self,
         motor: MotorParams | None = None,
-        ts: float = 1e-4,
+        ts: float = DEFAULT_TS,
         q_diag: Sequence[float] = DEFAULT_Q_DIAG,
         r_var: float = DEFAULT_R_VAR,
         p0_diag: Sequence[float] = DEFAULT_P0_DIAG,
-        discretisation: str = "exact",
+        discretisation: str = DEFAULT_DISCRETISATION,
         *,
         gate: float | None = None,
-        gate_max_skips: int = 5,
+        gate_max_skips: int = _DEFAULTS.gate_max_skips,
         i_max: float | None = None,
         u_max: float | None = None,
     ) -> None:

@@ -66,6 +66,8 @@ def build_estimator(
             r_var=e.r_var,
             p0_diag=e.p0_diag,
             discretisation=config.discretisation,
+            gate=e.gate or None,
+            gate_max_skips=e.gate_max_skips,
             i_max=i_max,
             u_max=u_max,
         )
