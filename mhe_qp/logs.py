@@ -30,7 +30,7 @@ import csv
 import io
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,12 +48,15 @@ if TYPE_CHECKING:
 __all__ = [
     "BAD_SAMPLE_POLICIES",
     "JITTER_LIMIT",
+    "LOG_COLUMNS",
     "REQUIRED_COLUMNS",
     "TRUTH_COLUMNS",
     "LogChunk",
     "LogDataError",
     "LogStream",
+    "check_column_map",
     "format_fixed",
+    "parse_column_map",
     "write_estimate_rows",
 ]
 
@@ -61,6 +64,8 @@ __all__ = [
 REQUIRED_COLUMNS: tuple[str, ...] = ("t", "u_alpha", "u_beta", "i_alpha", "i_beta")
 #: Optional truth columns (electrical rad, electrical rad/s).
 TRUTH_COLUMNS: tuple[str, ...] = ("theta_e", "omega_e")
+#: Every column mhe-qp reads, in its order.
+LOG_COLUMNS: tuple[str, ...] = REQUIRED_COLUMNS + TRUTH_COLUMNS
 #: What to do with a non-finite or implausible current or voltage.
 BAD_SAMPLE_POLICIES: tuple[str, ...] = ("fail", "hold")
 #: Largest accepted relative deviation of a sampling step from T_s.
@@ -89,6 +94,8 @@ class LogDataError(InvalidDataError):
         1-based column number.
     name : str, optional
         Column name.
+    unit : str
+        What ``line`` counts: ``"line"`` (text files) or ``"row"`` (Parquet, MATLAB).
     """
 
     def __init__(
@@ -99,11 +106,12 @@ class LogDataError(InvalidDataError):
         line: int | None = None,
         column: int | None = None,
         name: str | None = None,
+        unit: str = "line",
     ) -> None:
         self.path, self.line, self.column, self.name = str(path), line, column, name
         where = [printable(self.path)]
         if line is not None:
-            loc = f"line {line}"
+            loc = f"{unit} {line}"
             if column is not None:
                 loc += f", column {column}"
                 if name:
@@ -145,6 +153,84 @@ class LogChunk:
         return self.t.shape[0]
 
 
+def check_column_map(columns: Mapping[str, str] | None) -> dict[str, str]:
+    """Validate a column mapping (mhe-qp name → the file's name).
+
+    Raises
+    ------
+    InvalidParameterError
+        On a key that is not one of :data:`LOG_COLUMNS`, an empty name, or two columns
+        mapped to one name.
+    """
+    out: dict[str, str] = {}
+    for canon, name in dict(columns or {}).items():
+        if canon not in LOG_COLUMNS:
+            raise InvalidParameterError(
+                f"--columns {canon}={name}: unknown column {canon!r}; "
+                f"map any of {', '.join(LOG_COLUMNS)}"
+            )
+        if not isinstance(name, str) or not name.strip():
+            raise InvalidParameterError(f"--columns {canon}=: empty column name")
+        out[canon] = name.strip()
+    names = [n.lower() for n in out.values()]
+    dup = next((n for n in names if names.count(n) > 1), None)
+    if dup is not None:
+        raise InvalidParameterError(f"--columns: two columns mapped to {dup!r}")
+    return out
+
+
+def parse_column_map(text: str | None) -> dict[str, str]:
+    """``"t=time,i_alpha=ia"`` → ``{"t": "time", "i_alpha": "ia"}`` (validated).
+
+    Raises
+    ------
+    InvalidParameterError
+        On an item without ``=`` or as :func:`check_column_map`.
+    """
+    out: dict[str, str] = {}
+    for item in (text or "").split(","):
+        if not item.strip():
+            continue
+        canon, sep, name = item.partition("=")
+        if not sep:
+            raise InvalidParameterError(
+                f"--columns {item.strip()!r}: write NAME=FILE_COLUMN, e.g. t=time,i_alpha=ia"
+            )
+        if canon.strip() in out:
+            raise InvalidParameterError(f"--columns: {canon.strip()!r} given twice")
+        out[canon.strip()] = name
+    return check_column_map(out)
+
+
+class _GzipReader:
+    """A ``.gz`` log read as its decompressed text; a corrupt stream is a LogDataError."""
+
+    def __init__(self, raw: BinaryIO, path: Path) -> None:
+        import gzip
+
+        self._raw, self._path = raw, path
+        self._gz = gzip.GzipFile(fileobj=raw, mode="rb")
+
+    def _guard(self, fn, *args):
+        import gzip
+        import zlib
+
+        try:
+            return fn(*args)
+        except (OSError, EOFError, zlib.error, gzip.BadGzipFile) as exc:
+            raise LogDataError(self._path, f"cannot decompress the log ({exc})") from None
+
+    def read(self, n: int = -1) -> bytes:
+        return self._guard(self._gz.read, n)
+
+    def readline(self, n: int = -1) -> bytes:
+        return self._guard(self._gz.readline, n)
+
+    def close(self) -> None:
+        self._gz.close()
+        self._raw.close()
+
+
 def _to_float(cell: str) -> float | None:
     """Parse one cell the way a CSV reader should (no digit separators); None if not a number."""
     s = cell.strip()
@@ -182,6 +268,9 @@ class LogStream:
         Size of the blocks read (bytes); memory use scales with it, not with the file.
     fast : FastCsv, optional
         Compiled parser tried first on each block (:mod:`mhe_qp.fastcsv`).
+    columns : mapping, optional
+        The file's name of a column by its mhe-qp name (``{"t": "time", "i_alpha": "ia"}``);
+        columns not named keep their own names.
 
     Attributes
     ----------
@@ -217,7 +306,10 @@ class LogStream:
         motor: MotorParams | None = None,
         i_max: float | None = None,
         u_max: float | None = None,
+        columns: Mapping[str, str] | None = None,
     ) -> None:
+        self._unit = "line"
+        self._rename = check_column_map(columns)
         if on_bad_sample not in BAD_SAMPLE_POLICIES:
             raise InvalidParameterError(
                 f"unknown bad-sample policy {on_bad_sample!r}; "
@@ -250,6 +342,8 @@ class LogStream:
             raise LogDataError(self.path, f"cannot open log ({exc.strerror})") from None
         try:
             self.size = self.path.stat().st_size
+            if self.path.name.lower().endswith(".gz"):
+                self._f = _GzipReader(self._f, self.path)
             self._line = 0  # lines consumed so far
             self._rest = b""
             self._last_t: float | None = None
@@ -310,6 +404,15 @@ class LogStream:
                     name=name,
                 )
             index.setdefault(key, j)
+        for canon, name in self._rename.items():  # --columns: the file's names
+            j = index.get(name.lower())
+            if j is None:
+                raise LogDataError(
+                    self.path,
+                    f"--columns {canon}={name}: no column {name!r} in the header",
+                    line=self._header_line,
+                )
+            index[canon] = j
         missing = [c for c in REQUIRED_COLUMNS if c not in index]
         if missing:
             found = ", ".join(self.columns)
@@ -416,13 +519,19 @@ class LogStream:
                         f"missing cell: the row has {len(cells)} column(s), the header {ncol}",
                         line=line_no,
                         column=col + 1,
-                        name=name,
+                        name=self._rename.get(name, name),
                     )
                 v = _to_float(cells[col])
                 if v is None:
                     shown = cells[col].strip()
                     what = f"not a number: {shown!r}" if shown else "empty cell, expected a number"
-                    raise LogDataError(self.path, what, line=line_no, column=col + 1, name=name)
+                    raise LogDataError(
+                        self.path,
+                        what,
+                        line=line_no,
+                        column=col + 1,
+                        name=self._rename.get(name, name),
+                    )
                 vals.append(v)
             rows.append(vals)
             numbers.append(line_no)
@@ -460,7 +569,8 @@ class LogStream:
             message,
             line=self._line_of(row, first, line_nos),
             column=self._usecols[col] + 1,
-            name=name,
+            name=self._rename.get(name, name),
+            unit=self._unit,
         )
 
     def _check(self, arr: np.ndarray, first: int, line_nos: np.ndarray | None) -> LogChunk:
@@ -511,7 +621,8 @@ class LogStream:
                 0,
                 first,
                 line_nos,
-                f"t = {float(t[r])!r} s does not increase (line {p_line} has t = {float(p_t)!r} s)",
+                f"t = {float(t[r])!r} s does not increase ({self._unit} {p_line} has t = "
+                f"{float(p_t)!r} s)",
             )
         if not math.isfinite(self.ts):
             if dt.size == 0:
@@ -519,6 +630,7 @@ class LogStream:
                     self.path,
                     "cannot infer T_s from a single row; give it with --ts",
                     line=self._line_of(0, first, line_nos),
+                    unit=self._unit,
                 )
             # the median of printed time stamps carries their rounding: keep 9 digits
             self.ts = float(f"{float(np.median(dt)):.9g}")

@@ -72,6 +72,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "bench_c",
     "estimate",
     "config",
+    "tune",
 )
 
 for _name in COMMAND_MODULES:

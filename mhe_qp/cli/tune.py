@@ -1,0 +1,225 @@
+"""``mhe-qp tune``: tune an estimator's weights on a log with truth; ``--identify`` the motor."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import typer
+
+from mhe_qp.cli._config import CONFIG_OPTION, SET_OPTION, resolve_config
+from mhe_qp.errors import InvalidParameterError
+
+__all__ = ["register"]
+
+_HELP = """Tune an estimator's weights on a log with truth (theta_e, omega_e), with Optuna.
+
+MHE: the formulation's weights mhe.weights.* (log-uniform, start/100 ... 100*start),
+pll.speed_bandwidth_hz (log-uniform 5 ... 200 Hz) and pll.angle_output (pll | mhe).
+EKF: ekf.q_diag (each log-uniform, start/1000 ... 1000*start) and ekf.r_var (start/100 ...
+100*start). Objective (smaller is better), electrical degrees, after --skip (0.1 s):
+theta rms + --penalty x max(0, theta max - --theta-max-bound). Seeded TPE sampler; trial 0
+is the start configuration. Writes an estimator file (--config of estimate, codegen, run)
+and prints the before/after table. --timeout makes the result depend on the machine's
+speed (how many trials fit); without it the result depends only on the inputs and --seed.
+
+With --identify: least-squares R, L, psi_f (with standard errors) from the sensored log,
+written as a motor table (--motor of estimate; also an estimator file).
+"""
+
+
+def _metrics_table(title: str, rows: list[tuple[str, dict, float | None]]):
+    from rich.table import Table
+
+    t = Table(title=title, header_style="bold")
+    for col in ("log", "estimator", "θ rms °", "θ max °", "speed rms rpm", "objective"):
+        t.add_column(col, justify="left" if col in ("log", "estimator") else "right")
+    for log_name, label, m, obj in rows:
+
+        def f(v, d=3):
+            return "-" if v is None or not math.isfinite(v) else f"{v:.{d}f}"
+
+        t.add_row(
+            log_name,
+            label,
+            f(m["theta_rms_deg"]),
+            f(m["theta_max_deg"]),
+            f(m["speed_rms_rpm"]),
+            f(obj, 4),
+        )
+    return t
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``tune`` command to ``app``."""
+
+    @app.command("tune", help=_HELP)
+    def tune_cmd(
+        input: Path = typer.Option(
+            ..., "--input", "-i", help="Log with truth (CSV, .csv.gz, Parquet, .mat)."
+        ),
+        out: Path = typer.Option(
+            ..., "--out", "-o", help="Estimator file to write (with --identify: motor table)."
+        ),
+        config: Path | None = CONFIG_OPTION,
+        sets: list[str] = SET_OPTION,
+        estimator: str | None = typer.Option(None, "--estimator", help="mhe or ekf."),
+        backend: str | None = typer.Option(
+            None, "--backend", help="python or c (compiles one library per trial)."
+        ),
+        trials: int = typer.Option(50, "--trials", help="Finished trials wanted in the study."),
+        timeout: float | None = typer.Option(
+            None, "--timeout", help="Stop after S seconds (result then depends on speed)."
+        ),
+        storage: str | None = typer.Option(
+            None, "--storage", help="Optuna storage for a resumable study: sqlite:///tune.db."
+        ),
+        study_name: str | None = typer.Option(
+            None, "--study-name", help="Study name in the storage (default: from the inputs)."
+        ),
+        validate: Path | None = typer.Option(
+            None, "--validate", help="Second log with truth: before/after on it too."
+        ),
+        seed: int = typer.Option(0, "--seed", help="Seed of the TPE sampler."),
+        skip: float = typer.Option(0.1, "--skip", help="Convergence time not scored (s)."),
+        bound: float = typer.Option(
+            10.0, "--theta-max-bound", help="θ max guard of the objective (electrical °)."
+        ),
+        penalty: float = typer.Option(
+            1.0, "--penalty", help="Objective added per degree of θ max over the bound."
+        ),
+        columns: str | None = typer.Option(
+            None, "--columns", help="Column names of the log: t=time,i_alpha=ia,..."
+        ),
+        identify: bool = typer.Option(
+            False, "--identify", help="Identify R, L, psi_f instead of tuning."
+        ),
+        window: int | None = typer.Option(
+            None, "--window", help="--identify: samples per window (default: ~1/4 turn)."
+        ),
+        progress: bool = typer.Option(
+            True, "--progress/--no-progress", help="Progress bar on stderr."
+        ),
+    ) -> None:
+        from mhe_qp.atomic import check_output, write_text
+        from mhe_qp.logs import parse_column_map
+        from mhe_qp.readers import read_log
+        from mhe_qp.tune import Objective, evaluate, tune
+
+        if estimator not in (None, "mhe", "ekf"):
+            raise InvalidParameterError(f"--estimator must be mhe or ekf, got {estimator!r}")
+        check_output(out, input_path=input, option="--out")
+        if validate is not None and Path(validate).resolve() == Path(out).resolve():
+            raise InvalidParameterError(f"--out {out}: the output would overwrite --validate")
+        colmap = parse_column_map(columns)
+        cfg = resolve_config(config, sets, estimator=estimator, backend=backend)
+        i_max, u_max = cfg.resolved_limits()
+        log_ts = None if cfg.ts == "auto" else float(cfg.ts)
+        log = read_log(
+            input, columns=colmap, require_truth=True, ts=log_ts, i_max=i_max, u_max=u_max
+        )
+        if identify:
+            _identify(log, cfg, out, input, window)
+            return
+        objective = Objective(skip_s=skip, theta_max_bound_deg=bound, penalty_per_deg=penalty)
+        vlog = None
+        if validate is not None:
+            vlog = read_log(
+                validate, columns=colmap, require_truth=True, ts=log_ts, i_max=i_max, u_max=u_max
+            )
+        from rich.console import Console
+
+        err = Console(stderr=True)
+        if progress and err.is_terminal:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+            )
+
+            with Progress(
+                TextColumn("[bold]tune"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("best {task.fields[best]}"),
+                TimeElapsedColumn(),
+                console=err,
+                transient=True,
+            ) as bar:
+                task = bar.add_task("tune", total=trials, best="-")
+
+                def on_trial(n: int, value: float, best: float) -> None:
+                    bar.update(task, completed=n + 1, best=f"{best:.4f}")
+
+                res = tune(
+                    cfg,
+                    log,
+                    trials=trials,
+                    timeout=timeout,
+                    storage=storage,
+                    study_name=study_name,
+                    seed=seed,
+                    objective=objective,
+                    on_trial=on_trial,
+                )
+        else:
+            res = tune(
+                cfg,
+                log,
+                trials=trials,
+                timeout=timeout,
+                storage=storage,
+                study_name=study_name,
+                seed=seed,
+                objective=objective,
+            )
+        write_text(out, res.config.to_toml())
+        start = cfg.resolved() if cfg.kind == "mhe" else cfg
+        rows = []
+        for name, lg in (("tuning", log), ("validation", vlog)):
+            if lg is None:
+                continue
+            for label, c in (("start", start), ("tuned", res.config)):
+                m = evaluate(c, lg, skip_s=skip)
+                rows.append((f"{name}: {lg.path.name}", label, m, objective.value(m)))
+        console = Console(width=120) if not Console().is_terminal else Console()
+        console.print(_metrics_table(f"mhe-qp tune ({cfg.kind}), {objective.describe()}", rows))
+        console.print(
+            f"{res.trials} trials in study {res.study_name} ({res.new_trials} new); "
+            "best " + ", ".join(f"{k} = {_fmt(v)}" for k, v in sorted(res.params.items()))
+        )
+        console.print(f"wrote {out}")
+
+    def _fmt(v) -> str:
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    def _identify(log, cfg, out: Path, input: Path, window: int | None) -> None:
+        from rich.console import Console
+        from rich.table import Table
+
+        from mhe_qp.atomic import write_text
+        from mhe_qp.identify import identify_motor, motor_toml
+
+        assert log.theta_e is not None and log.omega_e is not None
+        r = identify_motor(log.i, log.u, log.theta_e, log.omega_e, log.ts, window=window)
+        write_text(out, motor_toml(r, cfg.motor, source=str(input)))
+        t = Table(title=f"mhe-qp tune --identify: {input.name}", header_style="bold")
+        for col in ("parameter", "estimate", "std error", "relative", "start config"):
+            t.add_column(col, justify="left" if col == "parameter" else "right")
+        for name, unit, v, se, v0 in (
+            ("R", "Ω", r.R, r.se_R, cfg.motor.R),
+            ("L", "H", r.L, r.se_L, cfg.motor.L),
+            ("psi_f", "Wb", r.psi_f, r.se_psi_f, cfg.motor.psi_f),
+        ):
+            t.add_row(f"{name} ({unit})", f"{v:.6g}", f"{se:.3g}", f"{se / abs(v):.2%}", f"{v0:g}")
+        console = Console(width=120) if not Console().is_terminal else Console()
+        console.print(t)
+        console.print(
+            f"{r.rows // 2} windows of {r.window} samples; residual rms {r.residual_rms_v:.4g} V;"
+            f" condition {r.condition:.3g}"
+        )
+        console.print(f"wrote {out}")
+        sys.stdout.flush()
