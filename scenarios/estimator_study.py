@@ -24,6 +24,7 @@ from mhe_qp.estimator import Estimator
 from mhe_qp.factory import build_estimator
 from mhe_qp.motor import MotorParams
 from mhe_qp.simulate import simulate_open_loop
+from mhe_qp.stats import ErrorStats, theta_error_deg
 
 R_VAR = 0.02**2 + 0.005**2 / 12  # noise + quantisation variance of the drive's ADC (A²)
 
@@ -34,7 +35,7 @@ def _theta_err_deg(est: Estimator, trace) -> np.ndarray:
     th = np.empty(n)
     for k in range(n):
         th[k] = est.step(trace.y[k], trace.u[k - 1] if k else trace.u[0])[0]
-    return np.degrees(np.angle(np.exp(1j * (th - trace.theta_e))))
+    return theta_error_deg(th, trace.theta_e)
 
 
 def open_loop_table() -> list[str]:
@@ -54,9 +55,9 @@ def open_loop_table() -> list[str]:
     for ao in ("pll", "mhe"):
         cells = []
         for rpm in (70, 170, 1000):
-            rms = [np.sqrt(np.mean(_theta_err_deg(_mhe(ao), tr)[2000:] ** 2)) for tr in steady[rpm]]
+            rms = [ErrorStats.of(_theta_err_deg(_mhe(ao), tr)[2000:]).rms for tr in steady[rpm]]
             cells.append(f"{max(rms):.3f}")
-        r = [np.sqrt(np.mean(_theta_err_deg(_mhe(ao), tr)[1000:3000] ** 2)) for tr in rev]
+        r = [ErrorStats.of(_theta_err_deg(_mhe(ao), tr)[1000:3000]).rms for tr in rev]
         cells.append(f"{min(r):.1f}–{max(r):.1f}")
         lines.append(f"| `{ao}` | " + " | ".join(cells) + " |")
     return lines

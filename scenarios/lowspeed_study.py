@@ -28,6 +28,7 @@ import time
 from importlib import resources
 from pathlib import Path
 
+from mhe_qp.atomic import write_text
 from scenarios.runner import parse_scenario, run_scenario
 
 if sys.version_info >= (3, 11):
@@ -167,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     study = run_study(args.seed, progress)
     study["meta"]["wall_s"] = time.perf_counter() - t0
     if args.json is not None:
-        args.json.write_text(json.dumps(study, indent=2) + "\n", encoding="utf-8")
+        write_text(args.json, json.dumps(study, indent=2) + "\n")
     print(
         f"fig9 profile (300 … 40 rpm plateaus, 0.1 N·m), seed {study['meta']['seed']}; "
         "cell: lowest plateau held (rpm) · reference speed when control was lost · "

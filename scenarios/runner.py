@@ -40,6 +40,7 @@ from typing import Annotated
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
+from mhe_qp.atomic import atomic_write, write_text
 from mhe_qp.config import (
     EstimatorConfig,
     apply_overrides,
@@ -416,7 +417,7 @@ def save_traces(result: DriveResult, path: Path) -> None:
         arrays[f"{nm}__omega"] = e.omega
         arrays[f"{nm}__status"] = e.status
         arrays[f"{nm}__step_ns"] = e.step_ns
-    np.savez_compressed(path, **arrays)
+    atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 #: Estimator traces take these colours in order; the current traces take others (and the
@@ -469,8 +470,10 @@ def plot_result(
     import matplotlib.pyplot as plt
 
     fig = result_figure(result, title, window)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        atomic_write(path, lambda f: fig.savefig(f, dpi=110, format="png"))
+    finally:
+        plt.close(fig)
 
 
 def result_figure(result: DriveResult, title: str, window: tuple[float, float] | None = None):
@@ -536,6 +539,6 @@ def write_outputs(
             json_path = out_dir / f"{name}_metrics.json"
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(outcome.metrics, indent=2) + "\n", encoding="utf-8")
+        write_text(json_path, json.dumps(outcome.metrics, indent=2) + "\n")
         written.append(json_path)
     return written

@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from mhe_qp.atomic import atomic_write, write_text
 from mhe_qp.config import EstimatorConfig, apply_overrides
 from mhe_qp.drive.metrics import estimator_metrics
 from mhe_qp.drive.sim import DriveConfig, simulate_drive
@@ -140,8 +141,10 @@ def plot_horizon_study(study: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig = horizon_figure(study)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        atomic_write(path, lambda f: fig.savefig(f, dpi=110, format="png"))
+    finally:
+        plt.close(fig)
 
 
 def horizon_figure(study: dict):
@@ -204,7 +207,7 @@ def write_study(study: dict, json_path: Path | None, png_path: Path | None) -> N
     """Write the study JSON and/or PNG."""
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(study, indent=2) + "\n", encoding="utf-8")
+        write_text(json_path, json.dumps(study, indent=2) + "\n")
     if png_path is not None:
         png_path.parent.mkdir(parents=True, exist_ok=True)
         plot_horizon_study(study, png_path)

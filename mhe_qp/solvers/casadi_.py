@@ -25,12 +25,12 @@ included): iteration caps only, so a solve's outcome does not depend on the mach
 from __future__ import annotations
 
 import contextlib
-from collections import OrderedDict
 from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
 
+from mhe_qp.lru import LruCache
 from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import ALL_KINDS, Backend, SolverSettings
 from mhe_qp.solvers._quiet import quiet_stdout
@@ -53,7 +53,7 @@ _ITER_PLUGINS = frozenset({"qrqp", "qpoases"})
 
 #: Most conic objects kept alive (one per plugin × sparsity pattern × settings).
 _CACHE_SIZE = 256
-_cache: OrderedDict[tuple, ca.Function] = OrderedDict()
+_cache: LruCache[tuple, ca.Function] = LruCache(_CACHE_SIZE)
 
 
 def plugin_options(plugin: str, settings: SolverSettings, m: int = 1) -> dict:
@@ -156,11 +156,7 @@ def _conic(plugin: str, qp: Qp, settings: SolverSettings) -> ca.Function:
                 {"h": _sparsity(P), "a": _sparsity(A)},
                 plugin_options(plugin, settings, qp.m),
             )
-        _cache[key] = f
-        if len(_cache) > _CACHE_SIZE:
-            _cache.popitem(last=False)
-    else:
-        _cache.move_to_end(key)
+        _cache.put(key, f)
     return f
 
 

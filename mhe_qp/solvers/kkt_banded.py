@@ -19,7 +19,6 @@ even when P is singular.
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +26,7 @@ import scipy.sparse as sp
 from scipy.linalg import lapack
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
+from mhe_qp.lru import LruCache
 from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import CLOSED_FORM_KINDS, Backend, SolverSettings
 
@@ -111,7 +111,7 @@ def _layout(qp: Qp) -> BandLayout:
     return BandLayout(size, perm, kl, ku, ldab, flat)
 
 
-_cache: OrderedDict[tuple, BandLayout] = OrderedDict()
+_cache: LruCache[tuple, BandLayout] = LruCache(_CACHE_SIZE)
 
 
 def band_layout(qp: Qp) -> BandLayout:
@@ -139,11 +139,7 @@ def band_layout(qp: Qp) -> BandLayout:
     lay = _cache.get(key)
     if lay is None:
         lay = _layout(qp)
-        _cache[key] = lay
-        if len(_cache) > _CACHE_SIZE:
-            _cache.popitem(last=False)
-    else:
-        _cache.move_to_end(key)
+        _cache.put(key, lay)
     return lay
 
 

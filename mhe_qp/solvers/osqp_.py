@@ -24,13 +24,13 @@ window, so a warm start would time a solve started at its own answer.
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from mhe_qp.lru import LruCache
 from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import ALL_KINDS, Backend, SolverSettings
 
@@ -61,7 +61,7 @@ class _Cached:
     P_triu: sp.csc_matrix
 
 
-_cache: OrderedDict[tuple, _Cached] = OrderedDict()
+_cache: LruCache[tuple, _Cached] = LruCache(_CACHE_SIZE)
 
 
 def _options(qp: Qp, settings: SolverSettings) -> dict:
@@ -144,16 +144,13 @@ def _solver_for(qp: Qp, settings: SolverSettings) -> tuple[osqp.OSQP, bool]:
     key = _key(qp, settings)
     entry = _cache.get(key)
     if entry is not None:
-        _cache.move_to_end(key)
         try:
             _update(entry, qp)
             return entry.solver, True
         except Exception:  # a failed update leaves the object in an unknown state
-            del _cache[key]
+            _cache.discard(key)
     entry = _fresh(qp, settings)
-    _cache[key] = entry
-    if len(_cache) > _CACHE_SIZE:
-        _cache.popitem(last=False)
+    _cache.put(key, entry)
     return entry.solver, False
 
 

@@ -22,7 +22,6 @@ formulation) — no state of the previous window reaches the answer.
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +29,7 @@ import proxsuite
 import scipy.sparse as sp
 from proxsuite import proxqp
 
+from mhe_qp.lru import LruCache
 from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import ALL_KINDS, Backend, SolverSettings
 
@@ -137,7 +137,7 @@ def _configure(solver, settings: SolverSettings) -> None:
     s.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
 
 
-_cache: OrderedDict[tuple, tuple[_Layout, object]] = OrderedDict()
+_cache: LruCache[tuple, tuple[_Layout, object]] = LruCache(_CACHE_SIZE)
 
 
 def clear_cache() -> None:
@@ -162,21 +162,18 @@ def _solve(qp: Qp, settings: SolverSettings, module, name: str) -> Solution:
     hit = _cache.get(key)
     cached = False
     if hit is not None:
-        _cache.move_to_end(key)
         lay, solver = hit
         try:
             solver.update(*_split(qp, lay, dense), update_preconditioner=True)
             cached = True
         except Exception:  # a failed update leaves the object in an unknown state
-            del _cache[key]
+            _cache.discard(key)
     if not cached:
         lay = _layout(qp)
         solver = module.QP(qp.n, qp.eq_rows.size, qp.ineq_rows.size)
         _configure(solver, settings)
         solver.init(*_split(qp, lay, dense))
-        _cache[key] = (lay, solver)
-        if len(_cache) > _CACHE_SIZE:
-            _cache.popitem(last=False)
+        _cache.put(key, (lay, solver))
     solver.solve()
     r = solver.results
     status = _STATUS.get(r.info.status, Status.FAILED)
