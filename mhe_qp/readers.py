@@ -236,7 +236,7 @@ def _mat_vectors(path: Path) -> dict[str, np.ndarray]:
         data = scipy.io.loadmat(path, squeeze_me=False)
     except FileNotFoundError:
         raise LogDataError(path, "cannot open log (No such file or directory)") from None
-    except (OSError, ValueError, NotImplementedError, TypeError) as exc:
+    except (OSError, ValueError, NotImplementedError, TypeError, IndexError) as exc:
         raise LogDataError(path, f"not a readable MATLAB file ({exc})") from None
     return {
         k: np.asarray(v, dtype=float)
