@@ -73,6 +73,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "estimate",
     "config",
     "tune",
+    "log",
+    "motor",
 )
 
 for _name in COMMAND_MODULES:

@@ -1,0 +1,226 @@
+"""``mhe-qp log``: check a drive log, simulate one, or write the shipped sample.
+
+``log check LOG`` runs :mod:`mhe_qp.logcheck` (exit 0 nothing found, 1 warnings, 2 a log
+``estimate`` would refuse); ``log simulate`` runs :func:`mhe_qp.logsim.simulate_drive_log`
+and writes a CSV with truth; ``log sample`` writes the sample log shipped in ``mhe_qp/data``.
+"""
+
+from __future__ import annotations
+
+import io
+import itertools
+import math
+import sys
+from importlib import resources
+from pathlib import Path
+
+import typer
+
+from mhe_qp.errors import InvalidParameterError
+
+__all__ = ["parse_profile", "register"]
+
+_SAMPLE_LOG = "sample_log.csv"
+
+
+def parse_profile(spec: str) -> float | list[tuple[float, float]]:
+    """``"1000"`` → 1000 rpm; ``"0:500,0.1:500,0.1001:1000"`` → (t s, rpm) points.
+
+    Raises
+    ------
+    InvalidParameterError
+        On a malformed value or points out of time order.
+    """
+    text = spec.strip()
+    try:
+        if ":" not in text:
+            value = float(text)
+            if not math.isfinite(value):
+                raise ValueError
+            return value
+        points = []
+        for item in text.split(","):
+            t_s, _, rpm = item.partition(":")
+            points.append((float(t_s), float(rpm)))
+    except ValueError:
+        raise InvalidParameterError(
+            f"--speed {spec!r}: write a speed in rpm (1000) or time:rpm points "
+            "(0:500,0.1:500,0.1001:1000)"
+        ) from None
+    if any(not (math.isfinite(t) and math.isfinite(r)) for t, r in points):
+        raise InvalidParameterError(f"--speed {spec!r}: times and speeds must be finite")
+    if any(b[0] < a[0] for a, b in itertools.pairwise(points)):
+        raise InvalidParameterError(f"--speed {spec!r}: the times must not decrease")
+    return points
+
+
+def _log_csv(log, truth: bool) -> bytes:
+    import numpy as np
+
+    cols = [log.t, log.u[:, 0], log.u[:, 1], log.i[:, 0], log.i[:, 1]]
+    names = ["t", "u_alpha", "u_beta", "i_alpha", "i_beta"]
+    if truth:
+        cols += [log.theta_e, log.omega_e]
+        names += ["theta_e", "omega_e"]
+    buf = io.BytesIO()
+    np.savetxt(
+        buf,
+        np.column_stack(cols),
+        fmt="%.10g",
+        delimiter=",",
+        header=",".join(names),
+        comments="",
+    )
+    return buf.getvalue()
+
+
+def sample_log_bytes() -> bytes:
+    """The sample log shipped with mhe-qp (``mhe_qp/data/sample_log.csv``)."""
+    return resources.files("mhe_qp").joinpath("data", _SAMPLE_LOG).read_bytes()
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``log`` command group to ``app``."""
+    group = typer.Typer(
+        help="Drive logs: check one for set-up mistakes, simulate one, write the sample.",
+        no_args_is_help=True,
+    )
+
+    @group.command("check")
+    def check(
+        log: Path = typer.Argument(
+            ..., help="Drive log CSV (t, u_alpha, u_beta, i_alpha, i_beta)."
+        ),
+        motor: Path | None = typer.Option(
+            None, "--motor", help="Motor TOML (default: the paper's motor)."
+        ),
+        ts: float | None = typer.Option(
+            None, "--ts", help="Sample time (s); default: the median step of t."
+        ),
+        rows: int = typer.Option(200_000, "--rows", help="Rows checked, from the top."),
+    ) -> None:
+        """Look for set-up mistakes: voltage one row off, mA, swapped α/β, jitter, pole pairs.
+
+        Prints one line per finding with what to do; exit code 0 when nothing was found,
+        1 with warnings, 2 when ``estimate`` would refuse the log (the error line).
+        """
+        from mhe_qp.logcheck import check_log
+        from mhe_qp.logs import LogStream
+        from mhe_qp.motor import MotorParams
+
+        if rows < 16:
+            raise InvalidParameterError(f"--rows must be at least 16, got {rows}")
+        model = (
+            MotorParams.from_toml(motor, required=("R", "L", "psi_f", "pole_pairs"))
+            if motor is not None
+            else MotorParams()
+        )
+        findings = check_log(log, model, ts=ts, max_rows=rows)
+        for f in findings:
+            typer.echo(f"mhe-qp: warning: {f}", err=True)
+        # the whole file through the reader estimate uses: its refusal is exit code 2
+        with LogStream(log, ts=ts, motor=model) as stream:
+            n = 0
+            for chunk in stream:
+                n += len(chunk)
+            truth = "with truth" if stream.has_truth else "no truth columns"
+            summary = f"{log}: {n} rows, T_s = {stream.ts:.6g} s, {truth}"
+        verdict = f"{len(findings)} warning(s)" if findings else "no problems found"
+        sys.stdout.write(f"{summary}; {verdict}\n")
+        if findings:
+            raise typer.Exit(1)
+
+    @group.command("simulate")
+    def simulate(
+        out: Path = typer.Option(..., "--out", "-o", help="CSV to write (- for stdout)."),
+        speed: str = typer.Option(
+            "1000",
+            "--speed",
+            help="Mechanical speed reference: rpm, or time:rpm points interpolated linearly "
+            "(0:500,0.1:500,0.1001:1000).",
+        ),
+        duration: float = typer.Option(0.25, "--duration", help="Length of the log (s)."),
+        load: float = typer.Option(1.0, "--load", help="Constant load torque (N·m)."),
+        noise: float = typer.Option(0.01, "--noise", help="Current-sensor noise, std (A)."),
+        motor: Path | None = typer.Option(
+            None, "--motor", help="Motor TOML of the simulated motor (default: the paper's)."
+        ),
+        ts: float = typer.Option(1e-4, "--ts", help="Sampling = switching period (s)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
+        vdc: float = typer.Option(311.0, "--vdc", help="DC-link voltage (V)."),
+        pwm: bool = typer.Option(
+            True, "--pwm/--average", help="Switching SVPWM inverter, or the average voltage."
+        ),
+        delay: bool = typer.Option(
+            True, "--delay/--no-delay", help="One-sample computational delay of the control."
+        ),
+        truth: bool = typer.Option(
+            True, "--truth/--no-truth", help="Write the true theta_e, omega_e columns."
+        ),
+        theta0: float = typer.Option(0.0, "--theta0", help="Electrical angle at t = 0 (rad)."),
+    ) -> None:
+        """Simulate a speed-controlled drive and write its log (CSV, truth columns included).
+
+        Sensored closed loop (speed PI, dq current PI at the true angle), switching SVPWM
+        inverter, currents sampled at the carrier valley with Gaussian noise. Row k: t_k,
+        u (average over [t_k, t_k + T_s)), i sampled at t_k, θ_e, ω_e (electrical rad, rad/s).
+        """
+        from mhe_qp.atomic import check_output, write_bytes
+        from mhe_qp.bounds import MAX_LOAD_NM, MAX_SAMPLES, MAX_TS_S, MAX_VOLTAGE_V, MIN_TS_S
+        from mhe_qp.logsim import simulate_drive_log
+        from mhe_qp.motor import MotorParams
+
+        check_output(out, allow_stdout=True, option="--out")
+        if not (math.isfinite(ts) and MIN_TS_S <= ts <= MAX_TS_S):
+            raise InvalidParameterError(f"--ts must be {MIN_TS_S:g} … {MAX_TS_S:g} s, got {ts!r}")
+        if not (math.isfinite(duration) and duration > 0):
+            raise InvalidParameterError(f"--duration must be positive (s), got {duration!r}")
+        if duration / ts > MAX_SAMPLES:
+            raise InvalidParameterError(
+                f"--duration {duration:g} s at T_s = {ts:g} s is more than {MAX_SAMPLES} samples"
+            )
+        if not (math.isfinite(load) and abs(load) <= MAX_LOAD_NM):
+            raise InvalidParameterError(f"--load must be within ±{MAX_LOAD_NM:g} N·m")
+        if not (math.isfinite(noise) and noise >= 0):
+            raise InvalidParameterError(f"--noise must be >= 0 (A), got {noise!r}")
+        if not (math.isfinite(vdc) and 0 < vdc <= MAX_VOLTAGE_V):
+            raise InvalidParameterError(f"--vdc must be 0 … {MAX_VOLTAGE_V:g} V, got {vdc!r}")
+        if not math.isfinite(theta0):
+            raise InvalidParameterError(f"--theta0 must be finite, got {theta0!r}")
+        if seed < 0:
+            raise InvalidParameterError(f"--seed must be >= 0, got {seed}")
+        profile = parse_profile(speed)
+        m = MotorParams.from_toml(motor) if motor is not None else MotorParams()
+        log = simulate_drive_log(
+            m,
+            profile,
+            duration,
+            ts=ts,
+            load_nm=load,
+            vdc=vdc,
+            pwm=pwm,
+            delay=delay,
+            noise_std=noise,
+            theta0=theta0,
+            seed=seed,
+        )
+        write_bytes(out, _log_csv(log, truth), allow_stdout=True)
+        if str(out) != "-":
+            typer.echo(f"wrote {out}: {log.t.size} rows, T_s = {ts:g} s", err=True)
+
+    @group.command("sample")
+    def sample(
+        out: Path = typer.Option(..., "--out", "-o", help="CSV to write (- for stdout)."),
+    ) -> None:
+        """Write the sample log shipped with mhe-qp (paper's motor, 0.25 s, with truth).
+
+        Made by ``mhe-qp log simulate --speed 0:500,0.1:500,0.1001:1000 --duration 0.25``
+        (1 N·m load, 0.01 A noise, T_s = 100 µs, seed 0).
+        """
+        from mhe_qp.atomic import write_bytes
+
+        write_bytes(out, sample_log_bytes(), allow_stdout=True)
+        if str(out) != "-":
+            typer.echo(f"wrote {out}", err=True)
+
+    app.add_typer(group, name="log")

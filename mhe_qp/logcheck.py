@@ -1,0 +1,513 @@
+"""Plausibility checks of a drive log: the mistakes a data logger's set-up makes.
+
+``mhe-qp log check LOG [--motor M]`` and ``mhe-qp estimate`` (as warnings) run them. Each
+finding is one line saying what looks wrong and what to do. The checks, on the first
+:data:`DEFAULT_MAX_ROWS` rows:
+
+``sampling``
+    jitter of ``t``: a step more than 0.1 % away from the median step T_s (``estimate``
+    refuses more than 1 %); gaps.
+``current-unit``
+    currents in mA instead of A: R·|i| far above what the voltages and the back-EMF allow,
+    or a one-step model that needs a back-EMF many times the rated one.
+``axes``
+    α and β swapped, or the sign of β flipped, in the currents or the voltages: with truth
+    columns the one-step model residual of each candidate repair is compared; without them
+    the current and voltage vectors must turn the same way.
+``voltage-shift``
+    the voltage column one row early or late (e.g. the voltage *commanded* at t_k logged in
+    row k, while it is applied over [t_{k+1}, t_{k+2})): the one-step model residual
+    i_{k+1} − A_d i_k − B_d u_{k+s} is compared for s = −1, 0, +1. With truth columns the
+    back-EMF is computed from θ, ω; without them it is removed by a filter that annihilates
+    any vector turning at the speed of the data (the back-EMF, and every steady voltage
+    too), so only voltage *changes* are seen — a steady log cannot reveal a shift (it acts
+    as an angle offset of ω·T_s) and the check then stays silent.
+``pole-pairs``
+    with truth columns: ``omega_e`` against dθ_e/dt, and the rotation of the voltage vector
+    against ``omega_e`` (a wrong pole-pair count scales one of them).
+
+Conventions (DESIGN §5): αβ from the peak amplitude-invariant Clarke transform, α on phase
+a, θ electrical with the d axis on the PM flux; row k holds i sampled at t_k and u, the
+average voltage over [t_k, t_k + T_s).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mhe_qp.errors import InvalidDataError
+from mhe_qp.motor import MotorParams
+
+__all__ = [
+    "DEFAULT_MAX_ROWS",
+    "Finding",
+    "check_arrays",
+    "check_log",
+    "read_log_arrays",
+    "warn_log",
+]
+
+#: Rows read by the checks (from the top of the log).
+DEFAULT_MAX_ROWS = 200_000
+#: Relative jitter of t above which ``sampling`` warns (``estimate`` refuses above 1 %).
+JITTER_WARN = 1e-3
+_DELIMITERS = (",", ";", "\t")
+_TRUTH_FIX = 0.6  # a repair must cut the residual rms to this fraction to be reported
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One thing that looks wrong in a log.
+
+    Attributes
+    ----------
+    check : str
+        ``sampling``, ``current-unit``, ``axes``, ``voltage-shift`` or ``pole-pairs``.
+    message : str
+        One line: what looks wrong, the evidence, and what to do.
+    """
+
+    check: str
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.check}: {self.message}"
+
+
+@dataclass(frozen=True)
+class LogArrays:
+    """The columns the checks use (n rows)."""
+
+    t: np.ndarray
+    u: np.ndarray  # complex u_α + j u_β (V)
+    i: np.ndarray  # complex i_α + j i_β (A)
+    theta_e: np.ndarray | None
+    omega_e: np.ndarray | None
+
+
+# ---------------------------------------------------------------------------------- reading
+def read_log_arrays(path: str | Path, max_rows: int = DEFAULT_MAX_ROWS) -> LogArrays:
+    """The first ``max_rows`` rows of a log, without the sampling checks of ``estimate``.
+
+    Raises
+    ------
+    InvalidDataError
+        If the file cannot be read or parsed (then ``estimate`` would refuse it too; the
+        :class:`mhe_qp.logs.LogStream` error, naming line and column, is raised).
+    """
+    from mhe_qp.logs import LogStream
+
+    p = Path(path)
+    try:
+        with open(p, encoding="utf-8-sig", newline="") as f:
+            header = ""
+            skip = 0
+            for line in f:
+                skip += 1
+                if line.strip():
+                    header = line.rstrip("\r\n")
+                    break
+            counts = {d: header.count(d) for d in _DELIMITERS}
+            delim = max(_DELIMITERS, key=lambda d: (counts[d], d == ","))
+            names = [c.strip().lower() for c in next(csv.reader([header], delimiter=delim))]
+        cols = ["t", "u_alpha", "u_beta", "i_alpha", "i_beta"]
+        truth = all(c in names for c in ("theta_e", "omega_e"))
+        if truth:
+            cols += ["theta_e", "omega_e"]
+        use = [names.index(c) for c in cols]
+        arr = np.loadtxt(
+            p,
+            delimiter=delim,
+            skiprows=skip,
+            usecols=use,
+            max_rows=max_rows,
+            ndmin=2,
+            comments=None,
+            quotechar='"',
+            encoding="utf-8-sig",
+        )
+        if arr.shape[0] < 1 or not np.all(np.isfinite(arr[:, :5])):
+            raise ValueError
+    except (OSError, ValueError, StopIteration, csv.Error, UnicodeDecodeError):
+        with LogStream(p, on_bad_sample="fail") as stream:  # raises the precise error
+            for _ in stream:
+                pass
+        raise InvalidDataError(f"{p}: cannot read the log for the checks") from None
+    return LogArrays(
+        t=arr[:, 0],
+        u=arr[:, 1] + 1j * arr[:, 2],
+        i=arr[:, 3] + 1j * arr[:, 4],
+        theta_e=arr[:, 5] if truth else None,
+        omega_e=arr[:, 6] if truth else None,
+    )
+
+
+# ---------------------------------------------------------------------------------- model
+def _model(motor: MotorParams, ts: float, omega: np.ndarray):
+    """Exact ZOH current step in complex form: i⁺ = e·i + g·u + c(ω)·φ (φ = ω e^{jθ})."""
+    a = motor.R / motor.L
+    e = math.exp(-a * ts)
+    g = (1.0 - e) / motor.R
+    m = (np.exp(1j * omega * ts) - e) / (a + 1j * omega)
+    c = -1j * (motor.psi_f / motor.L) * m
+    return e, g, c
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.abs(x) ** 2))) if x.size else math.nan
+
+
+def _swap(z: np.ndarray) -> np.ndarray:
+    return z.imag + 1j * z.real
+
+
+_AXIS_FIXES = {
+    "none": (lambda i: i, lambda u: u),
+    "currents α/β swapped": (_swap, lambda u: u),
+    "voltages α/β swapped": (lambda i: i, _swap),
+    "currents and voltages α/β swapped": (_swap, _swap),
+    "sign of i_beta flipped": (np.conj, lambda u: u),
+    "sign of u_beta flipped": (lambda i: i, np.conj),
+    "signs of i_beta and u_beta flipped": (np.conj, np.conj),
+}
+
+
+def _block_turn(z: np.ndarray, ts: float, block: int = 64, lag: int = 8) -> np.ndarray:
+    """Rotation rate of a complex signal per block of samples (rad/s), noise averaged out.
+
+    Per block, the angle of Σ z_{k+lag}·conj(z_k) over the block, divided by lag·T_s; NaN
+    where the vector is too small or turns too erratically to tell.
+    """
+    n = (z.size - lag) // block
+    if n < 1:
+        return np.empty(0)
+    prod = (z[lag : lag + n * block] * np.conj(z[: n * block])).reshape(n, block)
+    tot = prod.sum(axis=1)
+    coherent = np.abs(tot) > 0.5 * np.abs(prod).sum(axis=1)
+    rate = np.angle(tot) / (lag * ts)
+    rate[~coherent] = np.nan
+    return rate
+
+
+def _block_mean(x: np.ndarray, block: int = 64, lag: int = 8) -> np.ndarray:
+    n = (x.size - lag) // block
+    return x[: n * block].reshape(n, block).mean(axis=1) if n >= 1 else np.empty(0)
+
+
+def _annihilate(r: np.ndarray, block: int = 256) -> np.ndarray:
+    """r_{k+1} − z r_k with z fitted per block: removes a vector turning at a steady rate."""
+    out = np.empty(max(r.size - 1, 0), dtype=complex)
+    for s in range(0, out.size, block):
+        a, b = r[s : s + block], r[s + 1 : s + block + 1]
+        n = min(a.size, b.size)
+        a, b = a[:n], b[:n]
+        den = float(np.sum(np.abs(a) ** 2))
+        z = complex(np.sum(b * np.conj(a)) / den) if den > 0 else 0.0
+        out[s : s + n] = b - z * a
+    return out
+
+
+# ---------------------------------------------------------------------------------- checks
+def check_arrays(
+    t: np.ndarray,
+    u: np.ndarray,
+    i: np.ndarray,
+    *,
+    motor: MotorParams | None = None,
+    theta_e: np.ndarray | None = None,
+    omega_e: np.ndarray | None = None,
+    ts: float | None = None,
+) -> list[Finding]:
+    """Run every check on arrays of a log.
+
+    Parameters
+    ----------
+    t : ndarray (n,)
+        Sample times (s).
+    u, i : ndarray (n, 2) or complex (n,)
+        Voltages u_α, u_β (V, average over [t_k, t_k + T_s)) and currents i_α, i_β (A,
+        sampled at t_k).
+    motor : MotorParams, optional
+        The motor (default: the paper's).
+    theta_e, omega_e : ndarray (n,), optional
+        True electrical angle (rad) and speed (rad/s).
+    ts : float, optional
+        Sample time (s); default the median step of ``t``.
+
+    Returns
+    -------
+    list of Finding
+        Empty when nothing looks wrong.
+    """
+    motor = motor or MotorParams()
+    t = np.asarray(t, dtype=float)
+    u = _complex(u)
+    i = _complex(i)
+    out: list[Finding] = []
+    if t.size < 8:
+        return out
+    dt = np.diff(t)
+    ts = float(ts) if ts is not None else float(np.median(dt))
+    if not (math.isfinite(ts) and ts > 0):
+        return [Finding("sampling", "t does not increase: write t in seconds, one row per period")]
+    out += _check_sampling(dt, ts)
+    truth = theta_e is not None and omega_e is not None
+    if truth:
+        th = np.asarray(theta_e, dtype=float)
+        w = np.asarray(omega_e, dtype=float)
+        out += _check_pole_pairs(th, w, u, ts, motor)
+        out += _check_with_truth(u, i, th, w, ts, motor)
+    else:
+        out += _check_without_truth(u, i, ts, motor)
+    return out
+
+
+def _complex(x) -> np.ndarray:
+    a = np.asarray(x)
+    if np.iscomplexobj(a):
+        return a.astype(complex)
+    a = a.astype(float)
+    return a[:, 0] + 1j * a[:, 1]
+
+
+def _check_sampling(dt: np.ndarray, ts: float) -> list[Finding]:
+    dev = np.abs(dt - ts) / ts
+    worst = float(np.max(dev))
+    if worst <= JITTER_WARN:
+        return []
+    k = int(np.argmax(dev))
+    gaps = int(np.sum(dt > 1.5 * ts))
+    what = (
+        f"{gaps} gap(s) in t (the largest {float(np.max(dt)) / ts:.1f} T_s)"
+        if gaps
+        else f"t jitters by up to {100 * worst:.2g} % of T_s = {ts:.6g} s (row {k + 2})"
+    )
+    verdict = "estimate refuses more than 1 %" if worst > 0.01 else "estimate accepts up to 1 %"
+    return [
+        Finding(
+            "sampling",
+            f"{what}; {verdict}, the model assumes a constant T_s: log the PWM period counter "
+            "times T_s as t, or resample the log at a constant step",
+        )
+    ]
+
+
+def _check_pole_pairs(
+    th: np.ndarray, w: np.ndarray, u: np.ndarray, ts: float, motor: MotorParams
+) -> list[Finding]:
+    out: list[Finding] = []
+    dth = np.diff(np.unwrap(th)) / ts
+    wm = 0.5 * (w[1:] + w[:-1])
+    moving = np.abs(wm) > 1e-3 * max(float(np.max(np.abs(wm))), 1e-9)
+    if np.count_nonzero(moving) < 8 or float(np.max(np.abs(wm))) < 1.0:
+        return out
+    ratio = float(np.sum(dth[moving] * wm[moving]) / np.sum(wm[moving] ** 2))
+    if abs(ratio - 1.0) > 0.1:
+        out.append(
+            Finding(
+                "pole-pairs",
+                f"d(theta_e)/dt is {ratio:.3g} × omega_e: one of them is not electrical or uses "
+                f"another pole-pair count (motor: {motor.pole_pairs}); write both electrical "
+                "(theta_e = p·θ_mech, omega_e = p·ω_mech)",
+            )
+        )
+        return out
+    rot = _block_turn(u, ts)
+    wb = _block_mean(w)
+    sel = np.isfinite(rot) & (np.abs(wb) > 0.2 * float(np.max(np.abs(wb))))
+    if np.count_nonzero(sel) < 4:
+        return out
+    k = float(np.sum(rot[sel] * wb[sel]) / np.sum(wb[sel] ** 2))
+    if k > 0 and abs(k - 1.0) > 0.15:
+        p_true = k * motor.pole_pairs
+        hint = (
+            f"the motor probably has {round(p_true)} pole pairs"
+            if abs(p_true - round(p_true)) < 0.15 * p_true and round(p_true) >= 1
+            else "check the pole-pair count"
+        )
+        out.append(
+            Finding(
+                "pole-pairs",
+                f"the voltage vector turns {k:.3g} × as fast as omega_e: theta_e and omega_e "
+                f"were computed with a wrong pole-pair count ({motor.pole_pairs} in the motor); "
+                f"{hint}: fix pole_pairs in the motor file and the logger",
+            )
+        )
+    return out
+
+
+def _truth_residual(
+    i: np.ndarray, u: np.ndarray, th: np.ndarray, w: np.ndarray, ts: float, motor, s: int = 0
+) -> np.ndarray:
+    e, g, c = _model(motor, ts, w)
+    k = np.arange(1, i.size - 2)
+    return i[k + 1] - e * i[k] - c[k] * w[k] * np.exp(1j * th[k]) - g * u[k + s]
+
+
+def _check_with_truth(u, i, th, w, ts, motor) -> list[Finding]:
+    out: list[Finding] = []
+    # currents in mA and the axes: the candidate repair with the smallest residual
+    best_name, best = "none", math.inf
+    base = math.nan
+    for scale_name, scale in (("", 1.0), ("mA", 1e-3)):
+        for name, (fi, fu) in _AXIS_FIXES.items():
+            r = _rms(_truth_residual(fi(i * scale), fu(u), th, w, ts, motor))
+            key = (scale_name, name)
+            if key == ("", "none"):
+                base = r
+            if r < best:
+                best_name, best = key, r
+    if best_name != ("", "none") and best < _TRUTH_FIX * base:
+        unit, axes = best_name
+        if unit:
+            out.append(
+                Finding(
+                    "current-unit",
+                    f"the one-step model fits {base / best:.0f}× better with the currents "
+                    "divided by 1000: they look like mA; write i_alpha, i_beta in A",
+                )
+            )
+        if axes != "none":
+            out.append(
+                Finding(
+                    "axes",
+                    f"{axes} (the one-step model fits {base / best:.1f}× better with that undone): "
+                    "fix the logger's Clarke transform (α on phase a, β = (i_b − i_c)/√3, "
+                    "amplitude-invariant)",
+                )
+            )
+        fi, fu = _AXIS_FIXES[axes]
+        i, u = fi(i * (1e-3 if unit else 1.0)), fu(u)
+    # voltage alignment
+    r = {s: _truth_residual(i, u, th, w, ts, motor, s) for s in (-1, 0, 1)}
+    rms = {s: _rms(v) for s, v in r.items()}
+    floor = min(rms.values())
+    _, g, _ = _model(motor, ts, w)
+    k = np.arange(1, i.size - 2)
+    matter = {s: g * _rms(u[k + s] - u[k]) for s in (-1, 1)}
+    s_best = min(rms, key=rms.get)
+    if s_best != 0 and matter[s_best] > 2.0 * floor and rms[s_best] < _TRUTH_FIX * rms[0]:
+        out.append(_shift_finding(s_best, rms[0] / rms[s_best]))
+    elif max(matter.values()) <= 2.0 * floor:  # too slow to tell from the rotation: transients
+        f = _shift_from_transients(u, i, ts, motor)
+        if f is not None:
+            out.append(f)
+    return out
+
+
+def _shift_finding(s: int, factor: float) -> Finding:
+    # s is the offset that fits: the voltage over [t_k, t_k + T_s) is in row k + s
+    if s > 0:
+        what = "is in row k+1 (logged one row late); move u_alpha, u_beta one row up"
+    else:
+        what = (
+            "is in row k-1 (logged one row early, e.g. the voltage commanded at t_(k-1)); "
+            "move u_alpha, u_beta one row down"
+        )
+    return Finding(
+        "voltage-shift",
+        f"the voltage applied over [t_k, t_k + T_s) {what} (the one-step model fits "
+        f"{factor:.1f}× better so); row k must hold the average voltage over [t_k, t_k + T_s)",
+    )
+
+
+def _shift_from_transients(u, i, ts, motor) -> Finding | None:
+    """Voltage alignment from voltage changes alone (no θ needed)."""
+    a = motor.R / motor.L
+    e = math.exp(-a * ts)
+    g = (1.0 - e) / motor.R
+    k = np.arange(1, i.size - 2)
+    w = {s: _annihilate(i[k + 1] - e * i[k] - g * u[k + s]) for s in (-1, 0, 1)}
+    excite = np.abs(_annihilate(g * u[k]))
+    noise = min(float(np.median(np.abs(v))) for v in w.values()) * 1.5
+    sel = excite > 3.0 * noise
+    if np.count_nonzero(sel) < 3:
+        return None
+    rms = {s: _rms(v[sel]) for s, v in w.items()}
+    s_best = min(rms, key=rms.get)
+    if s_best != 0 and rms[s_best] < _TRUTH_FIX * rms[0]:
+        return _shift_finding(s_best, rms[0] / rms[s_best])
+    return None
+
+
+def _check_without_truth(u, i, ts, motor) -> list[Finding]:
+    out: list[Finding] = []
+    e_rated = motor.psi_f * motor.rated_rpm * 2.0 * math.pi / 60.0 * motor.pole_pairs
+    i99 = float(np.quantile(np.abs(i), 0.99))
+    u99 = float(np.quantile(np.abs(u), 0.99))
+    # one-step model without the back-EMF: what is left is the back-EMF term c·φ
+    a = motor.R / motor.L
+    e = math.exp(-a * ts)
+    g = (1.0 - e) / motor.R
+    r = i[2:] - e * i[1:-1] - g * u[1:-1]
+    emf_gain = (motor.psi_f / motor.L) * ts  # |c|·ω ≈ ψ_f T_s ω / L
+    w_implied = float(np.median(np.abs(r))) / emf_gain  # electrical rad/s
+    w_rated = e_rated / motor.psi_f
+    static = motor.R * i99 > 3.0 * (u99 + 2.0 * e_rated)
+    dynamic = w_implied > 20.0 * w_rated
+    if static or dynamic:
+        evidence = (
+            f"R·|i| reaches {motor.R * i99:.3g} V against |u| ≤ {u99:.3g} V"
+            if static
+            else f"the one-step model needs a back-EMF of {w_implied / w_rated:.0f}× the rated one"
+        )
+        out.append(
+            Finding(
+                "current-unit",
+                f"{evidence}: currents in mA instead of A (or a wrong motor file?); write "
+                "i_alpha, i_beta in A",
+            )
+        )
+        return out
+    # axes: current and voltage vectors must turn the same way
+    ri, ru = _block_turn(i, ts), _block_turn(u, ts)
+    sel = np.isfinite(ri) & np.isfinite(ru) & (np.abs(ru) > 2.0 * math.pi * 2.0)  # > 2 Hz el.
+    if np.count_nonzero(sel) >= 4 and np.mean(np.sign(ri[sel]) == np.sign(ru[sel])) < 0.2:
+        out.append(
+            Finding(
+                "axes",
+                "the current and voltage vectors turn in opposite directions: α/β swapped or "
+                "the sign of β flipped in one of them; fix the logger's Clarke transform "
+                "(α on phase a, β = (x_b − x_c)/√3)",
+            )
+        )
+        return out
+    f = _shift_from_transients(u, i, ts, motor)
+    if f is not None:
+        out.append(f)
+    return out
+
+
+# ---------------------------------------------------------------------------------- files
+def check_log(
+    path: str | Path,
+    motor: MotorParams | None = None,
+    *,
+    ts: float | None = None,
+    max_rows: int = DEFAULT_MAX_ROWS,
+) -> list[Finding]:
+    """Run every check on the first ``max_rows`` rows of a log file.
+
+    Raises
+    ------
+    InvalidDataError
+        If the log cannot be read (the message names line and column).
+    """
+    a = read_log_arrays(path, max_rows)
+    return check_arrays(a.t, a.u, a.i, motor=motor, theta_e=a.theta_e, omega_e=a.omega_e, ts=ts)
+
+
+def warn_log(path: str | Path, motor: MotorParams | None = None, *, ts: float | None = None):
+    """The findings of :func:`check_log` as lines, for ``estimate``; never raises on bad data.
+
+    A log that cannot be read gives no warnings: ``estimate`` then reports the error itself.
+    """
+    try:
+        return [str(f) for f in check_log(path, motor, ts=ts, max_rows=50_000)]
+    except (InvalidDataError, OSError, ValueError):
+        return []
