@@ -2,10 +2,10 @@
 
 Method (also in the README):
 
-* Data: one open-loop run of the paper's motor at ``rpm`` (current noise 0.01 A, random
-  voltage excitation, seeded), cut into ``windows`` consecutive distinct windows per
-  horizon; priors are the true x_{k−N} plus seeded errors. Every formulation and solver
-  sees the same windows at a given horizon.
+* Data: one open-loop run of ``motor`` (default the paper's) at ``rpm`` and ``ts``
+  (current noise 0.01 A, random voltage excitation, seeded), cut into ``windows``
+  consecutive distinct windows per horizon; priors are the true x_{k−N} plus seeded
+  errors. Every formulation and solver sees the same windows at a given horizon.
 * Reference: the same formulation's QP on the same window solved by
   :func:`solvers_compare.tolerances.reference_solve`.
 * Timing: one untimed warm-up solve, then ``repeats`` solves of every window; the
@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -34,6 +34,7 @@ from threadpoolctl import threadpool_limits
 from formulations import available_formulations, build_formulation, get_builder
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import Window, check_horizon
+from mhe_qp.model import check_ts
 from mhe_qp.motor import MotorParams
 from mhe_qp.qp import Qp, Status
 from mhe_qp.simulate import simulate_open_loop, windows_from_trace
@@ -95,6 +96,9 @@ class CompareConfig:
         The simulated motor, also the estimator model.
     ts : float
         Sample time (s).
+    weights : mapping
+        Formulation name → its weights (``build_formulation`` keywords); a formulation not
+        named here uses its defaults.
     """
 
     horizons: Sequence[int] = DEFAULT_HORIZONS
@@ -109,8 +113,10 @@ class CompareConfig:
     residual_tol: float = 1e-6
     motor: MotorParams = field(default_factory=MotorParams)
     ts: float = 1e-4
+    weights: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        check_ts(self.ts)
         for n in self.horizons:
             check_horizon(n)
         if not self.horizons:
@@ -135,6 +141,10 @@ class CompareConfig:
             get_backend(s)
         for f in self.formulations:
             get_builder(f)
+        from mhe_qp.registry import formulation_info
+
+        for f, w in self.weights.items():
+            formulation_info(f).resolve_weights(w)  # a weight the formulation lacks: one line
 
 
 @dataclass
@@ -243,7 +253,9 @@ def _run_compare(
         windows = make_windows(config, N)
         for fname in config.formulations:
             tick(f"N={N} {fname}: build + reference", 0)
-            form = build_formulation(fname, N, motor=config.motor, ts=config.ts)
+            form = build_formulation(
+                fname, N, motor=config.motor, ts=config.ts, **dict(config.weights.get(fname, {}))
+            )
             form.qp(windows[0])  # warm-up
             qps, build_t = [], []
             for w in windows:

@@ -31,7 +31,18 @@ def compare(
     solvers: str = typer.Option("all", help="'all' or comma-separated solver names."),
     formulations: str = typer.Option("all", help="'all' or comma-separated formulations."),
     windows: int = typer.Option(200, help="Distinct windows per horizon."),
-    rpm: float = typer.Option(1000.0, help="Speed of the simulated run (mechanical rpm)."),
+    rpm: float | None = typer.Option(
+        None, help="Speed of the simulated run (mechanical rpm); default half the rated speed."
+    ),
+    motor: Path | None = typer.Option(
+        None, "--motor", help="Motor TOML: simulated motor and estimator model (default: paper's)."
+    ),
+    ts: float | None = typer.Option(None, "--ts", help="Sample time (s); default 1e-4."),
+    config_path: Path | None = typer.Option(
+        None,
+        "--config",
+        help="Estimator file: its motor, ts and the weights of its formulation are used.",
+    ),
     repeats: int = typer.Option(3, help="Timed solves per window."),
     seed: int = typer.Option(0, help="Seed of the simulation and the priors."),
     budget: float = typer.Option(
@@ -65,15 +76,28 @@ def compare(
             check_output(p, option=opt)
     if json_path is not None and plot is not None and json_path.resolve() == plot.resolve():
         raise InvalidParameterError(f"--json and --plot are the same file ({json_path})")
+    from mhe_qp.cli._config import resolve_config
+    from mhe_qp.config import DEFAULT_TS
+
+    est = resolve_config(config_path, motor=motor, ts=ts)
+    ts_used = est.resolved_ts(DEFAULT_TS)
+    ts_source = "given" if ts is not None else ("estimator file" if est.ts != "auto" else "default")
+    weights = {}
+    if config_path is not None and est.mhe.weights:
+        weights = {est.mhe.formulation: dict(est.mhe.weights)}
+    rpm_used = 0.5 * est.motor.rated_rpm if rpm is None else rpm
     config = CompareConfig(
         horizons=_parse_horizons(horizons),
         solvers=parse_names(solvers, available_solvers(), "solver"),
         formulations=parse_names(formulations, available_formulations(), "formulation"),
         windows=windows,
-        rpm=rpm,
+        rpm=rpm_used,
         repeats=repeats,
         seed=seed,
         budget_s=budget,
+        motor=est.motor,
+        ts=ts_used,
+        weights=weights,
     )
     total = len(config.horizons) * len(config.formulations) * (len(config.solvers) + 1)
     with Progress(
@@ -89,9 +113,12 @@ def compare(
             config, progress=lambda d, a: bar.update(task, description=d[:40], advance=a)
         )
     console.print(make_table(result))
+    m = est.motor
     console.print(
         f"{len(result.results)} combinations in {result.elapsed_s:.1f} s; "
-        f"{len(result.skipped)} skipped (solver does not accept the QP kind)"
+        f"{len(result.skipped)} skipped (solver does not accept the QP kind); "
+        f"T_s = {ts_used:g} s ({ts_source}), {rpm_used:g} rpm, motor R = {m.R:g} Ω, "
+        f"L = {m.L:g} H, psi_f = {m.psi_f:g} Wb, p = {m.pole_pairs}"
     )
     if json_path is not None:
         write_json(result, json_path)
