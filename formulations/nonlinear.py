@@ -30,10 +30,12 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
+from mhe_qp.config import NonlinearConfig
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import check_positive
 from mhe_qp.model import check_discretisation, check_ts
 from mhe_qp.motor import MotorParams
+from mhe_qp.registry import register_formulation
 
 __all__ = [
     "DEFAULT_P0_DIAG",
@@ -46,17 +48,20 @@ __all__ = [
     "step_expressions",
 ]
 
-#: Process noise per step, diag over [i_α, i_β, θ, ω] (A², A², rad², (rad/s)²): the tuned
-#: EKF's (:data:`mhe_qp.ekf.DEFAULT_Q_DIAG`, reordered).
-DEFAULT_Q_DIAG: tuple[float, float, float, float] = (0.3, 0.3, 1e-4, 500.0)
-#: Current measurement variance (A²), as the EKF's default.
-DEFAULT_R_VAR: float = 0.1**2
-#: Initial covariance, diag over [i_α, i_β, θ, ω] (the EKF's default, reordered).
-DEFAULT_P0_DIAG: tuple[float, float, float, float] = (0.1, 0.1, 10.0, 200.0)
+# The defaults live in mhe_qp.config ([nonlinear]); these names are kept for the code that
+# reads them.
+_DEFAULTS = NonlinearConfig()
+#: Process noise per step, diag over [i_α, i_β, θ, ω] (A², A², rad², (rad/s)²): the EKF
+#: tuned on the estimator battery, reordered.
+DEFAULT_Q_DIAG: tuple[float, float, float, float] = _DEFAULTS.q_diag
+#: Current measurement variance (A²).
+DEFAULT_R_VAR: float = _DEFAULTS.r_var
+#: Initial covariance, diag over [i_α, i_β, θ, ω] (the EKF's P₀, reordered).
+DEFAULT_P0_DIAG: tuple[float, float, float, float] = _DEFAULTS.p0_diag
 #: Process noise of the ψ_f random walk per step (Wb²): 10 % of 0.1 Wb in about 0.05 s.
-DEFAULT_Q_PSI: float = 1e-9
+DEFAULT_Q_PSI: float = _DEFAULTS.q_psi
 #: Initial variance of ψ_f (Wb²): a 10 % error is one standard deviation for 0.1 Wb.
-DEFAULT_P0_PSI: float = 1e-4
+DEFAULT_P0_PSI: float = _DEFAULTS.p0_psi
 
 
 def step_expressions(
@@ -235,6 +240,7 @@ def _check_cov(name: str, values: Sequence[float], n: int, *, allow_zero: bool) 
     return v
 
 
+@register_formulation("nonlinear", default_solver="kkt-ldl", kind="nonlinear")
 def build(
     horizon: int,
     *,

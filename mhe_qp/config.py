@@ -42,6 +42,18 @@ Layout of an estimator file (units SI; angles and speeds electrical)::
     gate = 0.0                # innovation gate (Mahalanobis distance), 0 = off
     gate_max_skips = 5
 
+    [nonlinear]               # the speed-state MHE (mhe.formulation = "nonlinear"), state
+                              # [i_α, i_β, θ, ω] (+ ψ_f), Gauss–Newton RTI, filtering prior
+    q_diag = [0.003, 0.003, 1e-6, 50.0] # process noise per step (A², A², rad², (rad/s)²)
+    r_var = 0.01              # current measurement variance (A²)
+    p0_diag = [0.1, 0.1, 10.0, 200.0]   # covariance after a reset, same order
+    flux_state = false        # ψ_f as a fifth, random-walk state
+    q_psi = 1e-9              # its process noise per step (Wb²)
+    p0_psi = 1e-4             # its initial variance (Wb²)
+    iterations = 1            # Gauss–Newton iterations per sample (1 = RTI)
+    gate = 0.0                # innovation gate (Mahalanobis distance), 0 = off
+    gate_max_skips = 5
+
     [limits]                  # plausibility of a measured sample (mhe_qp.bounds)
     i_max = "auto"            # |i_α|, |i_β| above this (A) is refused like a NaN;
                               # "auto": from the motor (mhe_qp.bounds.plausible_limits)
@@ -90,6 +102,7 @@ __all__ = [
     "EstimatorConfig",
     "LimitsConfig",
     "MheConfig",
+    "NonlinearConfig",
     "PllConfig",
     "apply_overrides",
     "format_validation_error",
@@ -228,6 +241,49 @@ class EkfConfig(_Section):
     gate_max_skips: int = Field(5, ge=1, le=1_000_000)
 
 
+class NonlinearConfig(_Section):
+    """The speed-state MHE (``mhe.formulation = "nonlinear"``, :mod:`mhe_qp.speed_mhe`).
+
+    State [i_α, i_β, θ, ω] (electrical), optionally ψ_f; random-walk speed; one Gauss–Newton
+    QP per sample (RTI) with the filtering arrival prior (an EKF N samples behind the
+    window). ``mhe.horizon`` is its N, ``mhe.solver`` its QP backend (``"auto"``:
+    ``kkt-ldl``); the ``[pll]`` and ``[arrival]`` tables do not apply to it.
+
+    Attributes
+    ----------
+    q_diag : 4 floats
+        Process noise per step, diag over [i_α, i_β, θ, ω] (A², A², rad², (rad/s)²), ≥ 0:
+        the EKF tuned on the estimator battery (``scenarios/battery.py``, its grid), reordered.
+    r_var : float
+        Current measurement variance (A²).
+    p0_diag : 4 floats
+        Covariance after a reset, same order and units, > 0.
+    flux_state : bool
+        ψ_f as a fifth, random-walk state (absorbs a wrong ψ_f and most of a wrong R, L).
+    q_psi : float
+        Process noise of the ψ_f state per step (Wb²).
+    p0_psi : float
+        Initial variance of the ψ_f state (Wb²).
+    iterations : int
+        Gauss–Newton iterations per sample: 1 is the real-time iteration.
+    gate : float
+        Innovation gate as the EKF's (Mahalanobis distance of the innovation against the
+        prediction), 0 = off.
+    gate_max_skips : int
+        Consecutive gated samples after which the next one is used anyway (≥ 1).
+    """
+
+    q_diag: Diag4 = (0.003, 0.003, 1e-6, 50.0)
+    r_var: Positive = 0.1**2
+    p0_diag: PosDiag4 = (0.1, 0.1, 10.0, 200.0)
+    flux_state: bool = False
+    q_psi: NonNegative = 1e-9
+    p0_psi: Positive = 1e-4
+    iterations: int = Field(1, ge=1, le=100)
+    gate: NonNegative = 0.0
+    gate_max_skips: int = Field(5, ge=1, le=1_000_000)
+
+
 class LimitsConfig(_Section):
     """Plausibility bounds of a measured sample (see :mod:`mhe_qp.bounds`).
 
@@ -258,6 +314,7 @@ class EstimatorConfig(_Section):
     pll: PllConfig = PllConfig()
     arrival: ArrivalConfig = ArrivalConfig()
     ekf: EkfConfig = EkfConfig()
+    nonlinear: NonlinearConfig = NonlinearConfig()
     limits: LimitsConfig = LimitsConfig()
     motor: MotorParams = MotorParams()
 

@@ -1,9 +1,10 @@
 """The one factory: an :class:`~mhe_qp.config.EstimatorConfig` in, a running estimator out.
 
 Every command, scenario and study builds its estimators here, so an option added to the
-configuration reaches all of them. Backends: ``"python"`` (:class:`~mhe_qp.estimator.MheEstimator`
-or :class:`~mhe_qp.ekf.Ekf`) and ``"c"`` (the generated C, compiled and loaded through
-:mod:`mhe_qp.codegen.binding`).
+configuration reaches all of them. Backends: ``"python"`` (:class:`~mhe_qp.estimator.MheEstimator`,
+:class:`~mhe_qp.speed_mhe.SpeedStateMhe` for ``mhe.formulation = "nonlinear"``, or
+:class:`~mhe_qp.ekf.Ekf`) and ``"c"`` (the generated C, compiled and loaded through
+:mod:`mhe_qp.codegen.binding`; QP formulations only).
 """
 
 from __future__ import annotations
@@ -74,6 +75,8 @@ def build_estimator(
 
     m = config.mhe
     info = formulation_info(m.formulation)
+    if info.kind == "nonlinear":
+        return _build_speed_state(config, info, backend, T, i_max, u_max)
     weights = info.resolve_weights(m.weights)
     if backend == "c":
         if config.arrival.mode != "fixed":
@@ -126,6 +129,51 @@ def build_estimator(
     return est
 
 
+def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max: float):
+    """The speed-state MHE of ``[nonlinear]`` (``mhe.formulation`` of kind nonlinear)."""
+    from mhe_qp.speed_mhe import SpeedStateMhe
+
+    m, nl = config.mhe, config.nonlinear
+    if backend != "python":
+        raise InvalidParameterError(
+            f"formulation {info.name!r} has no C backend yet; use backend = 'python'"
+        )
+    if m.weights:
+        raise InvalidParameterError(
+            f"formulation {info.name!r} has no mhe.weights; its options are the "
+            "[nonlinear] table (q_diag, r_var, p0_diag, flux_state, …)"
+        )
+    if m.float32:
+        raise InvalidParameterError("mhe.float32 applies to backend c only")
+    if config.arrival.mode != "fixed":
+        raise InvalidParameterError(
+            f"arrival.mode does not apply to formulation {info.name!r} (its arrival prior is "
+            "the filtering EKF, always); leave it 'fixed'"
+        )
+    solver = info.default_solver if m.solver == "auto" else m.solver
+    return SpeedStateMhe(
+        info.build,
+        m.horizon,
+        config.motor,
+        T,
+        {
+            "q_diag": nl.q_diag,
+            "r_var": nl.r_var,
+            "p0_diag": nl.p0_diag,
+            "flux_state": nl.flux_state,
+            "q_psi": nl.q_psi,
+            "p0_psi": nl.p0_psi,
+        },
+        config.discretisation,
+        iterations=nl.iterations,
+        solver=solver,
+        i_max=i_max,
+        u_max=u_max,
+        gate=nl.gate or None,
+        gate_max_skips=nl.gate_max_skips,
+    )
+
+
 def describe(config: EstimatorConfig, backend: str | None = None) -> dict:
     """A short JSON-ready description of the estimator (for summaries and results files)."""
     backend = config.backend if backend is None else backend
@@ -133,6 +181,16 @@ def describe(config: EstimatorConfig, backend: str | None = None) -> dict:
         return {"estimator": "ekf", "backend": backend}
     m = config.mhe
     info = formulation_info(m.formulation)
+    if info.kind == "nonlinear":
+        out = {
+            "estimator": "mhe",
+            "backend": backend,
+            "formulation": m.formulation,
+            "horizon": m.horizon,
+            "solver": info.default_solver if m.solver == "auto" else m.solver,
+            **config.nonlinear.model_dump(mode="json"),
+        }
+        return out
     out = {
         "estimator": "mhe",
         "backend": backend,

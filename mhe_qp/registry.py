@@ -13,6 +13,19 @@ the formulation's weights (their defaults are its default weights). The core nev
 ``formulations`` package by name: the packages that provide formulations are found through
 the ``mhe_qp.formulations`` entry-point group of the installed distributions (mhe-qp's own
 pyproject declares its ``formulations`` package there), imported on the first lookup.
+
+Two kinds of formulation are registered. ``kind = "qp"`` (every formulation but one): the
+builder returns a :class:`~mhe_qp.formulation.QpFormulation`, one QP per window, which the
+streaming MHE, the C generator and the solver comparison take. ``kind = "nonlinear"``: the
+builder returns a model for :class:`mhe_qp.speed_mhe.SpeedStateMhe` (an NLP solved by
+Gauss–Newton; its QP depends on the linearisation), whose options live in the configuration's
+``[nonlinear]`` table, not in ``mhe.weights``. :data:`FORMULATIONS` holds the QP formulations
+only (what the code generator, ``compare`` and ``formulations.FORMULATIONS`` iterate);
+:func:`available_formulations` and :func:`formulation_info` know both, and a caller that needs
+a QP refuses the other kind in one line::
+
+    if info.kind != "qp":
+        raise InvalidParameterError(f"formulation {info.name!r} is not a QP formulation")
 """
 
 from __future__ import annotations
@@ -22,12 +35,13 @@ import inspect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from importlib.metadata import entry_points
+from typing import Literal
 
 from mhe_qp.errors import FormulationNotFoundError, InvalidParameterError
-from mhe_qp.formulation import QpFormulation
 
 __all__ = [
     "FORMULATIONS",
+    "KINDS",
     "FormulationInfo",
     "available_formulations",
     "formulation_info",
@@ -35,6 +49,8 @@ __all__ = [
 ]
 
 _NOT_WEIGHTS = frozenset({"motor", "ts", "discretisation"})
+#: Kinds of formulation: one QP per window, or a nonlinear (speed-state) model.
+KINDS = ("qp", "nonlinear")
 
 
 @dataclass(frozen=True)
@@ -46,17 +62,27 @@ class FormulationInfo:
     name : str
         Registry name (``"condensed"``).
     build : callable
-        ``build(horizon, *, motor, ts, discretisation, **weights) -> QpFormulation``.
+        ``build(horizon, *, motor, ts, discretisation, **weights) -> QpFormulation`` (kind
+        ``"qp"``), or the model builder of :class:`mhe_qp.speed_mhe.SpeedStateMhe` (kind
+        ``"nonlinear"``).
     default_solver : str
         The solver backend used when a configuration says ``solver = "auto"``.
+    kind : {"qp", "nonlinear"}
+        What ``build`` returns (see the module docstring).
     """
 
     name: str
-    build: Callable[..., QpFormulation]
+    build: Callable[..., object]
     default_solver: str
+    kind: Literal["qp", "nonlinear"] = "qp"
 
     def weight_defaults(self) -> dict[str, float | None]:
-        """Weight name → default value (None where the builder derives it)."""
+        """Weight name → default value (None where the builder derives it).
+
+        Empty for a nonlinear formulation: its options are the ``[nonlinear]`` table.
+        """
+        if self.kind != "qp":
+            return {}
         return {
             n: (None if p.default is inspect.Parameter.empty else p.default)
             for n, p in inspect.signature(self.build).parameters.items()
@@ -83,14 +109,16 @@ class FormulationInfo:
         return out
 
 
-#: Every registered formulation, by name, in registration order.
+#: Every registered QP formulation (kind ``"qp"``), by name, in registration order.
 FORMULATIONS: dict[str, FormulationInfo] = {}
+#: Every registered formulation of any kind, by name, in registration order.
+_ALL: dict[str, FormulationInfo] = {}
 _loaded = False
 
 
 def register_formulation(
-    name: str, *, default_solver: str
-) -> Callable[[Callable[..., QpFormulation]], Callable[..., QpFormulation]]:
+    name: str, *, default_solver: str, kind: str = "qp"
+) -> Callable[[Callable[..., object]], Callable[..., object]]:
     """Decorator that registers a formulation builder under ``name``.
 
     Parameters
@@ -99,10 +127,22 @@ def register_formulation(
         Registry name.
     default_solver : str
         Backend for ``solver = "auto"``.
-    """
+    kind : {"qp", "nonlinear"}
+        What the builder returns (see the module docstring).
 
-    def deco(build: Callable[..., QpFormulation]) -> Callable[..., QpFormulation]:
-        FORMULATIONS[name] = FormulationInfo(name, build, default_solver)
+    Raises
+    ------
+    InvalidParameterError
+        On an unknown kind.
+    """
+    if kind not in KINDS:
+        raise InvalidParameterError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
+
+    def deco(build: Callable[..., object]) -> Callable[..., object]:
+        info = FormulationInfo(name, build, default_solver, kind)  # type: ignore[arg-type]
+        _ALL[name] = info
+        if kind == "qp":
+            FORMULATIONS[name] = info
         return build
 
     return deco
@@ -117,10 +157,10 @@ def _load_plugins() -> None:
         importlib.import_module(ep.value.split(":")[0])
 
 
-def available_formulations() -> list[str]:
-    """Names of every registered formulation."""
+def available_formulations(kind: str | None = None) -> list[str]:
+    """Names of every registered formulation (of ``kind`` only, when given)."""
     _load_plugins()
-    return list(FORMULATIONS)
+    return [n for n, i in _ALL.items() if kind is None or i.kind == kind]
 
 
 def formulation_info(name: str) -> FormulationInfo:
@@ -133,8 +173,8 @@ def formulation_info(name: str) -> FormulationInfo:
     """
     _load_plugins()
     try:
-        return FORMULATIONS[name]
+        return _ALL[name]
     except KeyError:
         raise FormulationNotFoundError(
-            f"unknown formulation {name!r}; available: {', '.join(FORMULATIONS)}"
+            f"unknown formulation {name!r}; available: {', '.join(_ALL)}"
         ) from None

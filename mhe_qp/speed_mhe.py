@@ -35,8 +35,9 @@ The QP (decision z = [x_s … x_k; w_s … w_{k−1}], equality constraints for 
 dynamics, cost scaled by r so each current residual has unit weight) is a :class:`~mhe_qp.qp.Qp`
 solved through the solver registry (default ``kkt-ldl``, a direct LDLᵀ of the KKT matrix).
 
-θ is kept continuous inside the window (rebased by multiples of 2π when it leaves (−π, π] at the
-window start); the prior's θ is taken within π of the linearisation point; θ̂ is returned
+θ is kept continuous inside the window and in the arrival EKF (one unwrapped track, rebased by
+the same multiple of 2π when it leaves (−π, π] at the window start, so the prior keeps its
+distance to the linearisation point even when an early correction exceeds π); θ̂ is returned
 wrapped to (−π, π].
 
 Timing (DESIGN §5): ``step`` at t_k takes i_k and u_{k−1}. Sample 0 after :meth:`reset` sets the
@@ -374,9 +375,7 @@ class SpeedStateMhe:
             return
         S = P[:2, :2] + self._r * np.eye(2)
         K = np.linalg.solve(S, P[:2, :]).T
-        x = x + K @ (y - x[:2])
-        if self._ith is not None:
-            x[self._ith] = wrap_angle(x[self._ith])
+        x = x + K @ (y - x[:2])  # θ unwrapped: on the window's track (see step)
         P = P - K @ P[:2, :]
         self._x_filt, self._P_filt = x, 0.5 * (P + P.T)
 
@@ -432,14 +431,18 @@ class SpeedStateMhe:
             self._predict_arrival(self._U[0])
             self._Y, self._U, X_lin = self._Y[1:], self._U[1:], X_lin[1:]
             self._used = self._used[1:]
-        x_bar = self._x_bar.copy()
         ith = self._ith
         if ith is not None:
-            # θ continuous in the window, near (−π, π] at its start; the prior within π of it
+            # θ continuous in the window and in the arrival EKF (one unwrapped track), rebased
+            # together by the same multiple of 2π when the window start leaves (−π, π]: the
+            # prior keeps its own distance to the linearisation point, which early in a start
+            # from a wrong θ0 can exceed π (wrapping it there would change the answer)
             shift = _TWO_PI * round(X_lin[0, ith] / _TWO_PI)
             if shift:
                 X_lin[:, ith] -= shift
-            x_bar[ith] = X_lin[0, ith] + wrap_angle(x_bar[ith] - X_lin[0, ith])
+                self._x_bar[ith] -= shift
+                self._x_filt[ith] -= shift
+        x_bar = self._x_bar.copy()
         X, ok = self._gauss_newton(x_bar, X_lin)
         missing = N + 1 - self._Y.shape[0]
         if not ok:

@@ -180,3 +180,80 @@ def test_a_protocol_only_formulation_runs_in_the_estimator():
         i, u = rng.normal(size=2), rng.normal(size=2) * 10
         assert est.step(i, u) == ref.step(i, u)
     assert form.calls == 48
+
+
+# ---------------------------------------------------------------- the speed-state MHE (issue 9)
+def test_nonlinear_config_reaches_the_speed_state_mhe():
+    from mhe_qp.speed_mhe import SpeedStateMhe
+
+    nl = {
+        "q_diag": [0.01, 0.02, 2e-6, 40.0],
+        "r_var": 0.02,
+        "p0_diag": [0.2, 0.3, 5.0, 100.0],
+        "flux_state": True,
+        "q_psi": 2e-9,
+        "p0_psi": 3e-4,
+        "iterations": 2,
+        "gate": 4.5,
+        "gate_max_skips": 7,
+    }
+    over = {f"nonlinear.{k}": v for k, v in nl.items()}
+    over.update({"mhe.formulation": "nonlinear", "mhe.horizon": 4, "mhe.solver": "kkt"})
+    over.update({"limits.i_max": 40.0, "limits.u_max": 400.0, "discretisation": "euler"})
+    cfg = apply_overrides(EstimatorConfig(), over)
+    est = build_estimator(cfg, ts=2e-4)
+    assert isinstance(est, SpeedStateMhe)
+    mod = est.model
+    assert (est.horizon, est.ts, mod.discretisation, mod.flux_state) == (4, 2e-4, "euler", True)
+    assert mod.q_diag == (0.01, 0.02, 2e-6, 40.0, 2e-9)
+    assert mod.p0_diag == (0.2, 0.3, 5.0, 100.0, 3e-4) and mod.r_var == 0.02
+    assert (est.iterations, est.gate, est.gate_max_skips) == (2, 4.5, 7)
+    assert (est.i_max, est.u_max, est.backend.name) == (40.0, 400.0, "kkt")
+    # gate 0 is off; the options that do not apply are refused, naming the table
+    off = build_estimator(apply_overrides(cfg, {"nonlinear.gate": 0.0}))
+    assert off.gate is None
+    for bad, match in [
+        ({"mhe.weights": {"eta_phi": 1.0}}, r"\[nonlinear\] table"),
+        ({"backend": "c"}, "no C backend yet"),
+        ({"arrival.mode": "kalman"}, "filtering EKF"),
+    ]:
+        with pytest.raises(Exception, match=match):
+            build_estimator(apply_overrides(cfg, bad))
+    assert formulation_info("nonlinear").kind == "nonlinear"
+    assert formulation_info("condensed").kind == "qp"
+
+
+def test_nonlinear_show_round_trips(tmp_path, capsys):
+    text = _show(capsys, "--formulation", "nonlinear", "--set", "nonlinear.flux_state=true")
+    assert "[nonlinear]" in text and "flux_state = true" in text
+    p = tmp_path / "nl.toml"
+    p.write_text(text, encoding="utf-8")
+    assert _show(capsys, "--config", str(p)) == text
+
+
+def test_estimate_with_the_speed_state_mhe(tmp_path, capsys, log_csv):
+    out = tmp_path / "nl.csv"
+    capsys.readouterr()
+    _cli(
+        "estimate",
+        "-i",
+        str(log_csv),
+        "-o",
+        str(out),
+        "--no-progress",
+        "--formulation",
+        "nonlinear",
+    )
+    text = capsys.readouterr().out
+    assert "mhe nonlinear N=2 (python)" in text
+    rms = float(text.split(" rms ")[1].split()[0])
+    assert rms < 1.0  # 0.02° on this log
+
+
+def test_codegen_refuses_the_speed_state_mhe_in_one_line(tmp_path, capsys):
+    out = tmp_path / "c"
+    with pytest.raises(SystemExit) as exc:
+        main(["codegen", "--formulation", "nonlinear", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.startswith("mhe-qp: error: ") and err.count("\n") == 1
+    assert not out.exists()

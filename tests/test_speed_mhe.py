@@ -19,6 +19,17 @@ from mhe_qp.speed_mhe import NonlinearModel, SpeedStateMhe
 EKF_ORDER = [0, 1, 3, 2]  # Ekf state [i_α, i_β, ω, θ] → [i_α, i_β, θ, ω]
 
 
+def _ekf(**kwargs) -> Ekf:
+    """The EKF with the speed-state MHE's default covariances (reordered to [i, ω, θ])."""
+    q, p0 = nonlinear.DEFAULT_Q_DIAG, nonlinear.DEFAULT_P0_DIAG
+    return Ekf(
+        q_diag=(q[0], q[1], q[3], q[2]),
+        r_var=nonlinear.DEFAULT_R_VAR,
+        p0_diag=(p0[0], p0[1], p0[3], p0[2]),
+        **kwargs,
+    )
+
+
 # ---------------------------------------------------------------- a linear Gaussian model
 class LinearModel:
     """x⁺ = A x + B u + w, y = [x_0, x_1] + v: the MHE's model Protocol, nothing periodic."""
@@ -119,7 +130,7 @@ def test_model_matches_the_ekf_step_and_jacobian() -> None:
     """formulations.nonlinear's CasADi step is mhe_qp.ekf's analytic one."""
     for disc in ("exact", "euler"):
         model = nonlinear.build(2, discretisation=disc)
-        ekf = Ekf(discretisation=disc)
+        ekf = _ekf(discretisation=disc)
         x = np.array([1.2, -0.7, 0.9, 300.0])
         ekf.x = [x[0], x[1], x[3], x[2]]
         E, da_th, da_w, db_th, db_w = ekf._predict(20.0, -10.0)
@@ -136,7 +147,7 @@ def test_rti_is_the_ekf_for_horizons_0_and_1(horizon: int) -> None:
     linearised at x̂_{k−1|k−1} (the previous window's newest state, the EKF's own point), so by
     induction every window is the EKF's linearised Kalman problem: equal to rounding."""
     log = _log(1000.0, 0.05, 1.0, 1)
-    ekf = _run(Ekf(), log)
+    ekf = _run(_ekf(), log)
     mhe = _run(SpeedStateMhe(nonlinear.build, horizon), log)
     assert np.abs(wrap_angle_array(mhe[:, 0] - ekf[:, 0])).max() < 1e-9
     assert np.abs(mhe[:, 1] - ekf[:, 1]).max() < 1e-9 * 500.0
@@ -146,7 +157,7 @@ def test_rti_differs_from_the_ekf_for_horizon_2() -> None:
     """N ≥ 2 linearises at smoothed states x̂_{i|k−1} ≠ x̂_{i|i}: not the EKF, but close once
     converged (on this clean log)."""
     log = _log(1000.0, 0.05, 1.0, 1)
-    ekf = _run(Ekf(), log)
+    ekf = _run(_ekf(), log)
     mhe = _run(SpeedStateMhe(nonlinear.build, 2), log)
     d = np.abs(wrap_angle_array(mhe[:, 0] - ekf[:, 0]))
     assert d.max() > 1e-6  # the transient from θ0 = 0 differs
@@ -163,7 +174,7 @@ def test_converges_on_a_log_and_tracks_like_the_ekf(horizon: int) -> None:
         e = wrap_angle_array(out[n0:, 0] - log.theta_e[n0:])
         return float(np.degrees(np.sqrt(np.mean(e**2))))
 
-    ekf, mhe = rms(_run(Ekf(), log)), rms(_run(SpeedStateMhe(nonlinear.build, horizon), log))
+    ekf, mhe = rms(_run(_ekf(), log)), rms(_run(SpeedStateMhe(nonlinear.build, horizon), log))
     assert mhe < 1.0
     assert mhe < 1.5 * ekf
 
@@ -246,7 +257,7 @@ def _glitched(log: DriveLog, every: int = 150, amp: float = 3.0) -> DriveLog:
 @pytest.mark.parametrize("horizon", [0, 1])
 def test_gated_mhe_is_the_gated_ekf_for_horizons_0_and_1(horizon: int) -> None:
     log = _glitched(_log(1000.0, 0.05, 1.0, 1))
-    ekf = Ekf(gate=4.0)
+    ekf = _ekf(gate=4.0)
     ref = _run(ekf, log)
     mhe = SpeedStateMhe(nonlinear.build, horizon, gate=4.0)
     out = _run(mhe, log)
