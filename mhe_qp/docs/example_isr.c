@@ -1,0 +1,142 @@
+/* example_isr.c -- sensorless field-oriented control of a surface PMSM with mhe-qp's
+ * generated estimator, for a generic microcontroller.
+ *
+ * Generate the estimator first (prefix "mhe"):
+ *     mhe-qp codegen --config est.toml --motor motor.toml --out firmware/mhe
+ * then compile this file next to it:
+ *     cc -std=c99 -Wall -Wextra -Werror -pedantic -I firmware/mhe -c example_isr.c
+ * and link it with firmware/mhe/mhe.c, firmware/mhe/mhe_casadi.c, libm and your board code.
+ *
+ * Timing (one ISR per PWM period T_s, triggered at the carrier valley t_k):
+ *   - the ADC has sampled the phase currents at t_k (middle of the zero vector);
+ *   - the duties written in this ISR are loaded by the timer at the next period start,
+ *     so the voltage computed at t_k is applied over [t_(k+1), t_(k+2)): one period of
+ *     computational delay;
+ *   - mhe_step at t_k wants i_k and the AVERAGE voltage over [t_(k-1), t_k), i.e. the
+ *     voltage computed two ISRs ago. Passing the voltage computed in the last ISR instead
+ *     is the "voltage one row off" mistake `mhe-qp log check` warns about in logs.
+ *
+ * Conventions (mhe_qp/docs/DESIGN.md §5): peak amplitude-invariant Clarke transform,
+ * alpha on phase a; theta electrical with the d axis on the PM flux; SI units.
+ * The board functions (adc_*, pwm_*) are declarations only: implement them for your MCU.
+ */
+#include <math.h>
+
+#include "mhe.h"
+
+/* ---- board support: implement these for your MCU -------------------------------- */
+/* Phase currents sampled at the carrier valley (A, after offset and gain). */
+void adc_read_phase_currents(float *i_a, float *i_b, float *i_c);
+/* DC-link voltage (V). */
+float adc_read_vdc(void);
+/* Duty cycles of the three legs, 0..1, loaded by the timer at the next period start. */
+void pwm_write_duties(float d_a, float d_b, float d_c);
+
+/* ---- controller settings (your drive's) ----------------------------------------- */
+#define TS ((float)MHE_TS)       /* the sample time the estimator was generated for (s) */
+#define SQRT3 1.7320508f
+#define INV_SQRT3 0.57735027f
+#define KP_I 9.42f               /* current PI: L * 2 pi * 500 Hz (V/A) */
+#define KI_I 5969.0f             /* R * 2 pi * 500 Hz (V/(A s)) */
+#define MIN_SPEED 50.0f          /* below this |omega_e| (rad/s) use the start-up (V/f) */
+
+typedef struct {
+    mhe_state est;                 /* the estimator: no malloc, one per motor */
+    mhe_real u_ab_applied[2];      /* voltage computed in the last ISR: applied now */
+    mhe_real u_ab_prev[2];         /* voltage applied over [t_(k-1), t_k) */
+    float int_d, int_q;            /* current PI integrators (V) */
+    float id_ref, iq_ref;          /* current references (A), from the speed loop */
+    float theta, omega;            /* last estimate (electrical rad, rad/s) */
+    int valid;                     /* the estimate can close the loop */
+} drive_state;
+
+static drive_state drive;
+
+/* Call once before enabling the ISR; theta0 and omega0 are the best guess (0, 0). */
+void drive_init(void)
+{
+    drive.u_ab_applied[0] = drive.u_ab_applied[1] = 0;
+    drive.u_ab_prev[0] = drive.u_ab_prev[1] = 0;
+    drive.int_d = drive.int_q = 0.0f;
+    drive.id_ref = drive.iq_ref = 0.0f;
+    drive.theta = drive.omega = 0.0f;
+    drive.valid = 0;
+    mhe_init(&drive.est, 0, 0);
+}
+
+static float clampf(float x, float lo, float hi)
+{
+    return x < lo ? lo : (x > hi ? hi : x);
+}
+
+/* PWM period interrupt at t_k. */
+void pwm_period_isr(void)
+{
+    float i_a, i_b, i_c, vdc, c, s, i_d, i_q, e_d, e_q, v_d, v_q, v_max, v_abs;
+    float u_a, u_b, v_x[3], v0, vmin, vmax, th_next;
+    mhe_real i_ab[2], theta_e, omega_e;
+    int status, leg;
+
+    /* 1. ADC -> Clarke (amplitude-invariant, alpha on phase a) */
+    adc_read_phase_currents(&i_a, &i_b, &i_c);
+    vdc = adc_read_vdc();
+    i_ab[0] = (mhe_real)i_a;
+    i_ab[1] = (mhe_real)((i_b - i_c) * INV_SQRT3);
+
+    /* 2. the estimator: i_k and the voltage applied over the last period */
+    status = mhe_step(&drive.est, i_ab, drive.u_ab_prev, &theta_e, &omega_e);
+    if (status == MHE_STATUS_OK) {
+        drive.theta = (float)theta_e;
+        drive.omega = (float)omega_e;
+        drive.valid = fabsf(drive.omega) > MIN_SPEED;
+    } else if (status < 0) {
+        /* -1: non-finite or implausible sample (sensor fault), the estimator kept its
+         * state; -2: the window could not be solved. Do not close the loop on it. */
+        drive.valid = 0;
+    } /* > 0: the window is still filling after mhe_init */
+
+    /* 3. control: dq current PI at the estimated angle (start-up, e.g. V/f, not shown:
+     *    while !drive.valid, impose the angle and voltage of your start-up here) */
+    c = cosf(drive.theta);
+    s = sinf(drive.theta);
+    i_d = c * (float)i_ab[0] + s * (float)i_ab[1];
+    i_q = -s * (float)i_ab[0] + c * (float)i_ab[1];
+    e_d = drive.id_ref - i_d;
+    e_q = drive.iq_ref - i_q;
+    v_d = KP_I * e_d + drive.int_d;
+    v_q = KP_I * e_q + drive.int_q;
+    v_max = vdc * INV_SQRT3;             /* linear range of SVPWM */
+    v_abs = sqrtf(v_d * v_d + v_q * v_q);
+    if (v_abs > v_max) {                 /* limit, and stop integrating (anti-windup) */
+        v_d *= v_max / v_abs;
+        v_q *= v_max / v_abs;
+    } else {
+        drive.int_d += KI_I * TS * e_d;
+        drive.int_q += KI_I * TS * e_q;
+    }
+    /* the voltage is applied over [t_(k+1), t_(k+2)): rotate it to the middle, 1.5 periods on */
+    th_next = drive.theta + 1.5f * drive.omega * TS;
+    c = cosf(th_next);
+    s = sinf(th_next);
+    u_a = c * v_d - s * v_q;
+    u_b = s * v_d + c * v_q;
+
+    /* 4. SVPWM (min-max zero-sequence injection) and the duties */
+    v_x[0] = u_a;
+    v_x[1] = -0.5f * u_a + 0.5f * SQRT3 * u_b;
+    v_x[2] = -0.5f * u_a - 0.5f * SQRT3 * u_b;
+    vmin = fminf(v_x[0], fminf(v_x[1], v_x[2]));
+    vmax = fmaxf(v_x[0], fmaxf(v_x[1], v_x[2]));
+    v0 = -0.5f * (vmin + vmax);
+    for (leg = 0; leg < 3; ++leg) {
+        v_x[leg] = clampf(0.5f + (v_x[leg] + v0) / vdc, 0.0f, 1.0f);
+    }
+    pwm_write_duties(v_x[0], v_x[1], v_x[2]);
+
+    /* 5. voltage history for the next mhe_step: the one applied now becomes "previous",
+     *    the one just computed is applied from the next period start */
+    drive.u_ab_prev[0] = drive.u_ab_applied[0];
+    drive.u_ab_prev[1] = drive.u_ab_applied[1];
+    drive.u_ab_applied[0] = (mhe_real)u_a;
+    drive.u_ab_applied[1] = (mhe_real)u_b;
+}
