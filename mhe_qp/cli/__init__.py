@@ -73,6 +73,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "estimate",
     "config",
     "tune",
+    "sweep",
     "log",
     "motor",
 )

@@ -1,0 +1,134 @@
+"""``mhe-qp sweep``: drive conditions × estimators on Dask, results in a Parquet dataset."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import typer
+
+__all__ = ["register"]
+
+_HELP = """Robustness sweep: drive conditions (speed, load, noise, dead time, R/L/psi_f errors,
+seeds) x estimators, as a grid or Monte Carlo (SPEC.toml; without it a built-in spec of 216
+runs, about a minute on two cores; --show-spec prints it). Each run simulates a sensored-bench
+log, runs every estimator on it and scores it after 0.1 s (theta rms/max, speed rms, lost
+angle: |theta error| > 90 deg for > 10 ms). Runs go to Dask (a local cluster of --workers
+processes, or --scheduler); every seed comes from the spec, so the results do not depend on
+the workers. Each finished run is one Parquet file in OUT/runs (written atomically); a rerun
+skips finished runs. Then a summary per estimator, OUT/summary.json and one PNG per swept
+condition."""
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``sweep`` command to ``app``."""
+
+    @app.command("sweep", help=_HELP)
+    def sweep_cmd(
+        spec_path: Path | None = typer.Argument(None, metavar="[SPEC.toml]", help="Sweep spec."),
+        out: Path | None = typer.Option(None, "--out", "-o", help="Results folder."),
+        workers: int = typer.Option(
+            min(os.cpu_count() or 1, 2),
+            "--workers",
+            help="Local Dask worker processes (0: no Dask, run in this process).",
+        ),
+        scheduler: str | None = typer.Option(
+            None, "--scheduler", help="A running Dask scheduler, tcp://HOST:PORT."
+        ),
+        plots: bool = typer.Option(True, "--plots/--no-plots", help="Write the PNG plots."),
+        show_spec: bool = typer.Option(False, "--show-spec", help="Print the built-in spec."),
+        progress: bool = typer.Option(
+            True, "--progress/--no-progress", help="Progress bar on stderr."
+        ),
+    ) -> None:
+        import time
+
+        from rich.console import Console
+        from rich.table import Table
+
+        from mhe_qp.errors import InvalidParameterError
+        from mhe_qp.sweep import (
+            DEFAULT_SPEC,
+            check_workers,
+            load_spec,
+            run_sweep,
+            summarise,
+            write_plots,
+            write_summary,
+        )
+
+        if show_spec:
+            typer.echo(DEFAULT_SPEC, nl=False)
+            return
+        if out is None:
+            raise InvalidParameterError("--out DIR is required")
+        check_workers(workers)
+        spec, ests = load_spec(spec_path)
+        err = Console(stderr=True)
+        t0 = time.perf_counter()
+        if progress and err.is_terminal:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            with Progress(
+                TextColumn("[bold]sweep"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                console=err,
+                transient=True,
+            ) as bar:
+                task = bar.add_task("sweep", total=None)
+                res = run_sweep(
+                    spec,
+                    ests,
+                    out,
+                    workers=workers,
+                    scheduler=scheduler,
+                    on_done=lambda d, n: bar.update(task, completed=d, total=n),
+                )
+        else:
+            res = run_sweep(spec, ests, out, workers=workers, scheduler=scheduler)
+        wall = time.perf_counter() - t0
+        rows = res.rows
+        write_summary(rows, out, spec)
+        pngs = write_plots(rows, out) if plots else []
+        console = Console(width=120) if not Console().is_terminal else Console()
+        t = Table(
+            title=f"mhe-qp sweep: {res.tasks} runs ({spec.mode}), θ after 0.1 s",
+            header_style="bold",
+        )
+        for col in ("estimator", "runs", "θ rms median °", "θ rms worst °", "lost angle", "errors"):
+            t.add_column(col, justify="left" if col == "estimator" else "right")
+
+        def f(v):
+            return "-" if v is None or not math.isfinite(v) else f"{v:.3f}"
+
+        for s in summarise(rows):
+            t.add_row(
+                s["estimator"],
+                str(s["runs"]),
+                f(s["theta_rms_median_deg"]),
+                f(s["theta_rms_worst_deg"])
+                + (f" (run {s['worst_run']})" if s["worst_run"] is not None else ""),
+                f"{100 * s['lost_share']:.0f} %",
+                str(s["errors"]),
+            )
+        console.print(t)
+        rate = f"{60 * res.ran / wall:.0f} runs/min" if res.ran and wall > 0 else "nothing to run"
+        where = scheduler or (f"{workers} local workers" if workers else "in process")
+        console.print(
+            f"{res.ran} runs done now, {res.done_before} already finished; {wall:.1f} s "
+            f"({rate}, {where})"
+        )
+        console.print(f"wrote {out / 'runs'}/ ({res.tasks} files), {out / 'summary.json'}")
+        for p in pngs:
+            console.print(f"wrote {p}")
