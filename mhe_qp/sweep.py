@@ -536,6 +536,8 @@ def run_sweep(
     for f in runs.glob("run-*.parquet"):
         if f.name not in known:  # a run of another spec
             f.unlink()
+    for f in runs.glob(".run-*.tmp"):  # a write killed by SIGKILL (never renamed into place)
+        f.unlink()
     todo = [t for t in tasks if not _finished(runs / t.file_name)]
     done_before = len(tasks) - len(todo)
     finished = done_before
