@@ -181,6 +181,7 @@ def build_library(
     cache: Path | None = None,
     i_max: float | None = None,
     u_max: float | None = None,
+    kkt: str | None = None,
 ) -> tuple[Path, dict]:
     """Generate and compile (or find in the cache) the shared library of ``form``.
 
@@ -204,6 +205,7 @@ def build_library(
         pll=pll,
         i_max=i_max,
         u_max=u_max,
+        kkt=kkt,
     )
 
     def populate(src: Path) -> tuple[str, ...]:
@@ -215,6 +217,7 @@ def build_library(
             pll=pll,
             i_max=i_max,
             u_max=u_max,
+            kkt=kkt,
         )
         return gen.sources
 
@@ -246,6 +249,7 @@ def make_c_estimator(
     cache: str | Path | None = None,
     i_max: float | None = None,
     u_max: float | None = None,
+    kkt: str | None = None,
 ) -> CEstimator:
     """Compile (or load from the cache) the C estimator and return it.
 
@@ -278,6 +282,9 @@ def make_c_estimator(
     i_max, u_max : float, optional
         Largest plausible |i_α|, |i_β| (A) and |u_α|, |u_β| (V); beyond them a sample gets
         status −1 like a NaN. Default: :func:`mhe_qp.bounds.plausible_limits` of the motor.
+    kkt : {"riccati", "banded"}, optional
+        Kernel of equality-constrained windows (see :func:`~mhe_qp.codegen.generate_c`);
+        default riccati where the QP has the stage structure, else banded.
 
     Returns
     -------
@@ -324,5 +331,6 @@ def make_c_estimator(
         cache=Path(cache) if cache is not None else None,
         i_max=i_max,
         u_max=u_max,
+        kkt=kkt,
     )
     return CEstimator(lib, prefix, float32, meta)

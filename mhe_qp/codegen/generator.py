@@ -45,7 +45,7 @@ import numpy as np
 
 from mhe_qp import __version__
 from mhe_qp.bounds import plausible_limits
-from mhe_qp.codegen import abi
+from mhe_qp.codegen import abi, riccati
 from mhe_qp.codegen.errors import CodegenError
 from mhe_qp.config import DEFAULT_TS, EstimatorConfig, PllConfig
 from mhe_qp.errors import InvalidParameterError, MheQpError
@@ -162,6 +162,31 @@ def _lit(x: float) -> str:
     if "e" not in s and "." not in s and "inf" not in s:
         s += ".0"
     return s
+
+
+def _real_lit(x: float, float32: bool) -> str:
+    """A ``real_t`` constant: the double literal cast (folded at compile time, no promotion)."""
+    del float32  # the cast makes it a float constant in the float build
+    return f"((real_t){_lit(x)})"
+
+
+#: libm functions CasADi's generated code may call; the float build calls their ``f`` forms.
+_CASADI_MATH = (
+    "acos asin atan atan2 ceil cos cosh erf exp fabs floor fmax fmin fmod log log10 pow sin "
+    "sinh sqrt tan tanh"
+).split()
+_CASADI_MATH_RE = re.compile(r"(?<![\w.])(" + "|".join(_CASADI_MATH) + r")\(")
+
+
+def float_math(source: str) -> str:
+    """CasADi's C with every libm call in its float form (``sin(`` → ``sinf(``).
+
+    CasADi writes ``sin(x)`` whatever ``casadi_real`` is, which in a float build promotes x
+    to double (double-precision library calls on a single-precision FPU). Only whole
+    identifiers followed by ``(`` are replaced, so ``casadi_sq(``, ``mhe_sin(`` or a name
+    inside another identifier are left alone.
+    """
+    return _CASADI_MATH_RE.sub(lambda m: m.group(1) + "f(", source)
 
 
 def check_prefix(prefix: str) -> str:
@@ -315,7 +340,12 @@ class _Model:
     defines: dict[str, int]
 
 
-def _build_model(form: QpFormulation, prefix: str) -> _Model:
+#: Equality-constrained kernels: ``riccati`` (stage-wise recursion, the default where the QP
+#: has the OCP structure) and ``banded`` (the banded LDLᵀ of the KKT matrix, the reference).
+KKT_KERNELS = ("riccati", "banded")
+
+
+def _build_model(form: QpFormulation, prefix: str, kkt: str | None, float32: bool) -> _Model:
     N, n_z = form.horizon, form.n_z
     Y = ca.SX.sym("y", 2, N + 1)
     U = ca.SX.sym("u", 2, N + 1)  # column 0 is u_{k−N−1}, then the window's N voltages
@@ -340,20 +370,51 @@ def _build_model(form: QpFormulation, prefix: str) -> _Model:
         outs += [ca.vertcat(*Pl.nonzeros()), ca.densify(q)]
         names += ["P", "q"]
         rows, cols = _ccs(Pl)
-        solve: dict = {"p_entries": list(zip(rows, cols, strict=True))}
+        solve: dict = {"p_entries": list(zip(rows, cols, strict=True)), "chol_ldl": None}
+        if n_z == riccati.NX:
+            ent = {(r, c): f"s->P[{k}]" for k, (r, c) in enumerate(zip(rows, cols, strict=True))}
+            packed = [ent.get((b, a), "0") for a in range(n_z) for b in range(a, n_z)]
+            solve["chol_ldl"] = riccati.ldl_lines(
+                packed, [[f"-s->q[{j}]" for j in range(n_z)]], [[f"z[{j}]" for j in range(n_z)]]
+            )
         defines: dict[str, int] = {}
     else:
         _check_equality(form, lba, uba, [Y, U, omega, xf, pe])
-        if n_z != 4 * (N + 1) or A.size1() != 4 * N:
+        stages = None
+        if kkt in (None, "riccati"):
+            try:
+                stages = riccati.extract_stages(P, A, [Y, U, omega, xf, pe], N)
+            except riccati.RiccatiStructureError as exc:
+                if kkt == "riccati":
+                    raise UnsupportedFormulationError(
+                        f"formulation {form.name!r}: no Riccati kernel ({exc}); use kkt='banded'"
+                    ) from None
+        if stages is not None:
+            solver = "riccati"
+            q_dense, l_dense = ca.densify(q), ca.densify(lba)
+            solve, extra = riccati.riccati_code(
+                stages,
+                lambda v: _real_lit(v, float32),
+                lambda k: None if q_dense[k].is_zero() else f"s->q[{k}]",
+                lambda k: None if l_dense[k].is_zero() else f"s->l[{k}]",
+            )
+            for name, exprs in extra:
+                outs.append(ca.vertcat(*exprs))
+                names.append(name)
+            outs += [q_dense, l_dense]
+            names += ["q", "l"]
+            defines = {}
+        elif n_z != 4 * (N + 1) or A.size1() != 4 * N:
             raise UnsupportedFormulationError(
                 f"formulation {form.name!r}: the banded KKT solver needs the decision "
                 f"X = [x_(k-N); ...; x_k] (4(N+1) = {4 * (N + 1)} variables) and 4N = {4 * N} "
                 f"dynamics rows, got {n_z} variables and {A.size1()} rows"
             )
-        solver = "kkt-band-ldl"
-        outs += [ca.vertcat(*P.nonzeros()), ca.densify(q), ca.vertcat(*A.nonzeros()), lba]
-        names += ["P", "q", "A", "l"]
-        solve, defines = _kkt_assembly(P, A)
+        else:
+            solver = "kkt-band-ldl"
+            outs += [ca.vertcat(*P.nonzeros()), ca.densify(q), ca.vertcat(*A.nonzeros()), lba]
+            names += ["P", "q", "A", "l"]
+            solve, defines = _kkt_assembly(P, A)
     a_first = _affine("first", x_first, z, outs, names, n_z, st)
     a_last = _affine("last", x_last, z, outs, names, n_z, st)
     outs = [ca.densify(o) for o in outs]
@@ -595,6 +656,7 @@ def generation_meta(
     pll: PllConfig | None = None,
     i_max: float | None = None,
     u_max: float | None = None,
+    kkt: str | None = None,
 ) -> dict:
     """The options that determine the generated code (JSON-serialisable).
 
@@ -602,6 +664,11 @@ def generation_meta(
     defaults, ``i_max``/``u_max`` None :func:`mhe_qp.bounds.plausible_limits` of the motor.
     """
     pll = PllConfig() if pll is None else pll
+    if kkt is not None and kkt not in KKT_KERNELS:
+        raise InvalidParameterError(
+            f"kkt must be one of {', '.join(KKT_KERNELS)} (or None: riccati where the QP has "
+            f"the stage structure), got {kkt!r}"
+        )
     if not isinstance(pll, PllConfig):
         raise InvalidParameterError(f"pll must be a PllConfig, got {pll!r}")
     m = form.motor
@@ -629,6 +696,7 @@ def generation_meta(
         "pll": pll.model_dump(),
         "i_max": limits["i_max"],
         "u_max": limits["u_max"],
+        "kkt": kkt,
         "mhe_qp_version": __version__,
         # the formulation's mathematics itself, so that an edited formulation or model never
         # gets a stale library from the cache (the options alone do not change)
@@ -650,6 +718,7 @@ def generate_c(
     command: str | None = None,
     i_max: float | None = None,
     u_max: float | None = None,
+    kkt: str | None = None,
 ) -> GeneratedCode:
     """Write the C estimator of a built formulation into ``out_dir``.
 
@@ -677,6 +746,12 @@ def generate_c(
         Largest plausible |i_α|, |i_β| (A) and |u_α|, |u_β| (V): a sample beyond them gets
         status −1 like a NaN (state untouched). Default:
         :func:`mhe_qp.bounds.plausible_limits` of the formulation's motor.
+    kkt : {"riccati", "banded"}, optional
+        Kernel of an equality-constrained window: the Riccati recursion over the stages
+        (:mod:`mhe_qp.codegen.riccati`; needs the OCP structure, e.g. ``fullspace``,
+        ``paper``, ``noise``) or the banded LDLᵀ of the KKT matrix (the reference; needs the
+        decision X = [x_{k−N}; …; x_k]). Default None: riccati where the structure allows,
+        else banded. Unconstrained formulations (``condensed``) ignore it.
 
     Returns
     -------
@@ -700,11 +775,12 @@ def generate_c(
         pll=pll,
         i_max=i_max,
         u_max=u_max,
+        kkt=kkt,
     )
     out = Path(out_dir)
     check_output_dir(out, overwrite=overwrite)
     try:
-        model = _build_model(form, prefix)
+        model = _build_model(form, prefix, kkt, bool(float32))
     except MheQpError:
         raise
     except (RuntimeError, ValueError, TypeError, NotImplementedError) as exc:
@@ -762,6 +838,7 @@ def generate_c(
         "angle_output": "PLL (filtered)" if meta["angle_output"] == "pll" else "newest MHE state",
         "solver": model.solver,
         "real": real,
+        "f": "f" if float32 else "",
         "defines": list(model.defines.items()),
         "kkt_n": model.defines.get("KKT_N"),
         "kkt_bw": model.defines.get("KKT_BW"),
@@ -793,7 +870,8 @@ def generate_c(
         cg.add(model.propagate)
         cg.generate(str(tmp) + os.sep)
         src = tmp / f"{prefix}_casadi.c"
-        src.write_text(_silence_unused(src.read_text()))
+        text = _silence_unused(src.read_text())
+        src.write_text(float_math(text) if float32 else text)
         files = {
             f"{prefix}.h": render("estimator.h.j2"),
             f"{prefix}.c": render("estimator.c.j2"),
@@ -810,7 +888,8 @@ def generate_c(
             rg.add(form.state_function)
             rg.generate(str(tmp) + os.sep)
             raw_src = tmp / f"{prefix}_raw.c"
-            raw_src.write_text(_silence_unused(raw_src.read_text()))
+            text = _silence_unused(raw_src.read_text())
+            raw_src.write_text(float_math(text) if float32 else text)
         full_meta = {
             **meta,
             "solver": model.solver,
