@@ -14,7 +14,16 @@ from rich.table import Table
 from mhe_qp.atomic import atomic_write, write_text
 from solvers_compare.harness import CompareResult
 
-__all__ = ["cpu_name", "make_table", "to_json_dict", "write_json", "write_plot"]
+__all__ = [
+    "cpu_name",
+    "fastest_correct",
+    "make_summary_tables",
+    "make_table",
+    "never_correct",
+    "to_json_dict",
+    "write_json",
+    "write_plot",
+]
 
 _PACKAGES = (
     "numpy",
@@ -132,6 +141,151 @@ def make_table(res: CompareResult) -> Table:
             style=style,
         )
     return t
+
+
+def _rec(r) -> dict:
+    """A result as its JSON record (a :class:`ComboResult` or an already loaded dict)."""
+    return r if isinstance(r, dict) else r.to_json()
+
+
+def fastest_correct(results) -> list[dict]:
+    """Per (formulation, horizon): the fastest correct solver, its time and its margin.
+
+    Parameters
+    ----------
+    results : iterable of ComboResult or JSON records (``compare --json``'s ``results``)
+
+    Returns
+    -------
+    list of dict
+        ``formulation, horizon, solver, median_us`` (None when no solver is correct there),
+        ``next_solver, next_median_us, margin`` (next / fastest median; None when alone),
+        ``correct`` (how many solvers are correct), ``ran`` (how many ran); ordered by
+        formulation, then horizon.
+    """
+    recs = [_rec(r) for r in results]
+    groups: dict[tuple[str, int], list[dict]] = {}
+    for r in recs:
+        groups.setdefault((r["formulation"], r["horizon"]), []).append(r)
+    out = []
+    for (form, n), rs in sorted(groups.items()):
+        ok = sorted(
+            (r for r in rs if r["correct"] and r["time_us"]["median"] is not None),
+            key=lambda r: r["time_us"]["median"],
+        )
+        row = {"formulation": form, "horizon": n, "ran": len(rs), "correct": len(ok)}
+        row.update(solver=None, median_us=None, next_solver=None, next_median_us=None)
+        row["margin"] = None
+        if ok:
+            row.update(solver=ok[0]["solver"], median_us=ok[0]["time_us"]["median"])
+        if len(ok) > 1:
+            row.update(next_solver=ok[1]["solver"], next_median_us=ok[1]["time_us"]["median"])
+            row["margin"] = ok[1]["time_us"]["median"] / ok[0]["time_us"]["median"]
+        out.append(row)
+    return out
+
+
+def _why(r: dict) -> str:
+    if r.get("note", "").startswith("raised"):
+        return r["note"]
+    if r["success_rate"] < 1.0:
+        why = f"solved {100 * r['success_rate']:.0f} % of windows"
+    else:
+        dev = r.get("max_deviation")
+        why = (
+            f"deviation {dev:.1e} > tolerance {r['tolerance']:.0e}"
+            if dev is not None
+            else "non-finite solution"
+        )
+    return why + (f" ({r['note']})" if r.get("note") else "")
+
+
+def never_correct(results) -> list[dict]:
+    """Solvers correct in no (formulation, horizon) they ran, with why (the worst case).
+
+    Returns
+    -------
+    list of dict
+        ``solver, ran`` (combinations), ``why`` (the reasons, most frequent first).
+    """
+    recs = [_rec(r) for r in results]
+    by: dict[str, list[dict]] = {}
+    for r in recs:
+        by.setdefault(r["solver"], []).append(r)
+    out = []
+    for solver, rs in sorted(by.items()):
+        if any(r["correct"] for r in rs):
+            continue
+        reasons: dict[str, int] = {}
+        for r in rs:
+            w = _why(r)
+            key = w.split(" (")[0] if not w.startswith("raised") else w
+            if key.startswith("solved"):
+                key = "fails on some windows"
+            elif key.startswith("deviation"):
+                key = "deviates beyond the tolerance"
+            reasons[key] = reasons.get(key, 0) + 1
+        worst = min(rs, key=lambda r: (r["success_rate"], -(r.get("max_deviation") or 1e300)))
+        why = "; ".join(
+            f"{k} ({v}/{len(rs)})" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])
+        )
+        out.append(
+            {
+                "solver": solver,
+                "ran": len(rs),
+                "why": f"{why}; worst: N={worst['horizon']} {worst['formulation']}: {_why(worst)}",
+            }
+        )
+    return out
+
+
+def make_summary_tables(res: CompareResult) -> list[Table]:
+    """The study's summary: fastest correct solver per (formulation, N), never-correct solvers."""
+    t = Table(
+        title=(
+            f"mhe-qp compare — fastest correct solver per formulation and horizon "
+            f"({res.config.windows} windows at {res.config.rpm:g} rpm; times in µs; "
+            "--all for every combination)"
+        ),
+        header_style="bold",
+    )
+    for col, just in (
+        ("formulation", "left"),
+        ("N", "right"),
+        ("fastest correct", "left"),
+        ("median µs", "right"),
+        ("next", "left"),
+        ("next µs", "right"),
+        ("margin", "right"),
+        ("correct/ran", "right"),
+    ):
+        t.add_column(col, justify=just)
+    last = None
+    for row in fastest_correct(res.results):
+        if last is not None and row["formulation"] != last:
+            t.add_section()
+        last = row["formulation"]
+        t.add_row(
+            row["formulation"],
+            str(row["horizon"]),
+            row["solver"] or "[red]none correct[/red]",
+            _fmt(row["median_us"]) if row["median_us"] is not None else "-",
+            row["next_solver"] or "-",
+            _fmt(row["next_median_us"]) if row["next_median_us"] is not None else "-",
+            f"{row['margin']:.2f}×" if row["margin"] is not None else "only one",
+            f"{row['correct']}/{row['ran']}",
+        )
+    tables = [t]
+    bad = never_correct(res.results)
+    if bad:
+        nt = Table(title="solvers never correct anywhere they ran", header_style="bold")
+        nt.add_column("solver")
+        nt.add_column("ran", justify="right")
+        nt.add_column("why")
+        for b in bad:
+            nt.add_row(b["solver"], str(b["ran"]), b["why"])
+        tables.append(nt)
+    return tables
 
 
 def write_plot(res: CompareResult, path: str | Path) -> None:

@@ -1,4 +1,9 @@
-"""``mhe-qp compare``: every formulation × solver × horizon, timed and cross-checked."""
+"""``mhe-qp compare``: every formulation × solver × horizon, timed and cross-checked.
+
+Prints the study's summary by default (per formulation and horizon the fastest correct
+solver, its time and its margin over the next; the solvers correct nowhere, with why);
+``--all`` prints the full table. The JSON (``--json``) is the same either way.
+"""
 
 from __future__ import annotations
 
@@ -51,12 +56,15 @@ def compare(
     json_path: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
     plot: Path | None = typer.Option(None, help="Write solve time vs N as a PNG."),
     list_solvers: bool = typer.Option(False, "--list", help="List solvers and formulations."),
+    show_all: bool = typer.Option(
+        False, "--all", help="The full table (every formulation × solver × horizon)."
+    ),
 ) -> None:
     """Compare QP solvers on every MHE formulation at each horizon: time, success, agreement."""
     from formulations import available_formulations
     from mhe_qp.solvers import SOLVERS, available_solvers
     from solvers_compare.harness import CompareConfig, parse_names, run_compare
-    from solvers_compare.report import make_table, write_json, write_plot
+    from solvers_compare.report import make_summary_tables, make_table, write_json, write_plot
 
     console = Console()
     if not console.is_terminal:  # files and pipes get the whole table, not 80 columns
@@ -112,7 +120,11 @@ def compare(
         result = run_compare(
             config, progress=lambda d, a: bar.update(task, description=d[:40], advance=a)
         )
-    console.print(make_table(result))
+    if show_all:
+        console.print(make_table(result))
+    else:
+        for table in make_summary_tables(result):
+            console.print(table)
     m = est.motor
     console.print(
         f"{len(result.results)} combinations in {result.elapsed_s:.1f} s; "
