@@ -149,6 +149,10 @@ def register(app: typer.Typer) -> None:
 
             fast = load_fastcsv()
         cfg_ts = None if cfg.ts == "auto" else float(cfg.ts)
+        from mhe_qp.logcheck import warn_log
+
+        for line in warn_log(input, model, ts=cfg_ts):  # shifted voltage, mA, swapped axes …
+            typer.echo(f"mhe-qp: warning: {line}", err=True)
         with LogStream(
             input,
             ts=cfg_ts,
