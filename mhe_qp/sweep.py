@@ -75,6 +75,7 @@ __all__ = [
     "Task",
     "load_spec",
     "make_tasks",
+    "plot_condition",
     "read_results",
     "run_sweep",
     "run_task",
@@ -619,45 +620,54 @@ def swept(rows: list[dict]) -> list[str]:
     return [c for c in CONDITIONS if len({r[c] for r in rows}) > 1]
 
 
-def write_plots(rows: list[dict], out_dir: str | Path) -> list[Path]:
-    """One PNG per swept condition: θ rms (log scale) against it, per estimator.
+def plot_condition(rows: list[dict], cond: str):
+    """θ rms (log scale) against ``cond``, per estimator: runs as points, medians as a line.
 
-    Points are the runs (jittered); the line joins the medians at each value.
+    Returns a matplotlib Figure (the caller closes it).
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    names = list(dict.fromkeys(r["estimator"] for r in rows))
+    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    values = sorted({r[cond] for r in rows})
+    span = (values[-1] - values[0]) or 1.0
+    for j, name in enumerate(names):
+        xs = np.array([r[cond] for r in rows if r["estimator"] == name], dtype=float)
+        ys = np.array([r["theta_rms_deg"] for r in rows if r["estimator"] == name], float)
+        jitter = (j - (len(names) - 1) / 2) * 0.012 * span
+        ok = np.isfinite(ys) & (ys > 0)
+        have = [v for v in values if ok[xs == v].any()]
+        (line,) = ax.plot(
+            have,
+            [float(np.median(ys[(xs == v) & ok])) for v in have],
+            "-",
+            lw=1.6,
+            label=name,
+        )
+        ax.plot(xs[ok] + jitter, ys[ok], "o", ms=3, alpha=0.35, color=line.get_color())
+    ax.set_yscale("log")
+    ax.set_xlabel(cond)
+    ax.set_ylabel("θ rms after 0.1 s (electrical °)")
+    ax.set_title(f"θ rms against {cond} (line: median over the other conditions)")
+    ax.title.set_fontsize(9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def write_plots(rows: list[dict], out_dir: str | Path) -> list[Path]:
+    """One PNG per swept condition (:func:`plot_condition`), ``theta_rms_vs_<cond>.png``."""
+    import matplotlib.pyplot as plt
+
     from mhe_qp.atomic import atomic_write
 
     paths = []
-    names = list(dict.fromkeys(r["estimator"] for r in rows))
     for cond in swept(rows):
-        fig, ax = plt.subplots(figsize=(6.0, 4.0))
-        values = sorted({r[cond] for r in rows})
-        span = (values[-1] - values[0]) or 1.0
-        for j, name in enumerate(names):
-            xs = np.array([r[cond] for r in rows if r["estimator"] == name], dtype=float)
-            ys = np.array([r["theta_rms_deg"] for r in rows if r["estimator"] == name], float)
-            jitter = (j - (len(names) - 1) / 2) * 0.012 * span
-            ok = np.isfinite(ys) & (ys > 0)
-            (line,) = ax.plot(
-                [v for v in values if ok[xs == v].any()],
-                [float(np.median(ys[(xs == v) & ok])) for v in values if ok[xs == v].any()],
-                "-",
-                lw=1.6,
-                label=name,
-            )
-            ax.plot(xs[ok] + jitter, ys[ok], "o", ms=3, alpha=0.35, color=line.get_color())
-        ax.set_yscale("log")
-        ax.set_xlabel(cond)
-        ax.set_ylabel("θ rms after 0.1 s (electrical °)")
-        ax.set_title(f"θ rms against {cond} (line: median over the other conditions)")
-        ax.title.set_fontsize(9)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
+        fig = plot_condition(rows, cond)
         path = Path(out_dir) / f"theta_rms_vs_{cond}.png"
         try:
             atomic_write(path, lambda f, fig=fig: fig.savefig(f, dpi=100, format="png"))

@@ -74,6 +74,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "config",
     "tune",
     "sweep",
+    "report",
     "log",
     "motor",
 )
