@@ -27,7 +27,11 @@ Layout of an estimator file (units SI; angles and speeds electrical)::
     speed_bandwidth_hz = 40.0 # natural frequency of the type-2 speed PLL (Hz), ζ = 1
     sign_band = 15.0          # |φ̂|, |ω̂| (rad/s) above which sign(ω̂) may correct the branch
     sign_hold_s = 0.005       # time the branch must disagree before it flips (s)
-    angle_output = "pll"      # θ̂ from the PLL, or the newest MHE state ("mhe")
+    angle_output = "pll"      # θ̂ from the PLL, the newest MHE state ("mhe"), or a type-3
+                              # tracking loop ("type3", no lag in an acceleration)
+    type3_bandwidth_hz = 80.0 # its natural frequency (Hz), triple pole, at |φ̂| ≥ …
+    type3_full_speed = 200.0  # … this (rad/s); in proportion below, down to …
+    type3_min_bandwidth_hz = 25.0  # … this (Hz); it coasts below sign_band
 
     [arrival]                 # arrival cost of the MHE
     mode = "fixed"            # "fixed" (the formulation's weights) | "kalman" (W = r·P⁻¹)
@@ -178,14 +182,30 @@ class PllConfig(_Section):
         correct the angle branch θ ∈ {ψ, ψ + π} (15 rad/s = 36 rpm at 4 pole pairs).
     sign_hold_s : float
         Time the branch must disagree with the sign of ω̂ before it flips (s).
-    angle_output : {"pll", "mhe"}
-        θ̂ from the PLL (filtered, the default) or the MHE's newest state (the paper's).
+    angle_output : {"pll", "mhe", "type3"}
+        θ̂ from the type-2 PLL (filtered), the MHE's newest state (the paper's), or a type-3
+        tracking loop (angle, speed and acceleration; no lag in a constant acceleration,
+        which the type-2 PLL follows α/ω_n² behind); ``type3`` replaces the type-2 PLL for
+        ω̂ too.
+    type3_bandwidth_hz : float
+        ``type3``: natural frequency f of the tracking loop at and above
+        ``type3_full_speed`` (Hz), its three poles at s = −2πf.
+    type3_full_speed : float
+        ``type3``: |φ̂| (electrical rad/s) from which the full bandwidth applies; below it the
+        natural frequency falls in proportion to |φ̂| (the window angle's noise grows as
+        1/|φ̂|), down to ``type3_min_bandwidth_hz``; below ``sign_band`` the loop coasts on
+        its speed and acceleration (no correction: the window angle is noise there).
+    type3_min_bandwidth_hz : float
+        ``type3``: the lowest natural frequency (Hz).
     """
 
     speed_bandwidth_hz: Positive = 40.0
     sign_band: Positive = 15.0
     sign_hold_s: Positive = 5e-3
-    angle_output: Literal["pll", "mhe"] = "pll"
+    angle_output: Literal["pll", "mhe", "type3"] = "pll"
+    type3_bandwidth_hz: Positive = 80.0
+    type3_full_speed: Positive = 200.0
+    type3_min_bandwidth_hz: Positive = 25.0
 
 
 class ArrivalConfig(_Section):

@@ -62,6 +62,7 @@ __all__ = [
     "DEFAULT_SIGN_BAND",
     "DEFAULT_SIGN_HOLD_S",
     "DEFAULT_SPEED_BANDWIDTH_HZ",
+    "DEFAULT_TYPE3_BANDWIDTH_HZ",
     "STATUS_INVALID_INPUT",
     "STATUS_SOLVER_FAILED",
     "Estimator",
@@ -80,6 +81,8 @@ DEFAULT_SIGN_BAND = _PLL.sign_band
 DEFAULT_SIGN_HOLD_S = _PLL.sign_hold_s
 #: Default source of θ̂: the PLL's angle, or the MHE's own ("mhe").
 DEFAULT_ANGLE_OUTPUT = _PLL.angle_output
+#: Default natural frequency of the type-3 tracking loop (Hz).
+DEFAULT_TYPE3_BANDWIDTH_HZ = _PLL.type3_bandwidth_hz
 ANGLE_OUTPUTS = get_args(PllConfig.model_fields["angle_output"].annotation)
 #: Arrival-cost modes: the formulation's fixed weights, or the Kalman covariance recursion.
 ARRIVALS = get_args(ArrivalConfig.model_fields["mode"].annotation)
@@ -178,6 +181,9 @@ class MheEstimator:
         sign_band: float = DEFAULT_SIGN_BAND,
         sign_hold_s: float = DEFAULT_SIGN_HOLD_S,
         angle_output: str = DEFAULT_ANGLE_OUTPUT,
+        type3_bandwidth_hz: float = DEFAULT_TYPE3_BANDWIDTH_HZ,
+        type3_full_speed: float = _PLL.type3_full_speed,
+        type3_min_bandwidth_hz: float = _PLL.type3_min_bandwidth_hz,
         settings: SolverSettings | None = None,
         arrival: str = "fixed",
         q_diag: Sequence[float] = DEFAULT_ARRIVAL_Q_DIAG,
@@ -221,6 +227,14 @@ class MheEstimator:
                 f"angle_output must be one of {', '.join(ANGLE_OUTPUTS)}, got {angle_output!r}"
             )
         self.angle_output = angle_output
+        self.type3_bandwidth_hz = check_positive("type3_bandwidth_hz", type3_bandwidth_hz)
+        self.type3_full_speed = check_positive("type3_full_speed", type3_full_speed)
+        self.type3_min_bandwidth_hz = check_positive(
+            "type3_min_bandwidth_hz", type3_min_bandwidth_hz
+        )
+        self._w3_max = _TWO_PI * self.type3_bandwidth_hz
+        self._w3_min = min(_TWO_PI * self.type3_min_bandwidth_hz, self._w3_max)
+        self._type3 = angle_output == "type3"
         # layout of the formulation's flat parameter vector (QpFormulation.layout)
         lay = form.layout
         self._iy, self._iu, self._iw, self._ix = lay.y, lay.u, lay.omega, lay.x_prior
@@ -271,6 +285,7 @@ class MheEstimator:
         self._x_first: np.ndarray | None = None
         self._theta_pll = wrap_angle(float(theta0))
         self._omega = float(omega0)
+        self._accel = 0.0  # type-3 loop's acceleration (rad/s²)
         self._disagree = 0
         self.theta_e = wrap_angle(float(theta0))
         self.omega_e = float(omega0)
@@ -426,12 +441,16 @@ class MheEstimator:
 
     def _advance_pll(self, psi: float | None, phi_mag: float = 0.0) -> None:
         """Branch choice and type-2 PLL on θ (see the module docstring); None coasts."""
-        ts, w = self.ts, self._omega
+        ts, w, a = self.ts, self._omega, self._accel
         pred = self._theta_pll + ts * w
+        if self._type3:
+            pred += 0.5 * ts * ts * a
         if psi is None:
             self._theta_pll = wrap_angle(pred)
+            if self._type3:
+                self._omega = w + ts * a
             self.theta_e = self._theta_pll
-            self.omega_e = w
+            self.omega_e = self._omega
             return
         theta_m = psi
         e = wrap_angle(theta_m - pred)
@@ -449,8 +468,20 @@ class MheEstimator:
                 self._disagree = 0
         else:
             self._disagree = 0
-        self._omega = w + ts * self._ki * e
-        self._theta_pll = wrap_angle(pred + ts * self._kp * e)
+        if self._type3:
+            # (s + w3)³ with w3 scheduled by |φ̂|; no correction below the sign band
+            if phi_mag > band:
+                w3 = min(
+                    max(self._w3_max * phi_mag / self.type3_full_speed, self._w3_min), self._w3_max
+                )
+            else:
+                w3 = 0.0
+            self._omega = w + ts * (a + 3.0 * w3 * w3 * e)
+            self._accel = a + ts * w3 * w3 * w3 * e
+            self._theta_pll = wrap_angle(pred + ts * 3.0 * w3 * e)
+        else:
+            self._omega = w + ts * self._ki * e
+            self._theta_pll = wrap_angle(pred + ts * self._kp * e)
         if self.angle_output == "mhe" and phi_mag > band:
             self.theta_e = wrap_angle(theta_m)
         else:

@@ -87,6 +87,10 @@ def build_estimator(
             raise InvalidParameterError(
                 "mhe.solver does not apply to backend c (the generated code has its own solver)"
             )
+        if config.pll.angle_output == "type3":
+            raise InvalidParameterError(
+                "pll.angle_output = 'type3' has no C backend yet; use backend = 'python'"
+            )
         try:
             from mhe_qp.codegen.binding import make_c_estimator
         except ImportError as exc:  # pragma: no cover - a broken installation

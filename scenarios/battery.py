@@ -1,78 +1,116 @@
-"""A first estimator battery (DESIGN §7): ``python -m scenarios.battery [--quick]``.
+"""The estimator battery (DESIGN §7): ``mhe-qp study estimators``, ``python -m scenarios.battery``.
 
 Logs. Each case is one run of the project's drive (:mod:`mhe_qp.drive`) closed on the true
 angle and speed, as a sensored test bench records it: dq PI current control, one-sample
 delay, 0.02 A current noise, 5 mA ADC quantisation, rotor starting at θ = 1 rad (so no
-estimator starts on the truth); the log is (i_k measured, u_k applied over [t_k, t_{k+1}),
-θ_k, ω_k true). Every estimator then runs offline on the same log from θ0 = 0, ω0 = 0.
+estimator starts on the truth); the log is (i_k measured, u_k commanded over [t_k, t_{k+1}),
+θ_k, ω_k true). Sensor faults (offset and gain, glitches) are applied to the logged currents
+after the run: the bench's controller saw clean currents, the estimators see the faulty ones.
+Every estimator then runs offline on the same log from θ0 = 0, ω0 = 0.
 
-Metrics over the whole log after a fixed 0.1 s (never a window chosen to skip a transient):
-θ rms and max (electrical degrees), speed rms (mechanical rpm); and θ rms over the 0.1 s
-after each event (load step, speed step, start and zero crossing of a reversal), the worst
-event reported.
+Metrics (electrical degrees for θ, mechanical rpm for speed):
 
-Cases: 1000 rpm with a 0.5 N·m load step; 500 → 700 → 500 rpm steps; 170 and 70 rpm steady;
-±300 rpm reversal at 1500 rpm/s; a slow reversal ±60 rpm at 300 rpm/s through zero speed; and
-the 1000 rpm load-step log estimated with R +20 %, L −10 %, ψ_f +10 % (every estimator gets
-the same wrong model).
+- over the whole log after a fixed :data:`CONVERGENCE_S` = 0.1 s (never a window chosen to skip
+  a transient): θ rms and max, speed rms;
+- over the :data:`EVENT_S` = 0.1 s after each event (load step, speed step, start and zero
+  crossing of a reversal): θ rms and max, speed rms, the worst event reported;
+- convergence time from θ0 = 0: the first time after which |θ err| < 2° holds until the first
+  event (or the end of a log without events); NaN when it is not reached.
 
-Estimators: the EKF (q_diag tuned on the battery's nominal cases: the grid below, the best
-geometric mean of θ rms over the six nominal cases; R = 0.1² A², P₀ the defaults), the same
-EKF with an innovation gate (4.0, see :mod:`mhe_qp.ekf`), the paper's φ-form MHE
-(``condensed``, ``condensed-chol``, N = 2, its defaults), and the speed-state MHE
-(:mod:`mhe_qp.speed_mhe`, RTI, the tuned EKF's Q and R, filtering prior) at N = 2 and 10,
-plus, on the wrong-model case, N = 2 with the ψ_f state and N = 0 with it (exactly an EKF on
-[i, θ, ω, ψ_f]). A last case adds one-sample current glitches (±3 A every 20 ms) to the
-1000 rpm log, where the gate matters (there the speed-state MHE also runs with the same
-gate). Seeds fixed (seed 1 for every log and for the glitches).
+Cases (:func:`cases`): 1000 rpm with a 0.5 N·m load step; 500 → 700 → 500 rpm under 0.1 N·m;
+170 and 70 rpm steady under 0.1 N·m; ±300 rpm reversal at 1500 rpm/s; fast acceleration
+200 → 1500 rpm in 0.2 s; 150 rpm with a 0.4 N·m load step; slow reversal ±60 rpm at
+300 rpm/s; the 1000 rpm log estimated with R +20 %, L −10 %, ψ_f +10 %; a second motor
+(3 pole pairs, other R, L, ψ_f, J) sampled at 8 kHz; 2 µs inverter dead time at 300 rpm; a
+current-sensor offset (+50 mA on a, −30 mA on b) and gain error (+3 % on b) at 500 rpm; current
+glitches on the 1000 rpm log (single-sample ±3 A spikes every 20 ms, 3-sample bursts every
+50 ms, 5-sample dropouts to zero every 70 ms). Seeds fixed (:data:`SEED` for every log and
+fault).
+
+Estimators (:func:`estimator_configs`), each an :class:`~mhe_qp.config.EstimatorConfig` built by
+:func:`mhe_qp.factory.build_estimator` with the case's motor model and T_s: the EKF tuned on the
+battery (:func:`tune_ekf`: the grid :data:`Q_I_GRID` × :data:`Q_OMEGA_GRID` ×
+:data:`Q_THETA_GRID`, the best geometric mean of θ rms over the nominal cases; R and P₀ the
+defaults), the same EKF with an innovation gate, the paper's φ-form MHE as it was the default
+(condensed N = 2, PLL angle), the paper MHE with the lag-free angle output
+(``pll.angle_output = "type3"``), the speed-state MHE N = 2 and 10 with the EKF's Q/R, with
+and without the ψ_f state and the gate, estimator files given by the caller, and motulator's
+sensorless flux observer (:mod:`mhe_qp.peers`) when motulator is installed.
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-import formulations
-from formulations import nonlinear
 from mhe_qp.angles import wrap_angle_array
+from mhe_qp.config import EstimatorConfig, apply_overrides
 from mhe_qp.drive import DriveConfig, simulate_drive
 from mhe_qp.drive.sim import model_with_mismatch
-from mhe_qp.ekf import DEFAULT_P0_DIAG, DEFAULT_R_VAR, Ekf
+from mhe_qp.factory import build_estimator
 from mhe_qp.motor import MotorParams
-from mhe_qp.speed_mhe import SpeedStateMhe
+
+__all__ = [
+    "CONVERGENCE_S",
+    "EVENT_S",
+    "Case",
+    "Log",
+    "battery",
+    "cases",
+    "estimator_configs",
+    "format_table",
+    "make_log",
+    "metrics",
+    "run_estimator",
+    "tune_ekf",
+    "write_results",
+]
 
 #: Metrics start here (s).
 CONVERGENCE_S = 0.1
 #: Length of the per-event window (s).
 EVENT_S = 0.1
-#: Innovation gate of the gated EKF (Mahalanobis distance; 6·10⁻⁴ false rejections).
+#: |θ error| below which an estimator counts as converged (electrical degrees).
+CONVERGED_DEG = 2.0
+#: Innovation gate of the gated estimators (Mahalanobis distance; 3·10⁻⁴ false rejections).
 GATE = 4.0
 #: EKF tuning grid, diag over [i_α, i_β, ω, θ] (A², A², (rad/s)², rad²).
 Q_I_GRID = (3e-4, 0.003, 0.03, 0.3)
 Q_OMEGA_GRID = (50.0, 500.0, 5000.0)
 Q_THETA_GRID = (1e-6, 1e-4)
-#: Current glitches of the glitch case: one every GLITCH_EVERY_S, ±GLITCH_A on one component.
-GLITCH_EVERY_S = 0.02
-GLITCH_A = 3.0
+#: Glitches: single-sample spikes (every, amplitude A), bursts (every, length), dropouts.
+SPIKE_EVERY_S, SPIKE_A = 0.02, 3.0
+BURST_EVERY_S, BURST_LEN = 0.05, 3
+DROPOUT_EVERY_S, DROPOUT_LEN = 0.07, 5
+#: Sensor offset (A) on (a, b) and gain of b.
+SENSOR_OFFSET_A = (0.05, -0.03)
+SENSOR_GAIN_B = 1.03
+#: The second motor: 3 pole pairs, another R, L, ψ_f, J; sampled at 8 kHz.
+MOTOR2 = MotorParams(R=0.9, L=2.0e-3, psi_f=0.075, pole_pairs=3, J=3.0e-4, rated_rpm=3000.0)
+TS2 = 1.25e-4
 SEED = 1
 _RPM = 60.0 / (2.0 * math.pi)
 
 
 @dataclass(frozen=True)
 class Case:
-    """One battery case: the drive that makes the log and the estimators' model."""
+    """One battery case: the drive that makes the log, its faults and the estimators' model."""
 
     name: str
     config: DriveConfig
     events: tuple[float, ...]
     model: MotorParams | None = None  # estimators' model (None: the true motor)
-    glitches: bool = False  # add current-sensor glitches to the log
+    faults: tuple[str, ...] = ()  # "glitches", "sensor" (applied to the logged currents)
+    nominal: bool = True  # used to tune the EKF
 
 
 @dataclass(frozen=True)
@@ -84,10 +122,21 @@ class Log:
     theta_e: np.ndarray
     omega_e: np.ndarray
     ts: float
+    pole_pairs: int
 
 
-def _drive(duration: float, speed, load=((0.0, 0.1),)) -> DriveConfig:
+def _drive(
+    duration: float,
+    speed,
+    load=((0.0, 0.1),),
+    *,
+    motor: MotorParams | None = None,
+    ts: float = 1e-4,
+    dead_time: float = 0.0,
+) -> DriveConfig:
     return DriveConfig(
+        motor=motor or MotorParams(),
+        ts=ts,
         duration=duration,
         speed_profile=tuple(speed),
         load_profile=tuple(load),
@@ -96,20 +145,23 @@ def _drive(duration: float, speed, load=((0.0, 0.1),)) -> DriveConfig:
         adc_lsb=0.005,
         theta0=1.0,
         seed=SEED,
+        dead_time=dead_time,
     )
 
 
-def cases(quick: bool) -> list[Case]:
-    """The battery's cases; ``quick`` shortens each log (events move with it)."""
+def cases(quick: bool = False) -> list[Case]:
+    """The battery's cases; ``quick`` shortens the steady and step logs (events move with it)."""
     d = 0.3 if quick else 0.5
     t1 = 0.5 * d  # load / speed step time
     load_step = _drive(d, ((0.0, 1000.0),), ((0.0, 0.0), (t1, 0.0), (t1, 0.5)))
     wrong = model_with_mismatch(MotorParams(), r=1.2, l=0.9, psi_f=1.1)
     ts1, ts2 = (0.12, 0.2) if quick else (0.15, 0.3)
-    # the reversals keep their full 0.5 s even when quick: ±300 rpm at 1500 rpm/s and
-    # ±60 rpm at 300 rpm/s both take 0.4 s, from 0.05 s
-    rev = ((0.0, 300.0), (0.05, 300.0), (0.45, -300.0))
-    slow = ((0.0, 60.0), (0.05, 60.0), (0.45, -60.0))
+    # the reversals and the acceleration keep their length when quick
+    rev = ((0.0, 300.0), (0.05, 300.0), (0.45, -300.0))  # 1500 rpm/s, zero at 0.25 s
+    slow = ((0.0, 60.0), (0.05, 60.0), (0.45, -60.0))  # 300 rpm/s, zero at 0.25 s
+    acc = ((0.0, 200.0), (0.12, 200.0), (0.32, 1500.0))  # 6500 rpm/s
+    low_step = _drive(d, ((0.0, 150.0),), ((0.0, 0.05), (t1, 0.05), (t1, 0.4)))
+    m2 = _drive(d, ((0.0, 800.0),), ((0.0, 0.05), (t1, 0.05), (t1, 0.3)), motor=MOTOR2, ts=TS2)
     return [
         Case("1000 rpm, 0.5 N·m step", load_step, (t1,)),
         Case(
@@ -120,10 +172,43 @@ def cases(quick: bool) -> list[Case]:
         Case("170 rpm", _drive(d, ((0.0, 170.0),)), ()),
         Case("70 rpm", _drive(d, ((0.0, 70.0),)), ()),
         Case("±300 rpm, 1500 rpm/s", _drive(0.5, rev), (0.05, 0.25)),
+        Case("200→1500 rpm in 0.2 s", _drive(0.5, acc), (0.12, 0.32)),
+        Case("150 rpm, 0.4 N·m step", low_step, (t1,)),
         Case("±60 rpm, 300 rpm/s (slow)", _drive(0.5, slow), (0.05, 0.25)),
-        Case("1000 rpm step, wrong model", load_step, (t1,), wrong),
-        Case("1000 rpm step, current glitches", load_step, (t1,), glitches=True),
+        Case("1000 rpm step, wrong model", load_step, (t1,), wrong, nominal=False),
+        Case("3 pole pairs, 8 kHz, 800 rpm step", m2, (t1,)),
+        Case(
+            "dead time 2 µs, 300 rpm", _drive(d, ((0.0, 300.0),), dead_time=2e-6), (), nominal=False
+        ),
+        Case(
+            "sensor offset + gain, 500 rpm",
+            _drive(d, ((0.0, 500.0),)),
+            (),
+            faults=("sensor",),
+            nominal=False,
+        ),
+        Case(
+            "1000 rpm step, current glitches", load_step, (t1,), faults=("glitches",), nominal=False
+        ),
     ]
+
+
+def _glitch(i: np.ndarray, ts: float) -> np.ndarray:
+    """Spikes, bursts and dropouts (seeded) on a copy of the measured currents."""
+    i = i.copy()
+    rng = np.random.default_rng(SEED)
+    n = i.shape[0]
+    every = round(SPIKE_EVERY_S / ts)
+    for k in range(every // 2, n, every):
+        i[k, rng.integers(2)] += SPIKE_A * rng.choice((-1.0, 1.0))
+    every = round(BURST_EVERY_S / ts)
+    for k in range(every // 3, n - BURST_LEN, every):
+        c, s = rng.integers(2), rng.choice((-1.0, 1.0))
+        i[k : k + BURST_LEN, c] += s * SPIKE_A * rng.uniform(0.5, 1.0, BURST_LEN)
+    every = round(DROPOUT_EVERY_S / ts)
+    for k in range(every // 4, n - DROPOUT_LEN, every):
+        i[k : k + DROPOUT_LEN] = 0.0
+    return i
 
 
 def make_log(case: Case) -> Log:
@@ -132,17 +217,16 @@ def make_log(case: Case) -> Log:
     if r.lost_control:
         raise RuntimeError(f"the sensored drive lost control in case {case.name!r}")
     i = r.i_meas
-    if case.glitches:  # one-sample spikes, sign and component drawn with a fixed seed
-        i = i.copy()
-        rng = np.random.default_rng(SEED)
-        every = round(GLITCH_EVERY_S / case.config.ts)
-        for k in range(every // 2, i.shape[0], every):
-            i[k, rng.integers(2)] += GLITCH_A * rng.choice((-1.0, 1.0))
-    return Log(i, r.u_ab, r.theta, r.omega, case.config.ts)
+    if "sensor" in case.faults:
+        i = i + np.asarray(SENSOR_OFFSET_A)
+        i[:, 1] = SENSOR_GAIN_B * i[:, 1]
+    if "glitches" in case.faults:
+        i = _glitch(i, case.config.ts)
+    return Log(i, r.u_ab, r.theta, r.omega, case.config.ts, case.config.motor.pole_pairs)
 
 
 def run_estimator(est, log: Log) -> tuple[np.ndarray, np.ndarray, float]:
-    """θ̂, ω̂ over the log from θ0 = 0, ω0 = 0, and the mean step time (µs)."""
+    """θ̂, ω̂ over the log from θ0 = 0, ω0 = 0, and the mean step time (µs, informative)."""
     est.reset(0.0, 0.0)
     n = log.i.shape[0]
     th, w = np.empty(n), np.empty(n)
@@ -153,114 +237,359 @@ def run_estimator(est, log: Log) -> tuple[np.ndarray, np.ndarray, float]:
     return th, w, (time.perf_counter() - t0) / n * 1e6
 
 
-def metrics(th: np.ndarray, w: np.ndarray, log: Log, events: tuple[float, ...]) -> dict:
-    """θ rms / max (electrical °), speed rms (rpm) after CONVERGENCE_S; worst event θ rms."""
-    k0 = round(CONVERGENCE_S / log.ts)
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
+
+
+def metrics(th: np.ndarray, w: np.ndarray, log: Log, events: Sequence[float]) -> dict:
+    """The battery's metrics of one estimator on one log (see the module docstring)."""
+    ts = log.ts
+    k0 = round(CONVERGENCE_S / ts)
     e = np.degrees(wrap_angle_array(th - log.theta_e))
-    ew = (w - log.omega_e) / MotorParams().pole_pairs * _RPM
-    ev = [
-        float(np.sqrt(np.mean(e[round(t / log.ts) : round((t + EVENT_S) / log.ts)] ** 2)))
-        for t in events
-    ]
+    e = np.where(np.isfinite(e), e, 180.0)
+    ew = (w - log.omega_e) / log.pole_pairs * _RPM
+    ew = np.where(np.isfinite(ew), ew, 1e6)
+    ev = []
+    for t in events:
+        s = slice(round(t / ts), round((t + EVENT_S) / ts))
+        ev.append(
+            {
+                "t": t,
+                "theta_rms": _rms(e[s]),
+                "theta_max": float(np.abs(e[s]).max()),
+                "speed_rms": _rms(ew[s]),
+            }
+        )
+    k_end = round(events[0] / ts) if events else e.size
+    bad = np.flatnonzero(np.abs(e[:k_end]) >= CONVERGED_DEG)
+    if bad.size == 0:
+        conv = 0.0
+    elif bad[-1] >= k_end - 1:
+        conv = math.nan  # not converged before the first event
+    else:
+        conv = float((bad[-1] + 1) * ts)
     return {
-        "theta_rms": float(np.sqrt(np.mean(e[k0:] ** 2))),
+        "theta_rms": _rms(e[k0:]),
         "theta_max": float(np.abs(e[k0:]).max()),
-        "speed_rms": float(np.sqrt(np.mean(ew[k0:] ** 2))),
-        "event_rms": max(ev) if ev else math.nan,
+        "speed_rms": _rms(ew[k0:]),
+        "event_theta_rms": max((x["theta_rms"] for x in ev), default=math.nan),
+        "event_theta_max": max((x["theta_max"] for x in ev), default=math.nan),
+        "event_speed_rms": max((x["speed_rms"] for x in ev), default=math.nan),
+        "events": ev,
+        "convergence_s": conv,
     }
 
 
-def _ekf_q(q_i: float, q_w: float, q_th: float) -> tuple[float, float, float, float]:
-    return (q_i, q_i, q_w, q_th)
+# ---------------------------------------------------------------- estimators
+def _ekf_config(q_diag: Sequence[float], **over) -> EstimatorConfig:
+    return apply_overrides(
+        EstimatorConfig(), {"kind": "ekf", "ekf.q_diag": list(q_diag), **over}, source="battery"
+    )
 
 
-def tune_ekf(logs: list[tuple[Case, Log]], quick: bool) -> tuple[tuple, list[str]]:
-    """Best EKF q_diag of the grid (geometric mean of θ rms over the nominal cases)."""
+def _run_config(cfg: EstimatorConfig, case: Case, log: Log) -> dict:
+    cfg = _for_case(cfg, case)
+    th, w, us = run_estimator(build_estimator(cfg, ts=log.ts), log)
+    return {**metrics(th, w, log, case.events), "us_per_step": us, "_trace": th}
+
+
+def _for_case(cfg: EstimatorConfig, case: Case) -> EstimatorConfig:
+    """The configuration with the case's estimator model (the true motor or the wrong one)."""
+    model = case.model or case.config.motor
+    return cfg.model_copy(update={"motor": model})
+
+
+def _grid(quick: bool) -> list[tuple[float, float, float, float]]:
+    """The EKF grid as q_diag tuples ([i_α, i_β, ω, θ]); ``quick``: 2 points."""
     grid = list(itertools.product(Q_I_GRID, Q_OMEGA_GRID, Q_THETA_GRID))
     if quick:
-        grid = [g for g in grid if g[2] == 1e-6]
-    nominal = [(c, lg) for c, lg in logs if c.model is None and not c.glitches]
-    scores = []
-    for g in grid:
-        q = _ekf_q(*g)
-        rms = [
-            metrics(*run_estimator(Ekf(q_diag=q), lg)[:2], lg, c.events)["theta_rms"]
-            for c, lg in nominal
-        ]
-        scores.append((float(np.exp(np.mean(np.log(rms)))), q))
-    scores.sort()
-    lines = [f"EKF grid ({len(grid)} points), geometric-mean θ rms over nominal cases:"]
-    lines += [f"  q_diag={q}: {s:.3f}°" for s, q in scores[:3]]
-    return scores[0][1], lines
+        grid = [g for g in grid if g[2] == 1e-6 and g[0] in (0.003, 0.03) and g[1] == 50.0]
+    return [(g[0], g[0], g[1], g[2]) for g in grid]
 
 
-def estimators(
-    q_diag: tuple, model: MotorParams | None, flux: bool, gated: bool
-) -> dict[str, Callable]:
-    """Factories of the battery's estimators for one case (``model``: the estimators')."""
-    m = model or MotorParams()
-    qn = (q_diag[0], q_diag[1], q_diag[3], q_diag[2])  # [i_α, i_β, θ, ω]
-    p0 = (DEFAULT_P0_DIAG[0], DEFAULT_P0_DIAG[1], DEFAULT_P0_DIAG[3], DEFAULT_P0_DIAG[2])
-    sw = {"q_diag": qn, "r_var": DEFAULT_R_VAR, "p0_diag": p0}
-    out: dict[str, Callable] = {
-        "EKF (tuned)": lambda: Ekf(m, q_diag=q_diag),
-        f"EKF (tuned, gate {GATE})": lambda: Ekf(m, q_diag=q_diag, gate=GATE),
-        "paper MHE (condensed, N=2)": lambda: formulations.make_estimator(
-            "condensed", "condensed-chol", 2, motor=m
-        ),
-        "speed MHE N=2 (RTI)": lambda: SpeedStateMhe(nonlinear.build, 2, motor=m, weights=sw),
-        "speed MHE N=10 (RTI)": lambda: SpeedStateMhe(nonlinear.build, 10, motor=m, weights=sw),
-    }
-    if gated:
-        for n in (2, 10):
-            out[f"speed MHE N={n} (RTI, gate {GATE})"] = lambda n=n: SpeedStateMhe(
-                nonlinear.build, n, motor=m, weights=sw, gate=GATE
-            )
-    if flux:
-        sf = {**sw, "flux_state": True}
-        out["speed MHE N=2 + ψ_f state"] = lambda: SpeedStateMhe(
-            nonlinear.build, 2, motor=m, weights=sf
-        )
-        # N = 0 is exactly an EKF on [i, θ, ω, ψ_f]: is the gain the window's or the state's?
-        out["N=0 + ψ_f state (= EKF with ψ_f)"] = lambda: SpeedStateMhe(
-            nonlinear.build, 0, motor=m, weights=sf
-        )
-    return out
+def tune_ekf(
+    logs: Sequence[tuple[Case, Log]], quick: bool = False, map_fn: Callable = map
+) -> tuple[tuple[float, float, float, float], list[dict]]:
+    """Best EKF q_diag of the grid (geometric mean of θ rms over the nominal cases of ``logs``).
 
-
-def battery(quick: bool) -> list[str]:
-    """Run everything; the report as text lines (one markdown table)."""
-    t_start = time.perf_counter()
-    logs = [(c, make_log(c)) for c in cases(quick)]
-    q_diag, lines = tune_ekf(logs, quick)
-    lines.append(f"chosen EKF q_diag = {q_diag} (R = {DEFAULT_R_VAR} A², P₀ = {DEFAULT_P0_DIAG})")
-    lines.append("")
-    lines.append(
-        "| case | estimator | θ rms ° | θ max ° | speed rms rpm | worst event θ rms ° | µs/step |"
+    Returns the chosen q_diag and every grid point's score (sorted, best first); ``map_fn``
+    (e.g. a process pool's ``map``) evaluates the grid points.
+    """
+    pairs = [(c, lg) for c, lg in logs if c.nominal]
+    qs = _grid(quick)
+    scores = list(map_fn(_score, [(q, pairs) for q in qs]))
+    table = sorted(
+        ({"q_diag": list(q), "geomean_theta_rms": s} for q, s in zip(qs, scores, strict=True)),
+        key=lambda s: s["geomean_theta_rms"],
     )
-    lines.append("|---|---|---|---|---|---|---|")
-    for c, lg in logs:
-        for name, make in estimators(q_diag, c.model, c.model is not None, c.glitches).items():
-            th, w, us = run_estimator(make(), lg)
-            m = metrics(th, w, lg, c.events)
-            ev = "–" if math.isnan(m["event_rms"]) else f"{m['event_rms']:.3f}"
-            lines.append(
-                f"| {c.name} | {name} | {m['theta_rms']:.3f} | {m['theta_max']:.2f} | "
-                f"{m['speed_rms']:.2f} | {ev} | {us:.0f} |"
+    return tuple(table[0]["q_diag"]), table
+
+
+def _score(args) -> float:
+    q, pairs = args
+    rms = [_run_config(_ekf_config(q), c, lg)["theta_rms"] for c, lg in pairs]
+    return float(np.exp(np.mean(np.log(rms))))
+
+
+def estimator_configs(ekf_q: Sequence[float]) -> dict[str, EstimatorConfig]:
+    """The battery's estimators by name (``ekf_q``: the tuned EKF's q_diag)."""
+    base = EstimatorConfig()
+    q = list(ekf_q)
+    nl = {
+        "mhe.formulation": "nonlinear",
+        "nonlinear.q_diag": [q[0], q[1], q[3], q[2]],
+        "nonlinear.r_var": base.ekf.r_var,
+    }
+    old_pll = {"pll.angle_output": "pll"}  # the paper MHE as it was the default
+
+    def mhe(**over) -> EstimatorConfig:
+        return apply_overrides(base, over, source="battery")
+
+    return {
+        "EKF (tuned)": _ekf_config(q),
+        f"EKF (tuned, gate {GATE:g})": _ekf_config(q, **{"ekf.gate": GATE}),
+        "paper MHE N=2, PLL angle": mhe(
+            **{"mhe.formulation": "condensed", "mhe.horizon": 2}, **old_pll
+        ),
+        "paper MHE N=2, type-3 angle": mhe(
+            **{
+                "mhe.formulation": "condensed",
+                "mhe.horizon": 2,
+                "pll.angle_output": "type3",
+                "pll.sign_band": 5.0,
+            }
+        ),
+        "speed MHE N=2": mhe(**nl, **{"mhe.horizon": 2}),
+        "speed MHE N=10": mhe(**nl, **{"mhe.horizon": 10}),
+        f"speed MHE N=2, gate {GATE:g}": mhe(**nl, **{"mhe.horizon": 2, "nonlinear.gate": GATE}),
+        "speed MHE N=2 + ψ_f": mhe(**nl, **{"mhe.horizon": 2, "nonlinear.flux_state": True}),
+        f"speed MHE N=2 + ψ_f, gate {GATE:g}": mhe(
+            **nl, **{"mhe.horizon": 2, "nonlinear.flux_state": True, "nonlinear.gate": GATE}
+        ),
+        "speed MHE N=10 + ψ_f": mhe(**nl, **{"mhe.horizon": 10, "nonlinear.flux_state": True}),
+    }
+
+
+@dataclass
+class _Job:
+    case: Case
+    estimators: Mapping[str, EstimatorConfig]
+    peers: bool
+    results: dict = field(default_factory=dict)
+
+
+def _run_case(job: _Job) -> dict:
+    """Every estimator on one case's log (a process-pool task)."""
+    log = make_log(job.case)
+    out: dict[str, dict] = {}
+    for name, cfg in job.estimators.items():
+        out[name] = _run_config(cfg, job.case, log)
+    if job.peers:
+        from mhe_qp.peers import MotulatorObserver, motulator_available
+
+        if motulator_available():
+            model = job.case.model or job.case.config.motor
+            est = MotulatorObserver(model, log.ts)
+            th, w, us = run_estimator(est, log)
+            out[MOTULATOR] = {
+                **metrics(th, w, log, job.case.events),
+                "us_per_step": us,
+                "_trace": th,
+            }
+    t = np.arange(log.i.shape[0]) * log.ts
+    truth = log.theta_e
+    return {"results": out, "t": t, "theta_true": truth}
+
+
+MOTULATOR = "motulator flux observer"
+
+
+def battery(
+    quick: bool = False,
+    *,
+    extra: Mapping[str, EstimatorConfig] | None = None,
+    peers: bool = True,
+    workers: int = 2,
+    case_filter: Callable[[Case], bool] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Run the battery; a JSON-ready result (the θ-error traces kept under ``_traces``).
+
+    Parameters
+    ----------
+    quick : bool
+        Shorter logs and a 2-point EKF grid.
+    extra : mapping, optional
+        More estimators (name → configuration), e.g. from ``--config`` files.
+    peers : bool
+        Include motulator's observer when it is installed.
+    workers : int
+        Processes (cases run in parallel; results do not depend on it).
+    case_filter : callable, optional
+        Keep only the cases it accepts (tests).
+    progress : callable, optional
+        Called with a line of text per finished stage.
+    """
+    from mhe_qp.peers import motulator_available, motulator_version
+
+    say = progress or (lambda _s: None)
+    t_start = time.perf_counter()
+    all_cases = [c for c in cases(quick) if case_filter is None or case_filter(c)]
+    nominal = [c for c in all_cases if c.nominal]
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        logs = list(pool.map(make_log, nominal))
+        say(f"{len(logs)} nominal logs made; tuning the EKF")
+        q_ekf, grid = tune_ekf(list(zip(nominal, logs, strict=True)), quick, pool.map)
+        say(f"EKF tuned: q_diag = {q_ekf}")
+        ests = dict(estimator_configs(q_ekf))
+        ests.update(extra or {})
+        jobs = [_Job(c, ests, peers) for c in all_cases]
+        res = list(pool.map(_run_case, jobs))
+    names = list(ests) + ([MOTULATOR] if peers and motulator_available() else [])
+    out_cases = []
+    traces = {}
+    for c, r in zip(all_cases, res, strict=True):
+        per = {n: {k: v for k, v in m.items() if k != "_trace"} for n, m in r["results"].items()}
+        best = min(per, key=lambda n: per[n]["theta_rms"])
+        out_cases.append(
+            {"name": c.name, "events": list(c.events), "best": best, "estimators": per}
+        )
+        e = {
+            n: np.degrees(wrap_angle_array(m["_trace"] - r["theta_true"]))
+            for n, m in r["results"].items()
+        }
+        traces[c.name] = {"t": r["t"], "theta_err": e}
+    return {
+        "quick": quick,
+        "convergence_s": CONVERGENCE_S,
+        "event_s": EVENT_S,
+        "seed": SEED,
+        "ekf_grid": grid,
+        "ekf_q_diag": list(q_ekf),
+        "estimators": names,
+        "configs": {n: c.to_dict() for n, c in ests.items()},
+        "peers": {
+            MOTULATOR: (
+                f"motulator {motulator_version()}" if motulator_available() else "not installed"
             )
-    lines.append("")
-    lines.append(f"(wall time {time.perf_counter() - t_start:.0f} s)")
+        },
+        "cases": out_cases,
+        "wall_s": time.perf_counter() - t_start,
+        "_traces": traces,
+    }
+
+
+# ---------------------------------------------------------------- output
+def _f(v: float, fmt: str) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
+
+
+def format_table(result: dict, metric: str = "theta_rms", fmt: str = ".3f") -> list[str]:
+    """One markdown table: cases × estimators, the best per case in bold."""
+    names = result["estimators"]
+    lines = ["| case | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for c in result["cases"]:
+        vals = {n: c["estimators"][n][metric] for n in names if n in c["estimators"]}
+        finite = {n: v for n, v in vals.items() if not math.isnan(v)}
+        best = min(finite.values()) if finite else math.nan
+        cells = []
+        for n in names:
+            v = vals.get(n, math.nan)
+            s = _f(v, fmt)
+            cells.append(f"**{s}**" if finite and v == best else s)
+        lines.append(f"| {c['name']} | " + " | ".join(cells) + " |")
     return lines
 
 
-def main() -> None:
-    """Print the battery's table."""
+def report_lines(result: dict) -> list[str]:
+    """The whole text report: EKF grid, the θ rms table (best bold), the other metrics."""
+    lines = [f"EKF grid ({len(result['ekf_grid'])} points, geometric-mean θ rms, nominal cases):"]
+    lines += [
+        f"  q_diag={g['q_diag']}: {g['geomean_theta_rms']:.4f}°" for g in result["ekf_grid"][:5]
+    ]
+    lines.append(f"chosen EKF q_diag = {result['ekf_q_diag']}")
+    lines.append(f"peers: {result['peers']}")
+    for title, metric, fmt in (
+        ("θ rms after 0.1 s (electrical °)", "theta_rms", ".3f"),
+        ("θ max after 0.1 s (electrical °)", "theta_max", ".2f"),
+        ("worst event θ rms, 0.1 s after each event (°)", "event_theta_rms", ".3f"),
+        ("worst event θ max (°)", "event_theta_max", ".2f"),
+        ("speed rms after 0.1 s (mechanical rpm)", "speed_rms", ".2f"),
+        ("convergence time from θ0 = 0 (s, |θ err| < 2° for good)", "convergence_s", ".4f"),
+        ("step time (µs, informative: wall clock)", "us_per_step", ".0f"),
+    ):
+        lines += ["", f"### {title}", ""]
+        lines += format_table(result, metric, fmt)
+    return lines
+
+
+def write_results(result: dict, out: Path) -> list[Path]:
+    """``battery.json`` (atomic), ``battery.md`` and ``battery.png`` in ``out``."""
+    from mhe_qp.atomic import atomic_write, write_text
+
+    out.mkdir(parents=True, exist_ok=True)
+    data = {k: v for k, v in result.items() if not k.startswith("_")}
+    paths = [out / "battery.json", out / "battery.md", out / "battery.png"]
+    write_text(paths[0], json.dumps(_jsonable(data), indent=1, allow_nan=True) + "\n")
+    write_text(paths[1], "\n".join(report_lines(result)) + "\n")
+    fig = _figure(result)
+    import matplotlib.pyplot as plt
+
+    try:
+        atomic_write(paths[2], lambda f: fig.savefig(f, dpi=90, format="png"))
+    finally:
+        plt.close(fig)
+    return paths
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, float) and math.isnan(v):
+        return None
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _figure(result: dict):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tr = result["_traces"]
+    n = len(tr)
+    cols = 3
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(15, 2.6 * rows), squeeze=False)
+    for ax, (name, d) in zip(axes.ravel(), tr.items(), strict=False):
+        for est, e in d["theta_err"].items():
+            ax.plot(d["t"], e, lw=0.7, label=est)
+        ax.set_title(name, fontsize=9)
+        ax.set_ylim(-5, 5)
+        ax.axvline(CONVERGENCE_S, color="k", lw=0.5, ls=":")
+        ax.grid(True, lw=0.3)
+        ax.set_ylabel("θ err (°e)", fontsize=8)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    axes[0, 0].legend(fontsize=6, loc="upper right")
+    fig.tight_layout()
+    return fig
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Print the battery's report (``--out DIR`` also writes JSON, markdown and PNG)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument(
-        "--quick", action="store_true", help="0.3 s logs (reversals 0.5 s), smaller EKF grid"
-    )
-    a = ap.parse_args()
-    print("\n".join(battery(a.quick)))
+    ap.add_argument("--quick", action="store_true", help="0.3 s logs, 2-point EKF grid")
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args(argv)
+    res = battery(a.quick, progress=print)
+    print("\n".join(report_lines(res)))
+    if a.out is not None:
+        write_results(res, a.out)
 
 
 if __name__ == "__main__":

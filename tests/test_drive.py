@@ -171,14 +171,39 @@ def run_170():
     return simulate_drive(cfg, {"mhe": mhe(2), "ekf": Ekf()}, "true")
 
 
+@pytest.fixture(scope="module")
+def run_170_speed_mhe():
+    """As ``run_170``, the loop closed by the speed-state MHE (N = 2, ψ_f state, gate 4: the
+    battery's candidate default), the battery-tuned EKF in shadow."""
+    from mhe_qp.config import EstimatorConfig, apply_overrides
+    from mhe_qp.factory import build_estimator
+
+    cfg = DriveConfig(
+        duration=0.8,
+        speed_profile=((0.0, 170.0),),
+        load_profile=((0.0, 0.2),),
+        current_controller="mpc",
+        startup="none",
+        noise_std=0.02,
+        adc_lsb=0.005,
+    )
+    over = {"mhe.formulation": "nonlinear", "nonlinear.flux_state": True, "nonlinear.gate": 4.0}
+    mh = build_estimator(apply_overrides(EstimatorConfig(), over))
+    ekf = Ekf(q_diag=(0.003, 0.003, 50.0, 1e-6))  # the battery-tuned EKF (scenarios/battery.py)
+    return simulate_drive(cfg, {"mhe": mh, "ekf": ekf}, "mhe")
+
+
 @pytest.mark.xfail(
     strict=True,
-    reason="paper Fig. 8 claim not reproduced: the tuned EKF beats the MHE at 170 rpm "
-    "(rms 0.058° vs 0.106°; the MHE does beat the reference-tuned EKF, 0.56°; scenarios/README.md)",
+    reason="paper Fig. 8 claim not reproduced: with the speed-state MHE (N = 2, ψ_f, gate) "
+    "closing the loop the tuned EKF is still slightly better at 170 rpm (rms 0.0433° vs "
+    "0.0445°; the untuned default EKF has 0.0576°; the φ-form MHE 0.106° vs 0.058°)",
 )
-def test_mhe_beats_ekf_at_170_rpm(run_170):
-    mh = estimator_metrics(run_170, "mhe", (0.4, 0.8))["theta_err_deg"]["rms"]
-    ek = estimator_metrics(run_170, "ekf", (0.4, 0.8))["theta_err_deg"]["rms"]
+def test_mhe_beats_ekf_at_170_rpm(run_170_speed_mhe):
+    r = run_170_speed_mhe
+    assert not r.lost_control
+    mh = estimator_metrics(r, "mhe", (0.4, 0.8))["theta_err_deg"]["rms"]
+    ek = estimator_metrics(r, "ekf", (0.4, 0.8))["theta_err_deg"]["rms"]
     assert mh < ek
 
 

@@ -113,3 +113,52 @@ def test_bad_arguments():
         MheEstimator(condensed.build, "condensed-chol", 2, weights={"eta_phi": 0.0})
     with pytest.raises(TypeError):
         MheEstimator(condensed.build, "condensed-chol", 2, weights={"bogus": 1.0})
+
+
+# ---------------------------------------------------------------- type-3 angle output (issue 9)
+def _bench_log(speed, load=((0.0, 0.1),), duration=0.35):
+    from scenarios.battery import Case, _drive, make_log
+
+    return make_log(Case("t", _drive(duration, speed, load), ()))
+
+
+def _theta_err(angle_output, log, **pll):
+    from mhe_qp.config import EstimatorConfig, apply_overrides
+    from mhe_qp.factory import build_estimator
+    from scenarios.battery import run_estimator
+
+    over = {"pll.angle_output": angle_output, **{f"pll.{k}": v for k, v in pll.items()}}
+    est = build_estimator(apply_overrides(EstimatorConfig(), over), ts=log.ts)
+    th, _, _ = run_estimator(est, log)
+    return np.degrees(np.angle(np.exp(1j * (th - log.theta_e))))[1000:]  # after 0.1 s
+
+
+def test_type3_angle_does_not_lag_in_an_acceleration():
+    """200 → 1500 rpm in 0.2 s (2700 rad/s² electrical): the type-2 PLL lags α/ω_n² ≈ 2.5°,
+    the type-3 loop has no steady lag (measured: rms 2.1° → 0.09°)."""
+    log = _bench_log(((0.0, 200.0), (0.1, 200.0), (0.3, 1500.0)))
+    pll, t3 = _theta_err("pll", log), _theta_err("type3", log, sign_band=5.0)
+    rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+    assert rms(pll) > 1.0 and rms(t3) < 0.3 * rms(pll)
+    assert np.abs(t3).max() < 1.0
+
+
+def test_type3_angle_keeps_low_speed_accuracy_and_the_old_output_stays():
+    """70 rpm steady: the speed-scheduled bandwidth keeps the type-2 PLL's accuracy."""
+    log = _bench_log(((0.0, 70.0),), duration=0.3)
+    pll, t3 = _theta_err("pll", log), _theta_err("type3", log, sign_band=5.0)
+    rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+    assert rms(t3) < 1.2 * rms(pll) and rms(t3) < 0.3
+    with pytest.raises(InvalidParameterError, match="type3_bandwidth_hz"):
+        condensed_est = MheEstimator(condensed.build, "condensed-chol", 2, angle_output="type3",
+                                     type3_bandwidth_hz=-1.0)  # fmt: skip
+        del condensed_est
+
+
+def test_type3_has_no_c_backend_yet():
+    from mhe_qp.config import EstimatorConfig, apply_overrides
+    from mhe_qp.factory import build_estimator
+
+    cfg = apply_overrides(EstimatorConfig(), {"backend": "c", "pll.angle_output": "type3"})
+    with pytest.raises(InvalidParameterError, match="type3' has no C backend"):
+        build_estimator(cfg)

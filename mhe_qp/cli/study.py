@@ -1,4 +1,8 @@
-"""``mhe-qp study horizon``: MHE accuracy and step time against the horizon N at several speeds."""
+"""``mhe-qp study``: the horizon study and the estimator battery.
+
+``horizon``: MHE accuracy and step time against N at several speeds; ``estimators``: the
+estimator battery (:mod:`scenarios.battery`).
+"""
 
 from __future__ import annotations
 
@@ -31,7 +35,7 @@ def _floats(text: str) -> list[float]:
 
 
 def register(app: typer.Typer) -> None:
-    """Add the ``study`` command group (``study horizon``) to ``app``."""
+    """Add the ``study`` command group (``study horizon``, ``study estimators``) to ``app``."""
     study = typer.Typer(help="Studies on the closed-loop drive.", no_args_is_help=True)
     app.add_typer(study, name="study")
 
@@ -101,3 +105,39 @@ def register(app: typer.Typer) -> None:
         stdout.print(table)
         write_study(res, out / "horizon_study.json", out / "horizon_study.png")
         console.print(f"wrote {out / 'horizon_study.json'} and {out / 'horizon_study.png'}")
+
+    @study.command("estimators")
+    def estimators(
+        quick: bool = typer.Option(
+            False, "--quick", help="Shorter logs (0.3 s; reversals 0.5 s), 2-point EKF grid."
+        ),
+        out: Path = typer.Option(Path("estimator_battery"), "--out", help="Output directory."),
+        config: list[Path] = typer.Option(
+            None, "--config", help="An estimator file to add to the battery (repeatable)."
+        ),
+        workers: int = typer.Option(2, "--workers", help="Processes (results do not depend)."),
+    ) -> None:
+        """Every estimator on the battery's logs: table (best per case bold), JSON and PNG."""
+        from rich.console import Console
+
+        from mhe_qp.atomic import check_output, check_output_dir
+        from mhe_qp.config import EstimatorConfig
+        from scenarios.battery import battery, report_lines, write_results
+
+        check_output_dir(out, option="--out")
+        if out.is_dir():
+            for name in ("battery.json", "battery.md", "battery.png"):
+                check_output(out / name, option="--out")
+        if workers < 1:
+            raise InvalidParameterError(f"--workers must be >= 1, got {workers}")
+        extra = {}
+        for p in config or []:
+            name = p.stem
+            if name in extra:
+                raise InvalidParameterError(f"--config: two estimator files named {name!r}")
+            extra[name] = EstimatorConfig.from_toml(p)
+        console = Console(stderr=True)
+        res = battery(quick, extra=extra, workers=workers, progress=console.print)
+        typer.echo("\n".join(report_lines(res)))
+        paths = write_results(res, out)
+        console.print(f"wrote {', '.join(str(p) for p in paths)} ({res['wall_s']:.0f} s)")

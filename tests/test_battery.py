@@ -1,0 +1,66 @@
+"""The estimator battery (scenarios.battery): metrics on one short log, reproducible; outputs."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from scenarios import battery as bt
+
+
+@pytest.fixture(scope="module")
+def short_case():
+    """The 1000 rpm load-step case, 0.3 s (quick), its log made once."""
+    case = next(c for c in bt.cases(quick=True) if c.name.startswith("1000 rpm, 0.5"))
+    return case, bt.make_log(case)
+
+
+def _metrics(case, log, name, q=(0.003, 0.003, 50.0, 1e-6)):
+    m = bt._run_config(bt.estimator_configs(q)[name], case, log)
+    return {k: v for k, v in m.items() if k not in ("us_per_step", "_trace")}
+
+
+def test_metrics_are_reproducible_and_sane(short_case):
+    case, log = short_case
+    again = bt.make_log(case)
+    np.testing.assert_array_equal(log.i, again.i)  # seeded log
+    a = _metrics(case, log, "EKF (tuned)")
+    b = _metrics(case, again, "EKF (tuned)")
+    assert a == b
+    # loose bounds that catch a broken metric or estimator but survive retuning
+    assert a["theta_rms"] < 0.1 and a["theta_max"] < 0.5 and a["convergence_s"] < 0.05
+    assert len(a["events"]) == 1 and a["events"][0]["t"] == pytest.approx(0.15)
+    assert a["event_theta_rms"] >= a["theta_rms"] * 0.5
+    paper = _metrics(case, log, "paper MHE N=2, PLL angle")
+    assert paper["event_theta_max"] > 2.0 * a["event_theta_max"]  # the type-2 PLL's lag
+
+
+def test_convergence_time_is_the_last_bad_sample_before_the_first_event():
+    log = bt.Log(np.zeros((10, 2)), np.zeros((10, 2)), np.zeros(10), np.zeros(10), 0.1, 4)
+    th = np.radians([10, 10, 1, 3, 1, 1, 1, 1, 1, 1])
+    assert bt.metrics(th, np.zeros(10), log, (0.8,))["convergence_s"] == pytest.approx(0.4)
+    th[7] = math.radians(5.0)  # still bad at the last sample before the event
+    assert math.isnan(bt.metrics(th, np.zeros(10), log, (0.8,))["convergence_s"])
+
+
+def test_glitches_are_seeded_and_of_three_kinds():
+    i = np.zeros((3000, 2))
+    g1, g2 = bt._glitch(i, 1e-4), bt._glitch(i, 1e-4)
+    np.testing.assert_array_equal(g1, g2)
+    assert np.count_nonzero(np.abs(g1).max(axis=1) > 2.9) >= 15  # spikes and burst samples
+
+
+def test_battery_writes_one_table_json_and_png(tmp_path):
+    res = bt.battery(True, case_filter=lambda c: c.name == "170 rpm", workers=1, peers=False)
+    paths = bt.write_results(res, tmp_path)
+    data = json.loads(paths[0].read_text(encoding="utf-8"))
+    (case,) = data["cases"]
+    assert case["best"] in data["estimators"]
+    assert set(case["estimators"]) == set(data["estimators"])
+    table = bt.format_table(res)
+    assert table[2].count("**") == 2  # the best marked, once
+    assert paths[2].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert data["ekf_q_diag"] == data["ekf_grid"][0]["q_diag"]
