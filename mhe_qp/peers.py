@@ -38,6 +38,7 @@ _INVALID = -1
 def motulator_available() -> bool:
     """Whether motulator (with its synchronous-machine observers) can be imported."""
     try:
+        import motulator.drive.control._sm_observers
         import motulator.drive.control.sm  # noqa: F401
     except Exception:  # ImportError, or a motulator too old for this API
         return False
@@ -82,6 +83,9 @@ class MotulatorObserver:
     ) -> None:
         from motulator.drive.control import sm
 
+        # the factory motulator's CurrentVectorController calls (not re-exported by sm)
+        from motulator.drive.control._sm_observers import create_speed_flux_observer
+
         if voltage not in ("zoh", "mean"):
             raise ValueError(f"voltage must be 'zoh' or 'mean', got {voltage!r}")
         self.voltage = voltage
@@ -95,12 +99,12 @@ class MotulatorObserver:
             psi_f=float(motor.psi_f),
         )
         self._alpha_o = alpha_o
-        self._sm = sm
+        self._create = create_speed_flux_observer
         self.reset()
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Forget the past; start from electrical angle θ0 (rad) and speed ω0 (rad/s)."""
-        obs = self._sm.create_speed_flux_observer(self._par, self._alpha_o, self.ts)
+        obs = self._create(self._par, self._alpha_o, self.ts)
         obs.flux_observer.theta_m = float(theta0)
         obs.w_M = float(omega0) / self.pole_pairs
         self._obs = obs
