@@ -531,3 +531,156 @@ def run_bench(
     finally:
         if own:
             shutil.rmtree(work, ignore_errors=True)
+
+
+def growth_per_stage(rows: list[dict], key: str) -> dict[str, dict[str, float | None]]:
+    """Least-squares slope of ``key`` against N per formulation and arithmetic.
+
+    Returns
+    -------
+    dict
+        ``{"<formulation> <real>": {"per_stage": slope, "at_N0": intercept}}`` (None with
+        fewer than two horizons or a missing value).
+    """
+    groups: dict[str, list[tuple[int, float]]] = {}
+    for r in rows:
+        v = r.get(key)
+        groups.setdefault(f"{r['formulation']} {r['real']}", [])
+        if v is not None:
+            groups[f"{r['formulation']} {r['real']}"].append((int(r["horizon"]), float(v)))
+    out: dict[str, dict[str, float | None]] = {}
+    for name, pts in groups.items():
+        if len({n for n, _ in pts}) < 2:
+            out[name] = {"per_stage": None, "at_N0": None}
+            continue
+        n, v = np.array(pts).T
+        slope, icpt = np.polyfit(n, v, 1)
+        out[name] = {"per_stage": float(slope), "at_N0": float(icpt)}
+    return out
+
+
+def plot_bench(result: dict, path: Path) -> Path:
+    """PNG of median ns and instructions per step against N, one line per formulation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = result["rows"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, key, label in (
+        (axes[0], "median_ns", "median ns per mhe_step"),
+        (axes[1], "instructions", "instructions per mhe_step (callgrind)"),
+    ):
+        names = sorted({(r["formulation"], r["real"]) for r in rows})
+        for f, real in names:
+            pts = sorted(
+                (r["horizon"], r[key])
+                for r in rows
+                if r["formulation"] == f and r["real"] == real and r.get(key) is not None
+            )
+            if pts:
+                n, v = zip(*pts, strict=True)
+                ax.plot(n, v, "o-" if real == "double" else "s--", label=f"{f} ({real})")
+        ax.set_xlabel("horizon N")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("generated C estimator, host " + (result.get("compiler") or ""))
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run_target_bench(
+    build: Callable[[str, int], QpFormulation],
+    formulations: Sequence[str],
+    horizons: Sequence[int],
+    *,
+    target: str = "cortex-m4f",
+    steps: int = 2000,
+    rpm: float = 1000.0,
+    work_dir: Path | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Run the float estimator on an emulated Cortex-M4F (:mod:`mhe_qp.codegen.cortex_m`).
+
+    Each formulation × horizon is generated in float, cross-compiled, run on a
+    ``steps``-sample :func:`model_stream` in the emulator, and compared with the host's
+    double build on the same stream.
+
+    Returns
+    -------
+    dict
+        ``{"rows": [{"target", "formulation", "horizon", "real", "instructions_per_step",
+        "instructions_max", "text_bytes", "linked_text_bytes", "state_bytes",
+        "max_abs_diff_deg", "steps"}], "method": ...}``; ``instructions_per_step`` is the
+        mean over the steps with a full window (status 0).
+
+    Raises
+    ------
+    InvalidParameterError
+        On an unknown target or too few steps.
+    TargetUnavailableError
+        Without the cross compiler or the emulator.
+    """
+    from mhe_qp.codegen import cortex_m
+
+    if target != "cortex-m4f":
+        raise InvalidParameterError(f"target must be 'host' or 'cortex-m4f', got {target!r}")
+    if steps < 50:
+        raise InvalidParameterError(f"steps must be >= 50, got {steps}")
+    missing = cortex_m.target_available()
+    if missing:
+        raise cortex_m.TargetUnavailableError(missing)
+    say = progress or (lambda _msg: None)
+    own = work_dir is None
+    work = Path(tempfile.mkdtemp(prefix="mhe-m4-")) if own else Path(work_dir).absolute()
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        rows = []
+        for fname in formulations:
+            for N in horizons:
+                form = build(fname, N)
+                i_ab, u_prev, _ = model_stream(form.motor, rpm, steps, ts=form.ts, seed=1)
+                say(f"{target}: cross-compiling and emulating {fname} N = {N}")
+                pfx = "m4"
+                gen = generate_c(form, work / f"{fname}_N{N}", prefix=pfx, float32=True)
+                xb = cortex_m.cross_compile(gen.out_dir, gen.sources, pfx)
+                emu = cortex_m.CortexM4(xb, pfx)
+                emu.reset(0.0, 0.0)
+                th, st, ins = emu.run(i_ab, u_prev)
+                host = make_c_estimator(form, float32=False, cache=work / "cache")
+                th_d, _, st_d = host.run(i_ab, u_prev)
+                ok = (st == 0) & (st_d == 0)
+                dev = np.abs(np.angle(np.exp(1j * (th - th_d))))[ok]
+                rows.append(
+                    {
+                        "target": target,
+                        "formulation": fname,
+                        "horizon": int(N),
+                        "real": "float",
+                        "instructions_per_step": float(ins[st == 0].mean()),
+                        "instructions_max": int(ins.max()),
+                        "text_bytes": xb.text_bytes,
+                        "linked_text_bytes": xb.linked_text_bytes,
+                        "state_bytes": int(emu.state_bytes),
+                        "max_abs_diff_deg": float(np.degrees(dev.max())) if dev.size else None,
+                        "steps": int(steps),
+                        "solver": gen.solver,
+                    }
+                )
+        return {
+            "rows": rows,
+            "target": target,
+            "flags": list(cortex_m.CORTEX_M4F_FLAGS),
+            "method": "unicorn Cortex-M4 code hook: instructions executed per <prefix>_step "
+            "call, libm (newlib) included; mean over the steps with a full window",
+            "stream": {"rpm": rpm, "samples": steps, "model": "exact ZOH + noise"},
+        }
+    finally:
+        if own:
+            shutil.rmtree(work, ignore_errors=True)

@@ -189,6 +189,28 @@ def float_math(source: str) -> str:
     return _CASADI_MATH_RE.sub(lambda m: m.group(1) + "f(", source)
 
 
+_RES_TEST = re.compile(r"^(\s*)if \(res\[(\d+)\]!=0\) (res\[\2\]\[\d+\]=a\d+;)$", re.M)
+_ARG_TEST = re.compile(r"^(\s*)(a\d+)=arg\[(\d+)\]\? arg\[\3\]\[(\d+)\] : 0;$", re.M)
+_NON_NULL_NOTE = (
+    "/* mhe-qp: the NULL tests of the argument and result pointers are removed from the "
+    "window\n * and propagate functions; <prefix>.c passes every pointer. */\n"
+)
+
+
+def strip_null_tests(source: str) -> str:
+    """CasADi's C without its per-element NULL tests of ``arg[k]`` and ``res[k]``.
+
+    CasADi writes ``a01=arg[3]? arg[3][0] : 0;`` and ``if (res[1]!=0) res[1][0]=a09;`` for
+    every element read and written (a null pointer means "input zero, output not wanted"),
+    one compare and branch each; the estimator always passes every pointer, so only these
+    two exact statement forms become ``a01=arg[3][0];`` and ``res[1][0]=a09;``.
+    """
+    out = _RES_TEST.sub(r"\1\3", source)
+    out = _ARG_TEST.sub(r"\1\2=arg[\3][\4];", out)
+    head_end = out.find("*/\n")
+    return out[: head_end + 3] + _NON_NULL_NOTE + out[head_end + 3 :] if head_end >= 0 else out
+
+
 def check_prefix(prefix: str) -> str:
     """Return ``prefix`` if it is a usable C identifier prefix, else raise.
 
@@ -870,7 +892,7 @@ def generate_c(
         cg.add(model.propagate)
         cg.generate(str(tmp) + os.sep)
         src = tmp / f"{prefix}_casadi.c"
-        text = _silence_unused(src.read_text())
+        text = strip_null_tests(_silence_unused(src.read_text()))
         src.write_text(float_math(text) if float32 else text)
         files = {
             f"{prefix}.h": render("estimator.h.j2"),

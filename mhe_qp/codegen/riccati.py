@@ -332,7 +332,8 @@ def riccati_code(st: Stages, lit, q_ref, l_ref) -> tuple[dict, list]:
     for r in range(NX):
         for c in range(NX):
             terms = [_mul(_coef(A[k][c]), f"P[{_u(r, k)}]") for k in range(NX) if A[k][c]]
-            if terms:
+            # read below for P[a, c], a ≤ c, when A[r][a] ≠ 0
+            if terms and any(A[r][a] for a in range(c + 1)):
                 lines.append(f"real_t T{r}{c} = {_sum(terms)};")
     # P = Aᵀ T (upper), p = Aᵀ t
     for a in range(NX):
