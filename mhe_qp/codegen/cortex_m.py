@@ -190,10 +190,11 @@ class CortexM4:
 
     def _call(self, name: str, regs: tuple = (), floats: tuple = ()) -> tuple[int, int]:
         arm, uc = self._arm, self._uc
-        for reg, v in zip((arm.UC_ARM_REG_R0, arm.UC_ARM_REG_R1, arm.UC_ARM_REG_R2,
-                           arm.UC_ARM_REG_R3), regs):  # fmt: skip
+        r_regs = (arm.UC_ARM_REG_R0, arm.UC_ARM_REG_R1, arm.UC_ARM_REG_R2, arm.UC_ARM_REG_R3)
+        for reg, v in zip(r_regs[: len(regs)], regs, strict=True):
             uc.reg_write(reg, v)
-        for reg, v in zip((arm.UC_ARM_REG_S0, arm.UC_ARM_REG_S1), floats):
+        s_regs = (arm.UC_ARM_REG_S0, arm.UC_ARM_REG_S1)
+        for reg, v in zip(s_regs[: len(floats)], floats, strict=True):
             uc.reg_write(reg, struct.unpack("<I", struct.pack("<f", v))[0])
         uc.reg_write(arm.UC_ARM_REG_SP, _STACK_TOP)
         uc.reg_write(arm.UC_ARM_REG_LR, _RETURN | 1)
