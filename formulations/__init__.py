@@ -23,6 +23,7 @@ import importlib
 import pkgutil
 from collections.abc import Callable
 
+from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimator import MheEstimator
 from mhe_qp.formulation import CasadiQpFormulation
 from mhe_qp.registry import FORMULATIONS as _REGISTRY
@@ -103,4 +104,9 @@ def make_estimator(
         If ``name`` is unknown.
     """
     info = formulation_info(name)
+    if info.kind != "qp":
+        raise InvalidParameterError(
+            f"make_estimator builds the φ-form MHE; formulation {name!r} is built by "
+            "mhe_qp.factory.build_estimator (mhe.formulation = 'nonlinear')"
+        )
     return MheEstimator(info.build, solver or info.default_solver, horizon, **kwargs)

@@ -16,7 +16,7 @@ from mhe_qp.errors import EstimatorBackendError, InvalidParameterError
 from mhe_qp.estimator import Estimator, MheEstimator
 from mhe_qp.registry import formulation_info
 
-__all__ = ["build_estimator", "describe"]
+__all__ = ["build_estimator", "check_c_backend", "describe"]
 
 
 def build_estimator(
@@ -79,18 +79,7 @@ def build_estimator(
         return _build_speed_state(config, info, backend, T, i_max, u_max)
     weights = info.resolve_weights(m.weights)
     if backend == "c":
-        if config.arrival.mode != "fixed":
-            raise InvalidParameterError(
-                "arrival.mode = 'kalman' has no C backend yet; use backend = 'python'"
-            )
-        if m.solver not in ("auto", info.default_solver):
-            raise InvalidParameterError(
-                "mhe.solver does not apply to backend c (the generated code has its own solver)"
-            )
-        if config.pll.angle_output == "type3":
-            raise InvalidParameterError(
-                "pll.angle_output = 'type3' has no C backend yet; use backend = 'python'"
-            )
+        check_c_backend(config)
         try:
             from mhe_qp.codegen.binding import make_c_estimator
         except ImportError as exc:  # pragma: no cover - a broken installation
@@ -176,6 +165,39 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
         gate=nl.gate or None,
         gate_max_skips=nl.gate_max_skips,
     )
+
+
+def check_c_backend(config: EstimatorConfig) -> None:
+    """Refuse, in one line, a configuration the generated C does not implement.
+
+    Used by the C backend of :func:`build_estimator` and by ``mhe-qp codegen``.
+
+    Raises
+    ------
+    InvalidParameterError
+        For the EKF, a formulation without C (the speed-state MHE), the Kalman arrival cost,
+        a solver other than the generated one, or the type-3 angle output.
+    """
+    if config.kind != "mhe":
+        raise InvalidParameterError("kind = 'ekf' has only the python backend (no C yet)")
+    info = formulation_info(config.mhe.formulation)
+    if info.kind != "qp":
+        raise InvalidParameterError(
+            f"formulation {info.name!r} has no C code yet (the speed-state MHE runs in Python: "
+            "backend = 'python')"
+        )
+    if config.arrival.mode != "fixed":
+        raise InvalidParameterError(
+            "arrival.mode = 'kalman' has no C backend yet; use backend = 'python'"
+        )
+    if config.mhe.solver not in ("auto", info.default_solver):
+        raise InvalidParameterError(
+            "mhe.solver does not apply to backend c (the generated code has its own solver)"
+        )
+    if config.pll.angle_output == "type3":
+        raise InvalidParameterError(
+            "pll.angle_output = 'type3' has no C backend yet; use backend = 'python'"
+        )
 
 
 def describe(config: EstimatorConfig, backend: str | None = None) -> dict:

@@ -73,14 +73,10 @@ def build_cli_formulation(cfg: EstimatorConfig):
         On a weight the formulation does not have (the message lists its weights), or a
         configuration the generated C cannot implement.
     """
+    from mhe_qp.factory import check_c_backend
     from mhe_qp.registry import formulation_info
 
-    if cfg.kind != "mhe":
-        raise InvalidParameterError("codegen writes the MHE; kind = 'ekf' has no C backend")
-    if cfg.arrival.mode != "fixed":
-        raise InvalidParameterError(
-            "arrival.mode = 'kalman' has no C backend yet; codegen writes fixed arrival weights"
-        )
+    check_c_backend(cfg)
     info = formulation_info(cfg.mhe.formulation)
     return info.build(
         cfg.mhe.horizon,
