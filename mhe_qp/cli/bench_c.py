@@ -75,9 +75,50 @@ def make_table(result: dict) -> Table:
     return t
 
 
+def make_target_table(result: dict) -> Table:
+    """The rich table of a :func:`mhe_qp.codegen.bench.run_target_bench` result."""
+    t = Table(title=f"mhe_step on an emulated {result['target']} (float, {result['method']})")
+    cols = ("formulation", "N", "solver", "instr/step", "max instr", "% of 100 µs @168 MHz",
+            ".text B", "linked .text B", "state B", "|float − host double| °")  # fmt: skip
+    for col in cols:
+        t.add_column(col, justify="left" if col in ("formulation", "solver") else "right")
+    for r in result["rows"]:
+        t.add_row(
+            r["formulation"],
+            str(r["horizon"]),
+            r["solver"],
+            f"{r['instructions_per_step']:,.0f}",
+            f"{r['instructions_max']:,}",
+            f"{100 * r['instructions_per_step'] / 16800:.1f} (1 cycle/instr)",
+            f"{r['text_bytes']:,}",
+            f"{r['linked_text_bytes']:,}",
+            f"{r['state_bytes']:,}",
+            _fmt(r["max_abs_diff_deg"], ".1e"),
+        )
+    return t
+
+
+def _codegen_formulations() -> list[str]:
+    """Every registered formulation the C generator accepts (equality or unconstrained)."""
+    from formulations import available_formulations, get_builder
+    from mhe_qp.codegen import UnsupportedFormulationError
+    from mhe_qp.codegen.generator import _build_model
+
+    out = []
+    for name in available_formulations():
+        try:
+            _build_model(get_builder(name)(1), "mhe", None, False)
+        except (UnsupportedFormulationError, InvalidParameterError):
+            continue
+        out.append(name)
+    return out
+
+
 def bench_c(
     horizons: str = typer.Option("1,2,5,10,20", help="Comma-separated horizons N."),
-    formulations: str = typer.Option("condensed,fullspace", help="Formulations to time."),
+    formulations: str = typer.Option(
+        "all", help="Formulations to time ('all': every one codegen accepts)."
+    ),
     reals: str = typer.Option("double,float", help="double, float or both."),
     calls: int = typer.Option(1_000_000, help="Timed mhe_step calls per build."),
     callgrind_steps: int = typer.Option(20_000, help="Steps under callgrind (0: skip)."),
@@ -87,14 +128,53 @@ def bench_c(
     rpm: float = typer.Option(1000.0, help="Stream speed (mechanical rpm)."),
     json_path: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
     keep: Path | None = typer.Option(None, help="Build here and keep it (default: temp dir)."),
+    plot: Path | None = typer.Option(None, help="PNG of ns and instructions against N."),
+    target: str = typer.Option(
+        "host", help="host (time + callgrind) or cortex-m4f (cross-compiled, emulated)."
+    ),
+    steps: int = typer.Option(2000, help="cortex-m4f: samples of the emulated stream."),
 ) -> None:
     """Time mhe_step (median, p99 ns), count instructions, compare with OSQP's generated C."""
     from formulations import get_builder
-    from mhe_qp.codegen.bench import BenchConfig, run_bench
+    from mhe_qp.codegen.bench import (
+        BenchConfig,
+        growth_per_stage,
+        plot_bench,
+        run_bench,
+        run_target_bench,
+    )
+
+    names = [s.strip() for s in formulations.split(",") if s.strip()]
+    if names == ["all"]:
+        names = _codegen_formulations()
+    if json_path is not None and json_path.is_dir():  # refuse before the long run, not after
+        raise InvalidParameterError(f"--json {json_path} is a directory; give a file name")
+    if target not in ("host", "cortex-m4f"):
+        raise InvalidParameterError(f"--target must be host or cortex-m4f, got {target!r}")
+    console = Console(stderr=True)
+    out = Console() if Console().is_terminal else Console(width=200)
+    if target != "host":
+        for f in names:
+            get_builder(f)
+        res = run_target_bench(
+            lambda f, N: get_builder(f)(N),
+            names,
+            _ints(horizons, "--horizons"),
+            target=target,
+            steps=steps,
+            rpm=rpm,
+            work_dir=keep,
+            progress=lambda msg: console.log(msg),
+        )
+        out.print(make_target_table(res))
+        if json_path is not None:
+            write_json_atomic(json_path, res)
+            out.print(f"wrote {json_path}")
+        return
 
     cfg = BenchConfig(
         horizons=tuple(_ints(horizons, "--horizons")),
-        formulations=tuple(s.strip() for s in formulations.split(",") if s.strip()),
+        formulations=tuple(names),
         reals=tuple(s.strip() for s in reals.split(",") if s.strip()),
         calls=calls,
         callgrind_steps=callgrind_steps,
@@ -105,17 +185,27 @@ def bench_c(
     )
     for f in cfg.formulations:
         get_builder(f)  # unknown names fail before any build
-    if json_path is not None and json_path.is_dir():  # refuse before the long run, not after
-        raise InvalidParameterError(f"--json {json_path} is a directory; give a file name")
-    console = Console(stderr=True)
     result = run_bench(
         lambda f, N: get_builder(f)(N),
         cfg,
         work_dir=keep,
         progress=lambda msg: console.log(msg),
     )
-    out = Console() if Console().is_terminal else Console(width=200)
+    result["growth_per_stage"] = {
+        "instructions": growth_per_stage(result["rows"], "instructions"),
+        "median_ns": growth_per_stage(result["rows"], "median_ns"),
+    }
     out.print(make_table(result))
+    for name, g in result["growth_per_stage"]["instructions"].items():
+        ns = result["growth_per_stage"]["median_ns"][name]["per_stage"]
+        if g["per_stage"] is not None:
+            out.print(
+                f"{name}: {g['per_stage']:,.0f} instructions"
+                + (f" and {ns:.1f} ns" if ns is not None else "")
+                + " per added stage (least squares over N)"
+            )
+    if plot is not None:
+        out.print(f"wrote {plot_bench(result, plot)}")
     if json_path is not None:
         write_json_atomic(json_path, result)
         out.print(f"wrote {json_path}")
