@@ -29,6 +29,8 @@ CASES = {
     "fullspace-N2-double": ("fullspace", "kkt-ldl", 2, False),
     "fullspace-N5-float": ("fullspace", "kkt-ldl", 5, True),
     "paper-N2-double": ("paper", "kkt-ldl", 2, False),
+    "noise-N3-double": ("noise", "kkt-ldl", 3, False),
+    "noise-N2-float": ("noise", "kkt-ldl", 2, True),
 }
 
 
@@ -168,7 +170,7 @@ def test_plausibility_limits_are_options(tmp_path):
             generate_c(form, tmp_path / "x", i_max=bad)
 
 
-@pytest.mark.parametrize("name", ["condensed", "fullspace", "paper"])
+@pytest.mark.parametrize("name", ["condensed", "fullspace", "paper", "noise"])
 @pytest.mark.parametrize("f32", [False, True], ids=["double", "float"])
 def test_strict_build_and_example(name, f32, tmp_path):
     form = get_builder(name)(3)
