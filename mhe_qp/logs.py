@@ -7,9 +7,12 @@ the truth when present; every other column is ignored. Row k (DESIGN §5): the c
 sampled at t_k and the average voltage applied over [t_k, t_k + T_s).
 
 The file is read in blocks of whole lines (a few MB), so memory does not depend on the
-length of the log. A block is parsed by ``numpy.loadtxt``; when that fails, or the block
-holds blank lines, it is parsed again line by line so that every error names the file,
-the line (1-based, the header is line 1) and the column (1-based, and its name).
+length of the log (a ``.gz`` file is decompressed on the fly). A block is parsed by Arrow's
+CSV reader into typed float64 columns (:func:`parse_block`); when Arrow refuses it (a bad
+cell, a quote, a short row) or the block holds blank lines, it is parsed again line by line
+so that every error names the file, the line (1-based, the header is line 1) and the
+column (1-based, and its name). ``columns`` maps mhe-qp's names to the file's
+(``--columns t=time,i_alpha=ia``); Parquet and MATLAB logs are read by :mod:`mhe_qp.readers`.
 
 Checks, each a :class:`LogDataError`: file missing or unreadable, empty file, header only,
 a line longer than :data:`mhe_qp.bounds.MAX_LINE_BYTES` (the file is read in bounded
@@ -27,7 +30,6 @@ ESC) are escaped in messages.
 from __future__ import annotations
 
 import csv
-import io
 import math
 import time
 from collections.abc import Iterator, Mapping
@@ -56,6 +58,7 @@ __all__ = [
     "LogStream",
     "check_column_map",
     "format_fixed",
+    "parse_block",
     "parse_column_map",
     "write_estimate_rows",
 ]
@@ -231,6 +234,71 @@ class _GzipReader:
         self._raw.close()
 
 
+def parse_block(
+    block: bytes, n_lines: int, delimiter: str, ncols: int, usecols: tuple[int, ...]
+) -> np.ndarray | None:
+    """Parse a block of whole lines with Arrow's CSV reader: typed float64 columns.
+
+    Parameters
+    ----------
+    block : bytes
+        Whole lines (no header).
+    n_lines : int
+        Lines in the block; any other row count (a blank line) declines.
+    delimiter : str
+        The cell delimiter.
+    ncols : int
+        Cells per row (the header's).
+    usecols : tuple of int
+        Columns to return, in this order.
+
+    Returns
+    -------
+    ndarray (n_lines, len(usecols)) or None
+        None when Arrow refuses the block (a short or long row, an empty cell, a quote,
+        a cell that is not a number): the careful path then names the line and column.
+    """
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    if any(c >= ncols for c in usecols):
+        return None
+    names = [f"c{j}" for j in range(ncols)]
+    wanted = [names[c] for c in usecols]
+    try:
+        table = pacsv.read_csv(
+            pa.py_buffer(block),
+            read_options=pacsv.ReadOptions(column_names=names, block_size=1 << 21),
+            parse_options=pacsv.ParseOptions(
+                delimiter=delimiter,
+                quote_char=False,
+                double_quote=False,
+                escape_char=False,
+                newlines_in_values=False,
+                ignore_empty_lines=True,
+            ),
+            convert_options=pacsv.ConvertOptions(
+                column_types={n: pa.float64() for n in wanted},
+                include_columns=wanted,
+                null_values=[],
+                strings_can_be_null=False,
+                quoted_strings_can_be_null=False,
+            ),
+        )
+    except (pa.ArrowInvalid, pa.ArrowException):
+        return None
+    if table.num_rows != n_lines:
+        return None
+    out = np.empty((n_lines, len(wanted)), dtype=np.float64)
+    for j, n in enumerate(wanted):
+        r = 0
+        for chunk in table.column(n).chunks:  # one per Arrow block, no nulls: zero-copy views
+            m = len(chunk)
+            out[r : r + m, j] = chunk.to_numpy(zero_copy_only=True)
+            r += m
+    return out
+
+
 def _to_float(cell: str) -> float | None:
     """Parse one cell the way a CSV reader should (no digit separators); None if not a number."""
     s = cell.strip()
@@ -267,7 +335,7 @@ class LogStream:
     block_bytes : int
         Size of the blocks read (bytes); memory use scales with it, not with the file.
     fast : FastCsv, optional
-        Compiled parser tried first on each block (:mod:`mhe_qp.fastcsv`).
+        Accepted for compatibility and unused: blocks are parsed by Arrow.
     columns : mapping, optional
         The file's name of a column by its mhe-qp name (``{"t": "time", "i_alpha": "ia"}``);
         columns not named keep their own names.
@@ -482,20 +550,6 @@ class LogStream:
         self._line += n_lines
         return block, first, n_lines
 
-    def _parse_fast(self, block: bytes) -> np.ndarray | None:
-        try:
-            return np.loadtxt(
-                io.BytesIO(block),
-                delimiter=self.delimiter,
-                usecols=self._usecols,
-                ndmin=2,
-                comments=None,
-                quotechar='"',
-                dtype=float,
-            )
-        except ValueError:
-            return None
-
     def _parse_slow(self, block: bytes, first: int) -> tuple[np.ndarray, np.ndarray]:
         """Line-by-line parse that names the first bad cell; returns (rows, line numbers)."""
         text = block.decode("utf-8", errors="replace")
@@ -545,13 +599,7 @@ class LogStream:
             if got is None:
                 return None
             block, first, n_lines = got
-            arr = None
-            if self._fast is not None:
-                arr = self._fast.parse(
-                    block, n_lines, self.delimiter, len(self.columns), self._usecols
-                )
-            if arr is None:
-                arr = self._parse_fast(block)
+            arr = parse_block(block, n_lines, self.delimiter, len(self.columns), self._usecols)
             line_nos: np.ndarray | None = None
             if arr is None or arr.shape[0] != n_lines:
                 arr, line_nos = self._parse_slow(block, first)
@@ -573,7 +621,8 @@ class LogStream:
             unit=self._unit,
         )
 
-    def _check(self, arr: np.ndarray, first: int, line_nos: np.ndarray | None) -> LogChunk:
+    def _bad_rows(self, arr: np.ndarray, first: int, line_nos: np.ndarray | None) -> np.ndarray:
+        """Rows with a non-finite or implausible cell: raise (fail) or flag and blank them."""
         t = arr[:, 0]
         fin = np.isfinite(arr[:, :5])
         if not fin[:, 0].all():
@@ -605,6 +654,17 @@ class LogStream:
         if bad.any():  # hold: the estimator sees NaN, exactly as for a non-finite cell
             cells = arr[:, 1:5]
             cells[~sane] = np.nan
+        return bad
+
+    def _check(self, arr: np.ndarray, first: int, line_nos: np.ndarray | None) -> LogChunk:
+        t = arr[:, 0]
+        with np.errstate(invalid="ignore"):  # max is NaN (not <=) when a cell is NaN
+            clean = bool(
+                np.isfinite(t).all()
+                and np.abs(arr[:, 1:3]).max() <= self.u_max
+                and np.abs(arr[:, 3:5]).max() <= self.i_max
+            )
+        bad = np.zeros(arr.shape[0], dtype=bool) if clean else self._bad_rows(arr, first, line_nos)
         prev = self._last_t
         dt = np.diff(t) if prev is None else np.diff(t, prepend=prev)
         off = 0 if prev is None else 1  # dt[j] ends at row j + 1 - off
