@@ -141,3 +141,20 @@ def test_csv_truth_rename_through_logstream(tmp_path, log):
     path = write_log_csv(tmp_path / "plain.csv", log)
     got = read_log(path, require_truth=True)
     np.testing.assert_allclose(got.omega_e, log.omega_e, rtol=1e-9)
+
+
+def test_estimate_log_from_parquet_writes_the_same_bytes_as_from_csv(tmp_path, log):
+    from mhe_qp.config import EstimatorConfig
+    from mhe_qp.factory import build_estimator
+    from mhe_qp.offline import estimate_log
+
+    outs = {}
+    for name in ("log.csv", "log.parquet"):
+        path = WRITERS[name](tmp_path / name, log)
+        with open_log(path, columns=RENAME) as stream:
+            est = build_estimator(EstimatorConfig(kind="ekf"), ts=stream.ts)
+            out = tmp_path / f"{name}.est.csv"
+            summary = estimate_log(stream, est, out, pole_pairs=4, skip_s=0.01)
+            assert summary.rows == log.t.size and summary.metrics["samples"] > 0
+            outs[name] = out.read_bytes()
+    assert outs["log.csv"] == outs["log.parquet"]

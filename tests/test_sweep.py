@@ -140,3 +140,30 @@ def test_cli_sweep_summary_plots_and_errors(tiny, tmp_path, capsys):
     assert code == 2 and "holds no sweep" in err and err.count("\n") == 1
     code, _, err = run_cli(["sweep", str(tiny), "--out", str(out), "--workers", "-1"], capsys)
     assert code == 2 and "--workers" in err
+
+
+def test_an_interrupted_sweep_keeps_its_finished_runs_intact(tiny, tmp_path, monkeypatch):
+    import pyarrow.parquet as pq
+
+    import mhe_qp.sweep as sweep
+
+    spec, ests = load_spec(tiny)
+    out = tmp_path / "out"
+    real = sweep.run_task
+    calls = []
+
+    def flaky(task):
+        calls.append(task.index)
+        if len(calls) == 4:
+            raise KeyboardInterrupt
+        return real(task)
+
+    monkeypatch.setattr(sweep, "run_task", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, ests, out, workers=0)
+    files = sorted((out / "runs").iterdir())
+    assert [f.name.startswith("run-") for f in files] == [True] * 3  # no temporary files
+    for f in files:
+        assert pq.read_table(f).num_rows == 1
+    monkeypatch.setattr(sweep, "run_task", real)
+    assert run_sweep(spec, ests, out, workers=0).ran == 5
