@@ -245,7 +245,7 @@ def make_summary_tables(res: CompareResult) -> list[Table]:
         title=(
             f"mhe-qp compare — fastest correct solver per formulation and horizon "
             f"({res.config.windows} windows at {res.config.rpm:g} rpm; times in µs; "
-            "--all for every combination)"
+            "★ fastest correct at N over all formulations; --all for every combination)"
         ),
         header_style="bold",
     )
@@ -261,14 +261,16 @@ def make_summary_tables(res: CompareResult) -> list[Table]:
     ):
         t.add_column(col, justify=just)
     last = None
+    star = {(r.formulation, r.horizon, r.solver) for r in res.results if r.fastest}
     for row in fastest_correct(res.results):
         if last is not None and row["formulation"] != last:
             t.add_section()
         last = row["formulation"]
+        mark = " ★" if (row["formulation"], row["horizon"], row["solver"]) in star else ""
         t.add_row(
             row["formulation"],
             str(row["horizon"]),
-            row["solver"] or "[red]none correct[/red]",
+            (row["solver"] + mark) if row["solver"] else "[red]none correct[/red]",
             _fmt(row["median_us"]) if row["median_us"] is not None else "-",
             row["next_solver"] or "-",
             _fmt(row["next_median_us"]) if row["next_median_us"] is not None else "-",

@@ -217,3 +217,17 @@ def test_bad_inputs_are_one_line(tmp_path, capsys, name, content, message):
 def test_empty_folder_is_an_error(tmp_path):
     with pytest.raises(ReportError, match="holds no result file"):
         load_inputs([tmp_path])
+
+
+def test_compare_prints_the_summary_and_all_on_request(tmp_path, capsys):
+    args = ["compare", "--horizons", "1,2", "--solvers", "kkt,condensed-chol,kkt-ldl"]
+    args += ["--formulations", "condensed", "--windows", "5", "--repeats", "1"]
+    js = tmp_path / "c.json"
+    code, out, err = run_cli([*args, "--json", str(js)], capsys)
+    assert code == 0, err
+    assert "fastest correct" in out and "margin" in out and "max dev" not in out
+    doc = json.loads(js.read_text())
+    code, out_all, err = run_cli([*args, "--all"], capsys)
+    assert code == 0, err
+    assert "max dev" in out_all and "fastest correct solver per" not in out_all
+    assert {r["solver"] for r in doc["results"]} == {"kkt", "condensed-chol", "kkt-ldl"}
