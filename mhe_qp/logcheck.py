@@ -9,19 +9,49 @@ finding is one line saying what looks wrong and what to do. The checks, on the f
     refuses more than 1 %); gaps.
 ``current-unit``
     currents in mA instead of A: R·|i| far above what the voltages and the back-EMF allow,
-    or a one-step model that needs a back-EMF many times the rated one.
+    or a one-step model that needs a back-EMF many times the rated one; with truth columns,
+    a residual ≥ 20× smaller with the currents divided by 1000 (a real mA log: > 200×).
 ``axes``
     α and β swapped, or the sign of β flipped, in the currents or the voltages: with truth
     columns the one-step model residual of each candidate repair is compared; without them
     the current and voltage vectors must turn the same way.
 ``voltage-shift``
     the voltage column one row early or late (e.g. the voltage *commanded* at t_k logged in
-    row k, while it is applied over [t_{k+1}, t_{k+2})): the one-step model residual
-    i_{k+1} − A_d i_k − B_d u_{k+s} is compared for s = −1, 0, +1. With truth columns the
-    back-EMF is computed from θ, ω; without them it is removed by a filter that annihilates
-    any vector turning at the speed of the data (the back-EMF, and every steady voltage
-    too), so only voltage *changes* are seen — a steady log cannot reveal a shift (it acts
-    as an angle offset of ω·T_s) and the check then stays silent.
+    row k, while it is applied over [t_{k+1}, t_{k+2})), three ways:
+
+    1. (truth) the rms of the one-step model residual i_{k+1} − A_d i_k − B_d u_{k+s},
+       s = −1, 0, +1, back-EMF from θ, ω. Sees a shift only where the voltage moves
+       by much more than the noise in one step (≳ 500 rpm here).
+    2. (truth) the **back-EMF angle**: the back-EMF the one-step model implies,
+       i_{k+1} − e i_k − g u_{k+s}, regressed on the true one c φ_k (φ = ω e^{jθ}); its
+       angle β_s is the mean θ bias an estimator fed with that alignment gets (it agrees with
+       the EKF's to 0.01°). The true φ is the instrument: it does not contain the sensor
+       noise, so β is unbiased although, in closed loop with a one-sample delay, u_{k+1} is
+       computed from the noisy i_k — which biases check 1's residual *towards* the shifted
+       alignment, so at low speed check 1 cannot see a steady shift at all. A one-row shift
+       rotates the voltage by ω_e T_s, so β_{s±1} − β_s ≈ ±ω_e T_s·|u|/|e|: the check warns
+       when another alignment s* cuts |β| to ≤ 10 % of that step or 3 standard errors
+       (i.e. β_0 is the bias a shift predicts, sign included, to that tolerance), and the
+       step is ≥ 6 standard errors (from 16 blocks) and ≥ 0.05°. Cost: ~0.05 s per 10^5
+       rows. Biases that do not depend on the alignment stay silent: R and ψ_f errors change
+       the implied back-EMF's magnitude, not its angle; an L error gives ΔL·i_q/ψ_f (0.11°
+       for ±20 % at 0.33 A); dead time acts along the current (on a q-axis current, along
+       the back-EMF). Limits: at steady speed the shift is only a voltage rotation, so *any*
+       angle offset of that size and sign is taken for a shift — a θ_e column one row off,
+       an encoder offset that happens to equal ω_e T_s, an L error at the i_q where
+       ΔL·i_q/ψ_f ≈ ω_e T_s (L ± 20 % at 30 rpm and 0.33 A, or at 170 rpm and 1.67 A,
+       here); a second speed would tell them apart (a shift's bias grows with ω_e, the
+       others' do not), which is not done. The truth must be right otherwise (θ_e, ω_e
+       electrical, at the instants of i). Too slow or too noisy logs (step < 6 standard
+       errors: e.g. 1 µs of uncompensated dead time at 70 rpm) stay silent. Only shifts of
+       one row are looked for.
+    3. voltage *changes* only (also without truth): the back-EMF and every steady voltage
+       are removed by a filter that annihilates any vector turning at the speed of the
+       data, and the alignments are compared on the same rows, those around voltage steps
+       (not the step rows alone: a logged step the current does not follow, e.g. dead time
+       switching at a current zero crossing, would then favour a shifted alignment) — a steady
+       log without truth cannot reveal a shift (it acts as an angle offset of ω·T_s) and
+       the check then stays silent.
 ``pole-pairs``
     with truth columns: ``omega_e`` against dθ_e/dt, and the rotation of the voltage vector
     against ``omega_e`` (a wrong pole-pair count scales one of them).
@@ -58,6 +88,16 @@ DEFAULT_MAX_ROWS = 200_000
 JITTER_WARN = 1e-3
 _DELIMITERS = (",", ";", "\t")
 _TRUTH_FIX = 0.6  # a repair must cut the residual rms to this fraction to be reported
+# mA with truth: the residual must shrink this much (a real mA log: > 200×; a correct log with
+# a 10 % ψ_f error in the motor file: 5× — its model error outweighs the noise divided out)
+_MA_FIX = 20.0
+# back-EMF angle (voltage-shift with truth): the shifted alignment must leave ≤ this fraction
+# of the step a one-row shift makes (or 3 standard errors, if more), the step must be this
+# many standard errors and this big
+_EMF_FIT = 0.1
+_EMF_SIGMAS = 6.0
+_EMF_MIN_RAD = math.radians(0.05)
+_EMF_BLOCKS = 16
 
 
 @dataclass(frozen=True)
@@ -351,38 +391,42 @@ def _truth_residual(
 
 def _check_with_truth(u, i, th, w, ts, motor) -> list[Finding]:
     out: list[Finding] = []
-    # currents in mA and the axes: the candidate repair with the smallest residual
-    best_name, best = "none", math.inf
-    base = math.nan
-    for scale_name, scale in (("", 1.0), ("mA", 1e-3)):
-        for name, (fi, fu) in _AXIS_FIXES.items():
-            r = _rms(_truth_residual(fi(i * scale), fu(u), th, w, ts, motor))
-            key = (scale_name, name)
-            if key == ("", "none"):
-                base = r
-            if r < best:
-                best_name, best = key, r
-    if best_name != ("", "none") and best < _TRUTH_FIX * base:
-        unit, axes = best_name
-        if unit:
-            out.append(
-                Finding(
-                    "current-unit",
-                    f"the one-step model fits {base / best:.0f}× better with the currents "
-                    "divided by 1000: they look like mA; write i_alpha, i_beta in A",
-                )
+    # currents in mA, then the axes: the candidate repair with the smallest residual. The
+    # unit is decided first, on a large factor: dividing the currents by 1000 also divides
+    # out their noise, so with a model error larger than the noise (a wrong ψ_f) "mA" fits
+    # a few times better on a correct log, and the axes then tie among the tiny currents.
+    res = {
+        (scale_name, name): _rms(_truth_residual(fi(i * scale), fu(u), th, w, ts, motor))
+        for scale_name, scale in (("", 1.0), ("mA", 1e-3))
+        for name, (fi, fu) in _AXIS_FIXES.items()
+    }
+    base = res[("", "none")]
+    best_a = min(v for (unit, _), v in res.items() if not unit)
+    best_ma = min(v for (unit, _), v in res.items() if unit)
+    unit = "mA" if best_ma * _MA_FIX < best_a else ""
+    axes = min((k for k in res if k[0] == unit), key=res.get)[1]
+    best = res[(unit, axes)]
+    if unit:
+        out.append(
+            Finding(
+                "current-unit",
+                f"the one-step model fits {base / best:.0f}× better with the currents "
+                "divided by 1000: they look like mA; write i_alpha, i_beta in A",
             )
-        if axes != "none":
-            out.append(
-                Finding(
-                    "axes",
-                    f"{axes} (the one-step model fits {base / best:.1f}× better with that undone): "
-                    "fix the logger's Clarke transform (α on phase a, β = (i_b − i_c)/√3, "
-                    "amplitude-invariant)",
-                )
+        )
+    if axes != "none" and best < _TRUTH_FIX * res[(unit, "none")]:
+        out.append(
+            Finding(
+                "axes",
+                f"{axes} (the one-step model fits {base / best:.1f}× better with that undone): "
+                "fix the logger's Clarke transform (α on phase a, β = (i_b − i_c)/√3, "
+                "amplitude-invariant)",
             )
-        fi, fu = _AXIS_FIXES[axes]
-        i, u = fi(i * (1e-3 if unit else 1.0)), fu(u)
+        )
+    else:
+        axes = "none"
+    fi, fu = _AXIS_FIXES[axes]
+    i, u = fi(i * (1e-3 if unit else 1.0)), fu(u)
     # voltage alignment
     r = {s: _truth_residual(i, u, th, w, ts, motor, s) for s in (-1, 0, 1)}
     rms = {s: _rms(v) for s, v in r.items()}
@@ -392,15 +436,71 @@ def _check_with_truth(u, i, th, w, ts, motor) -> list[Finding]:
     matter = {s: g * _rms(u[k + s] - u[k]) for s in (-1, 1)}
     s_best = min(rms, key=rms.get)
     if s_best != 0 and matter[s_best] > 2.0 * floor and rms[s_best] < _TRUTH_FIX * rms[0]:
-        out.append(_shift_finding(s_best, rms[0] / rms[s_best]))
-    elif max(matter.values()) <= 2.0 * floor:  # too slow to tell from the rotation: transients
+        out.append(
+            _shift_finding(s_best, f"the one-step model fits {rms[0] / rms[s_best]:.1f}× better so")
+        )
+        return out
+    f = _shift_from_emf_angle(u, i, th, w, ts, motor)
+    if f is None and max(matter.values()) <= 2.0 * floor:  # too slow for the rms: transients
         f = _shift_from_transients(u, i, ts, motor)
-        if f is not None:
-            out.append(f)
+    if f is not None:
+        out.append(f)
     return out
 
 
-def _shift_finding(s: int, factor: float) -> Finding:
+def _emf_angle(u, i, th, w, ts, motor, s: int) -> tuple[float, float]:
+    """Angle (rad) of the back-EMF the one-step model implies with u_{k+s}, and its std error.
+
+    The implied back-EMF term i_{k+1} − e i_k − g u_{k+s} regressed on the true one c φ_k
+    (instrumental variable: the true φ carries no sensor noise). The standard error is that
+    of the mean over :data:`_EMF_BLOCKS` blocks; NaN, NaN when the back-EMF is nil.
+    """
+    e, g, c = _model(motor, ts, w)
+    k = np.arange(1, i.size - 2)
+    z = c[k] * w[k] * np.exp(1j * th[k])
+    num = (i[k + 1] - e * i[k] - g * u[k + s]) * np.conj(z)
+    den = np.abs(z) ** 2
+    tot_den = float(np.sum(den))
+    if not tot_den > 0.0:
+        return math.nan, math.nan
+    kappa = complex(np.sum(num)) / tot_den
+    n = (k.size // _EMF_BLOCKS) * _EMF_BLOCKS
+    bn = num[:n].reshape(_EMF_BLOCKS, -1).sum(axis=1)
+    bd = den[:n].reshape(_EMF_BLOCKS, -1).sum(axis=1)
+    ok = bd > 0.0
+    if np.count_nonzero(ok) < _EMF_BLOCKS // 2 or kappa == 0:
+        return math.nan, math.nan
+    dev = np.angle(bn[ok] / bd[ok] / kappa)
+    return float(np.angle(kappa)), float(np.std(dev, ddof=1) / math.sqrt(dev.size))
+
+
+def _shift_from_emf_angle(u, i, th, w, ts, motor) -> Finding | None:
+    """Voltage alignment from the angle of the implied back-EMF (truth columns; see above)."""
+    if i.size < 32 * _EMF_BLOCKS:
+        return None
+    beta, se = {}, {}
+    for s in (-1, 0, 1):
+        beta[s], se[s] = _emf_angle(u, i, th, w, ts, motor, s)
+    if not all(math.isfinite(beta[s]) and math.isfinite(se[s]) for s in beta):
+        return None
+    s_best = min((-1, 1), key=lambda s: abs(beta[s]))
+    step = beta[0] - beta[s_best]  # the bias a one-row shift makes here, ≈ ±ω_e T_s |u|/|e|
+    resolved = abs(step) >= max(_EMF_SIGMAS * max(se.values()), _EMF_MIN_RAD)
+    if not (resolved and abs(beta[s_best]) <= max(_EMF_FIT * abs(step), 3.0 * se[s_best])):
+        return None
+    wts = float(np.mean(w)) * ts
+    d = math.degrees
+    return _shift_finding(
+        s_best,
+        f"with theta_e: the back-EMF the voltages imply is {d(beta[0]):+.2f}° off theta_e, so "
+        f"an estimator's angle is off as much, and {d(beta[s_best]):+.2f}° after the move; "
+        f"one row makes {d(step):+.2f}° here (ω_e·T_s = {d(wts):+.2f}°), and an angle error of "
+        "that size from elsewhere — theta_e one row off, an inductance error at this i_q — "
+        "looks the same",
+    )
+
+
+def _shift_finding(s: int, evidence: str) -> Finding:
     # s is the offset that fits: the voltage over [t_k, t_k + T_s) is in row k + s
     if s > 0:
         what = "is in row k+1 (logged one row late); move u_alpha, u_beta one row up"
@@ -411,8 +511,8 @@ def _shift_finding(s: int, factor: float) -> Finding:
         )
     return Finding(
         "voltage-shift",
-        f"the voltage applied over [t_k, t_k + T_s) {what} (the one-step model fits "
-        f"{factor:.1f}× better so); row k must hold the average voltage over [t_k, t_k + T_s)",
+        f"the voltage applied over [t_k, t_k + T_s) {what} ({evidence}); row k must hold the "
+        "average voltage over [t_k, t_k + T_s)",
     )
 
 
@@ -428,10 +528,16 @@ def _shift_from_transients(u, i, ts, motor) -> Finding | None:
     sel = excite > 3.0 * noise
     if np.count_nonzero(sel) < 3:
         return None
+    # every alignment on the same rows: those around a step (a logged step that the current
+    # does not follow, e.g. dead time switching with a current's sign, leaves one spike in
+    # each alignment's residual, one row apart; on the step rows alone a shift would win)
+    sel = np.convolve(sel, np.ones(5), mode="same") > 0
     rms = {s: _rms(v[sel]) for s, v in w.items()}
     s_best = min(rms, key=rms.get)
     if s_best != 0 and rms[s_best] < _TRUTH_FIX * rms[0]:
-        return _shift_finding(s_best, rms[0] / rms[s_best])
+        return _shift_finding(
+            s_best, f"the one-step model fits {rms[0] / rms[s_best]:.1f}× better so"
+        )
     return None
 
 

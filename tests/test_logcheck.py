@@ -185,3 +185,114 @@ def test_log_simulate_bad_options_are_one_line(argv, fragment, tmp_path, capsys)
     err = capsys.readouterr().err.strip().splitlines()
     assert exc.value.code == 2 and len(err) == 1 and fragment in err[0]
     assert not (tmp_path / "x.csv").exists()
+
+
+# ------------------------------------------------ steady logs: the back-EMF angle (truth columns)
+_STEADY: dict[float, object] = {}
+
+
+def steady(rpm: float):
+    """0.5 s at a steady speed, light load (0.2 N·m, i_q = 0.33 A), as `log simulate` makes."""
+    if rpm not in _STEADY:
+        _STEADY[rpm] = simulate_drive_log(MOTOR, rpm, 0.5, load_nm=0.2, seed=2)
+    return _STEADY[rpm]
+
+
+def _cx(x):
+    return x[:, 0] + 1j * x[:, 1]
+
+
+def _check_steady(rpm, *, u=None, motor=MOTOR, theta=None, truth=True):
+    lg = steady(rpm)
+    th = lg.theta_e if theta is None else theta
+    return check_arrays(
+        lg.t,
+        _cx(lg.u) if u is None else u,
+        _cx(lg.i),
+        motor=motor,
+        theta_e=th if truth else None,
+        omega_e=lg.omega_e if truth else None,
+    )
+
+
+def _dead_time(lg, v_dt):
+    """The voltages a logger writes when the inverter loses v_dt = V_dc·t_dead/T_s per phase.
+
+    The applied voltage is the reference minus v_dt·sign(i_x) per phase; the log holds the
+    reference. The sign is that of the noise-free current (the rotor-frame mean current).
+    """
+    a = np.exp(2j * np.pi / 3 * np.arange(3))
+    i_dq = np.mean(_cx(lg.i) * np.exp(-1j * lg.theta_e))
+    phase = np.real((i_dq * np.exp(1j * lg.theta_e))[:, None] * np.conj(a))
+    return _cx(lg.u) + v_dt * (2 / 3) * (np.sign(phase) * a).sum(axis=1)
+
+
+@pytest.mark.parametrize("rpm", [70, 170])
+@pytest.mark.parametrize(("roll", "fix"), [(-1, "one row down"), (1, "one row up")])
+def test_steady_shift_is_found_from_the_emf_angle(rpm, roll, fix):
+    # the issue's case: the rms residual prefers the shifted alignment (closed loop, one
+    # sample delay: u_{k+1} is computed from the noisy i_k), so only the angle sees it
+    found = _check_steady(rpm, u=np.roll(_cx(steady(rpm).u), roll))
+    assert [x.check for x in found] == ["voltage-shift"], found
+    assert fix in found[0].message and "back-EMF" in found[0].message
+
+
+def test_steady_shift_headline_through_the_file(tmp_path):
+    lg = steady(170)
+    p = tmp_path / "l170s.csv"
+    shifted = type(lg)(lg.t, np.roll(lg.u, -1, 0), lg.i, lg.theta_e, lg.omega_e, lg.ts)
+    p.write_bytes(_log_csv(shifted, True))
+    (w,) = warn_log(p, MOTOR)
+    assert w.startswith("voltage-shift:") and "+0.4" in w  # +0.45° off, ω_e·T_s = +0.41°
+
+
+@pytest.mark.parametrize("rpm", [70, 170, 1000, -170])
+@pytest.mark.parametrize("truth", [True, False])
+def test_steady_clean_log_is_silent(rpm, truth):
+    assert _check_steady(rpm, truth=truth) == []
+
+
+@pytest.mark.parametrize(
+    "change", [{"R": 1.9 * 1.2}, {"psi_f": 0.11}, {"psi_f": 0.09}, {"L": 3.6e-3}, {"L": 2.4e-3}]
+)
+@pytest.mark.parametrize("rpm", [170, 1000])
+def test_mismatched_motor_file_is_silent(rpm, change):
+    # R, ψ_f errors move the implied back-EMF's magnitude, not its angle; L ± 20 % moves it
+    # by ΔL·i_q/ψ_f = 0.11°, far from a row's 0.44° (at 170 rpm) — and ψ_f + 10 % once made
+    # the mA check fire (dividing the currents by 1000 divides out their noise)
+    assert _check_steady(rpm, motor=MotorParams(**change)) == []
+
+
+@pytest.mark.parametrize("v_dt", [1.55, 3.1])  # 0.5 µs, 1 µs at 311 V, 10 kHz
+@pytest.mark.parametrize("rpm", [70, 170, 1000])
+@pytest.mark.parametrize("truth", [True, False])
+def test_uncompensated_dead_time_is_silent(rpm, v_dt, truth):
+    # the logged steps at the current zero crossings are not followed by the current: the
+    # transient check compares every alignment on the rows around the steps
+    assert _check_steady(rpm, u=_dead_time(steady(rpm), v_dt), truth=truth) == []
+
+
+def test_encoder_offset_is_not_a_shift():
+    # a 2° angle offset of the truth does not depend on the alignment and is not ≈ ω_e·T_s
+    assert _check_steady(170, theta=steady(170).theta_e + math.radians(2.0)) == []
+
+
+def test_emf_angle_is_the_ekf_bias():
+    from mhe_qp.ekf import Ekf
+    from mhe_qp.logcheck import _emf_angle
+
+    lg = steady(170)
+    u = np.roll(_cx(lg.u), -1)
+    ekf = Ekf(MOTOR, lg.ts)
+    ekf.reset(lg.theta_e[0], lg.omega_e[0])
+    err = []
+    for k in range(lg.t.size):
+        th, _, _ = ekf.step(lg.i[k], (u[k - 1].real, u[k - 1].imag) if k else (0.0, 0.0))
+        err.append(math.remainder(th - lg.theta_e[k], 2 * math.pi))
+    ekf_bias = math.degrees(float(np.mean(err[1000:])))
+    beta, se = _emf_angle(u, _cx(lg.i), lg.theta_e, lg.omega_e, lg.ts, MOTOR, 0)
+    assert abs(ekf_bias - 0.45) < 0.05 and abs(math.degrees(beta) - ekf_bias) < 0.03, (
+        ekf_bias,
+        math.degrees(beta),
+    )
+    assert math.degrees(se) < 0.01
