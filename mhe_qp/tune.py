@@ -153,13 +153,11 @@ def run_metrics(
         }
     with np.errstate(invalid="ignore"):
         big = ~(np.abs(e) <= LOST_ANGLE_DEG)  # NaN counts as lost
-    longest, run = 0, 0
-    if big.any():
-        # longest run of consecutive True
+    longest = 0
+    if big.any():  # the longest stretch of consecutive samples beyond the bound
         d = np.diff(np.concatenate([[0], big.astype(np.int8), [0]]))
         starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
         longest = int((ends - starts).max())
-    del run
     finite = np.isfinite(e).all() and np.isfinite(ew).all()
     return {
         "theta_rms_deg": float(np.sqrt(np.mean(e**2))) if finite else math.nan,
@@ -188,7 +186,6 @@ def evaluate(config: EstimatorConfig, log: LogData, *, skip_s: float = CONVERGEN
     est = build_estimator(config, ts=log.ts)
     with np.errstate(all="ignore"):
         th, om, _ = run_estimator(est, log)
-    assert log.theta_e is not None and log.omega_e is not None
     return run_metrics(th, om, log.theta_e, log.omega_e, log.ts, config.motor.pole_pairs, skip_s)
 
 
