@@ -230,3 +230,36 @@ class CortexM4:
             ins[k] = c
             th[k] = struct.unpack("<f", uc.mem_read(_IO + 16, 4))[0]
         return th, st, ins
+
+
+#: Instructions per ``<prefix>_step`` on the Cortex-M4F (float, default weights and motor),
+#: measured with ``mhe-qp bench-c --target cortex-m4f --horizons 1,2,5,10,20 --steps 400``
+#: (mhe-qp 0.1.0, arm-none-eabi-gcc 12.2, newlib 4.3, unicorn 2.1.4); the generated
+#: README quotes them. Re-measure after a change of the templates or the kernels.
+MEASURED_M4F: dict[str, dict[int, int]] = {
+    "paper": {1: 571, 2: 767, 5: 1241, 10: 1992, 20: 3495},
+    "fullspace": {1: 701, 2: 953, 5: 1549, 10: 2513, 20: 4433},
+    "condensed": {1: 658, 2: 755, 5: 1058, 10: 1602, 20: 2712},
+    "condensed-kf": {1: 658, 2: 756, 5: 1060, 10: 1604, 20: 2708},
+    "noise": {1: 826, 2: 1862, 5: 3775, 10: 6958, 20: 13341},
+}
+
+
+def m4f_readme_values(formulation: str, horizon: int, mhz: float = 168.0, period_us: float = 100.0):
+    """README values: the package's own count (or None) and its formulation's table."""
+    table = MEASURED_M4F.get(formulation, {})
+    cycles_per_period = mhz * period_us
+    rows = [
+        (n, f"{ins:,}", f"{100 * ins / cycles_per_period:.1f}") for n, ins in sorted(table.items())
+    ]
+    ins = table.get(int(horizon))
+    if ins is None:
+        return None, rows
+    own = {
+        "instructions": f"{ins:,}",
+        "us_lo": f"{ins / mhz:.1f}",
+        "us_hi": f"{1.5 * ins / mhz:.1f}",
+        "pct_lo": f"{100 * ins / cycles_per_period:.1f}",
+        "pct_hi": f"{150 * ins / cycles_per_period:.1f}",
+    }
+    return own, rows

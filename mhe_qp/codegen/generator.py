@@ -12,12 +12,18 @@ What is generated for a built formulation (``CasadiQpFormulation``):
     A second Function propagates x ↦ A_d x + B_d u for the solver-failure path.
 ``<prefix>.h/.c``
     The estimator of :class:`mhe_qp.estimator.MheEstimator`, written out: window buffering,
-    the QP solve, the branch choice and the type-2 PLL, the status codes. The solve is a
-    Cholesky of the dense P (unconstrained formulations, ``condensed``: the same loops as
-    :func:`mhe_qp.solvers.condensed_chol.chol_solve`) or a banded LDLᵀ of the KKT matrix
-    ordered x₀, λ₀, x₁, λ₁, …, x_N (equality formulations, ``fullspace`` and ``paper``:
-    half-bandwidth 7 whatever N is, sized at generation time, no pivoting needed because
-    every leading block is definite on an observable window).
+    the QP solve, the branch choice and the type-2 PLL, the status codes. The solve is an
+    unrolled LDLᵀ of the 4×4 P (unconstrained formulations, ``condensed``; the loops of
+    :func:`mhe_qp.solvers.condensed_chol.chol_solve` for another size), the Riccati
+    recursion of :mod:`mhe_qp.codegen.riccati` (equality formulations with the stage
+    structure, ``fullspace``, ``paper``, ``noise``: O(N), the default) or a banded LDLᵀ of
+    the KKT matrix ordered x₀, λ₀, x₁, λ₁, …, x_N (``kkt="banded"``, the reference:
+    half-bandwidth 7 whatever N is, no pivoting needed because every leading block is
+    definite on an observable window).
+
+In the float build every libm call is the float one (``sinf``, ``atan2f``, …; no
+``<tgmath.h>``, which newlib cannot serve), in CasADi's file too (:func:`float_math`), so a
+single-precision FPU (Cortex-M4F) runs it without double-precision helpers.
 
 The C is malloc-free (the caller allocates the fully defined state struct), uses libm only
 and builds clean with ``gcc -std=c99 -O2 -Wall -Wextra -Werror -pedantic``. Everything is
@@ -45,7 +51,7 @@ import numpy as np
 
 from mhe_qp import __version__
 from mhe_qp.bounds import plausible_limits
-from mhe_qp.codegen import abi, riccati
+from mhe_qp.codegen import abi, cortex_m, riccati
 from mhe_qp.codegen.errors import CodegenError
 from mhe_qp.config import DEFAULT_TS, EstimatorConfig, PllConfig
 from mhe_qp.errors import InvalidParameterError, MheQpError
@@ -139,7 +145,7 @@ class GeneratedCode:
     sources : tuple of str
         The C files to compile into the estimator library.
     solver : str
-        ``"cholesky"`` or ``"kkt-band-ldl"``.
+        ``"cholesky"``, ``"riccati"`` or ``"kkt-band-ldl"``.
     meta : dict
         Options and sizes (also written to ``<prefix>_meta.json``).
     """
@@ -825,6 +831,7 @@ def generate_c(
     m = form.motor
     wtxt = ", ".join(f"{k} = {v!r}" for k, v in meta["weights"].items())
     rpm = 1000.0
+    m4_own, m4_rows = cortex_m.m4f_readme_values(form.name, form.horizon)
     subs = {
         "prefix": prefix,
         "PREFIX": PREFIX,
@@ -876,6 +883,8 @@ def generate_c(
         "rpm": _lit(rpm),
         "omega_e": _lit(rpm_to_omega_e(rpm, m.pole_pairs)),
         "pll": meta["pll"],
+        "m4": m4_own,
+        "m4_table": m4_rows,
         "state_note": "window, PLL and solver work arrays",
         "raw_note": ", `" + prefix + "_raw.c/.h` (bare QP Functions)" if raw else "",
     }
