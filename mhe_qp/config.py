@@ -255,7 +255,7 @@ class EkfConfig(_Section):
     """
 
     q_diag: Diag4 = (0.3, 0.3, 500.0, 1e-4)
-    r_var: Positive = 0.1**2
+    r_var: Positive = 0.01
     p0_diag: PosDiag4 = (0.1, 0.1, 200.0, 10.0)
     gate: NonNegative = 0.0
     gate_max_skips: int = Field(5, ge=1, le=1_000_000)
@@ -294,7 +294,7 @@ class NonlinearConfig(_Section):
     """
 
     q_diag: Diag4 = (0.003, 0.003, 1e-6, 50.0)
-    r_var: Positive = 0.1**2
+    r_var: Positive = 0.01
     p0_diag: PosDiag4 = (0.1, 0.1, 10.0, 200.0)
     flux_state: bool = False
     q_psi: NonNegative = 1e-9

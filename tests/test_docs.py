@@ -97,3 +97,40 @@ def test_example_isr_compiles_against_a_generated_package(real, tmp_path, capsys
     arm = shutil.which("arm-none-eabi-gcc")
     if arm is not None:
         _compile(arm, out, ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"])
+
+
+def _layout_blocks() -> dict[str, str]:
+    """The estimator-file layout as written in config.py's docstring and in the reference."""
+    import textwrap
+
+    import mhe_qp.config
+
+    doc = mhe_qp.config.__doc__
+    body = doc.split("Layout of an estimator file", 1)[1].split("::", 1)[1]
+    body = body.split("\n\nEvery table and key", 1)[0]
+    ref = (ROOT / "mhe_qp" / "docs" / "estimator_file.md").read_text(encoding="utf-8")
+    block = ref.split("```toml\n", 1)[1].split("```", 1)[0]
+    return {"mhe_qp/config.py": textwrap.dedent(body), "estimator_file.md": block}
+
+
+@pytest.mark.parametrize("where", ["mhe_qp/config.py", "estimator_file.md"])
+def test_documented_layout_is_the_defaults(where):
+    """Every value the layout shows is the code's default (the docs cannot drift)."""
+    import tomllib
+
+    from mhe_qp.config import EstimatorConfig
+
+    shown = tomllib.loads(_layout_blocks()[where])
+    real = EstimatorConfig().to_dict()
+
+    def walk(s: dict, r: dict, path: str) -> None:
+        for k, v in s.items():
+            assert k in r, f"{where}: {path}{k} is not a configuration key"
+            if isinstance(v, dict) and k != "weights":
+                walk(v, r[k], f"{path}{k}.")
+            else:
+                assert v == r[k], f"{where}: {path}{k} = {v!r}, the default is {r[k]!r}"
+
+    walk(shown, real, "")
+    missing = {k for k in real if k not in shown and k != "motor"}
+    assert not missing, f"{where}: tables or keys not shown: {missing}"
