@@ -10,9 +10,11 @@ import typer
 
 __all__ = ["register"]
 
-_HELP = """Robustness sweep: drive conditions (speed, load, noise, dead time, R/L/psi_f errors,
-seeds) x estimators, as a grid or Monte Carlo (SPEC.toml; without it a built-in spec of 216
-runs, about a minute on two cores; --show-spec prints it). Each run simulates a sensored-bench
+_HELP = """Robustness sweep: drive conditions x estimators on Dask, results as Parquet.
+
+Conditions: speed, load, noise, dead time, R/L/psi_f errors, seeds, as a grid or Monte Carlo
+(SPEC.toml; without it a built-in spec of 216 runs, about a minute on two cores;
+--show-spec prints it). Each run simulates a sensored-bench
 log, runs every estimator on it and scores it after 0.1 s (theta rms/max, speed rms, lost
 angle: |theta error| > 90 deg for > 10 ms). Runs go to Dask (a local cluster of --workers
 processes, or --scheduler); every seed comes from the spec, so the results do not depend on
