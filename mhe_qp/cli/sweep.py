@@ -12,15 +12,14 @@ __all__ = ["register"]
 
 _HELP = """Robustness sweep: drive conditions x estimators on Dask, results as Parquet.
 
-Conditions: speed, load, noise, dead time, R/L/psi_f errors, seeds, as a grid or Monte Carlo
-(SPEC.toml; without it a built-in spec of 216 runs, about a minute on two cores;
---show-spec prints it). Each run simulates a sensored-bench
-log, runs every estimator on it and scores it after 0.1 s (theta rms/max, speed rms, lost
-angle: |theta error| > 90 deg for > 10 ms). Runs go to Dask (a local cluster of --workers
-processes, or --scheduler); every seed comes from the spec, so the results do not depend on
-the workers. Each finished run is one Parquet file in OUT/runs (written atomically); a rerun
-skips finished runs. Then a summary per estimator, OUT/summary.json and one PNG per swept
-condition."""
+Conditions: speed, load, noise, dead time, R/L/psi_f errors and seeds, as a grid or Monte
+Carlo (SPEC.toml; without it a built-in spec of 216 runs, about a minute on two cores;
+--show-spec prints it). Each run simulates a sensored-bench log, runs every estimator on it
+and scores it after 0.1 s (theta rms/max, speed rms, lost angle: |theta error| > 90 deg for
+more than 10 ms). Runs go to Dask (a local cluster of --workers processes, or --scheduler);
+every seed comes from the spec, so the results do not depend on the workers. Each finished
+run is one Parquet file in OUT/runs, written atomically; a rerun skips finished runs. Then
+a summary per estimator, OUT/summary.json and one PNG per swept condition."""
 
 
 def register(app: typer.Typer) -> None:
