@@ -176,7 +176,7 @@ def check_c_backend(config: EstimatorConfig) -> None:
     ------
     InvalidParameterError
         For the EKF, a formulation without C (the speed-state MHE), the Kalman arrival cost,
-        a solver other than the generated one, or the type-3 angle output.
+        or a solver other than the generated one.
     """
     if config.kind != "mhe":
         raise InvalidParameterError("kind = 'ekf' has only the python backend (no C yet)")
@@ -193,10 +193,6 @@ def check_c_backend(config: EstimatorConfig) -> None:
     if config.mhe.solver not in ("auto", info.default_solver):
         raise InvalidParameterError(
             "mhe.solver does not apply to backend c (the generated code has its own solver)"
-        )
-    if config.pll.angle_output == "type3":
-        raise InvalidParameterError(
-            "pll.angle_output = 'type3' has no C backend yet; use backend = 'python'"
         )
 
 

@@ -87,7 +87,8 @@ _C_KEYWORDS = frozenset(
 #: example_main.c.j2): a prefix whose own names would produce one of them is refused.
 _LOCAL_NAMES = frozenset(
     "CG_PI CG_TWO_PI CG_HALF_PI CG_TS CG_TS_KP CG_TS_KI CG_SIGN_BAND CG_SIGN_HOLD "
-    "CG_ANGLE_MHE CG_N CG_M CG_KKT_N CG_KKT_BW real_t mhe_wrap mhe_pll mhe_solve "
+    "CG_ANGLE_MHE CG_N CG_M CG_KKT_N CG_KKT_BW CG_HALF_TS2 CG_TS_3 CG_W3_MAX CG_W3_MIN "
+    "CG_W3_FULL real_t mhe_wrap mhe_pll mhe_solve "
     "PI wrap uniform rng_state".split()
 )
 #: Suffixes of the names the package defines for a prefix p: p_<lower>, P_<UPPER>.
@@ -512,6 +513,24 @@ def _kkt_assembly(P: ca.SX, A: ca.SX) -> tuple[dict, dict[str, int]]:
     return solve, {"KKT_N": n_z + m, "KKT_BW": bw}
 
 
+def _type3_subs(pll: dict, ts: float) -> dict[str, str]:
+    """Constants of the type-3 loop, each computed as ``MheEstimator`` computes it.
+
+    ``0.5·T_s·T_s`` and ``T_s·3`` are the products the Python evaluates left to right, the
+    bandwidths ``2π·f`` (rad/s) with the minimum capped at the maximum, so the double
+    build follows the Python bit for bit.
+    """
+    w_max = 2.0 * math.pi * pll["type3_bandwidth_hz"]
+    w_min = min(2.0 * math.pi * pll["type3_min_bandwidth_hz"], w_max)
+    return {
+        "t3_half_ts2_lit": _lit(0.5 * ts * ts),
+        "t3_ts3_lit": _lit(ts * 3.0),
+        "t3_w_max_lit": _lit(w_max),
+        "t3_w_min_lit": _lit(w_min),
+        "t3_full_lit": _lit(pll["type3_full_speed"]),
+    }
+
+
 def _options_command(meta: dict) -> str:
     parts = [
         "mhe-qp codegen",
@@ -883,6 +902,7 @@ def generate_c(
         "rpm": _lit(rpm),
         "omega_e": _lit(rpm_to_omega_e(rpm, m.pole_pairs)),
         "pll": meta["pll"],
+        **_type3_subs(meta["pll"], float(form.ts)),
         "m4": m4_own,
         "m4_table": m4_rows,
         "state_note": "window, PLL and solver work arrays",
