@@ -65,6 +65,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -608,12 +609,52 @@ def check_log(
     return check_arrays(a.t, a.u, a.i, motor=motor, theta_e=a.theta_e, omega_e=a.omega_e, ts=ts)
 
 
-def warn_log(path: str | Path, motor: MotorParams | None = None, *, ts: float | None = None):
-    """The findings of :func:`check_log` as lines, for ``estimate``; never raises on bad data.
+def warn_log(
+    path: str | Path,
+    motor: MotorParams | None = None,
+    *,
+    ts: float | None = None,
+    columns: Mapping[str, str] | None = None,
+    max_rows: int = 50_000,
+) -> list[str]:
+    """The findings of the log checks as lines, for ``estimate``; never raises on bad data.
 
-    A log that cannot be read gives no warnings: ``estimate`` then reports the error itself.
+    Reads the first ``max_rows`` rows of a log of any format the readers know
+    (:func:`mhe_qp.readers.open_log`, with the same column mapping), skipping rows the reader
+    flags as bad. A log that cannot be read gives no warnings: ``estimate`` reports the error.
     """
+    from mhe_qp.errors import MheQpError
+    from mhe_qp.readers import open_log
+
     try:
-        return [str(f) for f in check_log(path, motor, ts=ts, max_rows=50_000)]
-    except (InvalidDataError, OSError, ValueError):
+        parts = []
+        with open_log(path, columns=columns, ts=ts, on_bad_sample="hold", motor=motor) as stream:
+            got = 0
+            for chunk in stream:
+                parts.append(chunk)
+                got += len(chunk)
+                if got >= max_rows:
+                    break
+            T = stream.ts
+        if not parts:
+            return []
+
+        def cat(name: str) -> np.ndarray | None:
+            arrs = [getattr(c, name) for c in parts]
+            return None if any(a is None for a in arrs) else np.concatenate(arrs)[:max_rows]
+
+        ok = ~cat("bad")
+        t, u, i = cat("t")[ok], cat("u")[ok], cat("i")[ok]
+        th, om = cat("theta_e"), cat("omega_e")
+        found = check_arrays(
+            t,
+            u,
+            i,
+            motor=motor,
+            theta_e=None if th is None else th[ok],
+            omega_e=None if om is None else om[ok],
+            ts=T,
+        )
+        return [str(f) for f in found]
+    except (MheQpError, OSError, ValueError):
         return []

@@ -27,7 +27,17 @@ def register(app: typer.Typer) -> None:
     @app.command("estimate")
     def estimate(
         input: Path = typer.Option(
-            ..., "--input", "-i", help="Drive log CSV (t, u_alpha, u_beta, i_alpha, i_beta)."
+            ...,
+            "--input",
+            "-i",
+            help="Drive log: CSV/TSV (.gz), Parquet or MATLAB .mat with t, u_alpha, u_beta, "
+            "i_alpha, i_beta (and theta_e, omega_e as the truth).",
+        ),
+        columns: str | None = typer.Option(
+            None,
+            "--columns",
+            help="The log's column names, NAME=FILE_COLUMN,... (NAME: t, u_alpha, u_beta, "
+            "i_alpha, i_beta, theta_e, omega_e), e.g. t=time,i_alpha=ia.",
         ),
         output: Path = typer.Option(
             ..., "--output", "-o", help="Estimate CSV to write (t, theta_hat, omega_hat, status)."
@@ -105,8 +115,12 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
 
         from mhe_qp.factory import build_estimator, describe
-        from mhe_qp.logs import LogStream
+        from mhe_qp.logcheck import warn_log
+        from mhe_qp.logs import parse_column_map
         from mhe_qp.offline import check_output, estimate_log
+        from mhe_qp.readers import open_log
+
+        colmap = parse_column_map(columns)
 
         if estimator not in (None, "mhe", "ekf"):
             raise InvalidParameterError(f"--estimator must be mhe or ekf, got {estimator!r}")
@@ -149,12 +163,9 @@ def register(app: typer.Typer) -> None:
 
             fast = load_fastcsv()
         cfg_ts = None if cfg.ts == "auto" else float(cfg.ts)
-        from mhe_qp.logcheck import warn_log
-
-        for line in warn_log(input, model, ts=cfg_ts):  # shifted voltage, mA, swapped axes …
-            typer.echo(f"mhe-qp: warning: {line}", err=True)
-        with LogStream(
+        with open_log(
             input,
+            columns=colmap,
             ts=cfg_ts,
             on_bad_sample=on_bad_sample,
             block_bytes=block_bytes,
@@ -210,6 +221,10 @@ def register(app: typer.Typer) -> None:
                     fast=fast,
                 )
         _print_summary(summary, desc)
+        # checks of the log itself (shifted voltage, mA, swapped axes, pole pairs …), after a
+        # successful run: a refused log gets its one error line only
+        for line in warn_log(input, model, ts=cfg_ts, columns=colmap):
+            typer.echo(f"mhe-qp: warning: {line}", err=True)
 
 
 def _print_summary(summary, desc: dict) -> None:
