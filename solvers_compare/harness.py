@@ -16,9 +16,10 @@ Method (also in the README):
 * Success: status optimal AND our primal residual ≤ ``residual_tol`` · max(1, ‖l, u‖∞).
   "Correct" (for the fastest-solver mark) additionally needs every window's deviation
   ‖x − x_ref‖∞ / max(1, ‖x_ref‖∞) within the solver's tolerance of the one table.
-* A per-solve time cap (``time_limit_s``) and a time budget per (formulation, solver,
-  horizon) keep slow backends from stalling the sweep; a cut-short sweep reports the
-  number of windows it reached.
+* Slow solves (over ``time_limit_s``) are counted in the note, never failed. A time budget
+  per (formulation, solver, horizon) keeps slow backends from stalling the sweep: a cut-short
+  sweep says how many windows it reached, and its verdict covers those windows. That count is
+  the one thing that depends on the machine's speed; ``--budget`` large enough removes it.
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ class CompareConfig:
     seed : int
         Seed of the simulation and of the priors.
     time_limit_s : float
-        Per-solve time cap (s).
+        Solves slower than this (s) are counted in the note (never failed).
     budget_s : float
         Time budget of one (formulation, solver, horizon) sweep (s).
     residual_tol : float
@@ -305,6 +306,7 @@ def _sweep_one(
     max_dev = 0.0
     max_res = 0.0
     n_done = 0
+    n_slow = 0
     note = ""
     t_budget = time.perf_counter() + config.budget_s
     for qp, ref in zip(qps, refs, strict=True):
@@ -317,6 +319,7 @@ def _sweep_one(
         if not note and "error" in sol.extras:  # a backend that raised: say what, once
             note = f"raised {sol.extras['error'][:80]}"
         times.append(float(np.median(per)))
+        n_slow += times[-1] > config.time_limit_s
         res = sol.primal_residual()
         ok = sol.status is Status.OPTIMAL and res <= config.residual_tol * _bound_scale(qp)
         n_ok += ok
@@ -328,6 +331,9 @@ def _sweep_one(
             note = f"budget: {n_done} windows" + (f"; {note}" if note else "")
             break
     rate = n_ok / n_done
+    if n_slow:  # reported, never a failure: the verdict must not depend on the machine's load
+        slow = f"{n_slow} of {n_done} windows over {config.time_limit_s * 1e3:g} ms"
+        note = f"{note}; {slow}" if note else slow
     return ComboResult(
         fname,
         sname,

@@ -123,6 +123,5 @@ def solve(qp: Qp, solver: str | Backend, settings: SolverSettings | None = None)
             extras={"error": f"{type(exc).__name__}: {exc}"},
         )
     elapsed = (time.perf_counter_ns() - t0) * 1e-9
-    if 0.0 < settings.time_limit_s < elapsed and sol.status is Status.OPTIMAL:
-        sol = dataclasses.replace(sol, status=Status.TIME_LIMIT)
+    # the wall time is reported, never turned into a status: a result must not depend on load
     return dataclasses.replace(sol, solve_time_s=elapsed)

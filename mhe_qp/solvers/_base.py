@@ -27,10 +27,9 @@ class SolverSettings:
         Iteration cap of iterative solvers (the only cap: a solve's outcome never depends
         on the machine's load; direct solvers have none).
     time_limit_s : float
-        Benchmarks only (``mhe-qp compare``): when > 0 the registry marks an ``OPTIMAL``
-        solve whose wall time exceeds it ``TIME_LIMIT``. Never handed to a solver; 0, the
-        default, is off, and estimators leave it off (a 50 ms wall-clock cap made solves
-        fail, and trajectories change, on a loaded machine).
+        Benchmarks only (``mhe-qp compare``): the harness counts the solves slower than this
+        (s) in its note. It never changes a status and is never handed to a solver (a 50 ms
+        wall-clock cap once made solves fail, and trajectories change, on a loaded machine).
     verbose : bool
         Let the solver print.
     """
