@@ -1,0 +1,48 @@
+"""The solver-failure path (status −2) of the generated C, against the Python estimator.
+
+A non-finite arrival prior (a reset at ω0 = NaN) makes every window's solution non-finite: both
+backends must report −2 on every full window, propagate by the model and coast the PLL the same
+way, and never report a valid-looking status 0.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mhe_qp.config import EstimatorConfig, apply_overrides
+from mhe_qp.factory import build_estimator
+from mhe_qp.motor import MotorParams
+from mhe_qp.simulate import simulate_open_loop
+
+
+@pytest.fixture(scope="module")
+def trace():
+    return simulate_open_loop(MotorParams(), 500.0, 300, seed=3)
+
+
+def _statuses(est, trace, omega0: float) -> list[int]:
+    est.reset(0.0, omega0)
+    out = []
+    for k in range(trace.y.shape[0]):
+        out.append(est.step(trace.y[k], trace.u[k - 1] if k else trace.u[0])[2])
+    return out
+
+
+@pytest.mark.parametrize("formulation", ["condensed", "fullspace"])
+def test_c_reports_solver_failure_like_python(trace, formulation):
+    cfg = apply_overrides(EstimatorConfig(), {"mhe.formulation": formulation})
+    py = build_estimator(cfg, backend="python")
+    c = build_estimator(cfg, backend="c")
+    s_py = _statuses(py, trace, math.nan)
+    s_c = _statuses(c, trace, math.nan)
+    N = cfg.mhe.horizon
+    assert s_py[:N] == list(range(N, 0, -1))  # filling
+    assert set(s_py[N:]) == {-2}  # every full window failed, none looks valid
+    assert s_c == s_py
+    # and the same streams from a finite start are valid on both, so the failures were real
+    ok_py, ok_c = _statuses(py, trace, 0.0), _statuses(c, trace, 0.0)
+    assert set(ok_py[N:]) == {0} and ok_c == ok_py
+    assert np.isfinite(c.step(trace.y[0], trace.u[0])[0])
