@@ -4,7 +4,7 @@ Every command, scenario and study builds its estimators here, so an option added
 configuration reaches all of them. Backends: ``"python"`` (:class:`~mhe_qp.estimator.MheEstimator`,
 :class:`~mhe_qp.speed_mhe.SpeedStateMhe` for ``mhe.formulation = "nonlinear"``, or
 :class:`~mhe_qp.ekf.Ekf`) and ``"c"`` (the generated C, compiled and loaded through
-:mod:`mhe_qp.codegen.binding`; QP formulations only).
+:mod:`mhe_qp.codegen.binding`; the QP formulations and the speed-state MHE).
 """
 
 from __future__ import annotations
@@ -127,21 +127,45 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
     from mhe_qp.speed_mhe import SpeedStateMhe
 
     m, nl = config.mhe, config.nonlinear
-    if backend != "python":
-        raise InvalidParameterError(
-            f"formulation {info.name!r} has no C backend yet; use backend = 'python'"
-        )
     if m.weights:
         raise InvalidParameterError(
             f"formulation {info.name!r} has no mhe.weights; its options are the "
             "[nonlinear] table (q_diag, r_var, p0_diag, flux_state, …)"
         )
-    if m.float32:
+    if m.float32 and backend != "c":
         raise InvalidParameterError("mhe.float32 applies to backend c only")
     if config.arrival.mode != "fixed":
         raise InvalidParameterError(
             f"arrival.mode does not apply to formulation {info.name!r} (its arrival prior is "
             "the filtering EKF, always); leave it 'fixed'"
+        )
+    weights = {
+        "q_diag": nl.q_diag,
+        "r_var": nl.r_var,
+        "p0_diag": nl.p0_diag,
+        "flux_state": nl.flux_state,
+        "q_psi": nl.q_psi,
+        "p0_psi": nl.p0_psi,
+    }
+    if backend == "c":
+        check_c_backend(config)
+        try:
+            from mhe_qp.codegen.binding import make_c_estimator
+        except ImportError as exc:  # pragma: no cover - a broken installation
+            raise EstimatorBackendError(f"the C backend is not available ({exc})") from None
+        return make_c_estimator(
+            info.build,
+            m.horizon,
+            config.motor,
+            T,
+            weights,
+            config.discretisation,
+            m.float32,
+            i_max=i_max,
+            u_max=u_max,
+            gate=nl.gate or None,
+            gate_max_skips=nl.gate_max_skips,
+            iterations=nl.iterations,
         )
     solver = info.default_solver if m.solver == "auto" else m.solver
     return SpeedStateMhe(
@@ -149,14 +173,7 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
         m.horizon,
         config.motor,
         T,
-        {
-            "q_diag": nl.q_diag,
-            "r_var": nl.r_var,
-            "p0_diag": nl.p0_diag,
-            "flux_state": nl.flux_state,
-            "q_psi": nl.q_psi,
-            "p0_psi": nl.p0_psi,
-        },
+        weights,
         config.discretisation,
         iterations=nl.iterations,
         solver=solver,
@@ -175,17 +192,25 @@ def check_c_backend(config: EstimatorConfig) -> None:
     Raises
     ------
     InvalidParameterError
-        For the EKF, a formulation without C (the speed-state MHE), the Kalman arrival cost,
-        or a solver other than the generated one.
+        For the EKF, the Kalman arrival cost, a solver other than the generated one, or a
+        speed-state MHE with a state without process noise.
     """
     if config.kind != "mhe":
         raise InvalidParameterError("kind = 'ekf' has only the python backend (no C yet)")
     info = formulation_info(config.mhe.formulation)
-    if info.kind != "qp":
+    if info.kind not in ("qp", "nonlinear"):
         raise InvalidParameterError(
-            f"formulation {info.name!r} has no C code yet (the speed-state MHE runs in Python: "
-            "backend = 'python')"
+            f"formulation {info.name!r} has no C code yet; use backend = 'python'"
         )
+    if info.kind == "nonlinear":
+        nl = config.nonlinear
+        q = (*nl.q_diag, nl.q_psi) if nl.flux_state else tuple(nl.q_diag)
+        if not all(v > 0 for v in q):
+            raise InvalidParameterError(
+                "the C speed-state MHE needs process noise on every state (nonlinear.q_diag"
+                + (", nonlinear.q_psi" if nl.flux_state else "")
+                + " > 0); use backend = 'python' for a noise-free state"
+            )
     if config.arrival.mode != "fixed":
         raise InvalidParameterError(
             "arrival.mode = 'kalman' has no C backend yet; use backend = 'python'"

@@ -78,6 +78,25 @@ def build_cli_formulation(cfg: EstimatorConfig):
 
     check_c_backend(cfg)
     info = formulation_info(cfg.mhe.formulation)
+    if info.kind == "nonlinear":
+        if cfg.mhe.weights:
+            raise InvalidParameterError(
+                "formulation 'nonlinear' has no weights; its options are the [nonlinear] table "
+                "(--set nonlinear.flux_state=true, nonlinear.gate=3, …)"
+            )
+        nl = cfg.nonlinear
+        return info.build(
+            cfg.mhe.horizon,
+            motor=cfg.motor,
+            ts=cfg.resolved_ts(DEFAULT_TS),
+            discretisation=cfg.discretisation,
+            q_diag=nl.q_diag,
+            r_var=nl.r_var,
+            p0_diag=nl.p0_diag,
+            flux_state=nl.flux_state,
+            q_psi=nl.q_psi,
+            p0_psi=nl.p0_psi,
+        )
     return info.build(
         cfg.mhe.horizon,
         motor=cfg.motor,
@@ -148,6 +167,30 @@ def codegen(
     )
     form = build_cli_formulation(cfg)
     lim_i, lim_u = cfg.resolved_limits()
+    if cfg.mhe.formulation == "nonlinear":
+        from mhe_qp.codegen.speed_mhe import generate_speed_c
+
+        nl = cfg.nonlinear
+        gen = generate_speed_c(
+            form,
+            out,
+            prefix=prefix,
+            float32=cfg.mhe.float32,
+            overwrite=force,
+            i_max=lim_i,
+            u_max=lim_u,
+            gate=nl.gate or None,
+            gate_max_skips=nl.gate_max_skips,
+            iterations=nl.iterations,
+            command=_command_line(ctx),
+        )
+        typer.echo(
+            f"wrote {len(gen.files)} files to {gen.out_dir} (nonlinear, N = {form.horizon}, "
+            f"{form.nx} states, T_s = {form.ts:g} s, "
+            f"{'float' if cfg.mhe.float32 else 'double'}, {gen.solver}); build with: "
+            f"make -C {gen.out_dir}"
+        )
+        return
     gen = generate_c(
         form,
         out,

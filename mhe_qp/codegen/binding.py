@@ -28,6 +28,7 @@ from mhe_qp.codegen.generator import (
     generation_meta,
     options_key,
 )
+from mhe_qp.codegen.speed_mhe import is_speed_model
 from mhe_qp.config import PllConfig
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import QpFormulation, check_horizon
@@ -37,6 +38,7 @@ __all__ = [
     "CEstimator",
     "CompileError",
     "build_library",
+    "build_speed_library",
     "cache_dir",
     "compile_shared",
     "find_compiler",
@@ -234,6 +236,60 @@ def build_library(
     return entry.library, full
 
 
+def build_speed_library(
+    model,
+    *,
+    prefix: str = "mhe",
+    float32: bool = False,
+    cflags: tuple[str, ...] = DEFAULT_CFLAGS,
+    cache: Path | None = None,
+    i_max: float | None = None,
+    u_max: float | None = None,
+    gate: float | None = None,
+    gate_max_skips: int = 5,
+    iterations: int = 1,
+) -> tuple[Path, dict]:
+    """:func:`build_library` of the speed-state MHE (a built ``formulations.nonlinear`` model).
+
+    Returns
+    -------
+    library : Path
+    meta : dict
+
+    Raises
+    ------
+    CompileError
+        If compilation fails.
+    """
+    from mhe_qp.codegen.speed_mhe import generate_speed_c, speed_generation_meta
+
+    opts = {
+        "prefix": prefix,
+        "float32": float32,
+        "i_max": i_max,
+        "u_max": u_max,
+        "gate": gate,
+        "gate_max_skips": gate_max_skips,
+        "iterations": iterations,
+    }
+    meta = speed_generation_meta(model, **opts)
+
+    def populate(src: Path) -> tuple[str, ...]:
+        return generate_speed_c(model, src, **opts).sources
+
+    entry = cached_build(
+        prefix,
+        options_key(meta),
+        populate,
+        cflags=tuple(cflags),
+        library=f"lib{prefix}.so",
+        keep=(f"{prefix}_meta.json",),
+        cache=Path(cache) if cache is not None else None,
+    )
+    full = json.loads((entry.path / f"{prefix}_meta.json").read_text())
+    return entry.library, full
+
+
 def make_c_estimator(
     formulation: QpFormulation | Callable[..., QpFormulation],
     horizon: int | None = None,
@@ -250,6 +306,9 @@ def make_c_estimator(
     i_max: float | None = None,
     u_max: float | None = None,
     kkt: str | None = None,
+    gate: float | None = None,
+    gate_max_skips: int = 5,
+    iterations: int = 1,
 ) -> CEstimator:
     """Compile (or load from the cache) the C estimator and return it.
 
@@ -285,6 +344,12 @@ def make_c_estimator(
     kkt : {"riccati", "banded"}, optional
         Kernel of equality-constrained windows (see :func:`~mhe_qp.codegen.generate_c`);
         default riccati where the QP has the stage structure, else banded.
+    gate, gate_max_skips, iterations
+        The speed-state MHE only (``formulations.nonlinear``, see
+        :func:`~mhe_qp.codegen.speed_mhe.generate_speed_c`): innovation gate (None: none),
+        consecutive rejections before a sample is used anyway, Gauss–Newton iterations per
+        sample. ``weights`` are then the model builder's keywords (``q_diag``, ``r_var``,
+        ``p0_diag``, ``flux_state``, ``q_psi``, ``p0_psi``).
 
     Returns
     -------
@@ -300,7 +365,7 @@ def make_c_estimator(
         If the C compiler is missing or fails.
     """
     d = estimator_defaults()
-    if isinstance(formulation, QpFormulation):
+    if is_speed_model(formulation) or isinstance(formulation, QpFormulation):
         if weights or horizon is not None or motor is not None or ts is not None:
             raise InvalidParameterError(
                 "horizon, motor, ts and weights apply to a formulation builder; this "
@@ -321,6 +386,30 @@ def make_c_estimator(
             ts=d["ts"] if ts is None else ts,
             discretisation=d["discretisation"] if discretisation is None else discretisation,
             **dict(weights or {}),
+        )
+    if is_speed_model(form):
+        if pll is not None or kkt is not None:
+            raise InvalidParameterError(
+                "pll and kkt do not apply to the speed-state MHE (it has no PLL and its own "
+                "window solver)"
+            )
+        lib, meta = build_speed_library(
+            form,
+            prefix=prefix,
+            float32=float32,
+            cflags=cflags,
+            cache=Path(cache) if cache is not None else None,
+            i_max=i_max,
+            u_max=u_max,
+            gate=gate,
+            gate_max_skips=gate_max_skips,
+            iterations=iterations,
+        )
+        return CEstimator(lib, prefix, float32, meta)
+    if gate is not None or gate_max_skips != 5 or iterations != 1:
+        raise InvalidParameterError(
+            "gate, gate_max_skips and iterations apply to the speed-state MHE "
+            "(formulation 'nonlinear') only"
         )
     lib, meta = build_library(
         form,

@@ -88,14 +88,22 @@ _C_KEYWORDS = frozenset(
 _LOCAL_NAMES = frozenset(
     "CG_PI CG_TWO_PI CG_HALF_PI CG_TS CG_TS_KP CG_TS_KI CG_SIGN_BAND CG_SIGN_HOLD "
     "CG_ANGLE_MHE CG_N CG_M CG_KKT_N CG_KKT_BW CG_HALF_TS2 CG_TS_3 CG_W3_MAX CG_W3_MIN "
-    "CG_W3_FULL real_t mhe_wrap mhe_pll mhe_solve "
+    "CG_W3_FULL CG_NX CG_NP CG_ITER CG_GATE2 CG_GATE_MAX_SKIPS real_t mhe_wrap mhe_pll "
+    "mhe_solve mhe_call mhe_gate mhe_kernel "
     "PI wrap uniform rng_state".split()
 )
 #: Suffixes of the names the package defines for a prefix p: p_<lower>, P_<UPPER>.
-_LOWER_SUFFIXES = ("real", "state", *(fn.suffix for fn in abi.FUNCTIONS), "window", "propagate")
+_LOWER_SUFFIXES = (
+    "real",
+    "state",
+    *(fn.suffix for fn in abi.FUNCTIONS),
+    "window",
+    "propagate",
+    *("kmodel kpredict kupdate kgate kfwd kbwd".split()),  # the speed-state MHE's kernels
+)
 _UPPER_SUFFIXES = (
     "H HORIZON TS STATUS_OK STATUS_INVALID_INPUT STATUS_SOLVER_FAILED KKT_N KKT_BW "
-    "SZ_ARG SZ_RES SZ_IW SZ_W I_MAX U_MAX".split()
+    "SZ_ARG SZ_RES SZ_IW SZ_W I_MAX U_MAX NX".split()
 )
 #: CMake's reserved target names (the library target is named after the prefix).
 _CMAKE_RESERVED = frozenset(

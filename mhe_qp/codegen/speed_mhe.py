@@ -1,0 +1,344 @@
+"""Generate the speed-state MHE (``mhe.formulation = "nonlinear"``) as C99 (issues 9 and 10).
+
+What is generated for a built :class:`formulations.nonlinear.NonlinearModel`:
+
+``<prefix>_casadi.c/.h``
+    The kernels of :mod:`mhe_qp.codegen.speed_kernels`, generated with
+    ``CodeGenerator(with_header=True)``: the model step f(x, u) and its Jacobian (the model's
+    own ``step_function``, inlined), the EKF time and measurement updates, the gate, and one
+    forward and one backward stage of the window solve.
+``<prefix>.h/.c``
+    :class:`mhe_qp.speed_mhe.SpeedStateMhe` written out (template ``speed_mhe.c.j2``): sample 0
+    sets the measured states, the window grows to N + 1 samples, the arrival EKF runs N samples
+    behind it, one Gauss–Newton QP per sample (``iterations``) linearised at the previous
+    solution shifted by one sample, the innovation gate, θ rebased by 2π with the window, the
+    status codes and the I_MAX/U_MAX plausibility check of the other packages.
+
+The API (``<prefix>_init``, ``_step``, ``_run``, ``_state_size``) is :mod:`mhe_qp.codegen.abi`'s,
+so :class:`mhe_qp.codegen.binding.CEstimator` loads it as it loads the QP packages. The float
+build calls only float libm functions (:func:`~mhe_qp.codegen.generator.float_math`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+from mhe_qp import __version__
+from mhe_qp.bounds import plausible_limits
+from mhe_qp.codegen import abi, cortex_m
+from mhe_qp.codegen.generator import (
+    GeneratedCode,
+    UnsupportedFormulationError,
+    _environment,
+    _lit,
+    _silence_unused,
+    _swap_in,
+    check_output_dir,
+    check_prefix,
+    float_math,
+    options_key,
+    strip_null_tests,
+)
+from mhe_qp.codegen.speed_kernels import kernel_functions, n_packed, packed_index
+from mhe_qp.errors import InvalidParameterError
+from mhe_qp.motor import rpm_to_omega_e
+
+__all__ = ["generate_speed_c", "is_speed_model", "speed_generation_meta"]
+
+#: Kernels in the order they are generated into ``<prefix>_casadi.c``.
+_KERNELS = ("model", "predict", "update", "gate", "fwd", "bwd")
+#: mhe_call passes 6 inputs and 7 outputs.
+_MIN_ARG, _MIN_RES = 6, 7
+
+
+def is_speed_model(obj: object) -> bool:
+    """Whether ``obj`` is a built speed-state model (``formulations.nonlinear.build``)."""
+    return all(hasattr(obj, a) for a in ("step_function", "q_diag", "r_var", "p0_diag", "nx"))
+
+
+def _check_model(model) -> None:
+    if not is_speed_model(model):
+        raise InvalidParameterError(
+            f"generate_speed_c needs a built speed-state model (formulations.nonlinear.build), "
+            f"got {model!r}"
+        )
+    if model.theta_index != 2 or model.omega_index != 3 or model.nx not in (4, 5):
+        raise UnsupportedFormulationError(
+            "the C of the speed-state MHE needs the state [i_a, i_b, theta, omega(, psi_f)]"
+        )
+    bad = [i for i, q in enumerate(model.q_diag) if not q > 0.0]
+    if bad:
+        raise UnsupportedFormulationError(
+            f"the C of the speed-state MHE needs process noise on every state (its kernel is "
+            f"the noise-on-every-state Riccati recursion); q_diag[{bad[0]}] = "
+            f"{model.q_diag[bad[0]]!r}: give it a small positive variance"
+        )
+
+
+def speed_generation_meta(
+    model,
+    *,
+    prefix: str = "mhe",
+    float32: bool = False,
+    i_max: float | None = None,
+    u_max: float | None = None,
+    gate: float | None = None,
+    gate_max_skips: int = 5,
+    iterations: int = 1,
+) -> dict:
+    """The options that determine the generated code (JSON-serialisable).
+
+    Parameters are those of :func:`generate_speed_c`.
+
+    Raises
+    ------
+    InvalidParameterError
+        On a bad prefix, limit, gate or iteration count.
+    UnsupportedFormulationError
+        On a model the generator does not handle (a state without process noise).
+    """
+    _check_model(model)
+    m = model.motor
+    i_def, u_def = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
+    limits = {}
+    for name, value, default in (("i_max", i_max, i_def), ("u_max", u_max, u_def)):
+        v = float(default if value is None else value)
+        if not (math.isfinite(v) and v > 0):
+            raise InvalidParameterError(f"{name} must be a positive finite number, got {value!r}")
+        limits[name] = v
+    if gate is not None and not (math.isfinite(float(gate)) and float(gate) > 0):
+        raise InvalidParameterError(f"gate must be a positive number or None, got {gate!r}")
+    if isinstance(gate_max_skips, bool) or not (
+        isinstance(gate_max_skips, int) and gate_max_skips >= 1
+    ):
+        raise InvalidParameterError(
+            f"gate_max_skips must be an integer >= 1, got {gate_max_skips!r}"
+        )
+    if isinstance(iterations, bool) or not (isinstance(iterations, int) and iterations >= 1):
+        raise InvalidParameterError(f"iterations must be an integer >= 1, got {iterations!r}")
+    src = b"".join(
+        Path(__file__).with_name(n).read_bytes() for n in ("speed_mhe.py", "speed_kernels.py")
+    )
+    return {
+        "formulation": "nonlinear",
+        "horizon": int(model.horizon),
+        "discretisation": model.discretisation,
+        "ts": float(model.ts),
+        "flux_state": bool(model.flux_state),
+        "nx": int(model.nx),
+        "q_diag": [float(q) for q in model.q_diag],
+        "r_var": float(model.r_var),
+        "p0_diag": [float(p) for p in model.p0_diag],
+        "motor": {k: getattr(m, k) for k in ("R", "L", "psi_f", "pole_pairs", "rated_rpm")},
+        "prefix": check_prefix(prefix),
+        "float32": bool(float32),
+        "i_max": limits["i_max"],
+        "u_max": limits["u_max"],
+        "gate": None if gate is None else float(gate),
+        "gate_max_skips": int(gate_max_skips),
+        "iterations": int(iterations),
+        "mhe_qp_version": __version__,
+        "functions_sha256": hashlib.sha256(
+            model.step_function.serialize().encode() + src
+        ).hexdigest(),
+    }
+
+
+def _command(meta: dict) -> str:
+    parts = [
+        "mhe-qp codegen --formulation nonlinear",
+        f"--horizon {meta['horizon']}",
+        f"--prefix {meta['prefix']}",
+        f"--discretisation {meta['discretisation']}",
+        f"--ts {meta['ts']!r}",
+    ]
+    if meta["flux_state"]:
+        parts.append("--set nonlinear.flux_state=true")
+    if meta["gate"] is not None:
+        parts.append(f"--set nonlinear.gate={meta['gate']!r}")
+    if meta["float32"]:
+        parts.append("--float")
+    return " ".join(parts)
+
+
+def generate_speed_c(
+    model,
+    out_dir: str | Path,
+    *,
+    prefix: str = "mhe",
+    float32: bool = False,
+    overwrite: bool = False,
+    command: str | None = None,
+    i_max: float | None = None,
+    u_max: float | None = None,
+    gate: float | None = None,
+    gate_max_skips: int = 5,
+    iterations: int = 1,
+) -> GeneratedCode:
+    """Write the C speed-state MHE of a built model into ``out_dir``.
+
+    Parameters
+    ----------
+    model : formulations.nonlinear.NonlinearModel
+        Built with ``formulations.nonlinear.build`` (every process-noise variance > 0).
+    out_dir : str or Path
+        Destination directory (created; must be empty or absent unless ``overwrite``).
+    prefix : str
+        C symbol and file prefix.
+    float32 : bool
+        Single precision (``float``) instead of ``double``.
+    overwrite : bool
+        Replace a package an earlier codegen wrote in ``out_dir``.
+    command : str, optional
+        Command line written into the header comment (default: reconstructed).
+    i_max, u_max : float, optional
+        Largest plausible |i_α|, |i_β| (A) and |u_α|, |u_β| (V) (status −1 beyond them);
+        default :func:`mhe_qp.bounds.plausible_limits` of the model's motor.
+    gate : float, optional
+        Innovation gate (Mahalanobis distance) as :class:`~mhe_qp.speed_mhe.SpeedStateMhe`'s;
+        None: no gate.
+    gate_max_skips : int
+        Consecutive rejections after which the next sample is used anyway.
+    iterations : int
+        Gauss–Newton iterations per sample (1: the real-time iteration).
+
+    Returns
+    -------
+    GeneratedCode
+
+    Raises
+    ------
+    UnsupportedFormulationError
+        For a model with a state without process noise.
+    OutputExistsError
+        If ``out_dir`` must not be written.
+    InvalidParameterError
+        On a bad prefix or option.
+    """
+    meta = speed_generation_meta(
+        model,
+        prefix=prefix,
+        float32=float32,
+        i_max=i_max,
+        u_max=u_max,
+        gate=gate,
+        gate_max_skips=gate_max_skips,
+        iterations=iterations,
+    )
+    out = Path(out_dir)
+    check_output_dir(out, overwrite=overwrite)
+    fns = kernel_functions(model, prefix)
+    real = "float" if float32 else "double"
+    key = options_key(meta)
+    nx, N = model.nx, model.horizon
+    kern = [fns[k] for k in _KERNELS]
+    m = model.motor
+    gate_v = meta["gate"]
+    m4_own, m4_rows = cortex_m.m4f_readme_values("nonlinear", N)
+    rpm = 1000.0
+    subs = {
+        "prefix": prefix,
+        "PREFIX": prefix.upper(),
+        "version": __version__,
+        "casadi_version": ca.__version__,
+        "key": key,
+        "command": command or _command(meta),
+        "formulation": "nonlinear",
+        "N": str(N),
+        "nx": nx,
+        "np": n_packed(nx),
+        "nl": nx * (nx - 1) // 2,
+        "iterations": meta["iterations"],
+        "discretisation": model.discretisation,
+        "q_text": ", ".join(repr(q) for q in meta["q_diag"]),
+        "p0_text": ", ".join(repr(p) for p in meta["p0_diag"]),
+        "r_var": repr(meta["r_var"]),
+        "p0": [(packed_index(j, j, nx), _lit(p)) for j, p in enumerate(meta["p0_diag"])],
+        "gate": gate_v is not None,
+        "gate2_lit": _lit(gate_v * gate_v) if gate_v is not None else "",
+        "gate_max_skips": meta["gate_max_skips"],
+        "gate_text": (
+            "none"
+            if gate_v is None
+            else f"innovation gate {gate_v!r} (Mahalanobis), at most "
+            f"{meta['gate_max_skips']} consecutive rejections"
+        ),
+        "R": _lit(m.R),
+        "L": _lit(m.L),
+        "psi_f": _lit(m.psi_f),
+        "pole_pairs": str(m.pole_pairs),
+        "ts": repr(float(model.ts)),
+        "ts_lit": _lit(model.ts),
+        "ts_us": f"{model.ts * 1e6:g}",
+        "i_max": repr(meta["i_max"]),
+        "u_max": repr(meta["u_max"]),
+        "i_max_lit": _lit(meta["i_max"]),
+        "u_max_lit": _lit(meta["u_max"]),
+        "real": real,
+        "f": "f" if float32 else "",
+        "sz_arg": str(max(_MIN_ARG, *(f.sz_arg() for f in kern))),
+        "sz_res": str(max(_MIN_RES, *(f.sz_res() for f in kern))),
+        "sz_iw": str(max(f.sz_iw() for f in kern)),
+        "sz_w": str(max(f.sz_w() for f in kern)),
+        "functions": [abi.prototype(fn, prefix) for fn in abi.FUNCTIONS],
+        "rpm": _lit(rpm),
+        "omega_e": _lit(rpm_to_omega_e(rpm, m.pole_pairs)),
+        "m4": m4_own,
+        "m4_table": m4_rows,
+        "solver": "kalman-rts",
+    }
+
+    def render(name: str) -> str:
+        return _environment().get_template(name).render(subs)
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        cg = ca.CodeGenerator(
+            f"{prefix}_casadi.c", {"with_header": True, "casadi_real": real, "casadi_int": "int"}
+        )
+        for f in kern:
+            cg.add(f)
+        cg.generate(str(tmp) + os.sep)
+        src = tmp / f"{prefix}_casadi.c"
+        text = strip_null_tests(_silence_unused(src.read_text()))
+        src.write_text(float_math(text) if float32 else text)
+        files = {
+            f"{prefix}.h": render("speed_mhe.h.j2"),
+            f"{prefix}.c": render("speed_mhe.c.j2"),
+            "Makefile": render("Makefile.j2"),
+            "CMakeLists.txt": render("CMakeLists.txt.j2"),
+            "example_main.c": render("example_main.c.j2"),
+            "README.md": render("speed_README.md.j2"),
+        }
+        for name, body in files.items():
+            (tmp / name).write_text(body)
+        full_meta = {
+            **meta,
+            "solver": "kalman-rts",
+            "key": key,
+            "kernel_instructions": {k: int(fns[k].n_instructions()) for k in _KERNELS},
+        }
+        meta_name = f"{prefix}_meta.json"
+        full_meta["files"] = sorted({p.name for p in tmp.iterdir()} | {meta_name})
+        (tmp / meta_name).write_text(json.dumps(full_meta, indent=2) + "\n")
+        _swap_in(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return GeneratedCode(
+        out,
+        prefix,
+        tuple(full_meta["files"]),
+        (f"{prefix}.c", f"{prefix}_casadi.c"),
+        "kalman-rts",
+        full_meta,
+    )

@@ -1,0 +1,162 @@
+"""The generated C of the speed-state MHE (``mhe.formulation = "nonlinear"``) vs SpeedStateMhe."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from formulations import get_builder
+from mhe_qp.codegen import UnsupportedFormulationError, make_c_estimator
+from mhe_qp.codegen.cortex_m import CORTEX_M4F_FLAGS
+from mhe_qp.codegen.speed_mhe import generate_speed_c
+from mhe_qp.motor import MotorParams, rpm_to_omega_e
+from mhe_qp.simulate import simulate_open_loop
+from mhe_qp.speed_mhe import SpeedStateMhe
+
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+
+#: Largest |wrapped θ_C − θ_reference| (rad): double against Python, float against double.
+THETA_TOL = {"double": 1e-9, "float": math.radians(0.01)}
+#: Largest |ω_C − ω_Python| (rad/s) in double.
+OMEGA_TOL = 1e-6
+#: (horizon, ψ_f state, gate); a gated case gets current spikes for the gate to reject
+CASES = {
+    "N5": (5, False, None),
+    "N5-psi": (5, True, None),
+    "N3-gate": (3, False, 3.0),
+    "N10-psi-gate": (10, True, 3.0),
+}
+RPM0 = 400.0
+DOUBLE_HELPER = r"^(__aeabi_d\w+|__aeabi_f2d|__aeabi_[lu]?l?2d|__\w+df[23]|\w+df2)$"
+
+
+def _rpm(t: float) -> float:
+    """400 rpm, a ramp through zero to −400 rpm in 0.2 s, hold: acceleration and reversal."""
+    return float(np.interp(t, [0.0, 0.1, 0.3, 1.0], [RPM0, RPM0, -RPM0, -RPM0]))
+
+
+@pytest.fixture(scope="module")
+def stream():
+    tr = simulate_open_loop(MotorParams(), _rpm, 4000, seed=5)
+    u_prev = np.vstack([np.zeros((1, 2)), tr.u[:-1]])
+    spiked = tr.y.copy()
+    spiked[200::97, 0] += 1.5  # 1.5 A glitches, ~40 of them
+    return tr, u_prev, spiked
+
+
+def _wrapped(a):
+    return np.angle(np.exp(1j * np.asarray(a)))
+
+
+def _python(est, y, u_prev):
+    res = [est.step(y[k], u_prev[k]) for k in range(len(y))]
+    return (np.array(v) for v in zip(*res, strict=True))
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_c_matches_python(case, stream, tmp_path):
+    """Started at the true state (0.3 rad, 400 rpm): double to 1e-9 rad, float to 0.01°."""
+    N, flux, gate = CASES[case]
+    tr, u_prev, spiked = stream
+    y = tr.y if gate is None else spiked
+    opts = {"weights": {"flux_state": flux}, "gate": gate, "cache": tmp_path}
+    c = make_c_estimator(get_builder("nonlinear"), N, **opts)
+    c32 = make_c_estimator(get_builder("nonlinear"), N, float32=True, **opts)
+    py = SpeedStateMhe(get_builder("nonlinear"), N, weights={"flux_state": flux}, gate=gate)
+    w0 = rpm_to_omega_e(RPM0, MotorParams().pole_pairs)
+    for est in (c, c32, py):
+        est.reset(0.3, w0)
+    th_p, om_p, st_p = _python(py, y, u_prev)
+    th_c, om_c, st_c = c.run(y, u_prev)
+    th_f, _, st_f = c32.run(y, u_prev)
+    np.testing.assert_array_equal(st_c, st_p)
+    np.testing.assert_array_equal(st_f, st_p)
+    assert list(st_c[: N + 2]) == [*range(N + 1, -1, -1)]
+    assert np.max(np.abs(_wrapped(th_c - th_p))) < THETA_TOL["double"]
+    assert np.max(np.abs(om_c - om_p)) < OMEGA_TOL
+    assert np.max(np.abs(_wrapped(th_f - th_c))) < THETA_TOL["float"]
+    if gate is not None:
+        assert py.n_gated > 20  # the gate really acted
+    # and the estimate is a good one (loose: catches sign and branch errors)
+    assert np.degrees(np.abs(_wrapped(th_c - tr.theta_e))).max() < 3.0
+
+
+def test_c_matches_python_from_a_cold_start(stream, tmp_path):
+    """From θ0 = 0, ω0 = 0 (0.3 rad and 400 rpm off), through the start-up transient."""
+    tr, u_prev, _ = stream
+    c = make_c_estimator(get_builder("nonlinear"), 5, cache=tmp_path)
+    th_c, om_c, st_c = c.run(tr.y, u_prev)
+    th_p, om_p, st_p = _python(SpeedStateMhe(get_builder("nonlinear"), 5), tr.y, u_prev)
+    np.testing.assert_array_equal(st_c, st_p)
+    assert np.max(np.abs(_wrapped(th_c - th_p))) < THETA_TOL["double"]
+    assert np.max(np.abs(om_c - om_p)) < OMEGA_TOL
+
+
+@pytest.mark.parametrize("f32", [False, True], ids=["double", "float"])
+def test_invalid_input_leaves_state_intact(f32, stream, tmp_path):
+    tr, u_prev, _ = stream
+    c = make_c_estimator(get_builder("nonlinear"), 3, float32=f32, cache=tmp_path)
+    th, om, _ = c.run(tr.y[:100], u_prev[:100])
+    before = c.state_bytes()
+    for bad_i, bad_u in [((math.nan, 0.0), (0.0, 0.0)), ((0.0, 0.0), (0.0, math.inf)),
+                         ((2e3, 0.0), (0.0, 0.0)), ((0.0, 0.0), (1e30, 0.0))]:  # fmt: skip
+        t, w, st = c.step(bad_i, bad_u)
+        assert st == -1 and c.state_bytes() == before and (t, w) == (th[-1], om[-1])
+
+
+def test_refuses_a_state_without_process_noise(tmp_path):
+    model = get_builder("nonlinear")(2, flux_state=True, q_psi=0.0)
+    with pytest.raises(UnsupportedFormulationError, match="process noise on every state"):
+        generate_speed_c(model, tmp_path / "g")
+
+
+def test_factory_and_cli_build_the_c_speed_mhe(stream, tmp_path, monkeypatch):
+    from mhe_qp.cli import main
+    from mhe_qp.codegen.binding import CEstimator
+    from mhe_qp.config import EstimatorConfig, apply_overrides
+    from mhe_qp.factory import build_estimator
+
+    monkeypatch.setenv("MHE_QP_CACHE", str(tmp_path / "cache"))
+    over = {"mhe.formulation": "nonlinear", "mhe.horizon": 4, "nonlinear.gate": 3.0}
+    cfg = apply_overrides(EstimatorConfig(), over)
+    c = build_estimator(cfg, backend="c")
+    assert isinstance(c, CEstimator) and c.meta["gate"] == 3.0 and c.horizon == 4
+    tr, u_prev, _ = stream
+    py = build_estimator(cfg, backend="python")
+    th_c, _, st_c = c.run(tr.y[:500], u_prev[:500])
+    th_p, _, st_p = _python(py, tr.y[:500], u_prev[:500])
+    np.testing.assert_array_equal(st_c, st_p)
+    assert np.max(np.abs(_wrapped(th_c - th_p))) < THETA_TOL["double"]
+    out = tmp_path / "pkg"
+    argv = ["codegen", "--formulation", "nonlinear", "-N", "3", "--out", str(out), "--float",
+            "--set", "nonlinear.flux_state=true"]  # fmt: skip
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code in (0, None)
+    assert "psi_f" in (out / "mhe.h").read_text()
+    proc = subprocess.run(["make", "-s", "run"], cwd=out, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="no arm-none-eabi-gcc")
+@pytest.mark.parametrize("flux", [False, True], ids=["4-state", "psi"])
+def test_cross_compiles_for_cortex_m4f_without_double_helpers(flux, tmp_path):
+    import re
+
+    gen = generate_speed_c(get_builder("nonlinear")(5, flux_state=flux), tmp_path / "g",
+                           float32=True, gate=3.0)  # fmt: skip
+    for src in gen.sources:
+        obj = tmp_path / f"{src}.o"
+        cmd = ["arm-none-eabi-gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic",
+               *CORTEX_M4F_FLAGS, "-c", str(gen.out_dir / src), "-o", str(obj)]  # fmt: skip
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        assert proc.returncode == 0 and not proc.stderr, proc.stderr
+        undef = subprocess.run(["arm-none-eabi-nm", "-u", str(obj)], capture_output=True,
+                               text=True).stdout.split()  # fmt: skip
+        names = [s for s in undef if s != "U"]
+        assert not [s for s in names if re.match(DOUBLE_HELPER, s)], (src, names)
+        assert not {"sin", "cos", "exp", "floor", "fabs", "fmod"} & set(names)
