@@ -160,3 +160,38 @@ def test_cross_compiles_for_cortex_m4f_without_double_helpers(flux, tmp_path):
         names = [s for s in undef if s != "U"]
         assert not [s for s in names if re.match(DOUBLE_HELPER, s)], (src, names)
         assert not {"sin", "cos", "exp", "floor", "fabs", "fmod"} & set(names)
+
+
+def test_readme_states_its_own_cortex_m4f_count(tmp_path):
+    from mhe_qp.codegen.cortex_m import MEASURED_M4F
+
+    gen = generate_speed_c(get_builder("nonlinear")(5), tmp_path / "g", float32=True)
+    text = (gen.out_dir / "README.md").read_text()
+    assert f"**{MEASURED_M4F['nonlinear'][5]:,} instructions**" in text
+    gen = generate_speed_c(get_builder("nonlinear")(7), tmp_path / "h")
+    assert "Not measured for these options" in (gen.out_dir / "README.md").read_text()
+
+
+@pytest.mark.skipif(
+    shutil.which("arm-none-eabi-gcc") is None or shutil.which("valgrind") is None,
+    reason="needs arm-none-eabi-gcc, unicorn and valgrind",
+)
+def test_bench_c_includes_nonlinear(tmp_path, capsys):
+    import json
+
+    pytest.importorskip("unicorn")
+    from mhe_qp.cli import main
+
+    for extra in (["--target", "cortex-m4f", "--steps", "150"],
+                  ["--calls", "2000", "--callgrind-steps", "200", "--osqp-calls", "0",
+                   "--float-steps", "0", "--reals", "double"]):  # fmt: skip
+        out = tmp_path / "b.json"
+        argv = ["bench-c", "--formulations", "nonlinear", "--horizons", "2", "--json", str(out),
+                *extra]  # fmt: skip
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code in (0, None), capsys.readouterr().err
+        (row,) = json.loads(out.read_text())["rows"]
+        assert row["formulation"] == "nonlinear" and row["horizon"] == 2
+        ins = row.get("instructions_per_step") or row.get("instructions")
+        assert 1_000 < ins < 20_000  # loose: a broken harness, not tuning

@@ -193,7 +193,8 @@ class BenchConfig:
     horizons : sequence of int
         Horizons N.
     formulations : sequence of str
-        Formulation names (``condensed``, ``fullspace``, ``paper``).
+        Formulation names (``condensed``, ``fullspace``, ``paper``, ``nonlinear`` — the
+        speed-state MHE).
     reals : sequence of str
         ``"double"`` and/or ``"float"``.
     calls : int
@@ -272,6 +273,15 @@ def model_stream(
     i_ab = cur + rng.normal(0.0, 0.01, size=cur.shape)
     u_prev = np.vstack([np.zeros((1, 2)), u[:-1]])
     return i_ab, u_prev, np.angle(np.exp(1j * theta))
+
+
+def _generate(form, out: Path, prefix: str, float32: bool):
+    """:func:`generate_c` of a QP formulation, :func:`generate_speed_c` of the speed-state MHE."""
+    from mhe_qp.codegen.speed_mhe import generate_speed_c, is_speed_model
+
+    if is_speed_model(form):
+        return generate_speed_c(form, out, prefix=prefix, float32=float32)
+    return generate_c(form, out, prefix=prefix, float32=float32)
 
 
 def _cpu_mhz() -> float | None:
@@ -472,7 +482,7 @@ def run_bench(
                 tag = f"{fname}_N{N}_{real}"
                 say(f"building and timing {tag}")
                 pfx = "b"
-                gen = generate_c(form, work / tag, prefix=pfx, float32=real == "float")
+                gen = _generate(form, work / tag, pfx, real == "float")
                 (gen.out_dir / "harness.c").write_text(_HARNESS.replace("PFX", pfx))
                 _compile(
                     [cc, *cfg.cflags, "harness.c", *gen.sources, "-lm", "-o", "harness"],
@@ -517,6 +527,9 @@ def run_bench(
                 for row in rows:
                     if row.formulation == fname and row.horizon == N:
                         row.float_dev_deg = float(np.degrees(dev.max()))
+                        # without the start-up from θ0 = ω0 = 0, where the estimate itself
+                        # is off (the speed-state MHE's first ~100 samples)
+                        row.extra["float_dev_deg_settled"] = float(np.degrees(dev[1000:].max()))
         return {
             "rows": [r.__dict__ for r in rows],
             "cpu_mhz": _cpu_mhz(),
@@ -648,7 +661,7 @@ def run_target_bench(
                 i_ab, u_prev, _ = model_stream(form.motor, rpm, steps, ts=form.ts, seed=1)
                 say(f"{target}: cross-compiling and emulating {fname} N = {N}")
                 pfx = "m4"
-                gen = generate_c(form, work / f"{fname}_N{N}", prefix=pfx, float32=True)
+                gen = _generate(form, work / f"{fname}_N{N}", pfx, True)
                 xb = cortex_m.cross_compile(gen.out_dir, gen.sources, pfx)
                 emu = cortex_m.CortexM4(xb, pfx)
                 emu.reset(0.0, 0.0)
