@@ -2,9 +2,10 @@
 
 :func:`generate_c` writes a self-contained C99 estimator (``<prefix>.h``, ``<prefix>.c``, the
 CasADi-generated window function, a Makefile, a CMakeLists.txt, an example and a README)
-for a built formulation from the template files in ``templates/``; :func:`make_c_estimator`
-compiles it at run time (:mod:`mhe_qp.codegen.build`) and returns an object with the
-:class:`mhe_qp.estimator.Estimator` interface.
+for a built formulation from the template files in ``templates/``, and
+:func:`generate_speed_c` the same for the speed-state MHE (``formulations.nonlinear``);
+:func:`make_c_estimator` compiles either at run time (:mod:`mhe_qp.codegen.build`) and
+returns an object with the :class:`mhe_qp.estimator.Estimator` interface.
 
 The names are imported lazily, so that :mod:`mhe_qp.codegen.build` (used by
 :mod:`mhe_qp.fastcsv`) loads without CasADi.
@@ -24,6 +25,7 @@ if TYPE_CHECKING:
         UnsupportedFormulationError,
         generate_c,
     )
+    from mhe_qp.codegen.speed_mhe import generate_speed_c
 
 __all__ = [
     "CEstimator",
@@ -33,6 +35,7 @@ __all__ = [
     "OutputExistsError",
     "UnsupportedFormulationError",
     "generate_c",
+    "generate_speed_c",
     "make_c_estimator",
 ]
 
@@ -45,6 +48,7 @@ _WHERE = {
     "OutputExistsError": "generator",
     "UnsupportedFormulationError": "generator",
     "generate_c": "generator",
+    "generate_speed_c": "speed_mhe",
 }
 
 
