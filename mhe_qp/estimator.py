@@ -137,8 +137,9 @@ class MheEstimator:
         correct the angle branch θ ∈ {ψ, ψ + π}.
     sign_hold_s : float
         Time (s) the branch must disagree with the sign of ω̂ before it flips.
-    angle_output : {"pll", "mhe"}
-        θ̂ from the PLL (filtered) or from the window's newest state (the paper's).
+    angle_output : {"pll", "mhe", "type3"}
+        θ̂ from the type-2 PLL (filtered), from the window's newest state (the paper's), or
+        from a speed-scheduled type-3 tracking loop (no lag in an acceleration; ``type3_*``).
     settings : SolverSettings, optional
         Solver settings (default: high accuracy).
     arrival : {"fixed", "kalman"}

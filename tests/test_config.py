@@ -214,7 +214,7 @@ def test_nonlinear_config_reaches_the_speed_state_mhe():
     assert off.gate is None
     for bad, match in [
         ({"mhe.weights": {"eta_phi": 1.0}}, r"\[nonlinear\] table"),
-        ({"backend": "c"}, "no C backend yet"),
+        ({"backend": "c"}, "mhe.solver does not apply to backend c"),
         ({"arrival.mode": "kalman"}, "filtering EKF"),
     ]:
         with pytest.raises(Exception, match=match):
@@ -250,10 +250,13 @@ def test_estimate_with_the_speed_state_mhe(tmp_path, capsys, log_csv):
     assert rms < 1.0  # 0.02° on this log
 
 
-def test_codegen_refuses_the_speed_state_mhe_in_one_line(tmp_path, capsys):
+def test_codegen_refuses_a_noise_free_speed_state_in_one_line(tmp_path, capsys):
+    """The speed-state MHE's C needs process noise on every state: q_psi = 0 is refused."""
     out = tmp_path / "c"
+    args = ["codegen", "--formulation", "nonlinear", "--out", str(out)]
+    args += ["--set", "nonlinear.flux_state=true", "--set", "nonlinear.q_psi=0"]
     with pytest.raises(SystemExit) as exc:
-        main(["codegen", "--formulation", "nonlinear", "--out", str(out)])
+        main(args)
     err = capsys.readouterr().err
     assert exc.value.code == 2 and err.startswith("mhe-qp: error: ") and err.count("\n") == 1
     assert not out.exists()

@@ -155,10 +155,10 @@ def test_type3_angle_keeps_low_speed_accuracy_and_the_old_output_stays():
         del condensed_est
 
 
-def test_type3_has_no_c_backend_yet():
+def test_type3_has_a_c_backend():
+    from mhe_qp.codegen.binding import CEstimator
     from mhe_qp.config import EstimatorConfig, apply_overrides
     from mhe_qp.factory import build_estimator
 
     cfg = apply_overrides(EstimatorConfig(), {"backend": "c", "pll.angle_output": "type3"})
-    with pytest.raises(InvalidParameterError, match="type3' has no C backend"):
-        build_estimator(cfg)
+    assert isinstance(build_estimator(cfg), CEstimator)
