@@ -11,8 +11,8 @@ from dataclasses import dataclass, fields
 
 import casadi as ca
 import numpy as np
+from mhe_qp.formulations.noise import noise_problem
 
-from formulations.noise import noise_problem
 from mhe_qp.config import DEFAULT_DISCRETISATION, DEFAULT_TS
 from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols, check_positive
 from mhe_qp.motor import MotorParams

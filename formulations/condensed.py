@@ -9,8 +9,8 @@ x_k = A_d^N z + Σ A_d^{N−1−j} B_d u_j.
 from __future__ import annotations
 
 import casadi as ca
+from mhe_qp.formulations.fullspace import ArrivalWeights, arrival_cost
 
-from formulations.fullspace import ArrivalWeights, arrival_cost
 from mhe_qp.config import DEFAULT_DISCRETISATION, DEFAULT_TS
 from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols
 from mhe_qp.motor import MotorParams

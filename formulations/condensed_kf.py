@@ -23,8 +23,8 @@ from typing import ClassVar
 
 import casadi as ca
 import numpy as np
+from mhe_qp.formulations.condensed import measurement_rollout
 
-from formulations.condensed import measurement_rollout
 from mhe_qp.config import DEFAULT_DISCRETISATION, DEFAULT_TS
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import Built, CasadiQpFormulation, Symbols, check_positive

@@ -1,4 +1,6 @@
-"""The estimator battery (DESIGN §7): ``mhe-qp study estimators``, ``python -m scenarios.battery``.
+"""The estimator battery (DESIGN §7): ``mhe-qp study estimators``.
+
+Also ``python -m mhe_qp.scenarios.battery``.
 
 Logs. Each case is one run of the project's drive (:mod:`mhe_qp.drive`) closed on the true
 angle and speed, as a sensored test bench records it: dq PI current control, one-sample

@@ -1,6 +1,6 @@
 """Real-time factor of the closed-loop drive per estimator backend.
 
-``python -m scenarios.bench [--seconds 1.0]`` simulates the fig7 operating point (1000 rpm,
+``python -m mhe_qp.scenarios.bench [--seconds 1.0]`` simulates the fig7 operating point (1000 rpm,
 0.3 N·m, PI current control, V/f start-up) for each configuration below and prints the wall
 time per simulated second (the real-time factor) and the median estimator step time.
 """
@@ -10,9 +10,10 @@ from __future__ import annotations
 import argparse
 import time
 
+from mhe_qp.scenarios.runner import EstimatorSpec, build_estimator
+
 from mhe_qp.drive.sim import DriveConfig, simulate_drive
 from mhe_qp.errors import MheQpError
-from scenarios.runner import EstimatorSpec, build_estimator
 
 __all__ = ["CASES", "main"]
 

@@ -11,7 +11,7 @@ together. Besides the file's three estimators, MHE N = 2 with N = 1's arrival we
 are read from the TOML, so the study and the file agree. The noise seed is the file's (0)
 unless ``--seed`` is given: the output is deterministic.
 
-    python -m scenarios.lowspeed_study [--seed N] [--json PATH]
+    python -m mhe_qp.scenarios.lowspeed_study [--seed N] [--json PATH]
 
 Prints a markdown table: per estimator the lowest plateau held (``lowest_stable_rpm``), the
 reference speed at which control was lost (or "held"), and the rms θ error (electrical degrees)
@@ -28,8 +28,9 @@ import time
 from importlib import resources
 from pathlib import Path
 
+from mhe_qp.scenarios.runner import parse_scenario, run_scenario
+
 from mhe_qp.atomic import write_text
-from scenarios.runner import parse_scenario, run_scenario
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -65,7 +66,7 @@ EXTRA_ESTIMATORS: tuple[dict, ...] = (
 
 
 def _base() -> dict:
-    text = (resources.files("scenarios") / SCENARIO).read_text(encoding="utf-8")
+    text = (resources.files("mhe_qp.scenarios") / SCENARIO).read_text(encoding="utf-8")
     return tomllib.loads(text)
 
 
@@ -156,7 +157,9 @@ def markdown_table(study: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the study, print the markdown table (progress on stderr); return the exit code."""
-    ap = argparse.ArgumentParser(prog="python -m scenarios.lowspeed_study", description=__doc__)
+    ap = argparse.ArgumentParser(
+        prog="python -m mhe_qp.scenarios.lowspeed_study", description=__doc__
+    )
     ap.add_argument("--seed", type=int, default=None, help="noise seed (default: the file's)")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows as JSON here")
     args = ap.parse_args(argv)

@@ -296,7 +296,9 @@ def parse_scenario(data: Mapping, source: str = "scenario") -> Scenario:
 def available_scenarios() -> list[str]:
     """Names of the scenario files shipped in the ``scenarios`` package."""
     return sorted(
-        p.name[:-5] for p in resources.files("scenarios").iterdir() if p.name.endswith(".toml")
+        p.name[:-5]
+        for p in resources.files("mhe_qp.scenarios").iterdir()
+        if p.name.endswith(".toml")
     )
 
 
@@ -310,7 +312,7 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
     """
     p = Path(path_or_name)
     if not p.exists() and p.suffix == "" and str(path_or_name) in available_scenarios():
-        p = Path(str(resources.files("scenarios") / f"{path_or_name}.toml"))
+        p = Path(str(resources.files("mhe_qp.scenarios") / f"{path_or_name}.toml"))
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:

@@ -14,13 +14,14 @@ import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from mhe_qp.scenarios.runner import EstimatorSpec, build_estimator
+
 from mhe_qp.atomic import atomic_write, write_text
 from mhe_qp.config import EstimatorConfig, apply_overrides
 from mhe_qp.drive.metrics import estimator_metrics
 from mhe_qp.drive.sim import DriveConfig, simulate_drive
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import check_horizon
-from scenarios.runner import EstimatorSpec, build_estimator
 
 __all__ = ["horizon_figure", "horizon_study", "plot_horizon_study", "write_study"]
 

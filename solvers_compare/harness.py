@@ -30,9 +30,10 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from mhe_qp.formulations import available_formulations, build_formulation, get_builder
+from mhe_qp.solvers_compare.tolerances import reference_solve, tolerance
 from threadpoolctl import threadpool_limits
 
-from formulations import available_formulations, build_formulation, get_builder
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import Window, check_horizon
 from mhe_qp.model import check_ts
@@ -40,7 +41,6 @@ from mhe_qp.motor import MotorParams
 from mhe_qp.qp import Qp, Status
 from mhe_qp.simulate import simulate_open_loop, windows_from_trace
 from mhe_qp.solvers import SOLVERS, SolverSettings, available_solvers, get_backend, solve
-from solvers_compare.tolerances import reference_solve, tolerance
 
 __all__ = ["ComboResult", "CompareConfig", "CompareResult", "parse_names", "run_compare"]
 

@@ -9,10 +9,10 @@ from dataclasses import asdict
 from importlib import metadata
 from pathlib import Path
 
+from mhe_qp.solvers_compare.harness import CompareResult
 from rich.table import Table
 
 from mhe_qp.atomic import atomic_write, write_text
-from solvers_compare.harness import CompareResult
 
 __all__ = [
     "cpu_name",

@@ -9,15 +9,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from mhe_qp.qp import Qp, QpKind, Solution, Status
-from mhe_qp.solvers import SOLVERS, SolverSettings, solve
-from solvers_compare.tolerances import (
+from mhe_qp.solvers_compare.tolerances import (
     NEEDS_POSITIVE_DEFINITE,
     deviation,
     reference_solve,
     tolerance,
 )
+
+from mhe_qp.qp import Qp, QpKind, Solution, Status
+from mhe_qp.solvers import SOLVERS, SolverSettings, solve
 
 SETTINGS = SolverSettings(time_limit_s=2.0)  # no spurious TIME_LIMIT on a loaded CI machine
 #: What a backend may answer to an infeasible QP (some stop at their iteration limit).
@@ -211,7 +211,8 @@ BIT_IDENTICAL = {"proxqp", "proxqp-sparse"}
 
 
 def _mhe_windows(name: str, N: int, count: int) -> list[Qp]:
-    from formulations import build_formulation
+    from mhe_qp.formulations import build_formulation
+
     from mhe_qp.motor import MotorParams
     from mhe_qp.simulate import simulate_open_loop, windows_from_trace
 

@@ -7,8 +7,7 @@ import math
 
 import numpy as np
 import pytest
-
-from scenarios import battery as bt
+from mhe_qp.scenarios import battery as bt
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ import subprocess
 
 import numpy as np
 import pytest
+from mhe_qp.formulations import get_builder, make_estimator
 
-from formulations import get_builder, make_estimator
 from mhe_qp.codegen import UnsupportedFormulationError, generate_c, make_c_estimator
 from mhe_qp.motor import MotorParams
 from mhe_qp.simulate import simulate_open_loop

@@ -8,8 +8,8 @@ import shutil
 import subprocess
 
 import pytest
+from mhe_qp.formulations import get_builder
 
-from formulations import get_builder
 from mhe_qp.codegen import generate_c
 from mhe_qp.codegen.cortex_m import CORTEX_M4F_FLAGS, target_available
 from mhe_qp.codegen.generator import float_math

@@ -149,7 +149,8 @@ def test_key_includes_compiler_version(tmp_path, monkeypatch):
 
 
 def test_c_estimator_cache_repairs_itself(tmp_path):
-    from formulations import get_builder
+    from mhe_qp.formulations import get_builder
+
     from mhe_qp.codegen import make_c_estimator
 
     c = make_c_estimator(get_builder("condensed"), horizon=1, cache=tmp_path)

@@ -6,8 +6,8 @@ import shutil
 import subprocess
 
 import pytest
+from mhe_qp.formulations import FORMULATIONS
 
-from formulations import FORMULATIONS
 from mhe_qp.codegen.generator import check_prefix, comment_text
 from mhe_qp.errors import InvalidParameterError
 

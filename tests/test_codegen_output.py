@@ -7,8 +7,8 @@ import os
 import shutil
 
 import pytest
+from mhe_qp.formulations import get_builder
 
-from formulations import get_builder
 from mhe_qp.codegen import generator
 from mhe_qp.codegen.generator import OutputExistsError, generate_c
 

@@ -8,8 +8,8 @@ import subprocess
 
 import numpy as np
 import pytest
+from mhe_qp.formulations import get_builder
 
-from formulations import get_builder
 from mhe_qp.codegen import UnsupportedFormulationError, make_c_estimator
 from mhe_qp.codegen.cortex_m import CORTEX_M4F_FLAGS
 from mhe_qp.codegen.speed_mhe import generate_speed_c

@@ -6,8 +6,8 @@ import shutil
 
 import numpy as np
 import pytest
+from mhe_qp.formulations import get_builder
 
-from formulations import get_builder
 from mhe_qp.codegen import make_c_estimator
 from mhe_qp.config import PllConfig
 from mhe_qp.estimator import MheEstimator

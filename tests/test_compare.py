@@ -4,9 +4,9 @@ import json
 
 import numpy as np
 import pytest
+from mhe_qp.solvers_compare.harness import CompareConfig, run_compare
 
 from mhe_qp.cli import main
-from solvers_compare.harness import CompareConfig, run_compare
 
 
 def cli(argv, capsys):
@@ -87,7 +87,7 @@ def _dense_kkt_solution(qp) -> np.ndarray:
 
 def test_windows_are_shared_and_reference_agrees(monkeypatch):
     """Every formulation sees the same windows; the reference is right by an independent solve."""
-    import solvers_compare.harness as harness
+    import mhe_qp.solvers_compare.harness as harness
 
     seen: dict[str, list] = {}
     refs: list = []

@@ -169,7 +169,7 @@ class _ProtocolOnly:
 
 
 def test_a_protocol_only_formulation_runs_in_the_estimator():
-    from formulations import condensed
+    from mhe_qp.formulations import condensed
 
     form = _ProtocolOnly(condensed.build(2))
     assert isinstance(form, QpFormulation)

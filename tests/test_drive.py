@@ -10,8 +10,8 @@ import math
 
 import numpy as np
 import pytest
+from mhe_qp.formulations import condensed
 
-from formulations import condensed
 from mhe_qp.drive import DriveConfig, FcsMpc, Inverter, Pmsm, simulate_drive
 from mhe_qp.drive.metrics import estimator_metrics, theta_error_deg
 from mhe_qp.ekf import Ekf

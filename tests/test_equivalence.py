@@ -20,8 +20,15 @@ import pytest
 import scipy.linalg as sla
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mhe_qp.formulations import available_formulations, build_formulation
+from mhe_qp.solvers_compare.tolerances import (
+    FAILS_ON_DEGENERATE_WINDOWS,
+    NEEDS_POSITIVE_DEFINITE,
+    deviation,
+    reference_solve,
+    tolerance,
+)
 
-from formulations import available_formulations, build_formulation
 from mhe_qp.errors import InvalidDataError, InvalidParameterError, MotorFileError
 from mhe_qp.formulation import Window
 from mhe_qp.model import continuous_ab, discretise, discretise_sx
@@ -29,13 +36,6 @@ from mhe_qp.motor import MotorParams
 from mhe_qp.qp import Qp, Status
 from mhe_qp.simulate import simulate_open_loop, windows_from_trace
 from mhe_qp.solvers import SOLVERS, SolverSettings, solve
-from solvers_compare.tolerances import (
-    FAILS_ON_DEGENERATE_WINDOWS,
-    NEEDS_POSITIVE_DEFINITE,
-    deviation,
-    reference_solve,
-    tolerance,
-)
 
 HORIZONS = (1, 2, 5, 10, 20)
 SPEEDS_RPM = (70, 170, 1000, 2000)

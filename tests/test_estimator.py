@@ -4,9 +4,9 @@ import math
 
 import numpy as np
 import pytest
+from mhe_qp.formulations import condensed
 
-import formulations
-from formulations import condensed
+from mhe_qp import formulations
 from mhe_qp.errors import InvalidParameterError, SolverNotFoundError
 from mhe_qp.estimator import STATUS_INVALID_INPUT, MheEstimator, wrap_angle
 from mhe_qp.motor import MotorParams
@@ -117,15 +117,16 @@ def test_bad_arguments():
 
 # ---------------------------------------------------------------- type-3 angle output (issue 9)
 def _bench_log(speed, load=((0.0, 0.1),), duration=0.35):
-    from scenarios.battery import Case, _drive, make_log
+    from mhe_qp.scenarios.battery import Case, _drive, make_log
 
     return make_log(Case("t", _drive(duration, speed, load), ()))
 
 
 def _theta_err(angle_output, log, **pll):
+    from mhe_qp.scenarios.battery import run_estimator
+
     from mhe_qp.config import EstimatorConfig, apply_overrides
     from mhe_qp.factory import build_estimator
-    from scenarios.battery import run_estimator
 
     over = {"pll.angle_output": angle_output, **{f"pll.{k}": v for k, v in pll.items()}}
     est = build_estimator(apply_overrides(EstimatorConfig(), over), ts=log.ts)

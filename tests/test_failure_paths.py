@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 import pytest
+from mhe_qp.formulations import condensed
 
-from formulations import condensed
 from mhe_qp.angles import wrap_angle
 from mhe_qp.drive import DriveConfig, simulate_drive
 from mhe_qp.estimator import MheEstimator

@@ -12,9 +12,9 @@ import math
 
 import numpy as np
 import pytest
+from mhe_qp.formulations import build_formulation, condensed, condensed_kf, make_estimator
 from scipy.linalg import solve_discrete_are
 
-from formulations import build_formulation, condensed, condensed_kf, make_estimator
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimator import MheEstimator
 from mhe_qp.model import discretise

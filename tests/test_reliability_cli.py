@@ -61,9 +61,9 @@ def _must_not_run(*args, **kwargs):
 
 
 def test_run_checks_outputs_first(tmp_path, monkeypatch, capsys):
-    import scenarios.runner
+    from mhe_qp.scenarios import runner
 
-    monkeypatch.setattr(scenarios.runner, "run_scenario", _must_not_run)
+    monkeypatch.setattr(runner, "run_scenario", _must_not_run)
     ro = tmp_path / "m.json"
     ro.write_text("{}")
     ro.chmod(0o444)
@@ -76,9 +76,9 @@ def test_run_checks_outputs_first(tmp_path, monkeypatch, capsys):
 
 
 def test_study_checks_outputs_first(tmp_path, monkeypatch, capsys):
-    import scenarios.study
+    from mhe_qp.scenarios import study
 
-    monkeypatch.setattr(scenarios.study, "horizon_study", _must_not_run)
+    monkeypatch.setattr(study, "horizon_study", _must_not_run)
     afile = tmp_path / "file"
     afile.write_text("")
     code, _, err = run_cli(["study", "horizon", "--out", str(afile)], capsys)
@@ -91,9 +91,9 @@ def test_study_checks_outputs_first(tmp_path, monkeypatch, capsys):
 
 
 def test_compare_checks_outputs_first(tmp_path, monkeypatch, capsys):
-    import solvers_compare.harness
+    from mhe_qp.solvers_compare import harness
 
-    monkeypatch.setattr(solvers_compare.harness, "run_compare", _must_not_run)
+    monkeypatch.setattr(harness, "run_compare", _must_not_run)
     ro = tmp_path / "r.json"
     ro.write_text("{}")
     ro.chmod(0o444)
@@ -104,8 +104,8 @@ def test_compare_checks_outputs_first(tmp_path, monkeypatch, capsys):
 # ---------------------------------------------------------------------- item 4: no wall clock
 def test_a_slow_clock_changes_no_result(monkeypatch):
     """Each solve seems to take 1 s: the estimates and statuses must not change."""
-    import formulations
     import mhe_qp.solvers
+    from mhe_qp import formulations
     from mhe_qp.motor import MotorParams
     from mhe_qp.simulate import simulate_open_loop
 

@@ -6,8 +6,8 @@ import shutil
 
 import numpy as np
 import pytest
+from mhe_qp.formulations import get_builder, make_estimator
 
-from formulations import get_builder, make_estimator
 from mhe_qp.codegen import UnsupportedFormulationError, generate_c, make_c_estimator
 from mhe_qp.codegen.riccati import RiccatiStructureError, extract_stages
 from mhe_qp.motor import MotorParams

@@ -5,10 +5,10 @@ from __future__ import annotations
 import json
 
 import pytest
+from mhe_qp.scenarios.runner import available_scenarios, load_scenario, run_scenario, write_outputs
 
 from mhe_qp.cli import main
 from mhe_qp.errors import ScenarioError
-from scenarios.runner import available_scenarios, load_scenario, run_scenario, write_outputs
 
 GOOD = """
 name = "tiny"
@@ -92,9 +92,9 @@ def test_result_figure_scales_error_axis_to_the_window_and_colours_are_distinct(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
+    from mhe_qp.scenarios.runner import result_figure, theta_error_limit
 
     from mhe_qp.drive import EstimatorTrace
-    from scenarios.runner import result_figure, theta_error_limit
 
     p = tmp_path / "tiny.toml"
     p.write_text(GOOD, encoding="utf-8")
@@ -202,8 +202,7 @@ def test_horizon_figure_integer_ticks_speed_error_and_ekf_legend():
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from scenarios.study import horizon_figure
+    from mhe_qp.scenarios.study import horizon_figure
 
     def row(rpm, h, th, sp, us):
         return {"rpm": rpm, "horizon": h, "theta_err_deg": {"rms": th},
@@ -227,8 +226,8 @@ def test_horizon_figure_integer_ticks_speed_error_and_ekf_legend():
 
 def test_fig9_realistic_is_fig9_plus_dead_time_and_mismatch():
     """fig9_realistic parses, differs from fig9 only by its imperfections (no simulation)."""
-    from scenarios.lowspeed_study import CONDITIONS, _base, _condition, _estimators
-    from scenarios.runner import parse_scenario
+    from mhe_qp.scenarios.lowspeed_study import CONDITIONS, _base, _condition, _estimators
+    from mhe_qp.scenarios.runner import parse_scenario
 
     real, ideal = load_scenario("fig9_realistic"), load_scenario("fig9")
     c, c9 = real.config, ideal.config

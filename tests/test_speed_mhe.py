@@ -7,8 +7,8 @@ from functools import cache
 
 import numpy as np
 import pytest
+from mhe_qp.formulations import nonlinear
 
-from formulations import nonlinear
 from mhe_qp.angles import wrap_angle_array
 from mhe_qp.ekf import Ekf
 from mhe_qp.errors import InvalidParameterError, SolverNotFoundError

@@ -100,9 +100,9 @@ def make_target_table(result: dict) -> Table:
 
 def _codegen_formulations() -> list[str]:
     """Every registered formulation the C generator accepts (QPs and the speed-state MHE)."""
-    from formulations import available_formulations, get_builder
     from mhe_qp.codegen import UnsupportedFormulationError
     from mhe_qp.codegen.generator import _build_model
+    from mhe_qp.formulations import available_formulations, get_builder
 
     out = []
     for name in available_formulations():
@@ -138,7 +138,6 @@ def bench_c(
     steps: int = typer.Option(2000, help="cortex-m4f: samples of the emulated stream."),
 ) -> None:
     """Time mhe_step (median, p99 ns), count instructions, compare with OSQP's generated C."""
-    from formulations import get_builder
     from mhe_qp.codegen.bench import (
         BenchConfig,
         growth_per_stage,
@@ -146,6 +145,7 @@ def bench_c(
         run_bench,
         run_target_bench,
     )
+    from mhe_qp.formulations import get_builder
 
     names = [s.strip() for s in formulations.split(",") if s.strip()]
     if names == ["all"]:

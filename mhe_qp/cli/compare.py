@@ -61,10 +61,15 @@ def compare(
     ),
 ) -> None:
     """Compare QP solvers on every MHE formulation at each horizon: time, success, agreement."""
-    from formulations import available_formulations
+    from mhe_qp.formulations import available_formulations
     from mhe_qp.solvers import SOLVERS, available_solvers
-    from solvers_compare.harness import CompareConfig, parse_names, run_compare
-    from solvers_compare.report import make_summary_tables, make_table, write_json, write_plot
+    from mhe_qp.solvers_compare.harness import CompareConfig, parse_names, run_compare
+    from mhe_qp.solvers_compare.report import (
+        make_summary_tables,
+        make_table,
+        write_json,
+        write_plot,
+    )
 
     console = Console()
     if not console.is_terminal:  # files and pipes get the whole table, not 80 columns

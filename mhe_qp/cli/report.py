@@ -12,7 +12,7 @@ _HELP = """One self-contained HTML report from the result files of the other com
 
 Figures are embedded, nothing is loaded from the network. Inputs: compare --json,
 study horizon's horizon_study.json, the battery's battery.json (study estimators --out DIR,
-or python -m scenarios.battery --out DIR), a sweep folder (or its summary.json) and
+or python -m mhe_qp.scenarios.battery --out DIR), a sweep folder (or its summary.json) and
 bench-c --json; PATH may be a folder holding them. Sections: what was run, machine and
 versions, fastest correct solver per horizon, accuracy against horizon, battery tables,
 robustness plots, C timings."""

@@ -61,7 +61,7 @@ def register(app: typer.Typer) -> None:
         from rich.table import Table
 
         from mhe_qp.atomic import check_output, check_output_dir
-        from scenarios.runner import load_scenario, run_scenario, write_outputs
+        from mhe_qp.scenarios.runner import load_scenario, run_scenario, write_outputs
 
         # outputs are checked before the scenario runs (as ``estimate`` does)
         if out is not None:

@@ -59,7 +59,7 @@ def register(app: typer.Typer) -> None:
         from rich.table import Table
 
         from mhe_qp.atomic import check_output, check_output_dir
-        from scenarios.study import horizon_study, write_study
+        from mhe_qp.scenarios.study import horizon_study, write_study
 
         # the outputs are checked before the study runs (as ``estimate`` does)
         check_output_dir(out, option="--out")
@@ -122,7 +122,7 @@ def register(app: typer.Typer) -> None:
 
         from mhe_qp.atomic import check_output, check_output_dir
         from mhe_qp.config import EstimatorConfig
-        from scenarios.battery import battery, report_lines, write_results
+        from mhe_qp.scenarios.battery import battery, report_lines, write_results
 
         check_output_dir(out, option="--out")
         if out.is_dir():

@@ -5,7 +5,7 @@ Inputs (recognised by their content, not their names):
 =============================  =============================================================
 ``compare --json``             ``{"meta": …, "results": [{formulation, solver, horizon, …}]}``
 ``study horizon`` JSON         ``{"rows": [{rpm, horizon, estimator, theta_err_deg, …}]}``
-battery JSON                   ``python -m scenarios.battery --out DIR`` writes
+battery JSON                   ``python -m mhe_qp.scenarios.battery --out DIR`` writes
                                ``DIR/battery.json``: ``{"cases": […], "estimators": […]}``
 ``sweep`` folder               ``DIR`` with ``spec.json`` and ``runs/*.parquet`` (or its
                                ``summary.json``, or one run's Parquet file)

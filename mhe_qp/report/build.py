@@ -175,7 +175,7 @@ def _f(v: Any, fmt: str = ".3f") -> str:
 
 # ---------------------------------------------------------------------- sections
 def _compare_section(path: Path, doc: dict) -> dict:
-    from solvers_compare.report import fastest_correct, never_correct
+    from mhe_qp.solvers_compare.report import fastest_correct, never_correct
 
     res = doc["results"]
     rows = fastest_correct(res)

@@ -1,4 +1,4 @@
-"""Throughput of ``mhe-qp estimate``: run ``python -m scenarios.benchmarks.bench_estimate``.
+"""Throughput of ``mhe-qp estimate``: run ``python -m mhe_qp.scenarios.benchmarks.bench_estimate``.
 
 Simulates a drive log (switching PWM, 1000 rpm) of ``--samples`` rows into a temporary
 folder (or ``--log``; ``--truth`` adds the truth columns, which are then scored), then times
@@ -56,7 +56,8 @@ def bench(samples: int, log: Path | None, folder: Path, truth: bool) -> None:
     )
     print(f"mhe-qp estimate --backend c (whole command): {rows / best:,.0f} samples/s")
 
-    from formulations import get_builder
+    from mhe_qp.formulations import get_builder
+
     from mhe_qp.codegen.binding import make_c_estimator
 
     est = make_c_estimator(get_builder("condensed"), 2)

@@ -1,6 +1,6 @@
 """Default quality of ``mhe-qp estimate --horizon 2`` (issue 5 item 6): prints the table.
 
-Run: ``python -m scenarios.benchmarks.quality_estimate [--seeds 3]``. Logs from
+Run: ``python -m mhe_qp.scenarios.benchmarks.quality_estimate [--seeds 3]``. Logs from
 :mod:`mhe_qp.logsim` (switching SVPWM inverter, one-sample delay, 0.01 A noise, dq-PI at
 the true angle); the command is run with no tuning flags through the CLI entry point, and
 θ rms (electrical degrees) is computed from its output file; the worst seed is shown.
