@@ -37,7 +37,9 @@ defaults), the same EKF with an innovation gate, the paper's φ-form MHE as it w
 (condensed N = 2, PLL angle), the paper MHE with the lag-free angle output
 (``pll.angle_output = "type3"``), the speed-state MHE N = 2 and 10 with the EKF's Q/R, with
 and without the ψ_f state and the gate, estimator files given by the caller, and motulator's
-sensorless flux observer (:mod:`mhe_qp.peers`) when motulator is installed.
+sensorless flux observer of Hinkkanen et al. (2018) with motulator's sensorless gains: this
+project's implementation (:class:`mhe_qp.peers.FluxObserver`, always) and motulator's own
+(:class:`mhe_qp.peers.MotulatorObserver`) when motulator is installed.
 """
 
 from __future__ import annotations
@@ -386,23 +388,23 @@ def _run_case(job: _Job) -> dict:
     out: dict[str, dict] = {}
     for name, cfg in job.estimators.items():
         out[name] = _run_config(cfg, job.case, log)
-    if job.peers:
-        from mhe_qp.peers import MotulatorObserver, motulator_available
+    from mhe_qp.peers import FluxObserver, MotulatorObserver, motulator_available
 
-        if motulator_available():
-            model = job.case.model or job.case.config.motor
-            est = MotulatorObserver(model, log.ts)
-            th, w, us = run_estimator(est, log)
-            out[MOTULATOR] = {
-                **metrics(th, w, log, job.case.events),
-                "us_per_step": us,
-                "_trace": th,
-            }
+    model = job.case.model or job.case.config.motor
+    peers = [(FLUX_OBSERVER, FluxObserver)]
+    if job.peers and motulator_available():
+        peers.append((MOTULATOR, MotulatorObserver))
+    for name, cls in peers:
+        th, w, us = run_estimator(cls(model, log.ts), log)
+        out[name] = {**metrics(th, w, log, job.case.events), "us_per_step": us, "_trace": th}
     t = np.arange(log.i.shape[0]) * log.ts
     truth = log.theta_e
     return {"results": out, "t": t, "theta_true": truth}
 
 
+#: The project's own implementation of the Hinkkanen et al. (2018) observer (always run).
+FLUX_OBSERVER = "flux observer (Hinkkanen 2018)"
+#: motulator's implementation of it (run when motulator is installed).
 MOTULATOR = "motulator flux observer"
 
 
@@ -424,7 +426,8 @@ def battery(
     extra : mapping, optional
         More estimators (name → configuration), e.g. from ``--config`` files.
     peers : bool
-        Include motulator's observer when it is installed.
+        Include motulator's observer when it is installed (the project's own flux observer,
+        :class:`mhe_qp.peers.FluxObserver`, is always included).
     workers : int
         Processes (cases run in parallel; results do not depend on it).
     case_filter : callable, optional
@@ -447,7 +450,7 @@ def battery(
         ests.update(extra or {})
         jobs = [_Job(c, ests, peers) for c in all_cases]
         res = list(pool.map(_run_case, jobs))
-    names = list(ests) + ([MOTULATOR] if peers and motulator_available() else [])
+    names = [*ests, FLUX_OBSERVER] + ([MOTULATOR] if peers and motulator_available() else [])
     out_cases = []
     traces = {}
     for c, r in zip(all_cases, res, strict=True):
@@ -471,9 +474,10 @@ def battery(
         "estimators": names,
         "configs": {n: c.to_dict() for n, c in ests.items()},
         "peers": {
+            FLUX_OBSERVER: "mhe_qp.peers.FluxObserver (this project's implementation)",
             MOTULATOR: (
                 f"motulator {motulator_version()}" if motulator_available() else "not installed"
-            )
+            ),
         },
         "cases": out_cases,
         "wall_s": time.perf_counter() - t_start,
