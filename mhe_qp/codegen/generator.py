@@ -761,6 +761,58 @@ def generation_meta(
     }
 
 
+def write_package(
+    out: Path,
+    prefix: str,
+    *,
+    real: str,
+    float32: bool,
+    functions: list[ca.Function],
+    templates: dict[str, str],
+    subs: dict,
+    meta: dict,
+    raw_functions: list[ca.Function] | None = None,
+) -> dict:
+    """Write one generated package into ``out`` atomically; return its full meta.
+
+    The CasADi part (``<prefix>_casadi.c/.h`` of ``functions``, NULL tests stripped, float
+    libm in a float build), the rendered templates (file name → template name), the bare
+    ``<prefix>_raw.c/.h`` of ``raw_functions`` if given, and ``<prefix>_meta.json`` with the
+    list of the files written (the only ones a later ``--force`` may replace) are written in a
+    hidden sibling folder and swapped in (:func:`_swap_in`).
+    """
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        opts = {"with_header": True, "casadi_real": real, "casadi_int": "int"}
+        cg = ca.CodeGenerator(f"{prefix}_casadi.c", opts)
+        for f in functions:
+            cg.add(f)
+        cg.generate(str(tmp) + os.sep)
+        src = tmp / f"{prefix}_casadi.c"
+        text = strip_null_tests(_silence_unused(src.read_text()))
+        src.write_text(float_math(text) if float32 else text)
+        env = _environment()
+        for name, template in templates.items():
+            (tmp / name).write_text(env.get_template(template).render(subs))
+        if raw_functions:
+            rg = ca.CodeGenerator(f"{prefix}_raw.c", opts)
+            for f in raw_functions:
+                rg.add(f)
+            rg.generate(str(tmp) + os.sep)
+            raw_src = tmp / f"{prefix}_raw.c"
+            text = _silence_unused(raw_src.read_text())
+            raw_src.write_text(float_math(text) if float32 else text)
+        meta_name = f"{prefix}_meta.json"
+        full_meta = {**meta, "files": sorted({p.name for p in tmp.iterdir()} | {meta_name})}
+        (tmp / meta_name).write_text(json.dumps(full_meta, indent=2) + "\n")
+        _swap_in(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return full_meta
+
+
 def generate_c(
     form: QpFormulation,
     out_dir: str | Path,
@@ -922,39 +974,22 @@ def generate_c(
         "raw_note": ", `" + prefix + "_raw.c/.h` (bare QP Functions)" if raw else "",
     }
 
-    def render(name: str) -> str:
-        return _environment().get_template(name).render(subs)
-
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        cg_opts = {"with_header": True, "casadi_real": real, "casadi_int": "int"}
-        cg = ca.CodeGenerator(f"{prefix}_casadi.c", cg_opts)
-        cg.add(F)
-        cg.add(model.propagate)
-        cg.generate(str(tmp) + os.sep)
-        src = tmp / f"{prefix}_casadi.c"
-        text = strip_null_tests(_silence_unused(src.read_text()))
-        src.write_text(float_math(text) if float32 else text)
-        files = {
-            f"{prefix}.h": render("estimator.h.j2"),
-            f"{prefix}.c": render("estimator.c.j2"),
-            "Makefile": render("Makefile.j2"),
-            "CMakeLists.txt": render("CMakeLists.txt.j2"),
-            "example_main.c": render("example_main.c.j2"),
-            "README.md": render("README.md.j2"),
-        }
-        for name, text in files.items():
-            (tmp / name).write_text(text)
-        if raw:
-            rg = ca.CodeGenerator(f"{prefix}_raw.c", cg_opts)
-            rg.add(form.qp_function)
-            rg.add(form.state_function)
-            rg.generate(str(tmp) + os.sep)
-            raw_src = tmp / f"{prefix}_raw.c"
-            text = _silence_unused(raw_src.read_text())
-            raw_src.write_text(float_math(text) if float32 else text)
-        full_meta = {
+    full_meta = write_package(
+        out,
+        prefix,
+        real=real,
+        float32=float32,
+        functions=[F, model.propagate],
+        templates={
+            f"{prefix}.h": "estimator.h.j2",
+            f"{prefix}.c": "estimator.c.j2",
+            "Makefile": "Makefile.j2",
+            "CMakeLists.txt": "CMakeLists.txt.j2",
+            "example_main.c": "example_main.c.j2",
+            "README.md": "README.md.j2",
+        },
+        subs=subs,
+        meta={
             **meta,
             "solver": model.solver,
             "key": key,
@@ -962,15 +997,9 @@ def generate_c(
             "window_instructions": int(F.n_instructions()),
             "outputs": dict(zip(model.out_names, model.out_nnz, strict=True)),
             **{k.lower(): v for k, v in model.defines.items()},
-        }
-        meta_name = f"{prefix}_meta.json"
-        # what this run wrote: the only files a later --force may replace
-        full_meta["files"] = sorted({p.name for p in tmp.iterdir()} | {meta_name})
-        (tmp / meta_name).write_text(json.dumps(full_meta, indent=2) + "\n")
-        _swap_in(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        },
+        raw_functions=[form.qp_function, form.state_function] if raw else None,
+    )
     names = tuple(full_meta["files"])
     return GeneratedCode(
         out,

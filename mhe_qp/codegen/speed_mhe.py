@@ -22,11 +22,7 @@ build calls only float libm functions (:func:`~mhe_qp.codegen.generator.float_ma
 from __future__ import annotations
 
 import hashlib
-import json
 import math
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import casadi as ca
@@ -37,15 +33,11 @@ from mhe_qp.codegen import abi, cortex_m
 from mhe_qp.codegen.generator import (
     GeneratedCode,
     UnsupportedFormulationError,
-    _environment,
     _lit,
-    _silence_unused,
-    _swap_in,
     check_output_dir,
     check_prefix,
-    float_math,
     options_key,
-    strip_null_tests,
+    write_package,
 )
 from mhe_qp.codegen.speed_kernels import kernel_functions, n_packed, packed_index
 from mhe_qp.errors import InvalidParameterError
@@ -296,44 +288,28 @@ def generate_speed_c(
         "solver": "kalman-rts",
     }
 
-    def render(name: str) -> str:
-        return _environment().get_template(name).render(subs)
-
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        cg = ca.CodeGenerator(
-            f"{prefix}_casadi.c", {"with_header": True, "casadi_real": real, "casadi_int": "int"}
-        )
-        for f in kern:
-            cg.add(f)
-        cg.generate(str(tmp) + os.sep)
-        src = tmp / f"{prefix}_casadi.c"
-        text = strip_null_tests(_silence_unused(src.read_text()))
-        src.write_text(float_math(text) if float32 else text)
-        files = {
-            f"{prefix}.h": render("speed_mhe.h.j2"),
-            f"{prefix}.c": render("speed_mhe.c.j2"),
-            "Makefile": render("Makefile.j2"),
-            "CMakeLists.txt": render("CMakeLists.txt.j2"),
-            "example_main.c": render("example_main.c.j2"),
-            "README.md": render("speed_README.md.j2"),
-        }
-        for name, body in files.items():
-            (tmp / name).write_text(body)
-        full_meta = {
+    full_meta = write_package(
+        out,
+        prefix,
+        real=real,
+        float32=float32,
+        functions=list(kern),
+        templates={
+            f"{prefix}.h": "speed_mhe.h.j2",
+            f"{prefix}.c": "speed_mhe.c.j2",
+            "Makefile": "Makefile.j2",
+            "CMakeLists.txt": "CMakeLists.txt.j2",
+            "example_main.c": "example_main.c.j2",
+            "README.md": "speed_README.md.j2",
+        },
+        subs=subs,
+        meta={
             **meta,
             "solver": "kalman-rts",
             "key": key,
             "kernel_instructions": {k: int(fns[k].n_instructions()) for k in _KERNELS},
-        }
-        meta_name = f"{prefix}_meta.json"
-        full_meta["files"] = sorted({p.name for p in tmp.iterdir()} | {meta_name})
-        (tmp / meta_name).write_text(json.dumps(full_meta, indent=2) + "\n")
-        _swap_in(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        },
+    )
     return GeneratedCode(
         out,
         prefix,
