@@ -20,6 +20,20 @@ Method (also in the README):
   per (formulation, solver, horizon) keeps slow backends from stalling the sweep: a cut-short
   sweep says how many windows it reached, and its verdict covers those windows. That count is
   the one thing that depends on the machine's speed; ``--budget`` large enough removes it.
+* Nonlinear formulations (kind ``"nonlinear"``, the speed-state MHE): their QP depends on the
+  linearisation, so it is not built from a window but recorded from a run. Per horizon the
+  estimator (:func:`mhe_qp.factory.build_estimator`, one Gauss–Newton iteration per sample:
+  the real-time iteration, its QPs solved by the reference ``kkt-ldl`` whatever is compared)
+  runs over an open-loop simulation with the same motor, T_s, rpm and seed, ``N + 1 +
+  windows`` samples long (sample 0 initialises it, the window is full from sample N + 1), from
+  the true θ and ω at t_0; the QP it hands to the registry at each of the ``windows`` samples
+  N + 1 … N + windows is one "window" of the study, treated as the others' (reference,
+  success, deviation, timing). Because :func:`~mhe_qp.simulate.simulate_open_loop` draws the
+  measurement noise after the whole excitation, that trace's noise is not the QP
+  formulations' (their trace is one sample shorter); everything else is. Its build time is
+  the estimator's time per sample outside the backend call (model and Jacobians, QP
+  assembly, arrival EKF). The recording is deterministic: a seeded stream and no clock in
+  the estimator.
 """
 
 from __future__ import annotations
@@ -38,11 +52,64 @@ from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import Window, check_horizon
 from mhe_qp.model import check_ts
 from mhe_qp.motor import MotorParams
-from mhe_qp.qp import Qp, Status
+from mhe_qp.qp import Ccs, Qp, Status
 from mhe_qp.simulate import simulate_open_loop, windows_from_trace
 from mhe_qp.solvers import SOLVERS, SolverSettings, available_solvers, get_backend, solve
 
-__all__ = ["ComboResult", "CompareConfig", "CompareResult", "parse_names", "run_compare"]
+__all__ = [
+    "ComboResult",
+    "CompareConfig",
+    "CompareResult",
+    "RtiRecord",
+    "compare_formulations",
+    "nonlinear_qps",
+    "parse_names",
+    "run_compare",
+]
+
+#: Backend of the recorded run of a nonlinear formulation (the reference of equality QPs).
+RTI_SOLVER = "kkt-ldl"
+
+
+def compare_formulations() -> list[str]:
+    """Every formulation ``compare`` covers: the QP ones (paper's first), then the nonlinear."""
+    from mhe_qp.registry import available_formulations as all_formulations
+
+    return [*available_formulations(), *all_formulations(kind="nonlinear")]
+
+
+def _kind(name: str) -> str:
+    from mhe_qp.registry import formulation_info
+
+    return formulation_info(name).kind
+
+
+def _nonlinear_options(name: str, given: Mapping[str, object]):
+    """The :class:`~mhe_qp.config.NonlinearConfig` of ``given`` (one iteration: the RTI).
+
+    Raises
+    ------
+    InvalidParameterError
+        On an option the ``[nonlinear]`` table does not have, ``iterations``, or a bad value.
+    """
+    from pydantic import ValidationError
+
+    from mhe_qp.config import NonlinearConfig
+
+    allowed = sorted(set(NonlinearConfig.model_fields) - {"iterations"})
+    bad = sorted(set(given) - set(allowed))
+    if bad:
+        raise InvalidParameterError(
+            f"formulation {name!r} has no option(s) {', '.join(bad)} here (compare records "
+            f"the real-time iteration, one QP per sample); its options are {', '.join(allowed)}"
+        )
+    try:
+        return NonlinearConfig(**dict(given), iterations=1)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        where = ".".join(str(p) for p in e["loc"])
+        raise InvalidParameterError(f"formulation {name!r} option {where}: {e['msg']}") from None
+
 
 DEFAULT_HORIZONS = (1, 2, 5, 10, 20)
 
@@ -78,7 +145,7 @@ class CompareConfig:
     horizons : sequence of int
         Horizons N.
     solvers, formulations : sequence of str
-        Registry names.
+        Registry names (formulations of either kind, see :func:`compare_formulations`).
     windows : int
         Distinct windows per horizon.
     rpm : float
@@ -98,13 +165,14 @@ class CompareConfig:
     ts : float
         Sample time (s).
     weights : mapping
-        Formulation name → its weights (``build_formulation`` keywords); a formulation not
-        named here uses its defaults.
+        Formulation name → its weights (``build_formulation`` keywords); for a nonlinear
+        formulation its ``[nonlinear]`` options but ``iterations`` (:class:`NonlinearConfig`
+        fields); a formulation not named here uses its defaults.
     """
 
     horizons: Sequence[int] = DEFAULT_HORIZONS
     solvers: Sequence[str] = field(default_factory=available_solvers)
-    formulations: Sequence[str] = field(default_factory=available_formulations)
+    formulations: Sequence[str] = field(default_factory=compare_formulations)
     windows: int = 200
     rpm: float = 1000.0
     repeats: int = 3
@@ -145,7 +213,11 @@ class CompareConfig:
         from mhe_qp.registry import formulation_info
 
         for f, w in self.weights.items():
-            formulation_info(f).resolve_weights(w)  # a weight the formulation lacks: one line
+            info = formulation_info(f)
+            if info.kind == "nonlinear":
+                _nonlinear_options(f, w)
+            else:
+                info.resolve_weights(w)  # a weight the formulation lacks: one line
 
 
 @dataclass
@@ -220,6 +292,80 @@ def make_windows(config: CompareConfig, horizon: int) -> list[Window]:
     return windows_from_trace(trace, horizon, config.windows, seed=config.seed + 1)
 
 
+def nonlinear_trace(config: CompareConfig, horizon: int):
+    """The open-loop run a nonlinear formulation is recorded on (see the module docstring)."""
+    return simulate_open_loop(
+        config.motor, config.rpm, horizon + 1 + config.windows, ts=config.ts, seed=config.seed
+    )
+
+
+@dataclass
+class RtiRecord:
+    """The recorded real-time-iteration QPs of a nonlinear formulation at one horizon.
+
+    Attributes
+    ----------
+    qps : list of Qp
+        The QP the estimator handed to the registry at samples N + 1 … N + windows.
+    x : list of ndarray
+        The estimator's own solution of each (its ``kkt-ldl`` step).
+    x_k : list of ndarray
+        The estimator's newest state after each sample (the last nx entries of the state part).
+    build_s : list of float
+        The estimator's time per sample outside the backend call (s).
+    """
+
+    qps: list[Qp]
+    x: list[np.ndarray]
+    x_k: list[np.ndarray]
+    build_s: list[float]
+
+
+def nonlinear_qps(config: CompareConfig, horizon: int, name: str = "nonlinear") -> RtiRecord:
+    """Run the nonlinear formulation ``name`` at ``horizon`` and record its RTI QPs.
+
+    Raises
+    ------
+    InvalidParameterError
+        If the estimator refuses a sample of the simulated run (beyond its plausibility
+        limits), so that sample has no QP.
+    """
+    from mhe_qp.config import EstimatorConfig, MheConfig
+    from mhe_qp.factory import build_estimator
+    from mhe_qp.speed_mhe import STATUS_INVALID_INPUT
+
+    options = _nonlinear_options(name, config.weights.get(name, {}))
+    est_config = EstimatorConfig(
+        mhe=MheConfig(formulation=name, horizon=horizon, solver=RTI_SOLVER),
+        nonlinear=options,
+        motor=config.motor,
+        ts=config.ts,
+    )
+    est = build_estimator(est_config)
+    trace = nonlinear_trace(config, horizon)
+    est.reset(float(trace.theta_e[0]), float(trace.omega_e[0]))  # a known start: tracking
+    est.step(trace.y[0], (0.0, 0.0))
+    rec = RtiRecord([], [], [], [])
+    for k in range(1, trace.y.shape[0]):
+        before = est.last_solution
+        t0 = time.perf_counter_ns()
+        _, _, status = est.step(trace.y[k], trace.u[k - 1])
+        dt = (time.perf_counter_ns() - t0) * 1e-9
+        if k <= horizon:  # the window is filling
+            continue
+        sol = est.last_solution
+        if status == STATUS_INVALID_INPUT or sol is None or sol is before:
+            raise InvalidParameterError(
+                f"formulation {name!r} at N={horizon} refused sample {k} of the simulated run "
+                f"(status {status}): no QP to compare"
+            )
+        rec.qps.append(sol.qp)
+        rec.x.append(None if sol.x is None else sol.x.copy())
+        rec.x_k.append(est.x_k.copy())
+        rec.build_s.append(max(0.0, dt - sol.solve_time_s))
+    return rec
+
+
 def run_compare(
     config: CompareConfig,
     progress: Callable[[str, int], None] | None = None,
@@ -251,18 +397,16 @@ def _run_compare(
     skipped: list[dict] = []
     tick = progress or (lambda desc, adv: None)
     for N in config.horizons:
-        windows = make_windows(config, N)
+        windows = None
         for fname in config.formulations:
             tick(f"N={N} {fname}: build + reference", 0)
-            form = build_formulation(
-                fname, N, motor=config.motor, ts=config.ts, **dict(config.weights.get(fname, {}))
-            )
-            form.qp(windows[0])  # warm-up
-            qps, build_t = [], []
-            for w in windows:
-                t0 = time.perf_counter_ns()
-                qps.append(form.qp(w))
-                build_t.append((time.perf_counter_ns() - t0) * 1e-9)
+            if _kind(fname) == "nonlinear":
+                rec = nonlinear_qps(config, N, fname)
+                qps, build_t = rec.qps, rec.build_s
+            else:
+                if windows is None:
+                    windows = make_windows(config, N)
+                qps, build_t = _window_qps(config, fname, N, windows)
             refs = [reference_solve(qp) for qp in qps]
             build_stats = {"median": float(np.median(build_t) * 1e6)}
             tick(f"N={N} {fname}", 1)
@@ -280,12 +424,49 @@ def _run_compare(
                     tick(f"N={N} {fname} {sname}", 1)
                     continue
                 tick(f"N={N} {fname} {sname}", 0)
+                # the recorded QPs' constraint values differ window to window: each backend
+                # gets its own Qp objects, so none sees what another left in their caches
+                # (OSQP's update rebinds the data of the matrix it was set up with)
+                own = [_detached(q) for q in qps] if _kind(fname) == "nonlinear" else qps
                 results.append(
-                    _sweep_one(fname, sname, N, qps, refs, build_stats, settings, config)
+                    _sweep_one(fname, sname, N, own, refs, build_stats, settings, config)
                 )
                 tick(f"N={N} {fname} {sname}", 1)
     _mark_fastest(results)
     return CompareResult(config, results, skipped, time.perf_counter() - t_start)
+
+
+def _detached(qp: Qp) -> Qp:
+    """The same QP in new objects (the arrays shared, no cached property shared).
+
+    ``osqp`` (mhe_qp.solvers.osqp_) sets OSQP up with the Qp's cached ``A.scipy`` and OSQP's
+    ``update(Ax=...)`` then rebinds that matrix's ``data`` to the next window's values: the
+    first window's Qp silently takes another window's constraint matrix for every backend
+    solving it afterwards. Harmless where A is the same in every window (the QP formulations);
+    not for the recorded RTI QPs, whose A holds each sample's Jacobians. The scipy forms are
+    built here, untimed, as the reference solve built them for the shared objects.
+    """
+    P = Ccs(qp.P.shape, qp.P.indptr, qp.P.indices, qp.P.data)
+    A = Ccs(qp.A.shape, qp.A.indptr, qp.A.indices, qp.A.data)
+    out = Qp(P, qp.q, A, qp.l, qp.u, dict(qp.meta))
+    _ = P.scipy, A.scipy
+    return out
+
+
+def _window_qps(
+    config: CompareConfig, fname: str, N: int, windows: list[Window]
+) -> tuple[list[Qp], list[float]]:
+    """The QP of each window of a QP formulation, and each one's build time (s)."""
+    form = build_formulation(
+        fname, N, motor=config.motor, ts=config.ts, **dict(config.weights.get(fname, {}))
+    )
+    form.qp(windows[0])  # warm-up
+    qps, build_t = [], []
+    for w in windows:
+        t0 = time.perf_counter_ns()
+        qps.append(form.qp(w))
+        build_t.append((time.perf_counter_ns() - t0) * 1e-9)
+    return qps, build_t
 
 
 def _sweep_one(

@@ -3,6 +3,12 @@
 Prints the study's summary by default (per formulation and horizon the fastest correct
 solver, its time and its margin over the next; the solvers correct nowhere, with why);
 ``--all`` prints the full table. The JSON (``--json``) is the same either way.
+
+The formulations are the QP ones and the nonlinear (speed-state) one, whose QPs are the
+real-time iteration's, recorded from a run of the estimator
+(:mod:`mhe_qp.solvers_compare.harness`). With ``--config`` an estimator file's weights (its
+``[nonlinear]`` table, but ``iterations``, for ``mhe.formulation = "nonlinear"``) apply to its
+formulation.
 """
 
 from __future__ import annotations
@@ -61,9 +67,13 @@ def compare(
     ),
 ) -> None:
     """Compare QP solvers on every MHE formulation at each horizon: time, success, agreement."""
-    from mhe_qp.formulations import available_formulations
     from mhe_qp.solvers import SOLVERS, available_solvers
-    from mhe_qp.solvers_compare.harness import CompareConfig, parse_names, run_compare
+    from mhe_qp.solvers_compare.harness import (
+        CompareConfig,
+        compare_formulations,
+        parse_names,
+        run_compare,
+    )
     from mhe_qp.solvers_compare.report import (
         make_summary_tables,
         make_table,
@@ -78,7 +88,7 @@ def compare(
         for name, b in SOLVERS.items():
             kinds = ",".join(sorted(k.value for k in b.accepts))
             console.print(f"{name:24s} {b.family:15s} {kinds:35s} {b.description}")
-        console.print("formulations: " + ", ".join(available_formulations()))
+        console.print("formulations: " + ", ".join(compare_formulations()))
         return
     if plot is not None and plot.suffix.lower() != ".png":
         raise InvalidParameterError(f"--plot must name a .png file, got {str(plot)!r}")
@@ -96,13 +106,20 @@ def compare(
     ts_used = est.resolved_ts(DEFAULT_TS)
     ts_source = "given" if ts is not None else ("estimator file" if est.ts != "auto" else "default")
     weights = {}
-    if config_path is not None and est.mhe.weights:
-        weights = {est.mhe.formulation: dict(est.mhe.weights)}
+    if config_path is not None:
+        from mhe_qp.registry import formulation_info
+
+        if est.kind == "mhe" and formulation_info(est.mhe.formulation).kind == "nonlinear":
+            weights = {
+                est.mhe.formulation: est.nonlinear.model_dump(mode="json", exclude={"iterations"})
+            }
+        elif est.mhe.weights:
+            weights = {est.mhe.formulation: dict(est.mhe.weights)}
     rpm_used = 0.5 * est.motor.rated_rpm if rpm is None else rpm
     config = CompareConfig(
         horizons=_parse_horizons(horizons),
         solvers=parse_names(solvers, available_solvers(), "solver"),
-        formulations=parse_names(formulations, available_formulations(), "formulation"),
+        formulations=parse_names(formulations, compare_formulations(), "formulation"),
         windows=windows,
         rpm=rpm_used,
         repeats=repeats,
