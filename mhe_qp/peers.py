@@ -69,6 +69,17 @@ differences are rounding (another order of operations, sin(x)/x against numpy's 
 motulator's k₂ = k_o ψ_a/ψ_a* with ψ_a = (Li + ψ_f) − Li, which is real only to rounding),
 amplified where the observer slips (the wrong-model log, ψ_f +10 %, loses lock repeatedly).
 
+On the battery (``mhe-qp study estimators --quick``; every estimator starts at θ0 = 0, ω0 = 0
+against a rotor at 1 rad). At 1000 rpm the observer converges in 0.04 s, holds a 0.2° steady
+bias and 0.07° of noise, and lags the 0.5 N·m step by up to 3.5° (no inertia model: a type-2
+angle loop, as in motulator's default without J): θ rms 0.92° after 0.1 s against the tuned
+EKF's 0.03°. At 70–170 rpm the start from the wrong angle does not converge within the 0.3 s
+log (9–62° rms), while the same observer started on the truth tracks those logs to 0.05–0.11°
+rms. A ψ_f error biases the angle by about (2k_o/ω̂)·Δψ_f/ψ_f rad, large on this motor, whose
+σ₀ = R/(2L) = 317 rad/s is comparable to ω̂ = 419 rad/s at 1000 rpm: ψ_f +10 % predicts 11°,
+and started on the truth the observer settles at 12–16° and slips a pole now and then; in the
+wrong-model case (R +20 %, L −10 %, ψ_f +10 %) it does not hold lock (58° rms).
+
 Status codes: 0 valid; −1 non-finite or implausible input (beyond ``i_max``/``u_max``), the
 state untouched (the pending update too) and the last θ̂, ω̂ returned.
 
