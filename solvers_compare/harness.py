@@ -444,7 +444,7 @@ def _detached(qp: Qp) -> Qp:
     first window's Qp silently takes another window's constraint matrix for every backend
     solving it afterwards. Harmless where A is the same in every window (the QP formulations);
     not for the recorded RTI QPs, whose A holds each sample's Jacobians. The scipy forms are
-    built here, untimed, as the reference solve built them for the shared objects.
+    built here, untimed (on shared objects every backend after the first finds them built).
     """
     P = Ccs(qp.P.shape, qp.P.indptr, qp.P.indices, qp.P.data)
     A = Ccs(qp.A.shape, qp.A.indptr, qp.A.indices, qp.A.data)
