@@ -52,7 +52,7 @@ from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import Window, check_horizon
 from mhe_qp.model import check_ts
 from mhe_qp.motor import MotorParams
-from mhe_qp.qp import Ccs, Qp, Status
+from mhe_qp.qp import Qp, Status
 from mhe_qp.simulate import simulate_open_loop, windows_from_trace
 from mhe_qp.solvers import SOLVERS, SolverSettings, available_solvers, get_backend, solve
 
@@ -424,33 +424,12 @@ def _run_compare(
                     tick(f"N={N} {fname} {sname}", 1)
                     continue
                 tick(f"N={N} {fname} {sname}", 0)
-                # the recorded QPs' constraint values differ window to window: each backend
-                # gets its own Qp objects, so none sees what another left in their caches
-                # (OSQP's update rebinds the data of the matrix it was set up with)
-                own = [_detached(q) for q in qps] if _kind(fname) == "nonlinear" else qps
                 results.append(
-                    _sweep_one(fname, sname, N, own, refs, build_stats, settings, config)
+                    _sweep_one(fname, sname, N, qps, refs, build_stats, settings, config)
                 )
                 tick(f"N={N} {fname} {sname}", 1)
     _mark_fastest(results)
     return CompareResult(config, results, skipped, time.perf_counter() - t_start)
-
-
-def _detached(qp: Qp) -> Qp:
-    """The same QP in new objects (the arrays shared, no cached property shared).
-
-    ``osqp`` (mhe_qp.solvers.osqp_) sets OSQP up with the Qp's cached ``A.scipy`` and OSQP's
-    ``update(Ax=...)`` then rebinds that matrix's ``data`` to the next window's values: the
-    first window's Qp silently takes another window's constraint matrix for every backend
-    solving it afterwards. Harmless where A is the same in every window (the QP formulations);
-    not for the recorded RTI QPs, whose A holds each sample's Jacobians. The scipy forms are
-    built here, untimed (on shared objects every backend after the first finds them built).
-    """
-    P = Ccs(qp.P.shape, qp.P.indptr, qp.P.indices, qp.P.data)
-    A = Ccs(qp.A.shape, qp.A.indptr, qp.A.indices, qp.A.data)
-    out = Qp(P, qp.q, A, qp.l, qp.u, dict(qp.meta))
-    _ = P.scipy, A.scipy
-    return out
 
 
 def _window_qps(

@@ -109,7 +109,10 @@ def _triu(qp: Qp) -> tuple[np.ndarray, sp.csc_matrix]:
 def _fresh(qp: Qp, settings: SolverSettings) -> _Cached:
     idx, P_triu = _triu(qp)
     solver = osqp.OSQP()
-    solver.setup(P=P_triu, q=qp.q, A=qp.A.scipy, l=qp.l, u=qp.u, **_options(qp, settings))
+    # a copy: OSQP's update(Ax=...) rebinds the data of the matrix it was set up with, which
+    # would silently change this Qp (and every later backend's view of it)
+    A = qp.A.scipy.copy()
+    solver.setup(P=P_triu, q=qp.q, A=A, l=qp.l, u=qp.u, **_options(qp, settings))
     return _Cached(solver, idx, P_triu)
 
 
