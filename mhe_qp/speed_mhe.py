@@ -307,7 +307,7 @@ class SpeedStateMhe:
             raise InvalidParameterError(f"iterations must be an integer >= 1, got {iterations!r}")
         self.iterations = int(iterations)
         self.backend = get_backend(solver)
-        self.settings = settings or SolverSettings(time_limit_s=0.0)
+        self.settings = settings or SolverSettings()
         m = motor or getattr(mod, "motor", None) or MotorParams()
         i_lim, u_lim = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
         self.i_max = check_positive("i_max", i_lim if i_max is None else i_max)

@@ -16,7 +16,7 @@ Method (also in the README):
 * Success: status optimal AND our primal residual ≤ ``residual_tol`` · max(1, ‖l, u‖∞).
   "Correct" (for the fastest-solver mark) additionally needs every window's deviation
   ‖x − x_ref‖∞ / max(1, ‖x_ref‖∞) within the solver's tolerance of the one table.
-* Slow solves (over ``time_limit_s``) are counted in the note, never failed. A time budget
+* Slow solves (over ``slow_solve_s``) are counted in the note, never failed. A time budget
   per (formulation, solver, horizon) keeps slow backends from stalling the sweep: a cut-short
   sweep says how many windows it reached, and its verdict covers those windows. That count is
   the one thing that depends on the machine's speed; ``--budget`` large enough removes it.
@@ -154,7 +154,7 @@ class CompareConfig:
         Timed solves per window.
     seed : int
         Seed of the simulation and of the priors.
-    time_limit_s : float
+    slow_solve_s : float
         Solves slower than this (s) are counted in the note (never failed).
     budget_s : float
         Time budget of one (formulation, solver, horizon) sweep (s).
@@ -177,7 +177,7 @@ class CompareConfig:
     rpm: float = 1000.0
     repeats: int = 3
     seed: int = 0
-    time_limit_s: float = 0.01
+    slow_solve_s: float = 0.01
     budget_s: float = 0.4
     residual_tol: float = 1e-6
     motor: MotorParams = field(default_factory=MotorParams)
@@ -202,9 +202,9 @@ class CompareConfig:
             raise InvalidParameterError(
                 f"budget must be a positive number of seconds, got {self.budget_s!r}"
             )
-        if not (math.isfinite(self.time_limit_s) and self.time_limit_s > 0):
+        if not (math.isfinite(self.slow_solve_s) and self.slow_solve_s > 0):
             raise InvalidParameterError(
-                f"time_limit_s must be a positive number of seconds, got {self.time_limit_s!r}"
+                f"slow_solve_s must be a positive number of seconds, got {self.slow_solve_s!r}"
             )
         for s in self.solvers:
             get_backend(s)
@@ -392,7 +392,7 @@ def _run_compare(
     config: CompareConfig, progress: Callable[[str, int], None] | None
 ) -> CompareResult:
     t_start = time.perf_counter()
-    settings = SolverSettings(time_limit_s=config.time_limit_s)
+    settings = SolverSettings()
     results: list[ComboResult] = []
     skipped: list[dict] = []
     tick = progress or (lambda desc, adv: None)
@@ -479,7 +479,7 @@ def _sweep_one(
         if not note and "error" in sol.extras:  # a backend that raised: say what, once
             note = f"raised {sol.extras['error'][:80]}"
         times.append(float(np.median(per)))
-        n_slow += times[-1] > config.time_limit_s
+        n_slow += times[-1] > config.slow_solve_s
         res = sol.primal_residual()
         ok = sol.status is Status.OPTIMAL and res <= config.residual_tol * _bound_scale(qp)
         n_ok += ok
@@ -492,7 +492,7 @@ def _sweep_one(
             break
     rate = n_ok / n_done
     if n_slow:  # reported, never a failure: the verdict must not depend on the machine's load
-        slow = f"{n_slow} of {n_done} windows over {config.time_limit_s * 1e3:g} ms"
+        slow = f"{n_slow} of {n_done} windows over {config.slow_solve_s * 1e3:g} ms"
         note = f"{note}; {slow}" if note else slow
     return ComboResult(
         fname,

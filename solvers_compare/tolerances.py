@@ -182,7 +182,7 @@ def reference_solve(qp: Qp) -> Solution:
     for name in _PROPOSERS:
         if name not in SOLVERS:
             continue
-        guess = solve(qp, name, SolverSettings(time_limit_s=10.0))
+        guess = solve(qp, name, SolverSettings())
         if guess.x is None or not np.all(np.isfinite(guess.x)):
             continue
         cert = _certified(qp, guess.x, guess.y)

@@ -19,7 +19,7 @@ from mhe_qp.solvers_compare.tolerances import (
 from mhe_qp.qp import Qp, QpKind, Solution, Status
 from mhe_qp.solvers import SOLVERS, SolverSettings, solve
 
-SETTINGS = SolverSettings(time_limit_s=2.0)  # no spurious TIME_LIMIT on a loaded CI machine
+SETTINGS = SolverSettings()
 #: What a backend may answer to an infeasible QP (some stop at their iteration limit).
 FLAGGED_INFEASIBLE = frozenset({Status.INFEASIBLE, Status.FAILED, Status.MAX_ITER})
 
@@ -267,7 +267,7 @@ def test_cached_solver_is_per_pattern_and_bounded(solver: str) -> None:
     assert s5.extras["cached"] is False
     assert s5.found and deviation(s5.x, reference_solve(a5).x) <= tolerance(solver)
     # other settings are another key
-    other = SolverSettings(eps_abs=1e-8, time_limit_s=2.0)
+    other = SolverSettings(eps_abs=1e-8)
     assert solve(b2, solver, other).extras["cached"] is False
     assert solve(b2, solver, SETTINGS).extras["cached"] is True
     # bounded (LRU)

@@ -41,7 +41,7 @@ HORIZONS = (1, 2, 5, 10, 20)
 SPEEDS_RPM = (70, 170, 1000, 2000)
 WINDOWS_PER_CASE = 2
 MOTOR = MotorParams()
-SETTINGS = SolverSettings(time_limit_s=2.0)  # no spurious TIME_LIMIT on a loaded machine
+SETTINGS = SolverSettings()
 
 
 @functools.cache

@@ -7,6 +7,7 @@ a solve's outcome does not depend on how long it took (no wall-clock caps).
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from importlib.metadata import version
 from types import SimpleNamespace
@@ -137,8 +138,8 @@ def test_a_slow_clock_changes_no_result(monkeypatch):
 def test_no_backend_gets_a_wall_clock_limit():
     from mhe_qp.solvers import SolverSettings
 
-    s = SolverSettings(time_limit_s=1e-6)
-    assert SolverSettings().time_limit_s == 0.0
+    s = SolverSettings()
+    assert not any("time" in f.name for f in dataclasses.fields(SolverSettings))
     try:
         from mhe_qp.solvers.qpsolvers_ import high_accuracy_kwargs
     except ImportError:

@@ -26,10 +26,6 @@ class SolverSettings:
     max_iter : int
         Iteration cap of iterative solvers (the only cap: a solve's outcome never depends
         on the machine's load; direct solvers have none).
-    time_limit_s : float
-        Benchmarks only (``mhe-qp compare``): the harness counts the solves slower than this
-        (s) in its note. It never changes a status and is never handed to a solver (a 50 ms
-        wall-clock cap once made solves fail, and trajectories change, on a loaded machine).
     verbose : bool
         Let the solver print.
     """
@@ -37,7 +33,6 @@ class SolverSettings:
     eps_abs: float = 1e-9
     eps_rel: float = 0.0
     max_iter: int = 20_000
-    time_limit_s: float = 0.0
     verbose: bool = False
 
 
