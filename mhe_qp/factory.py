@@ -80,11 +80,7 @@ def build_estimator(
     weights = info.resolve_weights(m.weights)
     if backend == "c":
         check_c_backend(config)
-        try:
-            from mhe_qp.codegen.binding import make_c_estimator
-        except ImportError as exc:  # pragma: no cover - a broken installation
-            raise EstimatorBackendError(f"the C backend is not available ({exc})") from None
-        return make_c_estimator(
+        return _c_estimator(
             info.build,
             m.horizon,
             config.motor,
@@ -149,11 +145,7 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
     }
     if backend == "c":
         check_c_backend(config)
-        try:
-            from mhe_qp.codegen.binding import make_c_estimator
-        except ImportError as exc:  # pragma: no cover - a broken installation
-            raise EstimatorBackendError(f"the C backend is not available ({exc})") from None
-        return make_c_estimator(
+        return _c_estimator(
             info.build,
             m.horizon,
             config.motor,
@@ -182,6 +174,15 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
         gate=nl.gate or None,
         gate_max_skips=nl.gate_max_skips,
     )
+
+
+def _c_estimator(*args, **kwargs):
+    """:func:`mhe_qp.codegen.binding.make_c_estimator`, imported when a C backend is asked for."""
+    try:
+        from mhe_qp.codegen.binding import make_c_estimator
+    except ImportError as exc:  # pragma: no cover - a broken installation
+        raise EstimatorBackendError(f"the C backend is not available ({exc})") from None
+    return make_c_estimator(*args, **kwargs)
 
 
 def check_c_backend(config: EstimatorConfig) -> None:
