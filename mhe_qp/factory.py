@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mhe_qp.config import DEFAULT_TS, EstimatorConfig
+from mhe_qp.config import DEFAULT_TS, EstimatorConfig, PllConfig
 from mhe_qp.errors import EstimatorBackendError, InvalidParameterError
 from mhe_qp.estimator import Estimator, MheEstimator
 from mhe_qp.registry import formulation_info
@@ -135,6 +135,7 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
             f"arrival.mode does not apply to formulation {info.name!r} (its arrival prior is "
             "the filtering EKF, always); leave it 'fixed'"
         )
+    _check_no_pll(config, info.name)
     weights = {
         "q_diag": nl.q_diag,
         "r_var": nl.r_var,
@@ -176,6 +177,16 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
     )
 
 
+def _check_no_pll(config: EstimatorConfig, name: str) -> None:
+    """The speed-state MHE has no PLL: a changed ``[pll]`` field would silently do nothing."""
+    changed = [k for k, v in config.pll.model_dump().items() if getattr(PllConfig(), k) != v]
+    if changed:
+        raise InvalidParameterError(
+            f"pll.{changed[0]} does not apply to formulation {name!r} (θ and ω are states of "
+            "its model, there is no PLL); leave [pll] at its defaults"
+        )
+
+
 def _c_estimator(*args, **kwargs):
     """:func:`mhe_qp.codegen.binding.make_c_estimator`, imported when a C backend is asked for."""
     try:
@@ -199,6 +210,8 @@ def check_c_backend(config: EstimatorConfig) -> None:
     if config.kind != "mhe":
         raise InvalidParameterError("kind = 'ekf' has only the python backend (no C yet)")
     info = formulation_info(config.mhe.formulation)
+    if info.kind == "nonlinear":
+        _check_no_pll(config, info.name)
     if info.kind not in ("qp", "nonlinear"):
         raise InvalidParameterError(
             f"formulation {info.name!r} has no C code yet; use backend = 'python'"

@@ -11,6 +11,8 @@ MHE         ``pll.speed_bandwidth_hz``                 [5, 200] Hz (widened to h
 MHE         ``pll.angle_output``                       categorical: ``pll``, ``mhe``
 EKF         ``ekf.q_diag[0..3]`` (i_α, i_β, ω, θ)      [q₀/1000, 1000·q₀] (q₀ = 0: [1e-9, 1])
 EKF         ``ekf.r_var``                              [r₀/100, 100·r₀]
+speed MHE   ``nonlinear.q_diag[0..3]`` (i_α, i_β, θ, ω) [q₀/1000, 1000·q₀]
+speed MHE   ``nonlinear.r_var``                        [r₀/100, 100·r₀]
 ==========  =========================================  =====================================
 
 The objective (:class:`Objective`, smaller is better), scored after a convergence time
@@ -41,6 +43,7 @@ import numpy as np
 from mhe_qp.config import EstimatorConfig, apply_overrides
 from mhe_qp.errors import InvalidParameterError, MheQpError
 from mhe_qp.readers import LogData
+from mhe_qp.registry import formulation_info
 from mhe_qp.stats import speed_error_rpm, theta_error_deg
 
 __all__ = [
@@ -227,6 +230,13 @@ def search_space(config: EstimatorConfig) -> list[Param]:
         space.append(_around("ekf.r_var", float(e.r_var), 100.0))
         return space
     cfg = config.resolved()
+    if formulation_info(cfg.mhe.formulation).kind == "nonlinear":  # the speed-state MHE
+        nl = cfg.nonlinear
+        space = [
+            _around(f"nonlinear.q_diag[{j}]", float(q), 1000.0) for j, q in enumerate(nl.q_diag)
+        ]
+        space.append(_around("nonlinear.r_var", float(nl.r_var), 100.0))
+        return space
     space = []
     for name, w in sorted(cfg.mhe.weights.items()):
         if isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0:
@@ -240,16 +250,17 @@ def search_space(config: EstimatorConfig) -> list[Param]:
 def config_of(start: EstimatorConfig, params: dict[str, Any]) -> EstimatorConfig:
     """``start`` with the tuned parameters ``params`` (Optuna's names) written in."""
     over: dict[str, Any] = {}
-    q = list(start.ekf.q_diag)
-    q_set = False
+    diags = {t: list(getattr(start, t).q_diag) for t in ("ekf", "nonlinear")}
+    touched: set[str] = set()
     for name, v in params.items():
-        if name.startswith("ekf.q_diag["):
-            q[int(name[len("ekf.q_diag[") : -1])] = float(v)
-            q_set = True
+        table, _, rest = name.partition(".")
+        if table in diags and rest.startswith("q_diag["):
+            diags[table][int(rest[len("q_diag[") : -1])] = float(v)
+            touched.add(table)
         else:
             over[name] = v
-    if q_set:
-        over["ekf.q_diag"] = q
+    for table in touched:
+        over[f"{table}.q_diag"] = diags[table]
     return apply_overrides(start, over, source="tune")
 
 

@@ -132,3 +132,16 @@ def test_cli_log_without_truth(tmp_path, capsys):
     )
     code, _, err = run_cli(["tune", "-i", str(src), "-o", str(tmp_path / "t.toml")], capsys)
     assert code == 2 and "theta_e" in err
+
+
+def test_speed_state_mhe_tunes_its_covariances():
+    """The speed-state MHE has no weights and no PLL: its q_diag and r_var are tuned."""
+    from mhe_qp.config import EstimatorConfig
+    from mhe_qp.tune import config_of, search_space
+
+    start = EstimatorConfig.from_dict({"mhe": {"formulation": "nonlinear"}})
+    names = [p.name for p in search_space(start)]
+    assert names == [*(f"nonlinear.q_diag[{j}]" for j in range(4)), "nonlinear.r_var"]
+    tuned = config_of(start, {"nonlinear.q_diag[3]": 7.0, "nonlinear.r_var": 0.02})
+    assert tuned.nonlinear.q_diag == (*start.nonlinear.q_diag[:3], 7.0)
+    assert tuned.nonlinear.r_var == 0.02 and tuned.ekf == start.ekf and tuned.pll == start.pll

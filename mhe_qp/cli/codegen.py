@@ -134,7 +134,9 @@ def codegen(
         None, "--speed-bandwidth", help="Speed PLL natural frequency (Hz), default 40."
     ),
     angle_output: str | None = typer.Option(
-        None, help="θ from the PLL ('pll', default) or the newest MHE state ('mhe')."
+        None,
+        help="θ from the type-2 PLL ('pll', default), the newest MHE state ('mhe') or the "
+        "type-3 tracking loop ('type3').",
     ),
     i_max: float | None = typer.Option(
         None, "--i-max", help="Largest plausible |i_α|, |i_β| (A); default from the motor."
@@ -170,6 +172,11 @@ def codegen(
     if cfg.mhe.formulation == "nonlinear":
         from mhe_qp.codegen.speed_mhe import generate_speed_c
 
+        if raw:
+            raise InvalidParameterError(
+                "--raw applies to the QP formulations (the speed-state MHE has no single QP "
+                "Function to emit)"
+            )
         nl = cfg.nonlinear
         gen = generate_speed_c(
             form,

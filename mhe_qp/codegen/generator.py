@@ -592,12 +592,13 @@ def _environment() -> jinja2.Environment:
 def options_key(meta: dict) -> str:
     """Short hash of generation options plus the generator's own source (cache key).
 
-    The source is this module, the ABI and every template, so an edited template never
-    gets a stale library from the cache.
+    The source is every module of this package (the generators, the kernels that write C, the
+    ABI) and every template, so an edited template or kernel never gets a stale library from
+    the cache.
     """
     h = hashlib.sha256(json.dumps(meta, sort_keys=True).encode())
-    h.update(Path(__file__).read_bytes())
-    h.update(Path(abi.__file__).read_bytes())
+    for src in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(src.name.encode() + b"\0" + src.read_bytes())
     for tpl in sorted(TEMPLATE_DIR.glob("*.j2")):
         h.update(tpl.name.encode() + b"\0" + tpl.read_bytes())
     h.update(ca.__version__.encode())
@@ -805,6 +806,9 @@ def write_package(
             raw_src.write_text(float_math(text) if float32 else text)
         meta_name = f"{prefix}_meta.json"
         full_meta = {**meta, "files": sorted({p.name for p in tmp.iterdir()} | {meta_name})}
+        umask = os.umask(0)
+        os.umask(umask)
+        tmp.chmod(0o777 & ~umask)  # mkdtemp makes it 0700: the package gets the user's umask
         (tmp / meta_name).write_text(json.dumps(full_meta, indent=2) + "\n")
         _swap_in(tmp, out)
     except BaseException:
