@@ -23,6 +23,7 @@ import importlib
 import pkgutil
 from collections.abc import Callable
 
+from mhe_qp.config import MheConfig
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimator import MheEstimator
 from mhe_qp.formulation import CasadiQpFormulation
@@ -40,6 +41,7 @@ __all__ = [
 for _mod in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
     importlib.import_module(f"{__name__}.{_mod.name}")
 
+_MHE = MheConfig()  # the defaults live in mhe_qp.config
 _ORDER = ("paper", "fullspace", "condensed", "condensed-kf", "noise", "bounded")
 
 #: Builder of every registered formulation, by name (the paper's first, then the newer ones).
@@ -79,7 +81,7 @@ def build_formulation(name: str, horizon: int, **kwargs) -> CasadiQpFormulation:
 
 
 def make_estimator(
-    name: str = "condensed", solver: str | None = None, horizon: int = 2, **kwargs
+    name: str = _MHE.formulation, solver: str | None = None, horizon: int = _MHE.horizon, **kwargs
 ) -> MheEstimator:
     """A streaming :class:`~mhe_qp.estimator.MheEstimator` of formulation ``name``.
 

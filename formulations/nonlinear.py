@@ -30,7 +30,7 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-from mhe_qp.config import NonlinearConfig
+from mhe_qp.config import DEFAULT_DISCRETISATION, DEFAULT_TS, NonlinearConfig
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import check_positive
 from mhe_qp.model import check_discretisation, check_ts
@@ -245,8 +245,8 @@ def build(
     horizon: int,
     *,
     motor: MotorParams | None = None,
-    ts: float = 1e-4,
-    discretisation: str = "exact",
+    ts: float = DEFAULT_TS,
+    discretisation: str = DEFAULT_DISCRETISATION,
     flux_state: bool = False,
     q_diag: Sequence[float] = DEFAULT_Q_DIAG,
     r_var: float = DEFAULT_R_VAR,

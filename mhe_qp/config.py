@@ -120,8 +120,12 @@ DEFAULT_TS = 1e-4
 #: Model discretisation of every estimator unless configured.
 DEFAULT_DISCRETISATION = "exact"
 
-Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+#: Finite numbers up to 1e12 (weights, covariances): beyond it a value is a typo, and products of
+#: two of them must stay finite.
+Positive = Annotated[float, Field(gt=0.0, le=1e12, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0.0, le=1e12, allow_inf_nan=False)]
+#: A frequency of the angle output (Hz): above 100 kHz it is beyond any sample rate.
+Frequency = Annotated[float, Field(gt=0.0, le=1e5, allow_inf_nan=False)]
 
 
 def list_to_tuple(v: Any) -> Any:
@@ -199,13 +203,13 @@ class PllConfig(_Section):
         ``type3``: the lowest natural frequency (Hz).
     """
 
-    speed_bandwidth_hz: Positive = 40.0
-    sign_band: Positive = 15.0
-    sign_hold_s: Positive = 5e-3
+    speed_bandwidth_hz: Frequency = 40.0
+    sign_band: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)] = 15.0
+    sign_hold_s: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 5e-3
     angle_output: Literal["pll", "mhe", "type3"] = "pll"
-    type3_bandwidth_hz: Positive = 80.0
-    type3_full_speed: Positive = 200.0
-    type3_min_bandwidth_hz: Positive = 25.0
+    type3_bandwidth_hz: Frequency = 80.0
+    type3_full_speed: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)] = 200.0
+    type3_min_bandwidth_hz: Frequency = 25.0
 
 
 class ArrivalConfig(_Section):
@@ -328,7 +332,7 @@ class EstimatorConfig(_Section):
 
     kind: Literal["mhe", "ekf"] = "mhe"
     backend: Literal["python", "c"] = "python"
-    ts: Annotated[float, Field(ge=MIN_TS_S, le=MAX_TS_S)] | Auto = "auto"
+    ts: Annotated[float, Field(ge=MIN_TS_S, le=MAX_TS_S, allow_inf_nan=False)] | Auto = "auto"
     discretisation: Literal["exact", "euler"] = DEFAULT_DISCRETISATION
     mhe: MheConfig = MheConfig()
     pll: PllConfig = PllConfig()
@@ -463,6 +467,8 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
     msg = e["msg"]
     if e["type"] == "extra_forbidden":
         msg = "unknown key"
+    elif e["type"] == "value_error":  # our own validators' messages name the value already
+        msg = msg.removeprefix("Value error, ")
     elif "input" in e and e["type"] not in ("missing",):
         msg = f"{msg}, got {e['input']!r}"
     more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
@@ -510,18 +516,32 @@ def apply_overrides(
     source : str
         Where the overrides come from, for error messages.
 
+    A changed ``mhe.formulation`` resets ``mhe.solver`` to ``"auto"`` (unless the same overrides
+    set it) and ``mhe.weights`` to the new formulation's defaults plus the weights the same
+    overrides give.
+
     Raises
     ------
     ConfigError
         On an unknown key or an invalid value.
     """
     items = overrides.items() if isinstance(overrides, Mapping) else overrides
+    items = [
+        (path.split(".") if isinstance(path, str) else list(path), value)
+        for path, value in items
+        if value is not None
+    ]
     data = config.model_dump(mode="python")
     data["motor"] = dict(config.motor.__dict__)
-    for path, value in items:
-        if value is None:
-            continue
-        keys = path.split(".") if isinstance(path, str) else list(path)
+    given = {tuple(keys) for keys, _ in items}
+    new_form = [v for keys, v in items if keys == ["mhe", "formulation"]]
+    if new_form and new_form[-1] != config.mhe.formulation:
+        # the solver and the weights of the old formulation do not fit the new one: back to
+        # "auto" and the new one's defaults, plus what these overrides set
+        if ("mhe", "solver") not in given:
+            data["mhe"]["solver"] = "auto"
+        data["mhe"]["weights"] = {}  # weights given with the new formulation are merged below
+    for keys, value in items:
         node = data
         for k in keys[:-1]:
             nxt = node.get(k)

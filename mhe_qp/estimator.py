@@ -45,7 +45,13 @@ import numpy as np
 
 from mhe_qp.angles import wrap_angle
 from mhe_qp.bounds import plausible_limits
-from mhe_qp.config import DEFAULT_DISCRETISATION, DEFAULT_TS, ArrivalConfig, PllConfig
+from mhe_qp.config import (
+    DEFAULT_DISCRETISATION,
+    DEFAULT_TS,
+    ArrivalConfig,
+    MheConfig,
+    PllConfig,
+)
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import QpFormulation, check_horizon, check_positive
 from mhe_qp.model import discretise
@@ -71,7 +77,7 @@ __all__ = [
 ]
 
 # The defaults live in mhe_qp.config; these names are kept for the code that reads them.
-_PLL, _ARRIVAL = PllConfig(), ArrivalConfig()
+_PLL, _ARRIVAL, _MHE = PllConfig(), ArrivalConfig(), MheConfig()
 #: Default natural frequency of the speed PLL (Hz).
 DEFAULT_SPEED_BANDWIDTH_HZ = _PLL.speed_bandwidth_hz
 #: Default speed (electrical rad/s) above which |φ̂| and |ω̂| must both be for the sign of ω̂
@@ -172,7 +178,7 @@ class MheEstimator:
         self,
         formulation: QpFormulation | Callable[..., QpFormulation],
         solver: str = "condensed-chol",
-        horizon: int = 2,
+        horizon: int = _MHE.horizon,
         motor: MotorParams | None = None,
         ts: float = DEFAULT_TS,
         weights: Mapping[str, float] | None = None,

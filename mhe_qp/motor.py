@@ -145,6 +145,8 @@ class MotorParams:
         p = Path(path)
         try:
             text = p.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise MotorFileError(f"{p}: motor file is not UTF-8 text") from None
         except OSError as exc:
             raise MotorFileError(f"{p}: cannot read motor file ({exc.strerror})") from None
         try:

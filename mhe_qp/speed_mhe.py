@@ -60,6 +60,7 @@ import numpy as np
 
 from mhe_qp.angles import wrap_angle
 from mhe_qp.bounds import plausible_limits
+from mhe_qp.config import DEFAULT_DISCRETISATION, DEFAULT_TS, MheConfig, NonlinearConfig
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import check_positive
 from mhe_qp.motor import MotorParams
@@ -77,6 +78,8 @@ __all__ = [
 STATUS_INVALID_INPUT = -1
 STATUS_SOLVER_FAILED = -2
 _TWO_PI = 2.0 * math.pi
+
+_MHE, _NL = MheConfig(), NonlinearConfig()  # the defaults live in mhe_qp.config
 
 
 @runtime_checkable
@@ -270,19 +273,19 @@ class SpeedStateMhe:
     def __init__(
         self,
         model: NonlinearModel | Callable[..., NonlinearModel],
-        horizon: int = 2,
+        horizon: int = _MHE.horizon,
         motor: MotorParams | None = None,
-        ts: float = 1e-4,
+        ts: float = DEFAULT_TS,
         weights: Mapping[str, object] | None = None,
-        discretisation: str = "exact",
+        discretisation: str = DEFAULT_DISCRETISATION,
         *,
-        iterations: int = 1,
+        iterations: int = _NL.iterations,
         solver: str = "kkt-ldl",
         settings: SolverSettings | None = None,
         i_max: float | None = None,
         u_max: float | None = None,
         gate: float | None = None,
-        gate_max_skips: int = 5,
+        gate_max_skips: int = _NL.gate_max_skips,
     ) -> None:
         if isinstance(model, NonlinearModel):
             if weights:

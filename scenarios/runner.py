@@ -218,6 +218,11 @@ def _parse_estimator(source: str, i: int, e: Mapping) -> EstimatorSpec:
         if not p.is_absolute():
             p = Path(source).parent / p
         base = EstimatorConfig.from_toml(p)
+        if base.motor != MotorParams():
+            raise ScenarioError(
+                f"{where}: {p} has a [motor] other than the default; the estimators' motor is "
+                "the scenario's [motor] with its [mismatch] (remove it from the file)"
+            )
     flat = []
 
     def walk(prefix: list[str], d: Mapping) -> None:

@@ -260,3 +260,50 @@ def test_codegen_refuses_a_noise_free_speed_state_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert exc.value.code == 2 and err.startswith("mhe-qp: error: ") and err.count("\n") == 1
     assert not out.exists()
+
+
+def test_a_new_formulation_drops_the_old_solver_and_weights(tmp_path, capsys):
+    """A config show file stays usable under --formulation (the old solver and weights go)."""
+    p = tmp_path / "def.toml"
+    p.write_text(_show(capsys), encoding="utf-8")
+    for name in ("fullspace", "paper", "noise", "nonlinear"):
+        cfg = apply_overrides(EstimatorConfig.from_toml(p), {"mhe.formulation": name})
+        assert cfg.mhe.solver == "auto" and cfg.mhe.weights == {}
+        build_estimator(cfg)  # builds: the solver and weights fit the formulation
+    kept = apply_overrides(
+        EstimatorConfig.from_toml(p), {"mhe.formulation": "paper", "mhe.weights": {"eta": 3.0}}
+    )
+    assert kept.mhe.weights == {"eta": 3.0}
+    text = _show(capsys, "--set", "mhe.formulation=paper", "--eta", "3")
+    assert "eta = 3.0" in text
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("pll.speed_bandwidth_hz", "1e308"),
+        ("pll.sign_hold_s", "1e308"),
+        ("pll.type3_bandwidth_hz", "1e200"),
+        ("arrival.r_var", "1e300"),
+        ("ts", "nan"),
+    ],
+)
+def test_absurd_finite_values_are_refused_in_one_line(key, value):
+    with pytest.raises(ConfigError, match=key.split(".")[-1]):
+        apply_overrides(EstimatorConfig(), [parse_assignment(f"{key}={value}")])
+
+
+def test_config_show_refuses_what_nothing_can_build(capsys):
+    for args in (["--estimator", "ekf", "--backend", "c"], ["--set", "mhe.float32=true"]):
+        with pytest.raises(SystemExit) as exc:
+            main(["config", "show", *args])
+        assert exc.value.code == 2
+        assert capsys.readouterr().err.startswith("mhe-qp: error: ")
+
+
+def test_the_speed_state_mhe_refuses_pll_options():
+    cfg = EstimatorConfig.from_dict(
+        {"mhe": {"formulation": "nonlinear"}, "pll": {"angle_output": "type3"}}
+    )
+    with pytest.raises(Exception, match=r"pll\.angle_output does not apply"):
+        build_estimator(cfg)

@@ -251,3 +251,13 @@ def test_fig9_realistic_is_fig9_plus_dead_time_and_mismatch():
             sc = parse_scenario(_condition(base, frac, mism, e["name"], None), "study")
             assert sc.closing == e["name"] and sc.config.dead_time == pytest.approx(frac * 2e-6)
             assert (sc.config.model is not None) == mism
+
+
+def test_an_estimator_file_with_its_own_motor_is_refused_in_a_scenario(tmp_path):
+    """The estimators' motor is the scenario's: a file's other [motor] is refused, not dropped."""
+    est = tmp_path / "est.toml"
+    est.write_text('kind = "mhe"\n[motor]\nR = 1.0\nL = 0.002\npsi_f = 0.05\npole_pairs = 7\n')
+    sc = tmp_path / "sc.toml"
+    sc.write_text(GOOD.replace('name = "mhe"\nkind = "mhe"', 'name = "mhe"\nconfig = "est.toml"'))
+    with pytest.raises(ScenarioError, match=r"\[motor\] other than the default"):
+        load_scenario(sc)

@@ -129,12 +129,13 @@ def resolve_config(
     cfg = apply_overrides(cfg, named, source="command line")
     if weights:
         cfg = apply_overrides(cfg, {"mhe.weights": weights}, source="command line")
-    if eta:
-        cfg = apply_overrides(
-            cfg, {"mhe.weights": parse_eta(eta, cfg.mhe.formulation)}, source="--eta"
-        )
-    if sets:
-        cfg = apply_overrides(cfg, [parse_assignment(s) for s in sets], source="--set")
+    set_items = [parse_assignment(s) for s in sets or []]
+    if eta:  # against the formulation the --set options leave, applied just below them
+        final = [v for k, v in set_items if k == ["mhe", "formulation"]]
+        weights_eta = parse_eta(eta, final[-1] if final else cfg.mhe.formulation)
+        set_items = [(["mhe", "weights"], weights_eta), *set_items]
+    if set_items:
+        cfg = apply_overrides(cfg, set_items, source="--set" if sets else "--eta")
     if cfg.kind == "ekf":
         given = {
             "formulation": formulation,

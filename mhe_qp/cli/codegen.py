@@ -169,7 +169,9 @@ def codegen(
     )
     form = build_cli_formulation(cfg)
     lim_i, lim_u = cfg.resolved_limits()
-    if cfg.mhe.formulation == "nonlinear":
+    from mhe_qp.registry import formulation_info
+
+    if formulation_info(cfg.mhe.formulation).kind == "nonlinear":
         from mhe_qp.codegen.speed_mhe import generate_speed_c
 
         if raw:

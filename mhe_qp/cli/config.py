@@ -29,7 +29,7 @@ def register(app: typer.Typer) -> None:
         horizon: int | None = typer.Option(None, "--horizon", "-N", help="MHE horizon N."),
         motor: Path | None = typer.Option(None, "--motor", help="Motor TOML."),
         ts: float | None = typer.Option(None, "--ts", help="Sample time (s)."),
-        angle_output: str | None = typer.Option(None, "--angle-output", help="pll or mhe."),
+        angle_output: str | None = typer.Option(None, "--angle-output", help="pll, mhe or type3."),
         speed_bandwidth: float | None = typer.Option(
             None, "--speed-bandwidth", help="Speed PLL natural frequency (Hz)."
         ),
@@ -55,6 +55,15 @@ def register(app: typer.Typer) -> None:
             angle_output=angle_output,
             eta=eta,
         )
-        sys.stdout.write(cfg.resolved().to_toml())
+        full = cfg.resolved()
+        if full.backend == "c":  # a file nothing can build is refused here, not later
+            from mhe_qp.factory import check_c_backend
+
+            check_c_backend(full)
+        elif full.kind == "mhe" and full.mhe.float32:
+            from mhe_qp.errors import InvalidParameterError
+
+            raise InvalidParameterError("mhe.float32 applies to backend c only")
+        sys.stdout.write(full.to_toml())
 
     app.add_typer(group, name="config")

@@ -76,7 +76,9 @@ def register(app: typer.Typer) -> None:
             None, "--speed-bandwidth", help="Speed PLL natural frequency (Hz)."
         ),
         angle_output: str | None = typer.Option(
-            None, "--angle-output", help="θ from the PLL ('pll', default) or the MHE ('mhe')."
+            None,
+            "--angle-output",
+            help="θ from the PLL ('pll', default), the MHE ('mhe') or a type-3 loop ('type3').",
         ),
         i_max: float | None = typer.Option(
             None,
