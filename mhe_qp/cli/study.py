@@ -122,6 +122,8 @@ def register(app: typer.Typer) -> None:
 
         from mhe_qp.atomic import check_output, check_output_dir
         from mhe_qp.config import EstimatorConfig
+        from mhe_qp.errors import MheQpError
+        from mhe_qp.factory import build_estimator
         from mhe_qp.scenarios.battery import battery, report_lines, write_results
 
         check_output_dir(out, option="--out")
@@ -135,7 +137,11 @@ def register(app: typer.Typer) -> None:
             name = p.stem
             if name in extra:
                 raise InvalidParameterError(f"--config: two estimator files named {name!r}")
-            extra[name] = EstimatorConfig.from_toml(p)
+            extra[name] = cfg = EstimatorConfig.from_toml(p)
+            try:  # refuse a file the battery cannot build now, not after the logs are made
+                build_estimator(cfg, ts=cfg.resolved_ts())
+            except MheQpError as exc:
+                raise InvalidParameterError(f"{p}: {exc}") from None
         console = Console(stderr=True)
         res = battery(quick, extra=extra, workers=workers, progress=console.print)
         typer.echo("\n".join(report_lines(res)))
