@@ -253,12 +253,13 @@ class Built:
     x_last: ca.SX
 
 
-def _ccs_pattern(sp: ca.Sparsity) -> tuple[tuple[int, int], np.ndarray, np.ndarray]:
-    return (
-        (sp.size1(), sp.size2()),
-        np.asarray(sp.colind(), dtype=np.int64),
-        np.asarray(sp.row(), dtype=np.int64),
-    )
+def _ccs_pattern(
+    sp: ca.Sparsity,
+) -> tuple[tuple[int, int], np.ndarray, np.ndarray, np.ndarray]:
+    """(shape, indptr, indices, the column of each entry) of a fixed sparsity pattern."""
+    indptr = np.asarray(sp.colind(), dtype=np.int64)
+    cols = np.repeat(np.arange(sp.size2(), dtype=np.int64), np.diff(indptr))
+    return (sp.size1(), sp.size2()), indptr, np.asarray(sp.row(), dtype=np.int64), cols
 
 
 class CasadiQpFormulation:
@@ -389,9 +390,9 @@ class CasadiQpFormulation:
         """The numeric QP for a flat parameter vector (see :meth:`pack`)."""
         Pd, q, Ad, lo, up = self._qp_buf(p)
         return Qp(
-            Ccs(self._P_pattern[0], self._P_pattern[1], self._P_pattern[2], Pd),
+            Ccs(*self._P_pattern[:3], Pd, self._P_pattern[3]),
             q,
-            Ccs(self._A_pattern[0], self._A_pattern[1], self._A_pattern[2], Ad),
+            Ccs(*self._A_pattern[:3], Ad, self._A_pattern[3]),
             lo,
             up,
             {"formulation": self.name, "horizon": self.horizon},

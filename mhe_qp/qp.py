@@ -40,12 +40,16 @@ class Ccs:
         Column pointers and row indices (CasADi's ``colind`` and ``row``).
     data : ndarray of float
         Nonzero values, column by column.
+    cols : ndarray of int, optional
+        Column of each stored entry (derived from ``indptr``); a formulation whose pattern is
+        fixed passes it once computed, so :attr:`dense` does not rebuild it every window.
     """
 
     shape: tuple[int, int]
     indptr: np.ndarray
     indices: np.ndarray
     data: np.ndarray
+    cols: np.ndarray | None = None
 
     @classmethod
     def from_any(cls, M: np.ndarray | sp.spmatrix | Ccs) -> Ccs:
@@ -65,7 +69,9 @@ class Ccs:
     def dense(self) -> np.ndarray:
         """As a dense array."""
         out = np.zeros(self.shape)
-        cols = np.repeat(np.arange(self.shape[1]), np.diff(self.indptr))
+        cols = self.cols
+        if cols is None:
+            cols = np.repeat(np.arange(self.shape[1]), np.diff(self.indptr))
         out[self.indices, cols] = self.data
         return out
 
