@@ -312,6 +312,44 @@ def _to_float(cell: str) -> float | None:
         return None
 
 
+def stream_options(
+    ts: float | None,
+    on_bad_sample: str,
+    motor: MotorParams | None,
+    i_max: float | None,
+    u_max: float | None,
+) -> tuple[float, float]:
+    """Check the options every log stream takes; return the plausibility bounds (A, V).
+
+    ``i_max``/``u_max`` default to :func:`mhe_qp.bounds.plausible_limits` of ``motor``, or to
+    the absolute bounds of :mod:`mhe_qp.bounds` without one.
+
+    Raises
+    ------
+    InvalidParameterError
+        On an unknown bad-sample policy, a non-positive T_s or a non-positive bound.
+    """
+    if on_bad_sample not in BAD_SAMPLE_POLICIES:
+        raise InvalidParameterError(
+            f"unknown bad-sample policy {on_bad_sample!r}; "
+            f"choose one of {', '.join(BAD_SAMPLE_POLICIES)}"
+        )
+    if ts is not None and not (math.isfinite(ts) and ts > 0):
+        raise InvalidParameterError(f"T_s must be positive (s), got {ts!r}")
+    if motor is not None:
+        i_lim, u_lim = bounds.plausible_limits(
+            motor.R, motor.psi_f, motor.pole_pairs, motor.rated_rpm
+        )
+    else:
+        i_lim, u_lim = bounds.MAX_CURRENT_A, bounds.MAX_VOLTAGE_V
+    for name, value in (("i_max", i_max), ("u_max", u_max)):
+        if value is not None and not (
+            isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+        ):
+            raise InvalidParameterError(f"{name} must be a positive number, got {value!r}")
+    return float(i_lim if i_max is None else i_max), float(u_lim if u_max is None else u_max)
+
+
 class LogStream:
     """Open a drive log, check its header and first block, and stream validated chunks.
 
@@ -378,27 +416,8 @@ class LogStream:
     ) -> None:
         self._unit = "line"
         self._rename = check_column_map(columns)
-        if on_bad_sample not in BAD_SAMPLE_POLICIES:
-            raise InvalidParameterError(
-                f"unknown bad-sample policy {on_bad_sample!r}; "
-                f"choose one of {', '.join(BAD_SAMPLE_POLICIES)}"
-            )
-        if ts is not None and not (math.isfinite(ts) and ts > 0):
-            raise InvalidParameterError(f"T_s must be positive (s), got {ts!r}")
-        if motor is not None:
-            i_lim, u_lim = bounds.plausible_limits(
-                motor.R, motor.psi_f, motor.pole_pairs, motor.rated_rpm
-            )
-        else:
-            i_lim, u_lim = bounds.MAX_CURRENT_A, bounds.MAX_VOLTAGE_V
-        for name, value in (("i_max", i_max), ("u_max", u_max)):
-            if value is not None and not (
-                isinstance(value, (int, float)) and math.isfinite(value) and value > 0
-            ):
-                raise InvalidParameterError(f"{name} must be a positive number, got {value!r}")
         #: Largest plausible |current| (A) and |voltage| (V) of one αβ component.
-        self.i_max = float(i_lim if i_max is None else i_max)
-        self.u_max = float(u_lim if u_max is None else u_max)
+        self.i_max, self.u_max = stream_options(ts, on_bad_sample, motor, i_max, u_max)
         self.path = Path(path)
         self.policy = on_bad_sample
         self._fast = fast

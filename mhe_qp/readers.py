@@ -30,7 +30,6 @@ from pathlib import Path
 
 import numpy as np
 
-from mhe_qp.errors import InvalidParameterError
 from mhe_qp.logs import (
     LOG_COLUMNS,
     REQUIRED_COLUMNS,
@@ -129,26 +128,9 @@ class ArrayLogStream(LogStream):
         self.open_seconds = time.perf_counter() - t_open
 
     def _init_options(self, *, ts=None, on_bad_sample="fail", motor=None, i_max=None, u_max=None):
-        import math
+        from mhe_qp.logs import stream_options
 
-        from mhe_qp import bounds
-        from mhe_qp.logs import BAD_SAMPLE_POLICIES
-
-        if on_bad_sample not in BAD_SAMPLE_POLICIES:
-            raise InvalidParameterError(
-                f"unknown bad-sample policy {on_bad_sample!r}; "
-                f"choose one of {', '.join(BAD_SAMPLE_POLICIES)}"
-            )
-        if ts is not None and not (math.isfinite(ts) and ts > 0):
-            raise InvalidParameterError(f"T_s must be positive (s), got {ts!r}")
-        if motor is not None:
-            i_lim, u_lim = bounds.plausible_limits(
-                motor.R, motor.psi_f, motor.pole_pairs, motor.rated_rpm
-            )
-        else:
-            i_lim, u_lim = bounds.MAX_CURRENT_A, bounds.MAX_VOLTAGE_V
-        self.i_max = float(i_lim if i_max is None else i_max)
-        self.u_max = float(u_lim if u_max is None else u_max)
+        self.i_max, self.u_max = stream_options(ts, on_bad_sample, motor, i_max, u_max)
         self.policy = on_bad_sample
         self._fast = None
         self.ts = float(ts) if ts is not None else float("nan")

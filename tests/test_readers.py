@@ -158,3 +158,12 @@ def test_estimate_log_from_parquet_writes_the_same_bytes_as_from_csv(tmp_path, l
             assert summary.rows == log.t.size and summary.metrics["samples"] > 0
             outs[name] = out.read_bytes()
     assert outs["log.csv"] == outs["log.parquet"]
+
+
+@pytest.mark.parametrize("name", sorted(WRITERS))
+def test_every_format_refuses_a_non_positive_bound(tmp_path, log, name):
+    """The stream options are checked the same way for every format (they were not for Parquet)."""
+    path = WRITERS[name](tmp_path / name, log)
+    for bad in ({"i_max": -1.0}, {"u_max": 0.0}, {"on_bad_sample": "skip"}):
+        with pytest.raises(InvalidParameterError):
+            open_log(path, **bad)
