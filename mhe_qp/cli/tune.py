@@ -131,6 +131,20 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
 
         err = Console(stderr=True)
+
+        def run(on_trial=None):
+            return tune(
+                cfg,
+                log,
+                trials=trials,
+                timeout=timeout,
+                storage=storage,
+                study_name=study_name,
+                seed=seed,
+                objective=objective,
+                on_trial=on_trial,
+            )
+
         if progress and err.is_terminal:
             from rich.progress import (
                 BarColumn,
@@ -150,32 +164,11 @@ def register(app: typer.Typer) -> None:
                 transient=True,
             ) as bar:
                 task = bar.add_task("tune", total=trials, best="-")
-
-                def on_trial(n: int, value: float, best: float) -> None:
-                    bar.update(task, completed=n + 1, best=f"{best:.4f}")
-
-                res = tune(
-                    cfg,
-                    log,
-                    trials=trials,
-                    timeout=timeout,
-                    storage=storage,
-                    study_name=study_name,
-                    seed=seed,
-                    objective=objective,
-                    on_trial=on_trial,
+                res = run(
+                    lambda n, _value, best: bar.update(task, completed=n + 1, best=f"{best:.4f}")
                 )
         else:
-            res = tune(
-                cfg,
-                log,
-                trials=trials,
-                timeout=timeout,
-                storage=storage,
-                study_name=study_name,
-                seed=seed,
-                objective=objective,
-            )
+            res = run()
         write_text(out, res.config.to_toml())
         start = cfg.resolved() if cfg.kind == "mhe" else cfg
         rows = []
