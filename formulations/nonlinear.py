@@ -1,8 +1,9 @@
 """The speed-state MHE's model: the EKF's nonlinear PMSM step, written symbolically in CasADi.
 
-State x = [i_α, i_β, θ, ω] (A, A, electrical rad, electrical rad/s), optionally a fifth
-state ψ_f (Wb), a slow random walk that absorbs a wrong flux (and, through it, much of a
-wrong R or L). One step over T_s with the voltage u = [u_α, u_β] (V) held (DESIGN §2, §7):
+State x = [i_α, i_β, θ, ω] (A, A, electrical rad, electrical rad/s), optionally followed by
+ψ_f (Wb), a slow random walk that absorbs a wrong flux (and, through it, much of a wrong R or
+L), and by the load torque T_L (N·m), a random walk that closes the mechanical model. One step
+over T_s with the voltage u = [u_α, u_β] (V) held (DESIGN §2, §7):
 
 ``exact`` (default)
     i⁺ = e^{−aT_s} i + (1 − e^{−aT_s})/R · u − j b ω e^{jθ} (e^{jωT_s} − e^{−aT_s})/(a + jω),
@@ -11,8 +12,15 @@ wrong R or L). One step over T_s with the voltage u = [u_α, u_β] (V) held (DES
 ``euler``
     i⁺ = (1 − aT_s) i + T_s (b ω (sin θ, −cos θ) + u/L);
 
-θ⁺ = θ + ω T_s, ω⁺ = ω, ψ_f⁺ = ψ_f, each plus process noise w ~ N(0, Q). The measurement is
-y = [i_α, i_β] + v, v ~ N(0, r I₂).
+θ⁺ = θ + ω T_s, ψ_f⁺ = ψ_f, T_L⁺ = T_L, and the speed a random walk ω⁺ = ω, or, with the
+load-torque state, the mechanical model (forward Euler, the drive's torque T_e = 1.5 p ψ_f i_q)
+
+    ω⁺ = ω + T_s p (1.5 p ψ_f i_q − T_L)/J,   i_q = −i_α sin θ + i_β cos θ,
+
+each plus process noise w ~ N(0, Q). With the mechanical model the current that the
+controller sets tells the estimator the acceleration, so a speed ramp or a load step is no
+longer a random-walk surprise; T_L absorbs the load, friction and a wrong J or ψ_f. The
+measurement is y = [i_α, i_β] + v, v ~ N(0, r I₂).
 
 This is not a QP formulation (its QP depends on the linearisation trajectory, so it does not
 satisfy :class:`mhe_qp.formulation.QpFormulation`): :func:`build` returns a
@@ -39,8 +47,10 @@ from mhe_qp.registry import register_formulation
 
 __all__ = [
     "DEFAULT_P0_DIAG",
+    "DEFAULT_P0_LOAD",
     "DEFAULT_P0_PSI",
     "DEFAULT_Q_DIAG",
+    "DEFAULT_Q_LOAD",
     "DEFAULT_Q_PSI",
     "DEFAULT_R_VAR",
     "NonlinearModel",
@@ -51,8 +61,8 @@ __all__ = [
 # The defaults live in mhe_qp.config ([nonlinear]); these names are kept for the code that
 # reads them.
 _DEFAULTS = NonlinearConfig()
-#: Process noise per step, diag over [i_α, i_β, θ, ω] (A², A², rad², (rad/s)²): the EKF
-#: tuned on the estimator battery, reordered.
+#: Process noise per step, diag over [i_α, i_β, θ, ω] (A², A², rad², (rad/s)²), picked on the
+#: estimator battery with the load-torque and ψ_f states.
 DEFAULT_Q_DIAG: tuple[float, float, float, float] = _DEFAULTS.q_diag
 #: Current measurement variance (A²).
 DEFAULT_R_VAR: float = _DEFAULTS.r_var
@@ -62,10 +72,20 @@ DEFAULT_P0_DIAG: tuple[float, float, float, float] = _DEFAULTS.p0_diag
 DEFAULT_Q_PSI: float = _DEFAULTS.q_psi
 #: Initial variance of ψ_f (Wb²): a 10 % error is one standard deviation for 0.1 Wb.
 DEFAULT_P0_PSI: float = _DEFAULTS.p0_psi
+#: Process noise of the load-torque random walk per step ((N·m)²).
+DEFAULT_Q_LOAD: float = _DEFAULTS.q_load
+#: Initial variance of the load torque ((N·m)²).
+DEFAULT_P0_LOAD: float = _DEFAULTS.p0_load
 
 
 def step_expressions(
-    x: ca.SX, u: ca.SX, motor: MotorParams, ts: float, discretisation: str, flux_state: bool
+    x: ca.SX,
+    u: ca.SX,
+    motor: MotorParams,
+    ts: float,
+    discretisation: str,
+    flux_state: bool,
+    load_state: bool = False,
 ) -> ca.SX:
     """x⁺ = f(x, u) as an SX expression (see the module docstring)."""
     ia, ib, th, w = x[0], x[1], x[2], x[3]
@@ -89,9 +109,18 @@ def step_expressions(
         E = 1.0 - a * ts
         ia_n = E * ia + ts * (b * w * ca.sin(th) + u[0] / L)
         ib_n = E * ib + ts * (-b * w * ca.cos(th) + u[1] / L)
-    out = [ia_n, ib_n, th + w * ts, w]
+    if load_state:
+        t_load = x[5 if flux_state else 4]
+        p = motor.pole_pairs
+        iq = -ia * ca.sin(th) + ib * ca.cos(th)
+        w_n = w + ts * p * (1.5 * p * psi * iq - t_load) / motor.J
+    else:
+        w_n = w
+    out = [ia_n, ib_n, th + w * ts, w_n]
     if flux_state:
         out.append(psi)
+    if load_state:
+        out.append(t_load)
     return ca.vertcat(*out)
 
 
@@ -114,8 +143,10 @@ class NonlinearModel:
         ``"exact"`` or ``"euler"``.
     flux_state : bool
         Whether ψ_f is the fifth state.
+    load_state : bool
+        Whether the load torque T_L (N·m) is the last state (with the mechanical model).
     nx : int
-        4, or 5 with ``flux_state``.
+        4, plus one with ``flux_state`` and one with ``load_state``.
     q_diag, p0_diag : tuple of nx floats
         Process noise per step and initial covariance, diag over the state (SI units, see
         :func:`build`).
@@ -139,6 +170,7 @@ class NonlinearModel:
         q_diag: Sequence[float],
         r_var: float,
         p0_diag: Sequence[float],
+        load_state: bool = False,
     ) -> None:
         if isinstance(horizon, bool) or int(horizon) != horizon or not 0 <= horizon <= 500:
             raise InvalidParameterError(f"horizon must be an integer 0 … 500, got {horizon!r}")
@@ -147,13 +179,16 @@ class NonlinearModel:
         self.ts = check_ts(ts)
         self.discretisation = check_discretisation(discretisation)
         self.flux_state = bool(flux_state)
-        self.nx = 5 if self.flux_state else 4
+        self.load_state = bool(load_state)
+        self.nx = 4 + self.flux_state + self.load_state
         self.q_diag = _check_cov("q_diag", q_diag, self.nx, allow_zero=True)
         self.p0_diag = _check_cov("p0_diag", p0_diag, self.nx, allow_zero=False)
         self.r_var = check_positive("r_var", r_var)
         x = ca.SX.sym("x", self.nx)
         u = ca.SX.sym("u", 2)
-        xn = step_expressions(x, u, motor, self.ts, self.discretisation, self.flux_state)
+        xn = step_expressions(
+            x, u, motor, self.ts, self.discretisation, self.flux_state, self.load_state
+        )
         self.step_function = ca.Function(
             "pmsm_speed_step",
             [x, u],
@@ -164,10 +199,12 @@ class NonlinearModel:
         self._maps: dict[int, _MappedStep] = {}
 
     def initial_state(self, theta0: float, omega0: float) -> np.ndarray:
-        """[0, 0, θ0, ω0] (and ψ_f of the model): the state a reset starts from."""
+        """[0, 0, θ0, ω0] (then ψ_f of the model, T_L = 0): the state a reset starts from."""
         x = [0.0, 0.0, float(theta0), float(omega0)]
         if self.flux_state:
             x.append(self.motor.psi_f)
+        if self.load_state:
+            x.append(0.0)
         return np.array(x)
 
     def step(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -196,7 +233,7 @@ class NonlinearModel:
     def __repr__(self) -> str:
         return (
             f"NonlinearModel(horizon={self.horizon}, discretisation={self.discretisation!r}, "
-            f"flux_state={self.flux_state})"
+            f"flux_state={self.flux_state}, load_state={self.load_state})"
         )
 
 
@@ -247,12 +284,15 @@ def build(
     motor: MotorParams | None = None,
     ts: float = DEFAULT_TS,
     discretisation: str = DEFAULT_DISCRETISATION,
-    flux_state: bool = False,
+    flux_state: bool = _DEFAULTS.flux_state,
     q_diag: Sequence[float] = DEFAULT_Q_DIAG,
     r_var: float = DEFAULT_R_VAR,
     p0_diag: Sequence[float] = DEFAULT_P0_DIAG,
     q_psi: float = DEFAULT_Q_PSI,
     p0_psi: float = DEFAULT_P0_PSI,
+    load_state: bool = _DEFAULTS.load_state,
+    q_load: float = DEFAULT_Q_LOAD,
+    p0_load: float = DEFAULT_P0_LOAD,
 ) -> NonlinearModel:
     """Build the speed-state model (the builder signature of the other formulations).
 
@@ -276,6 +316,11 @@ def build(
         Initial covariance after a reset, same order and units, > 0.
     q_psi, p0_psi : float
         With ``flux_state``: process noise per step and initial variance of ψ_f (Wb²).
+    load_state : bool
+        Add the load torque as a random-walk state and the mechanical model for ω (uses
+        ``motor.J`` and ``motor.pole_pairs``).
+    q_load, p0_load : float
+        With ``load_state``: process noise per step and initial variance of T_L ((N·m)²).
 
     Returns
     -------
@@ -293,6 +338,8 @@ def build(
         )
     if flux_state:
         q, p0 = (*q, q_psi), (*p0, p0_psi)
+    if load_state:
+        q, p0 = (*q, q_load), (*p0, p0_load)
     return NonlinearModel(
-        horizon, motor or MotorParams(), ts, discretisation, flux_state, q, r_var, p0
+        horizon, motor or MotorParams(), ts, discretisation, flux_state, q, r_var, p0, load_state
     )

@@ -17,7 +17,7 @@ Layout of an estimator file (units SI; angles and speeds electrical)::
     discretisation = "exact"  # "exact" (ZOH) | "euler" (the paper's eq. 4)
 
     [mhe]
-    formulation = "condensed" # a registered formulation (mhe-qp compare lists them)
+    formulation = "nonlinear" # a registered formulation (mhe-qp compare lists them)
     horizon = 2               # N, samples in the window minus one
     solver = "auto"           # a solver backend, or "auto": the formulation's default
     float32 = false           # backend "c": single precision
@@ -47,15 +47,18 @@ Layout of an estimator file (units SI; angles and speeds electrical)::
     gate_max_skips = 5
 
     [nonlinear]               # the speed-state MHE (mhe.formulation = "nonlinear"), state
-                              # [i_α, i_β, θ, ω] (+ ψ_f), Gauss–Newton RTI, filtering prior
-    q_diag = [0.003, 0.003, 1e-6, 50.0] # process noise per step (A², A², rad², (rad/s)²)
+                              # [i_α, i_β, θ, ω] (+ ψ_f, T_L), Gauss–Newton RTI, filtering prior
+    q_diag = [0.0003, 0.0003, 1e-08, 0.05] # process noise per step (A², A², rad², (rad/s)²)
     r_var = 0.01              # current measurement variance (A²)
     p0_diag = [0.1, 0.1, 10.0, 200.0]   # covariance after a reset, same order
-    flux_state = false        # ψ_f as a fifth, random-walk state
-    q_psi = 1e-9              # its process noise per step (Wb²)
-    p0_psi = 1e-4             # its initial variance (Wb²)
+    flux_state = true         # ψ_f as a fifth, random-walk state
+    q_psi = 1e-11             # its process noise per step (Wb²)
+    p0_psi = 2.5e-05          # its initial variance (Wb²): 5 % of 0.1 Wb
+    load_state = true         # load torque T_L as the last state, mechanical model for ω
+    q_load = 0.001            # its process noise per step ((N·m)²)
+    p0_load = 0.25            # its initial variance ((N·m)²)
     iterations = 1            # Gauss–Newton iterations per sample (1 = RTI)
-    gate = 0.0                # innovation gate (Mahalanobis distance), 0 = off
+    gate = 4.0                # innovation gate (Mahalanobis distance), 0 = off
     gate_max_skips = 5
 
     [limits]                  # plausibility of a measured sample (mhe_qp.bounds)
@@ -167,7 +170,7 @@ class MheConfig(_Section):
         The formulation's weights by name; empty: the formulation's defaults.
     """
 
-    formulation: str = "condensed"
+    formulation: str = "nonlinear"
     horizon: int = Field(2, ge=1, le=MAX_HORIZON)
     solver: str = "auto"
     float32: bool = False
@@ -277,7 +280,8 @@ class NonlinearConfig(_Section):
     ----------
     q_diag : 4 floats
         Process noise per step, diag over [i_α, i_β, θ, ω] (A², A², rad², (rad/s)²), ≥ 0:
-        the EKF tuned on the estimator battery (``scenarios/battery.py``, its grid), reordered.
+        picked on the estimator battery (``scenarios/battery.py``) with the load-torque and
+        ψ_f states; with the mechanical model q_ω is a model error, not the acceleration.
     r_var : float
         Current measurement variance (A²).
     p0_diag : 4 floats
@@ -288,6 +292,13 @@ class NonlinearConfig(_Section):
         Process noise of the ψ_f state per step (Wb²).
     p0_psi : float
         Initial variance of the ψ_f state (Wb²).
+    load_state : bool
+        The load torque T_L as the last, random-walk state, and the mechanical model
+        ω⁺ = ω + T_s p (1.5 p ψ_f i_q − T_L)/J for the speed (``motor.J``).
+    q_load : float
+        Process noise of the load-torque state per step ((N·m)²).
+    p0_load : float
+        Initial variance of the load-torque state ((N·m)²).
     iterations : int
         Gauss–Newton iterations per sample: 1 is the real-time iteration.
     gate : float
@@ -297,14 +308,17 @@ class NonlinearConfig(_Section):
         Consecutive gated samples after which the next one is used anyway (≥ 1).
     """
 
-    q_diag: Diag4 = (0.003, 0.003, 1e-6, 50.0)
+    q_diag: Diag4 = (3e-4, 3e-4, 1e-8, 0.05)
     r_var: Positive = 0.01
     p0_diag: PosDiag4 = (0.1, 0.1, 10.0, 200.0)
-    flux_state: bool = False
-    q_psi: NonNegative = 1e-9
-    p0_psi: Positive = 1e-4
+    flux_state: bool = True
+    q_psi: NonNegative = 1e-11
+    p0_psi: Positive = 2.5e-5
+    load_state: bool = True
+    q_load: NonNegative = 1e-3
+    p0_load: Positive = 0.25
     iterations: int = Field(1, ge=1, le=100)
-    gate: NonNegative = 0.0
+    gate: NonNegative = 4.0
     gate_max_skips: int = Field(5, ge=1, le=1_000_000)
 
 

@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from mhe_qp.config import DEFAULT_TS, EstimatorConfig, PllConfig
+from mhe_qp.config import DEFAULT_TS, EstimatorConfig, NonlinearConfig, PllConfig
 from mhe_qp.errors import EstimatorBackendError, InvalidParameterError
 from mhe_qp.estimator import Estimator, MheEstimator
 from mhe_qp.registry import formulation_info
 
-__all__ = ["build_estimator", "check_c_backend", "describe"]
+__all__ = ["build_estimator", "check_c_backend", "describe", "nonlinear_model_options"]
 
 
 def build_estimator(
@@ -118,6 +118,12 @@ def build_estimator(
     return est
 
 
+def nonlinear_model_options(nl: NonlinearConfig) -> dict:
+    """The keyword arguments of a nonlinear formulation's builder from ``[nonlinear]``."""
+    keys = ("q_diag", "r_var", "p0_diag", "flux_state", "q_psi", "p0_psi")
+    return {k: getattr(nl, k) for k in (*keys, "load_state", "q_load", "p0_load")}
+
+
 def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max: float):
     """The speed-state MHE of ``[nonlinear]`` (``mhe.formulation`` of kind nonlinear)."""
     from mhe_qp.speed_mhe import SpeedStateMhe
@@ -136,14 +142,7 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
             "the filtering EKF, always); leave it 'fixed'"
         )
     _check_no_pll(config, info.name)
-    weights = {
-        "q_diag": nl.q_diag,
-        "r_var": nl.r_var,
-        "p0_diag": nl.p0_diag,
-        "flux_state": nl.flux_state,
-        "q_psi": nl.q_psi,
-        "p0_psi": nl.p0_psi,
-    }
+    weights = nonlinear_model_options(nl)
     if backend == "c":
         check_c_backend(config)
         return _c_estimator(
@@ -218,11 +217,16 @@ def check_c_backend(config: EstimatorConfig) -> None:
         )
     if info.kind == "nonlinear":
         nl = config.nonlinear
-        q = (*nl.q_diag, nl.q_psi) if nl.flux_state else tuple(nl.q_diag)
+        q = (
+            *nl.q_diag,
+            *((nl.q_psi,) if nl.flux_state else ()),
+            *((nl.q_load,) if nl.load_state else ()),
+        )
         if not all(v > 0 for v in q):
             raise InvalidParameterError(
                 "the C speed-state MHE needs process noise on every state (nonlinear.q_diag"
                 + (", nonlinear.q_psi" if nl.flux_state else "")
+                + (", nonlinear.q_load" if nl.load_state else "")
                 + " > 0); use backend = 'python' for a noise-free state"
             )
     if config.arrival.mode != "fixed":

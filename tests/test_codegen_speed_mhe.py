@@ -23,12 +23,15 @@ pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compile
 THETA_TOL = {"double": 1e-9, "float": math.radians(0.01)}
 #: Largest |ω_C − ω_Python| (rad/s) in double.
 OMEGA_TOL = 1e-6
-#: (horizon, ψ_f state, gate); a gated case gets current spikes for the gate to reject
+#: (horizon, model options, gate); a gated case gets current spikes for the gate to reject
+PSI, LOAD = {"flux_state": True}, {"load_state": True}
 CASES = {
-    "N5": (5, False, None),
-    "N5-psi": (5, True, None),
-    "N3-gate": (3, False, 3.0),
-    "N10-psi-gate": (10, True, 3.0),
+    "N5": (5, {}, None),
+    "N5-psi": (5, PSI, None),
+    "N5-load": (5, LOAD, None),
+    "N3-gate": (3, {}, 3.0),
+    "N10-psi-gate": (10, PSI, 3.0),
+    "N10-psi-load-gate": (10, {**PSI, **LOAD}, 3.0),
 }
 RPM0 = 400.0
 DOUBLE_HELPER = r"^(__aeabi_d\w+|__aeabi_f2d|__aeabi_[lu]?l?2d|__\w+df[23]|\w+df2)$"
@@ -60,13 +63,13 @@ def _python(est, y, u_prev):
 @pytest.mark.parametrize("case", CASES)
 def test_c_matches_python(case, stream, tmp_path):
     """Started at the true state (0.3 rad, 400 rpm): double to 1e-9 rad, float to 0.01°."""
-    N, flux, gate = CASES[case]
+    N, weights, gate = CASES[case]
     tr, u_prev, spiked = stream
     y = tr.y if gate is None else spiked
-    opts = {"weights": {"flux_state": flux}, "gate": gate, "cache": tmp_path}
+    opts = {"weights": weights, "gate": gate, "cache": tmp_path}
     c = make_c_estimator(get_builder("nonlinear"), N, **opts)
     c32 = make_c_estimator(get_builder("nonlinear"), N, float32=True, **opts)
-    py = SpeedStateMhe(get_builder("nonlinear"), N, weights={"flux_state": flux}, gate=gate)
+    py = SpeedStateMhe(get_builder("nonlinear"), N, weights=weights, gate=gate)
     w0 = rpm_to_omega_e(RPM0, MotorParams().pole_pairs)
     for est in (c, c32, py):
         est.reset(0.3, w0)
@@ -143,11 +146,11 @@ def test_factory_and_cli_build_the_c_speed_mhe(stream, tmp_path, monkeypatch):
 
 
 @pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="no arm-none-eabi-gcc")
-@pytest.mark.parametrize("flux", [False, True], ids=["4-state", "psi"])
-def test_cross_compiles_for_cortex_m4f_without_double_helpers(flux, tmp_path):
+@pytest.mark.parametrize("weights", [{}, PSI, {**PSI, **LOAD}], ids=["4-state", "psi", "psi-load"])
+def test_cross_compiles_for_cortex_m4f_without_double_helpers(weights, tmp_path):
     import re
 
-    gen = generate_speed_c(get_builder("nonlinear")(5, flux_state=flux), tmp_path / "g",
+    gen = generate_speed_c(get_builder("nonlinear")(5, **weights), tmp_path / "g",
                            float32=True, gate=3.0)  # fmt: skip
     for src in gen.sources:
         obj = tmp_path / f"{src}.o"

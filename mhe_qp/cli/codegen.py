@@ -73,7 +73,7 @@ def build_cli_formulation(cfg: EstimatorConfig):
         On a weight the formulation does not have (the message lists its weights), or a
         configuration the generated C cannot implement.
     """
-    from mhe_qp.factory import check_c_backend
+    from mhe_qp.factory import check_c_backend, nonlinear_model_options
     from mhe_qp.registry import formulation_info
 
     check_c_backend(cfg)
@@ -90,12 +90,7 @@ def build_cli_formulation(cfg: EstimatorConfig):
             motor=cfg.motor,
             ts=cfg.resolved_ts(DEFAULT_TS),
             discretisation=cfg.discretisation,
-            q_diag=nl.q_diag,
-            r_var=nl.r_var,
-            p0_diag=nl.p0_diag,
-            flux_state=nl.flux_state,
-            q_psi=nl.q_psi,
-            p0_psi=nl.p0_psi,
+            **nonlinear_model_options(nl),
         )
     return info.build(
         cfg.mhe.horizon,

@@ -62,9 +62,11 @@ def _check_model(model) -> None:
             f"generate_speed_c needs a built speed-state model (formulations.nonlinear.build), "
             f"got {model!r}"
         )
-    if model.theta_index != 2 or model.omega_index != 3 or model.nx not in (4, 5):
+    load = bool(getattr(model, "load_state", False))
+    expected = 4 + bool(model.flux_state) + load
+    if model.theta_index != 2 or model.omega_index != 3 or model.nx != expected:
         raise UnsupportedFormulationError(
-            "the C of the speed-state MHE needs the state [i_a, i_b, theta, omega(, psi_f)]"
+            "the C of the speed-state MHE needs the state [i_a, i_b, theta, omega(, psi_f)(, T_L)]"
         )
     bad = [i for i, q in enumerate(model.q_diag) if not q > 0.0]
     if bad:
@@ -125,11 +127,12 @@ def speed_generation_meta(
         "discretisation": model.discretisation,
         "ts": float(model.ts),
         "flux_state": bool(model.flux_state),
+        "load_state": bool(getattr(model, "load_state", False)),
         "nx": int(model.nx),
         "q_diag": [float(q) for q in model.q_diag],
         "r_var": float(model.r_var),
         "p0_diag": [float(p) for p in model.p0_diag],
-        "motor": {k: getattr(m, k) for k in ("R", "L", "psi_f", "pole_pairs", "rated_rpm")},
+        "motor": {k: getattr(m, k) for k in ("R", "L", "psi_f", "pole_pairs", "J", "rated_rpm")},
         "prefix": check_prefix(prefix),
         "float32": bool(float32),
         "i_max": limits["i_max"],
@@ -154,6 +157,8 @@ def _command(meta: dict) -> str:
     ]
     if meta["flux_state"]:
         parts.append("--set nonlinear.flux_state=true")
+    if meta["load_state"]:
+        parts.append("--set nonlinear.load_state=true")
     if meta["gate"] is not None:
         parts.append(f"--set nonlinear.gate={meta['gate']!r}")
     if meta["float32"]:
@@ -266,6 +271,26 @@ def generate_speed_c(
         "R": _lit(m.R),
         "L": _lit(m.L),
         "psi_f": _lit(m.psi_f),
+        "flux_state": meta["flux_state"],
+        "load_state": meta["load_state"],
+        "state_text": "["
+        + ", ".join(
+            ["i_alpha", "i_beta", "theta", "omega"]
+            + ["psi_f"] * meta["flux_state"]
+            + ["T_L"] * meta["load_state"]
+        )
+        + "]",
+        "extras": " and ".join(
+            [
+                n
+                for n, on in (
+                    ("the gate", gate_v is not None),
+                    ("the psi_f state", meta["flux_state"]),
+                    ("the load-torque state", meta["load_state"]),
+                )
+                if on
+            ]
+        ),
         "pole_pairs": str(m.pole_pairs),
         "ts": repr(float(model.ts)),
         "ts_lit": _lit(model.ts),
