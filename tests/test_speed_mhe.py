@@ -17,11 +17,26 @@ from mhe_qp.motor import MotorParams
 from mhe_qp.speed_mhe import NonlinearModel, SpeedStateMhe
 
 EKF_ORDER = [0, 1, 3, 2]  # Ekf state [i_α, i_β, ω, θ] → [i_α, i_β, θ, ω]
+#: Process noise of the 4-state random-walk model [i_α, i_β, θ, ω] (A², A², rad², (rad/s)²):
+#: the EKF tuned on the estimator battery, the speed-state MHE's default before ψ_f and T_L.
+EKF_Q_DIAG = (0.003, 0.003, 1e-6, 50.0)
+#: Its covariance after a reset, same order and units.
+EKF_P0_DIAG = (0.1, 0.1, 10.0, 200.0)
+#: The model options of the EKF's own model: no ψ_f, no load torque, the EKF's covariances
+#: (pinned: the defaults of [nonlinear] are the 6-state model's and get retuned).
+RANDOM_WALK = {
+    "flux_state": False,
+    "load_state": False,
+    "q_diag": EKF_Q_DIAG,
+    "p0_diag": EKF_P0_DIAG,
+}
+#: The same plus the ψ_f random walk (Wb², Wb²), without the load torque.
+FLUX = {**RANDOM_WALK, "flux_state": True, "q_psi": 1e-9, "p0_psi": 1e-4}
 
 
 def _ekf(**kwargs) -> Ekf:
-    """The EKF with the speed-state MHE's default covariances (reordered to [i, ω, θ])."""
-    q, p0 = nonlinear.DEFAULT_Q_DIAG, nonlinear.DEFAULT_P0_DIAG
+    """The EKF with the 4-state model's covariances (reordered to [i, ω, θ])."""
+    q, p0 = EKF_Q_DIAG, EKF_P0_DIAG
     return Ekf(
         q_diag=(q[0], q[1], q[3], q[2]),
         r_var=nonlinear.DEFAULT_R_VAR,
@@ -129,7 +144,7 @@ def _run(est, log: DriveLog) -> np.ndarray:
 def test_model_matches_the_ekf_step_and_jacobian() -> None:
     """formulations.nonlinear's CasADi step is mhe_qp.ekf's analytic one."""
     for disc in ("exact", "euler"):
-        model = nonlinear.build(2, discretisation=disc)
+        model = nonlinear.build(2, discretisation=disc, **RANDOM_WALK)
         ekf = _ekf(discretisation=disc)
         x = np.array([1.2, -0.7, 0.9, 300.0])
         ekf.x = [x[0], x[1], x[3], x[2]]
@@ -141,6 +156,62 @@ def test_model_matches_the_ekf_step_and_jacobian() -> None:
         np.testing.assert_allclose(A[0][2:], [[0, 0, 1, 1e-4], [0, 0, 0, 1]], atol=0)
 
 
+def _fd_jacobian(model, x: np.ndarray, u: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """Central finite differences of the model's step, column j with a step h·max(1, |x_j|)."""
+    A = np.empty((x.size, x.size))
+    for j in range(x.size):
+        d = np.zeros_like(x)
+        d[j] = h * max(1.0, abs(x[j]))
+        fp, _ = model.step((x + d)[None, :], u[None, :])
+        fm, _ = model.step((x - d)[None, :], u[None, :])
+        A[:, j] = (fp[0] - fm[0]) / (2.0 * d[j])
+    return A
+
+
+@pytest.mark.parametrize("disc", ["exact", "euler"])
+@pytest.mark.parametrize("flux", [False, True], ids=["load", "psi-load"])
+def test_load_state_is_the_mechanical_model(disc: str, flux: bool) -> None:
+    """ω⁺ = ω + T_s p (1.5 p ψ_f i_q − T_L)/J, T_L⁺ = T_L; currents and θ as without T_L;
+    the CasADi Jacobian is the finite-difference one."""
+    motor = MotorParams()
+    opts = {"discretisation": disc, "flux_state": flux}
+    model = nonlinear.build(2, motor=motor, load_state=True, **opts)
+    plain = nonlinear.build(2, motor=motor, load_state=False, **opts)
+    psi = 0.093 if flux else motor.psi_f
+    x = np.array([1.2, -0.7, 0.9, 300.0, *((psi,) if flux else ()), 0.4])
+    u = np.array([20.0, -10.0])
+    assert model.nx == plain.nx + 1 == x.size
+    F, A = model.step(x[None, :], u[None, :])
+    ia, ib, th, w, t_load = x[0], x[1], x[2], x[3], x[-1]
+    p = motor.pole_pairs
+    iq = -ia * math.sin(th) + ib * math.cos(th)
+    w_next = w + model.ts * p * (1.5 * p * psi * iq - t_load) / motor.J
+    assert F[0][3] == pytest.approx(w_next, rel=1e-14)
+    assert F[0][-1] == t_load
+    F0, _ = plain.step(x[None, :-1], u[None, :])
+    np.testing.assert_allclose(F[0][:3], F0[0][:3], rtol=1e-14, atol=1e-14)
+    if flux:
+        assert F[0][4] == psi
+    np.testing.assert_allclose(A[0], _fd_jacobian(model, x, u), rtol=1e-6, atol=1e-6)
+    # the torque-producing current moves ω, the load torque brakes it
+    assert A[0][3, -1] == pytest.approx(-model.ts * p / motor.J, rel=1e-14)
+
+
+def test_default_speed_mhe_is_the_six_state_model_and_converges() -> None:
+    """The default speed-state MHE (ψ_f and T_L states): from θ0 = 0, ω0 = 0 (true θ0 = 1 rad)
+    it locks on a short log, ψ_f stays near the motor's, T_L settles near the drive's load."""
+    mhe = SpeedStateMhe(nonlinear.build, 2)
+    assert mhe.model.nx == 6 and mhe.model.flux_state and mhe.model.load_state
+    log = _log(1000.0, 0.1, 1.0, 2)
+    out = _run(mhe, log)
+    n0 = round(0.05 / log.ts)
+    e = wrap_angle_array(out[n0:, 0] - log.theta_e[n0:])
+    assert float(np.degrees(np.sqrt(np.mean(e**2)))) < 1.0
+    assert np.abs(out[n0:, 1] - log.omega_e[n0:]).max() < 0.01 * log.omega_e[n0:].mean()
+    assert mhe.x_k[4] == pytest.approx(MotorParams().psi_f, rel=0.05)
+    assert mhe.x_k[5] == pytest.approx(1.0, abs=0.2)  # the log's 1 N·m load and friction
+
+
 @pytest.mark.parametrize("horizon", [0, 1])
 def test_rti_is_the_ekf_for_horizons_0_and_1(horizon: int) -> None:
     """N = 0: the QP is the EKF's measurement update. N = 1: the one dynamics step is
@@ -148,7 +219,7 @@ def test_rti_is_the_ekf_for_horizons_0_and_1(horizon: int) -> None:
     induction every window is the EKF's linearised Kalman problem: equal to rounding."""
     log = _log(1000.0, 0.05, 1.0, 1)
     ekf = _run(_ekf(), log)
-    mhe = _run(SpeedStateMhe(nonlinear.build, horizon), log)
+    mhe = _run(SpeedStateMhe(nonlinear.build, horizon, weights=RANDOM_WALK), log)
     assert np.abs(wrap_angle_array(mhe[:, 0] - ekf[:, 0])).max() < 1e-9
     assert np.abs(mhe[:, 1] - ekf[:, 1]).max() < 1e-9 * 500.0
 
@@ -158,7 +229,7 @@ def test_rti_differs_from_the_ekf_for_horizon_2() -> None:
     converged (on this clean log)."""
     log = _log(1000.0, 0.05, 1.0, 1)
     ekf = _run(_ekf(), log)
-    mhe = _run(SpeedStateMhe(nonlinear.build, 2), log)
+    mhe = _run(SpeedStateMhe(nonlinear.build, 2, weights=RANDOM_WALK), log)
     d = np.abs(wrap_angle_array(mhe[:, 0] - ekf[:, 0]))
     assert d.max() > 1e-6  # the transient from θ0 = 0 differs
     assert d[300:].max() < math.radians(0.05)
@@ -174,7 +245,8 @@ def test_converges_on_a_log_and_tracks_like_the_ekf(horizon: int) -> None:
         e = wrap_angle_array(out[n0:, 0] - log.theta_e[n0:])
         return float(np.degrees(np.sqrt(np.mean(e**2))))
 
-    ekf, mhe = rms(_run(_ekf(), log)), rms(_run(SpeedStateMhe(nonlinear.build, horizon), log))
+    mhe = SpeedStateMhe(nonlinear.build, horizon, weights=RANDOM_WALK)
+    ekf, mhe = rms(_run(_ekf(), log)), rms(_run(mhe, log))
     assert mhe < 1.0
     assert mhe < 1.5 * ekf
 
@@ -189,8 +261,8 @@ def test_flux_state_removes_the_bias_of_a_wrong_flux() -> None:
         e = wrap_angle_array(_run(est, log)[n0:, 0] - log.theta_e[n0:])
         return float(np.degrees(np.sqrt(np.mean(e**2))))
 
-    plain = rms(SpeedStateMhe(nonlinear.build, 2, motor=wrong))
-    flux = rms(SpeedStateMhe(nonlinear.build, 2, motor=wrong, weights={"flux_state": True}))
+    plain = rms(SpeedStateMhe(nonlinear.build, 2, motor=wrong, weights=RANDOM_WALK))
+    flux = rms(SpeedStateMhe(nonlinear.build, 2, motor=wrong, weights=FLUX))
     assert flux < 0.5 * plain
 
 
@@ -259,7 +331,7 @@ def test_gated_mhe_is_the_gated_ekf_for_horizons_0_and_1(horizon: int) -> None:
     log = _glitched(_log(1000.0, 0.05, 1.0, 1))
     ekf = _ekf(gate=4.0)
     ref = _run(ekf, log)
-    mhe = SpeedStateMhe(nonlinear.build, horizon, gate=4.0)
+    mhe = SpeedStateMhe(nonlinear.build, horizon, weights=RANDOM_WALK, gate=4.0)
     out = _run(mhe, log)
     assert ekf.n_gated == mhe.n_gated > 0
     assert np.abs(wrap_angle_array(out[:, 0] - ref[:, 0])).max() < 1e-9
@@ -274,8 +346,8 @@ def test_gate_protects_the_mhe_from_glitches() -> None:
         e = wrap_angle_array(_run(est, lg)[n0:, 0] - lg.theta_e[n0:])
         return float(np.degrees(np.sqrt(np.mean(e**2))))
 
-    clean = rms(SpeedStateMhe(nonlinear.build, 5), log)
-    plain = rms(SpeedStateMhe(nonlinear.build, 5), bad)
-    gated = rms(SpeedStateMhe(nonlinear.build, 5, gate=4.0), bad)
+    clean = rms(SpeedStateMhe(nonlinear.build, 5, weights=RANDOM_WALK), log)
+    plain = rms(SpeedStateMhe(nonlinear.build, 5, weights=RANDOM_WALK), bad)
+    gated = rms(SpeedStateMhe(nonlinear.build, 5, weights=RANDOM_WALK, gate=4.0), bad)
     assert plain > 3.0 * clean
     assert gated < 1.2 * clean
