@@ -100,9 +100,14 @@ class FormulationInfo:
         defaults = self.weight_defaults()
         bad = sorted(set(given) - set(defaults))
         if bad:
-            raise InvalidParameterError(
-                f"formulation {self.name!r} has no weight(s) {', '.join(bad)}; "
+            where = (
                 f"its weights are {', '.join(defaults) or 'none'}"
+                if self.kind == "qp"
+                else f"its options are the [{self.kind}] table (mhe.weights are the QP "
+                "formulations', e.g. mhe.formulation = 'condensed')"
+            )
+            raise InvalidParameterError(
+                f"formulation {self.name!r} has no weight(s) {', '.join(bad)}; {where}"
             )
         out = {k: float(v) for k, v in defaults.items() if isinstance(v, (int, float))}
         out.update({k: float(v) for k, v in given.items()})

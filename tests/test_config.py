@@ -35,12 +35,25 @@ def _show(capsys, *args: str) -> str:
 
 
 def test_show_round_trips(tmp_path, capsys):
+    """The default is the speed-state MHE (ψ_f and T_L states, gated); the file reads back."""
     text = _show(capsys)
-    assert "[mhe.weights]" in text and "eta_phi" in text and 'solver = "condensed-chol"' in text
+    assert 'formulation = "nonlinear"' in text and 'solver = "kkt-ldl"' in text
+    assert "[nonlinear]" in text and "flux_state = true" in text and "load_state = true" in text
+    assert "gate = 4.0" in text
     p = tmp_path / "est.toml"
     p.write_text(text, encoding="utf-8")
     assert _show(capsys, "--config", str(p)) == text
     assert EstimatorConfig.from_toml(p) == EstimatorConfig().resolved()
+
+
+def test_condensed_show_round_trips(tmp_path, capsys):
+    text = _show(capsys, "--formulation", "condensed")
+    assert "[mhe.weights]" in text and "eta_phi" in text and 'solver = "condensed-chol"' in text
+    p = tmp_path / "est.toml"
+    p.write_text(text, encoding="utf-8")
+    assert _show(capsys, "--config", str(p)) == text
+    ref = apply_overrides(EstimatorConfig(), {"mhe.formulation": "condensed"}).resolved()
+    assert EstimatorConfig.from_toml(p) == ref
 
 
 def test_show_applies_named_options_and_set(capsys):
@@ -87,6 +100,11 @@ def test_set_parses_toml_values_and_bare_words():
 
 def test_unknown_weight_is_named():
     with pytest.raises(Exception, match=r"has no weight.*eta; its weights are eta_i, eta_phi"):
+        EstimatorConfig.from_dict(
+            {"mhe": {"formulation": "condensed", "weights": {"eta": 1.0}}}
+        ).resolved()
+    # the default speed-state MHE has no weights: the message names where its options are
+    with pytest.raises(Exception, match=r"'nonlinear' has no weight.*eta; .*\[nonlinear\] table"):
         EstimatorConfig.from_dict({"mhe": {"weights": {"eta": 1.0}}}).resolved()
 
 
@@ -94,6 +112,7 @@ def test_factory_reaches_every_option():
     cfg = apply_overrides(
         EstimatorConfig(),
         {
+            "mhe.formulation": "condensed",
             "mhe.horizon": 3,
             "pll.speed_bandwidth_hz": 25.0,
             "pll.sign_band": 20.0,
@@ -118,16 +137,21 @@ def test_factory_reaches_every_option():
         )
 
 
-def test_estimate_with_shown_config_is_byte_identical(tmp_path, capsys, log_csv):
-    text = _show(capsys)
+@pytest.mark.parametrize(
+    ("pinned", "change"),
+    [([], ["--horizon", "5"]), (["--formulation", "condensed"], ["--angle-output", "mhe"])],
+    ids=["default", "condensed"],
+)
+def test_estimate_with_shown_config_is_byte_identical(tmp_path, capsys, log_csv, pinned, change):
+    text = _show(capsys, *pinned)
     cfg = tmp_path / "est.toml"
     cfg.write_text(text, encoding="utf-8")
     a, b = tmp_path / "a.csv", tmp_path / "b.csv"
-    _cli("estimate", "-i", str(log_csv), "-o", str(a), "--no-progress")
+    _cli("estimate", "-i", str(log_csv), "-o", str(a), "--no-progress", *pinned)
     _cli("estimate", "-i", str(log_csv), "-o", str(b), "--no-progress", "--config", str(cfg))
     assert a.read_bytes() == b.read_bytes()
     c = tmp_path / "c.csv"
-    _cli("estimate", "-i", str(log_csv), "-o", str(c), "--no-progress", "--angle-output", "mhe")
+    _cli("estimate", "-i", str(log_csv), "-o", str(c), "--no-progress", *pinned, *change)
     assert c.read_bytes() != a.read_bytes()
 
 
@@ -196,6 +220,9 @@ def test_nonlinear_config_reaches_the_speed_state_mhe():
         "iterations": 2,
         "gate": 4.5,
         "gate_max_skips": 7,
+        "load_state": True,
+        "q_load": 2e-3,
+        "p0_load": 0.5,
     }
     over = {f"nonlinear.{k}": v for k, v in nl.items()}
     over.update({"mhe.formulation": "nonlinear", "mhe.horizon": 4, "mhe.solver": "kkt"})
@@ -205,8 +232,13 @@ def test_nonlinear_config_reaches_the_speed_state_mhe():
     assert isinstance(est, SpeedStateMhe)
     mod = est.model
     assert (est.horizon, est.ts, mod.discretisation, mod.flux_state) == (4, 2e-4, "euler", True)
-    assert mod.q_diag == (0.01, 0.02, 2e-6, 40.0, 2e-9)
-    assert mod.p0_diag == (0.2, 0.3, 5.0, 100.0, 3e-4) and mod.r_var == 0.02
+    assert mod.load_state and mod.nx == 6
+    assert mod.q_diag == (0.01, 0.02, 2e-6, 40.0, 2e-9, 2e-3)
+    assert mod.p0_diag == (0.2, 0.3, 5.0, 100.0, 3e-4, 0.5) and mod.r_var == 0.02
+    plain = build_estimator(
+        apply_overrides(cfg, {"nonlinear.flux_state": False, "nonlinear.load_state": False})
+    ).model
+    assert (plain.nx, list(plain.q_diag), list(plain.p0_diag)) == (4, nl["q_diag"], nl["p0_diag"])
     assert (est.iterations, est.gate, est.gate_max_skips) == (2, 4.5, 7)
     assert (est.i_max, est.u_max, est.backend.name) == (40.0, 400.0, "kkt")
     # gate 0 is off; the options that do not apply are refused, naming the table
@@ -265,11 +297,18 @@ def test_codegen_refuses_a_noise_free_speed_state_in_one_line(tmp_path, capsys):
 def test_a_new_formulation_drops_the_old_solver_and_weights(tmp_path, capsys):
     """A config show file stays usable under --formulation (the old solver and weights go)."""
     p = tmp_path / "def.toml"
-    p.write_text(_show(capsys), encoding="utf-8")
+    p.write_text(_show(capsys, "--formulation", "condensed"), encoding="utf-8")
     for name in ("fullspace", "paper", "noise", "nonlinear"):
         cfg = apply_overrides(EstimatorConfig.from_toml(p), {"mhe.formulation": name})
         assert cfg.mhe.solver == "auto" and cfg.mhe.weights == {}
         build_estimator(cfg)  # builds: the solver and weights fit the formulation
+    # and the default file (the speed-state MHE, solver kkt-ldl) under a QP formulation
+    d = tmp_path / "nl.toml"
+    d.write_text(_show(capsys), encoding="utf-8")
+    for name in ("condensed", "fullspace", "bounded"):
+        cfg = apply_overrides(EstimatorConfig.from_toml(d), {"mhe.formulation": name})
+        assert cfg.mhe.solver == "auto" and cfg.mhe.weights == {}
+        build_estimator(cfg)
     kept = apply_overrides(
         EstimatorConfig.from_toml(p), {"mhe.formulation": "paper", "mhe.weights": {"eta": 3.0}}
     )
