@@ -36,11 +36,27 @@ from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import QpFormulation
 from mhe_qp.model import discretise
 from mhe_qp.motor import MotorParams, rpm_to_omega_e
+from mhe_qp.qp import Qp
 
-__all__ = ["PAPER_TABLE1", "BenchConfig", "BenchRow", "model_stream", "run_bench"]
+__all__ = [
+    "PAPER_TABLE1",
+    "STREAM_SAMPLES",
+    "STREAM_SEED",
+    "BenchConfig",
+    "BenchRow",
+    "bench_windows",
+    "model_stream",
+    "run_bench",
+]
 
 #: The paper's Table 1 (dSPACE DS1104, 250 MHz): horizon → (µs, cycles).
 PAPER_TABLE1 = {1: (12.4, 3100), 2: (34.8, 8700)}
+
+#: Length and seed of the timed stream (:func:`model_stream`); the windows of the peer
+#: solvers are those of its samples ``WINDOWS_FIRST`` … ``WINDOWS_STOP − 1``.
+STREAM_SAMPLES = 200_000
+STREAM_SEED = 1
+WINDOWS_FIRST, WINDOWS_STOP = 1000, 3000
 
 _HARNESS = r"""
 #define _POSIX_C_SOURCE 199309L
@@ -340,24 +356,41 @@ def _callgrind(exe: Path, stream: Path, steps: int, symbol: str, work: Path) -> 
     return (two - one) / steps
 
 
+def bench_windows(
+    form: QpFormulation, i_ab: np.ndarray, u_prev: np.ndarray
+) -> list[tuple[int, Qp, np.ndarray]]:
+    """The windows the peer solvers are timed on: the Python estimator's QPs on the stream.
+
+    The estimator (``kkt-ldl``, reset to θ = ω = 0) runs over samples 0 … ``WINDOWS_STOP − 1``;
+    every solved window from sample ``WINDOWS_FIRST`` on is kept.
+
+    Returns
+    -------
+    list of (int, Qp, ndarray)
+        Sample index k, the window's QP and its ``kkt-ldl`` solution z.
+    """
+    from mhe_qp.estimator import MheEstimator
+
+    est = MheEstimator(form, "kkt-ldl")
+    out = []
+    for k in range(min(WINDOWS_STOP, len(i_ab))):
+        _, _, st = est.step(i_ab[k], u_prev[k])
+        if st == 0 and k >= WINDOWS_FIRST:
+            sol = est.last_solution
+            out.append((k, sol.qp, np.array(sol.x, dtype=float)))
+    return out
+
+
 def _osqp_bench(
     form: QpFormulation, i_ab: np.ndarray, u_prev: np.ndarray, cfg: BenchConfig, work: Path
 ) -> dict:
     """Generate, build and time OSQP's embedded C on the windows the estimator solved."""
     import osqp
 
-    from mhe_qp.estimator import MheEstimator
-
-    est = MheEstimator(form, "kkt-ldl")
-    qs, ls = [], []
-    first = None
-    for k in range(min(3000, len(i_ab))):
-        _, _, st = est.step(i_ab[k], u_prev[k])
-        if st == 0 and k >= 1000:
-            qp = est.last_solution.qp
-            first = first or qp
-            qs.append(qp.q)
-            ls.append(qp.l)
+    windows = bench_windows(form, i_ab, u_prev)
+    first = windows[0][1]
+    qs = [qp.q for _, qp, _ in windows]
+    ls = [qp.l for _, qp, _ in windows]
     d = work / f"osqp_N{form.horizon}"
     solver = osqp.OSQP()
     solver.setup(
@@ -471,8 +504,8 @@ def run_bench(
         motor = MotorParams()
         forms = {(f, N): build(f, N) for f in cfg.formulations for N in cfg.horizons}
         any_form = next(iter(forms.values()))
-        n_stream = 200_000
-        i_ab, u_prev, _ = model_stream(motor, cfg.rpm, n_stream, ts=any_form.ts, seed=1)
+        n_stream = STREAM_SAMPLES
+        i_ab, u_prev, _ = model_stream(motor, cfg.rpm, n_stream, ts=any_form.ts, seed=STREAM_SEED)
         stream = work / "stream.bin"
         stream.write_bytes(np.hstack([i_ab, u_prev]).astype(np.float64).tobytes())
         cc = find_compiler()
