@@ -361,6 +361,11 @@ def _ccs(M: ca.SX) -> tuple[list[int], list[int]]:
     return [int(r) for r in sp.row()], [int(c) for c in cols]
 
 
+def _ccs_index(rows: list[int], cols: list[int], r: int, c: int) -> int:
+    """Position of (r, c) among the nonzeros (rows, cols)."""
+    return next(k for k, rc in enumerate(zip(rows, cols, strict=True)) if rc == (r, c))
+
+
 # --------------------------------------------------------------------------- model
 @dataclass
 class _Model:
@@ -409,10 +414,22 @@ def _build_model(form: QpFormulation, prefix: str, kkt: str | None, float32: boo
         rows, cols = _ccs(Pl)
         solve: dict = {"p_entries": list(zip(rows, cols, strict=True)), "chol_ldl": None}
         if n_z == riccati.NX:
-            ent = {(r, c): f"s->P[{k}]" for k, (r, c) in enumerate(zip(rows, cols, strict=True))}
-            packed = [ent.get((b, a), "0") for a in range(n_z) for b in range(a, n_z)]
+            # P's constant entries (the weights of the current rows) are literals, its zeros
+            # drop out of the factorisation: fewer products, and fewer divisions at run time
+            packed, const = [], {}
+            for a in range(n_z):
+                for b in range(a, n_z):
+                    e = P[b, a]
+                    if e.is_constant():
+                        const[len(packed)] = v = float(ca.evalf(e))
+                        packed.append(_real_lit(v, float32))
+                    else:
+                        packed.append(f"s->P[{_ccs_index(rows, cols, b, a)}]")
             solve["chol_ldl"] = riccati.ldl_lines(
-                packed, [[f"-s->q[{j}]" for j in range(n_z)]], [[f"z[{j}]" for j in range(n_z)]]
+                packed,
+                [[f"-s->q[{j}]" for j in range(n_z)]],
+                [[f"z[{j}]" for j in range(n_z)]],
+                const,
             )
         defines: dict[str, int] = {}
     else:

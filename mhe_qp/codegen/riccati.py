@@ -193,47 +193,74 @@ def _coef(c: str) -> str | None:
     return {"one": None, "minus": "-"}.get(c, c)
 
 
-def _ldl(S: list[str], rhs: list[list[str]], out: list[list[str]], tag: str) -> list[str]:
+def _ldl(
+    S: list[str],
+    rhs: list[list[str]],
+    out: list[list[str]],
+    tag: str,
+    const: dict[int, float] | None = None,
+) -> list[str]:
     """Unrolled LDLᵀ of the packed symmetric S (names of its 10 entries), solves S X = rhs.
 
     Each rhs is a list of NX C expressions; out names the NX results. Fails (returns 1 from
-    the enclosing function) on a pivot that is not positive (NaN included).
+    the enclosing function) on a pivot that is not positive (NaN included). ``const`` gives the
+    value of the packed entries that are constants (their S names are literals): a zero entry
+    drops the products it would enter (an exact 0 · finite adds nothing), so L keeps the
+    sparsity of S where it can, and a pivot that is a positive constant is not tested (its
+    reciprocal then folds at compile time).
     """
+    const = const or {}
     L: dict[tuple[int, int], str] = {}
+    zero: set[tuple[int, int]] = set()  # L_ik known to be 0
     dinv: list[str] = []
     lines = []
+
+    def minus(head: str, terms: list[str]) -> str:
+        return head + "".join(f" - {t}" for t in terms)
+
     for j in range(NX):
         # u_jk = L_jk d_k kept as t{tag}_jk, L_jk = u_jk / d_k
-        terms = [f"{L[(j, k)]} * {tag}u{j}{k}" for k in range(j)]
+        terms = [f"{L[(j, k)]} * {tag}u{j}{k}" for k in range(j) if (j, k) not in zero]
         d = f"{tag}d{j}"
-        lines.append(f"real_t {d} = {S[_u(j, j)]}" + "".join(f" - {t}" for t in terms) + ";")
-        lines.append(f"if (!({d} > 0)) return 1;")
+        lines.append(f"real_t {d} = {minus(S[_u(j, j)], terms)};")
+        if terms or not const.get(_u(j, j), 0.0) > 0:
+            lines.append(f"if (!({d} > 0)) return 1;")
         lines.append(f"real_t {tag}i{j} = 1 / {d};")
         dinv.append(f"{tag}i{j}")
         for i in range(j + 1, NX):
-            acc = [f"{L[(i, k)]} * {tag}u{j}{k}" for k in range(j)]
-            lines.append(
-                f"real_t {tag}u{i}{j} = {S[_u(i, j)]}" + "".join(f" - {t}" for t in acc) + ";"
-            )
+            acc = [
+                f"{L[(i, k)]} * {tag}u{j}{k}"
+                for k in range(j)
+                if (i, k) not in zero and (j, k) not in zero
+            ]
+            if not acc and const.get(_u(i, j)) == 0.0:
+                zero.add((i, j))
+                continue
+            lines.append(f"real_t {tag}u{i}{j} = {minus(S[_u(i, j)], acc)};")
             lines.append(f"real_t {tag}l{i}{j} = {tag}u{i}{j} * {tag}i{j};")
             L[(i, j)] = f"{tag}l{i}{j}"
     for b, x in zip(rhs, out, strict=True):
         # forward L y = b, y /= d, backward Lᵀ x = y (in place in the out names)
         for i in range(NX):
-            acc = [f"{L[(i, k)]} * {x[k]}" for k in range(i)]
-            lines.append(f"{x[i]} = {b[i]}" + "".join(f" - {t}" for t in acc) + ";")
+            acc = [f"{L[(i, k)]} * {x[k]}" for k in range(i) if (i, k) not in zero]
+            lines.append(f"{x[i]} = {minus(b[i], acc)};")
         for i in range(NX):
             lines.append(f"{x[i]} *= {dinv[i]};")
         for i in range(NX - 1, -1, -1):
-            acc = [f"{L[(k, i)]} * {x[k]}" for k in range(i + 1, NX)]
+            acc = [f"{L[(k, i)]} * {x[k]}" for k in range(i + 1, NX) if (k, i) not in zero]
             if acc:
                 lines.append(f"{x[i]} -= " + " + ".join(acc) + ";")
     return lines
 
 
-def ldl_lines(S: list[str], rhs: list[list[str]], out: list[list[str]]) -> list[str]:
+def ldl_lines(
+    S: list[str],
+    rhs: list[list[str]],
+    out: list[list[str]],
+    const: dict[int, float] | None = None,
+) -> list[str]:
     """Unrolled LDLᵀ solve S X = rhs of a packed symmetric 4×4 (see :func:`_ldl`)."""
-    return _ldl(S, rhs, out, "c")
+    return _ldl(S, rhs, out, "c", const)
 
 
 def riccati_code(st: Stages, lit, q_ref, l_ref) -> tuple[dict, list]:
