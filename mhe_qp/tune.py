@@ -2,18 +2,24 @@
 
 What is tuned (each parameter drawn log-uniformly unless said otherwise):
 
-==========  =========================================  =====================================
-estimator   parameter                                  range
-==========  =========================================  =====================================
-MHE         ``mhe.weights.<name>``, every numeric      [w₀/100, 100·w₀] around the start
-            weight of the formulation                  value w₀ (its default if not set)
-MHE         ``pll.speed_bandwidth_hz``                 [5, 200] Hz (widened to hold the start)
-MHE         ``pll.angle_output``                       categorical: ``pll``, ``mhe``
-EKF         ``ekf.q_diag[0..3]`` (i_α, i_β, ω, θ)      [q₀/1000, 1000·q₀] (q₀ = 0: [1e-9, 1])
-EKF         ``ekf.r_var``                              [r₀/100, 100·r₀]
-speed MHE   ``nonlinear.q_diag[0..3]`` (i_α, i_β, θ, ω) [q₀/1000, 1000·q₀]
-speed MHE   ``nonlinear.r_var``                        [r₀/100, 100·r₀]
-==========  =========================================  =====================================
+==========  ===========================================  ==========================================
+estimator   parameter                                    range
+==========  ===========================================  ==========================================
+speed MHE   ``nonlinear.q_diag[0..3]`` (i_α, i_β, θ, ω)  [q₀/1000, 1000·q₀] (q₀ = 0: [1e-9, 1])
+speed MHE   ``nonlinear.r_var``                          [r₀/100, 100·r₀]
+speed MHE   ``nonlinear.q_psi`` (with ``flux_state``)    [q₀/1000, 1000·q₀] (q₀ = 0: [1e-15, 1e-6])
+speed MHE   ``nonlinear.q_load`` (with ``load_state``)   [q₀/1000, 1000·q₀] (q₀ = 0: [1e-9, 1])
+φ-form MHE  ``mhe.weights.<name>``, every numeric        [w₀/100, 100·w₀] around the start
+            weight of the formulation                    value w₀ (its default if not set)
+φ-form MHE  ``pll.speed_bandwidth_hz``                   [5, 200] Hz (widened to hold the start)
+φ-form MHE  ``pll.angle_output``                         categorical: ``pll``, ``mhe``
+EKF         ``ekf.q_diag[0..3]`` (i_α, i_β, ω, θ)        [q₀/1000, 1000·q₀] (q₀ = 0: [1e-9, 1])
+EKF         ``ekf.r_var``                                [r₀/100, 100·r₀]
+==========  ===========================================  ==========================================
+
+The MHE is the configuration's ``mhe.formulation``: by default the speed-state MHE
+(``nonlinear``, its covariances are tuned, ψ_f and T_L noise only when those states are on),
+any QP formulation (``condensed``, the paper's φ-form, …) tunes its weights and the PLL.
 
 The objective (:class:`Objective`, smaller is better), scored after a convergence time
 (0.1 s) on every sample: J = θ_rms + penalty · max(0, θ_max − bound), θ in electrical
@@ -236,6 +242,10 @@ def search_space(config: EstimatorConfig) -> list[Param]:
             _around(f"nonlinear.q_diag[{j}]", float(q), 1000.0) for j, q in enumerate(nl.q_diag)
         ]
         space.append(_around("nonlinear.r_var", float(nl.r_var), 100.0))
+        if nl.flux_state:
+            space.append(_around("nonlinear.q_psi", float(nl.q_psi), 1000.0, (1e-15, 1e-6)))
+        if nl.load_state:
+            space.append(_around("nonlinear.q_load", float(nl.q_load), 1000.0))
         return space
     space = []
     for name, w in sorted(cfg.mhe.weights.items()):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mhe_qp.cli import main
-from mhe_qp.config import EstimatorConfig
+from mhe_qp.config import EstimatorConfig, apply_overrides
 from mhe_qp.logsim import simulate_drive_log, write_log_csv
 from mhe_qp.motor import MotorParams
 from mhe_qp.readers import read_log
@@ -49,7 +49,8 @@ def test_run_metrics_flags_a_lost_angle():
 
 
 def test_search_spaces():
-    mhe = {p.name: p for p in search_space(EstimatorConfig())}
+    condensed = apply_overrides(EstimatorConfig(), {"mhe.formulation": "condensed"})
+    mhe = {p.name: p for p in search_space(condensed)}
     assert set(mhe) == {
         "mhe.weights.eta_i",
         "mhe.weights.eta_phi",
@@ -59,6 +60,17 @@ def test_search_spaces():
     assert mhe["mhe.weights.eta_phi"].low == pytest.approx(1e-6)
     ekf = {p.name for p in search_space(EstimatorConfig(kind="ekf"))}
     assert ekf == {f"ekf.q_diag[{j}]" for j in range(4)} | {"ekf.r_var"}
+    # the default MHE is the speed-state MHE with ψ_f and T_L: its covariances, log ranges
+    default = {p.name: p for p in search_space(EstimatorConfig())}
+    nl = EstimatorConfig().nonlinear
+    assert set(default) == {f"nonlinear.q_diag[{j}]" for j in range(4)} | {
+        "nonlinear.r_var",
+        "nonlinear.q_psi",
+        "nonlinear.q_load",
+    }
+    q = default["nonlinear.q_load"]
+    assert (q.low, q.start, q.high) == pytest.approx((nl.q_load / 1e3, nl.q_load, nl.q_load * 1e3))
+    assert default["nonlinear.q_psi"].low == pytest.approx(nl.q_psi / 1e3)
 
 
 def test_ekf_tuning_is_seeded_and_never_worse_than_the_start(logs):
@@ -85,9 +97,9 @@ def test_storage_resumes(logs, tmp_path):
 
 def test_cli_tunes_the_mhe_and_writes_an_estimator_file(logs, tmp_path, capsys):
     out = tmp_path / "tuned.toml"
+    args = ["tune", "-i", str(logs[0]), "-o", str(out), "--trials", "3"]
     code, stdout, err = run_cli(
-        ["tune", "-i", str(logs[0]), "-o", str(out), "--trials", "3", "--validate", str(logs[1])],
-        capsys,
+        [*args, "--validate", str(logs[1]), "--formulation", "condensed"], capsys
     )
     assert code == 0, err
     for word in ("θ rms", "θ max", "speed rms", "tuning: a.csv", "validation: b.csv", "tuned"):
@@ -141,7 +153,29 @@ def test_speed_state_mhe_tunes_its_covariances():
 
     start = EstimatorConfig.from_dict({"mhe": {"formulation": "nonlinear"}})
     names = [p.name for p in search_space(start)]
-    assert names == [*(f"nonlinear.q_diag[{j}]" for j in range(4)), "nonlinear.r_var"]
+    q_diag = [f"nonlinear.q_diag[{j}]" for j in range(4)]
+    assert names == [*q_diag, "nonlinear.r_var", "nonlinear.q_psi", "nonlinear.q_load"]
+    plain = apply_overrides(start, {"nonlinear.flux_state": False, "nonlinear.load_state": False})
+    assert [p.name for p in search_space(plain)] == [*q_diag, "nonlinear.r_var"]
     tuned = config_of(start, {"nonlinear.q_diag[3]": 7.0, "nonlinear.r_var": 0.02})
     assert tuned.nonlinear.q_diag == (*start.nonlinear.q_diag[:3], 7.0)
     assert tuned.nonlinear.r_var == 0.02 and tuned.ekf == start.ekf and tuned.pll == start.pll
+
+
+def test_cli_tunes_the_default_speed_state_mhe(logs, tmp_path, capsys):
+    """Without --formulation: the default estimator, the speed-state MHE, its covariances."""
+    out = tmp_path / "tuned.toml"
+    code, stdout, err = run_cli(
+        ["tune", "-i", str(logs[0]), "-o", str(out), "--trials", "3", "--no-progress"], capsys
+    )
+    assert code == 0, err
+    assert "nonlinear.q_load" in stdout and "mhe.weights" not in stdout
+    cfg = EstimatorConfig.from_toml(out)
+    assert cfg.mhe.formulation == "nonlinear" and cfg.mhe.weights == {}
+    assert cfg.nonlinear.load_state and cfg.nonlinear.flux_state
+    est_out = tmp_path / "est.csv"
+    code, stdout, err = run_cli(
+        ["estimate", "-i", str(logs[1]), "-o", str(est_out), "--config", str(out)], capsys
+    )
+    assert code == 0, err
+    assert "mhe nonlinear N=2" in stdout

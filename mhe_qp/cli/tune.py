@@ -15,8 +15,12 @@ __all__ = ["register"]
 
 _HELP = """Tune an estimator's weights on a log with truth (theta_e, omega_e), with Optuna.
 
-MHE: the formulation's weights mhe.weights.* (log-uniform, start/100 ... 100*start),
-pll.speed_bandwidth_hz (log-uniform 5 ... 200 Hz) and pll.angle_output (pll | mhe).
+MHE, by default the speed-state MHE (--formulation nonlinear): nonlinear.q_diag,
+nonlinear.q_psi and nonlinear.q_load (with the psi_f and load-torque states; each
+log-uniform, start/1000 ... 1000*start) and nonlinear.r_var (start/100 ... 100*start).
+A QP formulation (--formulation condensed, the paper's phi-form): its weights mhe.weights.*
+(log-uniform, start/100 ... 100*start), pll.speed_bandwidth_hz (log-uniform 5 ... 200 Hz)
+and pll.angle_output (pll | mhe).
 EKF: ekf.q_diag (each log-uniform, start/1000 ... 1000*start) and ekf.r_var (start/100 ...
 100*start). Objective (smaller is better), electrical degrees, after --skip (0.1 s):
 theta rms + --penalty x max(0, theta max - --theta-max-bound). Seeded TPE sampler; trial 0
@@ -65,6 +69,12 @@ def register(app: typer.Typer) -> None:
         config: Path | None = CONFIG_OPTION,
         sets: list[str] = SET_OPTION,
         estimator: str | None = typer.Option(None, "--estimator", help="mhe or ekf."),
+        formulation: str | None = typer.Option(
+            None,
+            "--formulation",
+            help="MHE formulation (default nonlinear, the speed-state MHE; condensed: the "
+            "paper's φ-form with a PLL).",
+        ),
         backend: str | None = typer.Option(
             None, "--backend", help="python or c (compiles one library per trial)."
         ),
@@ -113,7 +123,9 @@ def register(app: typer.Typer) -> None:
         if validate is not None and Path(validate).resolve() == Path(out).resolve():
             raise InvalidParameterError(f"--out {out}: the output would overwrite --validate")
         colmap = parse_column_map(columns)
-        cfg = resolve_config(config, sets, estimator=estimator, backend=backend)
+        cfg = resolve_config(
+            config, sets, estimator=estimator, backend=backend, formulation=formulation
+        )
         i_max, u_max = cfg.resolved_limits()
         log_ts = None if cfg.ts == "auto" else float(cfg.ts)
         log = read_log(
