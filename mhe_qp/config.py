@@ -53,7 +53,7 @@ Layout of an estimator file (units SI; angles and speeds electrical)::
     p0_diag = [0.1, 0.1, 10.0, 200.0]   # covariance after a reset, same order
     flux_state = true         # ψ_f as a fifth, random-walk state
     q_psi = 1e-11             # its process noise per step (Wb²)
-    p0_psi = 2.5e-05          # its initial variance (Wb²): 5 % of 0.1 Wb
+    p0_psi = 1e-06            # its initial variance (Wb²): 1 % of 0.1 Wb
     load_state = true         # load torque T_L as the last state, mechanical model for ω
     q_load = 0.001            # its process noise per step ((N·m)²)
     p0_load = 0.25            # its initial variance ((N·m)²)
@@ -313,7 +313,7 @@ class NonlinearConfig(_Section):
     p0_diag: PosDiag4 = (0.1, 0.1, 10.0, 200.0)
     flux_state: bool = True
     q_psi: NonNegative = 1e-11
-    p0_psi: Positive = 2.5e-5
+    p0_psi: Positive = 1e-6
     load_state: bool = True
     q_load: NonNegative = 1e-3
     p0_load: Positive = 0.25

@@ -32,13 +32,15 @@ fault).
 Estimators (:func:`estimator_configs`), each an :class:`~mhe_qp.config.EstimatorConfig` built by
 :func:`mhe_qp.factory.build_estimator` with the case's motor model and T_s: the EKF tuned on the
 battery (:func:`tune_ekf`: the grid :data:`Q_I_GRID` × :data:`Q_OMEGA_GRID` ×
-:data:`Q_THETA_GRID`, the best geometric mean of θ rms over the nominal cases; R and P₀ the
-defaults), the same EKF with an innovation gate, the paper's φ-form MHE as it was the default
-(condensed N = 2, PLL angle), the paper MHE with the lag-free angle output
-(``pll.angle_output = "type3"``), the speed-state MHE N = 2 and 10 with the EKF's Q/R, with
-and without the ψ_f state and the gate, estimator files given by the caller, and motulator's
-sensorless flux observer of Hinkkanen et al. (2018) with motulator's sensorless gains: this
-project's implementation (:class:`mhe_qp.peers.FluxObserver`, always) and motulator's own
+:data:`Q_THETA_GRID`, the best geometric mean of θ rms over the nominal cases; R its default,
+P₀ the default MHE's, so that both start equally unsure), the same EKF with an innovation
+gate, the paper's φ-form MHE (condensed N = 2, PLL angle, and the lag-free
+``pll.angle_output = "type3"``), the default MHE (the speed-state MHE with the ψ_f and
+load-torque states and the gate, N = 2) with the same model at N = 1 (its EKF) and N = 10,
+without the ψ_f state, the speed-state MHE on the EKF's own model and Q, estimator files
+given by the caller, and motulator's sensorless flux observer of Hinkkanen et al. (2018) with
+motulator's sensorless gains: this project's implementation
+(:class:`mhe_qp.peers.FluxObserver`, always) and motulator's own
 (:class:`mhe_qp.peers.MotulatorObserver`) when motulator is installed.
 """
 
@@ -89,8 +91,8 @@ CONVERGED_DEG = 2.0
 GATE = 4.0
 #: EKF tuning grid, diag over [i_α, i_β, ω, θ] (A², A², (rad/s)², rad²).
 Q_I_GRID = (3e-4, 0.003, 0.03, 0.3)
-Q_OMEGA_GRID = (50.0, 500.0, 5000.0)
-Q_THETA_GRID = (1e-6, 1e-4)
+Q_OMEGA_GRID = (5.0, 50.0, 500.0, 5000.0)
+Q_THETA_GRID = (1e-8, 1e-6, 1e-4)
 #: Glitches: single-sample spikes (every, amplitude A), bursts (every, length), dropouts.
 SPIKE_EVERY_S, SPIKE_A = 0.02, 3.0
 BURST_EVERY_S, BURST_LEN = 0.05, 3
@@ -286,8 +288,13 @@ def metrics(th: np.ndarray, w: np.ndarray, log: Log, events: Sequence[float]) ->
 
 # ---------------------------------------------------------------- estimators
 def _ekf_config(q_diag: Sequence[float], **over) -> EstimatorConfig:
+    """The EKF with ``q_diag`` and the default MHE's P₀ (so both start equally unsure)."""
+    p = EstimatorConfig().nonlinear.p0_diag  # [i_α, i_β, θ, ω] → the EKF's [i_α, i_β, ω, θ]
+    p0 = [p[0], p[1], p[3], p[2]]
     return apply_overrides(
-        EstimatorConfig(), {"kind": "ekf", "ekf.q_diag": list(q_diag), **over}, source="battery"
+        EstimatorConfig(),
+        {"kind": "ekf", "ekf.q_diag": list(q_diag), "ekf.p0_diag": p0, **over},
+        source="battery",
     )
 
 
@@ -307,7 +314,7 @@ def _grid(quick: bool) -> list[tuple[float, float, float, float]]:
     """The EKF grid as q_diag tuples ([i_α, i_β, ω, θ]); ``quick``: 2 points."""
     grid = list(itertools.product(Q_I_GRID, Q_OMEGA_GRID, Q_THETA_GRID))
     if quick:
-        grid = [g for g in grid if g[2] == 1e-6 and g[0] in (0.003, 0.03) and g[1] == 50.0]
+        grid = [g for g in grid if g[2] == 1e-8 and g[0] in (3e-4, 0.003) and g[1] == 5.0]
     return [(g[0], g[0], g[1], g[2]) for g in grid]
 
 
@@ -335,42 +342,48 @@ def _score(args) -> float:
     return float(np.exp(np.mean(np.log(rms))))
 
 
+#: The default MHE's name in the battery (the estimator the targets are about).
+DEFAULT_MHE = "speed MHE N=2 (default)"
+#: The tuned EKF's name, and the gated one's.
+EKF = "EKF (tuned)"
+EKF_GATED = f"EKF (tuned, gate {GATE:g})"
+
+
 def estimator_configs(ekf_q: Sequence[float]) -> dict[str, EstimatorConfig]:
-    """The battery's estimators by name (``ekf_q``: the tuned EKF's q_diag)."""
+    """The battery's estimators by name (``ekf_q``: the tuned EKF's q_diag).
+
+    The default MHE (:class:`~mhe_qp.config.EstimatorConfig` as shipped) at N = 2 and 10; the
+    same model at N = 1, where the real-time iteration with the filtering prior is exactly an
+    EKF on the default MHE's model (the window's share of the gain against the model's); the
+    speed-state MHE on the EKF's own model and Q (the window alone); without the ψ_f state;
+    the paper's φ-form MHE with its two angle outputs.
+    """
     base = EstimatorConfig()
     q = list(ekf_q)
-    nl = {
-        "mhe.formulation": "nonlinear",
+    ekf_model = {
         "nonlinear.q_diag": [q[0], q[1], q[3], q[2]],
         "nonlinear.r_var": base.ekf.r_var,
+        "nonlinear.flux_state": False,
+        "nonlinear.load_state": False,
+        "nonlinear.gate": 0.0,
     }
-    old_pll = {"pll.angle_output": "pll"}  # the paper MHE as it was the default
 
     def mhe(**over) -> EstimatorConfig:
         return apply_overrides(base, over, source="battery")
 
+    phi = {"mhe.formulation": "condensed", "mhe.horizon": 2}
     return {
-        "EKF (tuned)": _ekf_config(q),
-        f"EKF (tuned, gate {GATE:g})": _ekf_config(q, **{"ekf.gate": GATE}),
-        "paper MHE N=2, PLL angle": mhe(
-            **{"mhe.formulation": "condensed", "mhe.horizon": 2}, **old_pll
-        ),
+        EKF: _ekf_config(q),
+        EKF_GATED: _ekf_config(q, **{"ekf.gate": GATE}),
+        "paper MHE N=2, PLL angle": mhe(**phi, **{"pll.angle_output": "pll"}),
         "paper MHE N=2, type-3 angle": mhe(
-            **{
-                "mhe.formulation": "condensed",
-                "mhe.horizon": 2,
-                "pll.angle_output": "type3",
-                "pll.sign_band": 5.0,
-            }
+            **phi, **{"pll.angle_output": "type3", "pll.sign_band": 5.0}
         ),
-        "speed MHE N=2": mhe(**nl, **{"mhe.horizon": 2}),
-        "speed MHE N=10": mhe(**nl, **{"mhe.horizon": 10}),
-        f"speed MHE N=2, gate {GATE:g}": mhe(**nl, **{"mhe.horizon": 2, "nonlinear.gate": GATE}),
-        "speed MHE N=2 + ψ_f": mhe(**nl, **{"mhe.horizon": 2, "nonlinear.flux_state": True}),
-        f"speed MHE N=2 + ψ_f, gate {GATE:g}": mhe(
-            **nl, **{"mhe.horizon": 2, "nonlinear.flux_state": True, "nonlinear.gate": GATE}
-        ),
-        "speed MHE N=10 + ψ_f": mhe(**nl, **{"mhe.horizon": 10, "nonlinear.flux_state": True}),
+        "speed MHE N=2, EKF model": mhe(**ekf_model),
+        "speed MHE N=2, no ψ_f": mhe(**{"nonlinear.flux_state": False}),
+        DEFAULT_MHE: mhe(),
+        "speed MHE N=1, default model (= its EKF)": mhe(**{"mhe.horizon": 1}),
+        "speed MHE N=10, default model": mhe(**{"mhe.horizon": 10}),
     }
 
 
@@ -464,7 +477,7 @@ def battery(
             for n, m in r["results"].items()
         }
         traces[c.name] = {"t": r["t"], "theta_err": e}
-    return {
+    result = {
         "quick": quick,
         "convergence_s": CONVERGENCE_S,
         "event_s": EVENT_S,
@@ -483,6 +496,8 @@ def battery(
         "wall_s": time.perf_counter() - t_start,
         "_traces": traces,
     }
+    result["verdict"] = verdict(result)
+    return result
 
 
 # ---------------------------------------------------------------- output
@@ -515,6 +530,11 @@ def report_lines(result: dict) -> list[str]:
     ]
     lines.append(f"chosen EKF q_diag = {result['ekf_q_diag']}")
     lines.append(f"peers: {result['peers']}")
+    v = verdict(result)
+    if v:
+        lines += ["", f"### Targets, for {DEFAULT_MHE!r}", "", "| target | this run | met |"]
+        lines.append("|---|---|---|")
+        lines += [f"| {r['target']} | {r['value']} | {'yes' if r['met'] else 'no'} |" for r in v]
     for title, metric, fmt in (
         ("θ rms after 0.1 s (electrical °)", "theta_rms", ".3f"),
         ("θ max after 0.1 s (electrical °)", "theta_max", ".2f"),
@@ -527,6 +547,65 @@ def report_lines(result: dict) -> list[str]:
         lines += ["", f"### {title}", ""]
         lines += format_table(result, metric, fmt)
     return lines
+
+
+#: Case names the targets refer to (see :func:`cases`).
+LOAD_STEP, SPEED_STEPS = "1000 rpm, 0.5 N·m step", "500→700→500 rpm"
+REVERSAL, SLOW_REVERSAL = "±300 rpm, 1500 rpm/s", "±60 rpm, 300 rpm/s (slow)"
+WRONG_MODEL, LOW_SPEED = "1000 rpm step, wrong model", "70 rpm"
+GLITCHES = "1000 rpm step, current glitches"
+
+
+def verdict(result: dict, mhe: str = DEFAULT_MHE) -> list[dict]:
+    """The estimator-quality targets, measured on this run for ``mhe``.
+
+    Each row: ``target`` (text), ``value`` (text), ``met`` (bool). Ratios are against the
+    tuned EKF of the same run (the gated one on the glitch case).
+    """
+    by = {c["name"]: c["estimators"] for c in result["cases"]}
+    rows: list[dict] = []
+
+    def add(target: str, value: str, met: bool) -> None:
+        rows.append({"target": target, "value": value, "met": bool(met)})
+
+    if mhe not in next(iter(by.values()), {}):
+        return rows
+    ratios = {}
+    for name, ests in by.items():
+        peer = EKF_GATED if name == GLITCHES else EKF
+        if peer in ests:
+            ratios[name] = ests[mhe]["theta_rms"] / ests[peer]["theta_rms"]
+    if ratios:
+        worst = max(ratios, key=ratios.get)
+        over = [f"{n} {r:.2f}×" for n, r in ratios.items() if not r <= 1.05]
+        add(
+            "θ rms ≤ 1.05× the EKF on every case (the gated EKF with glitches)",
+            f"worst {ratios[worst]:.2f}× ({worst})"
+            + (f"; over: {', '.join(over)}" if over else ""),
+            not over,
+        )
+    if SLOW_REVERSAL in ratios:
+        r = ratios[SLOW_REVERSAL]
+        add("θ rms ≤ 0.7× the EKF through the slow zero crossing", f"{r:.2f}×", r <= 0.7)
+    lost = [n for n, e in by.items() if not e[mhe]["theta_max"] < 90.0]
+    add("no lock-up: θ max < 90° after 0.1 s on every case", ", ".join(lost) or "none", not lost)
+    for case, lim in ((LOAD_STEP, 1.0), (SPEED_STEPS, 1.0), (REVERSAL, 3.0), (SLOW_REVERSAL, 3.0)):
+        if case in by:
+            v = by[case][mhe]["theta_max"]
+            add(f"θ max ≤ {lim:g}° ({case})", f"{v:.2f}°", v <= lim)
+    for case, lim in ((WRONG_MODEL, 0.5), (LOW_SPEED, 0.1)):
+        if case in by:
+            v = by[case][mhe]["theta_rms"]
+            add(f"θ rms ≤ {lim:g}° ({case})", f"{v:.3f}°", v <= lim)
+    late = []
+    for name, ests in by.items():
+        a, b = ests[mhe]["convergence_s"], ests.get(EKF, {}).get("convergence_s", math.nan)
+        if math.isnan(b):
+            continue
+        if math.isnan(a) or a > b + 1e-12:
+            late.append(f"{name} ({_f(a, '.4f')} s against {b:.4f} s)")
+    add("converged (|θ err| < 2°) no later than the EKF", "; ".join(late) or "every case", not late)
+    return rows
 
 
 def write_results(result: dict, out: Path) -> list[Path]:

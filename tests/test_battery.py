@@ -63,3 +63,32 @@ def test_battery_writes_one_table_json_and_png(tmp_path):
     assert table[2].count("**") == 2  # the best marked, once
     assert paths[2].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert data["ekf_q_diag"] == data["ekf_grid"][0]["q_diag"]
+
+
+def _fake(values: dict) -> dict:
+    """A battery result with the given (case → (mhe θ rms, EKF θ rms)) and sane other metrics."""
+    cases = []
+    for name, (m, e) in values.items():
+        row = {"theta_rms": m, "theta_max": 0.1, "convergence_s": 0.002}
+        ekf = {"theta_rms": e, "theta_max": 0.1, "convergence_s": 0.002}
+        ests = {bt.DEFAULT_MHE: row, bt.EKF: ekf, bt.EKF_GATED: ekf}
+        cases.append({"name": name, "estimators": ests})
+    return {"cases": cases}
+
+
+def test_verdict_measures_each_target_against_the_ekf_of_the_same_run():
+    res = _fake({bt.LOAD_STEP: (0.0104, 0.01), bt.SLOW_REVERSAL: (0.0069, 0.01)})
+    v = {r["target"]: r for r in bt.verdict(res)}
+    every = next(r for t, r in v.items() if t.startswith("θ rms ≤ 1.05×"))
+    slow = next(r for t, r in v.items() if t.startswith("θ rms ≤ 0.7×"))
+    assert every["met"] and slow["met"] and slow["value"] == "0.69×"
+    res = _fake({bt.LOAD_STEP: (0.0106, 0.01), bt.SLOW_REVERSAL: (0.0071, 0.01)})
+    v = {r["target"]: r for r in bt.verdict(res)}
+    every = next(r for t, r in v.items() if t.startswith("θ rms ≤ 1.05×"))
+    slow = next(r for t, r in v.items() if t.startswith("θ rms ≤ 0.7×"))
+    assert not every["met"] and "1.06×" in every["value"] and not slow["met"]
+    # a later convergence is a miss, a lock-up (θ max ≥ 90°) too
+    res["cases"][0]["estimators"][bt.DEFAULT_MHE].update(convergence_s=0.003, theta_max=120.0)
+    v = {r["target"]: r for r in bt.verdict(res)}
+    assert not v["converged (|θ err| < 2°) no later than the EKF"]["met"]
+    assert not v["no lock-up: θ max < 90° after 0.1 s on every case"]["met"]

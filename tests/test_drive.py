@@ -173,9 +173,10 @@ def run_170():
 
 @pytest.fixture(scope="module")
 def run_170_speed_mhe():
-    """As ``run_170``, the loop closed by the speed-state MHE (N = 2, ψ_f state, gate 4: the
-    battery's candidate default), the battery-tuned EKF in shadow."""
-    from mhe_qp.config import EstimatorConfig, apply_overrides
+    """As ``run_170``, the loop closed by the default MHE (the speed-state MHE N = 2 with the
+    ψ_f and load-torque states and gate 4), the battery-tuned EKF in shadow with the same P₀
+    (scenarios/battery.py: its grid's pick on the battery)."""
+    from mhe_qp.config import EstimatorConfig
     from mhe_qp.factory import build_estimator
 
     cfg = DriveConfig(
@@ -187,23 +188,25 @@ def run_170_speed_mhe():
         noise_std=0.02,
         adc_lsb=0.005,
     )
-    over = {"mhe.formulation": "nonlinear", "nonlinear.flux_state": True, "nonlinear.gate": 4.0}
-    mh = build_estimator(apply_overrides(EstimatorConfig(), over))
-    ekf = Ekf(q_diag=(0.003, 0.003, 50.0, 1e-6))  # the battery-tuned EKF (scenarios/battery.py)
+    mh = build_estimator(EstimatorConfig())
+    ekf = Ekf(q_diag=(3e-4, 3e-4, 5.0, 1e-8))  # P₀: its default, the MHE's
     return simulate_drive(cfg, {"mhe": mh, "ekf": ekf}, "mhe")
 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="paper Fig. 8 claim not reproduced: with the speed-state MHE (N = 2, ψ_f, gate) "
-    "closing the loop the tuned EKF is still slightly better at 170 rpm (rms 0.0433° vs "
-    "0.0445°; the untuned default EKF has 0.0576°; the φ-form MHE 0.106° vs 0.058°)",
+    reason="paper Fig. 8 claim not reproduced: with the default MHE (speed-state, N = 2, ψ_f "
+    "and load-torque states, gate 4) closing the loop, the battery-tuned EKF is still slightly "
+    "better at 170 rpm (θ rms 0.0377° against the MHE's 0.0380°)",
 )
 def test_mhe_beats_ekf_at_170_rpm(run_170_speed_mhe):
+    """The paper's Fig. 8 claim (MHE better than the EKF at 170 rpm, the MHE closing the loop),
+    against the EKF tuned on the battery."""
     r = run_170_speed_mhe
     assert not r.lost_control
     mh = estimator_metrics(r, "mhe", (0.4, 0.8))["theta_err_deg"]["rms"]
     ek = estimator_metrics(r, "ekf", (0.4, 0.8))["theta_err_deg"]["rms"]
+    print(f"θ rms 0.4–0.8 s: default MHE {mh:.4f}°, tuned EKF {ek:.4f}°")
     assert mh < ek
 
 
