@@ -182,7 +182,8 @@ def _check_no_pll(config: EstimatorConfig, name: str) -> None:
     if changed:
         raise InvalidParameterError(
             f"pll.{changed[0]} does not apply to formulation {name!r} (θ and ω are states of "
-            "its model, there is no PLL); leave [pll] at its defaults"
+            "its model, there is no PLL); leave [pll] at its defaults, or set "
+            "mhe.formulation = 'condensed' (--formulation condensed) for the φ-form with a PLL"
         )
 
 

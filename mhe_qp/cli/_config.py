@@ -43,11 +43,19 @@ def parse_eta(values: list[str], formulation: str) -> dict[str, float]:
     Raises
     ------
     InvalidParameterError
-        On an unknown name, a malformed or non-positive value, or a repeated weight.
+        On an unknown name, a malformed or non-positive value, a repeated weight, or a
+        formulation without weights (the speed-state MHE, ``nonlinear``).
     """
     from mhe_qp.registry import formulation_info
 
-    names = list(formulation_info(formulation).weight_defaults())
+    info = formulation_info(formulation)
+    names = list(info.weight_defaults())
+    if values and info.kind != "qp":
+        raise InvalidParameterError(
+            f"--eta does not apply to formulation {formulation!r} (it has no weights; its "
+            f"covariances are the [{info.kind}] table, --set {info.kind}.q_diag=[…]); "
+            "--formulation condensed is the φ-form with the η weights"
+        )
     out: dict[str, float] = {}
     for raw in values:
         if "=" in raw:
@@ -130,7 +138,10 @@ def resolve_config(
     if weights:
         cfg = apply_overrides(cfg, {"mhe.weights": weights}, source="command line")
     set_items = [parse_assignment(s) for s in sets or []]
-    if eta:  # against the formulation the --set options leave, applied just below them
+    kinds = [v for k, v in set_items if k == ["kind"]]
+    # against the formulation the --set options leave, applied just below them (with an EKF
+    # the check below names --eta instead)
+    if eta and (kinds[-1] if kinds else cfg.kind) != "ekf":
         final = [v for k, v in set_items if k == ["mhe", "formulation"]]
         weights_eta = parse_eta(eta, final[-1] if final else cfg.mhe.formulation)
         set_items = [(["mhe", "weights"], weights_eta), *set_items]

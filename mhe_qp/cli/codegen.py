@@ -106,7 +106,9 @@ def codegen(
     config: Path | None = CONFIG_OPTION,
     sets: list[str] = SET_OPTION,
     formulation: str | None = typer.Option(
-        None, help="A registered formulation (default condensed)."
+        None,
+        help="A registered formulation (default nonlinear, the speed-state MHE; condensed: "
+        "the paper's φ-form).",
     ),
     horizon: int | None = typer.Option(None, "--horizon", "-N", help="Horizon N (default 2)."),
     prefix: str = typer.Option("mhe", help="C prefix of files and symbols."),

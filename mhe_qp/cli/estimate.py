@@ -46,12 +46,15 @@ def register(app: typer.Typer) -> None:
         sets: list[str] = SET_OPTION,
         estimator: str | None = typer.Option(None, "--estimator", help="mhe or ekf."),
         formulation: str | None = typer.Option(
-            None, "--formulation", help="MHE formulation (default condensed)."
+            None,
+            "--formulation",
+            help="MHE formulation (default nonlinear, the speed-state MHE; condensed: the "
+            "paper's φ-form with a PLL).",
         ),
         solver: str | None = typer.Option(
             None,
             "--solver",
-            help="QP backend (python backend; default: condensed-chol, kkt-ldl or osqp "
+            help="QP backend (python backend; default: kkt-ldl, condensed-chol or osqp "
             "as the formulation needs).",
         ),
         backend: str | None = typer.Option(

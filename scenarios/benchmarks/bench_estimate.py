@@ -25,6 +25,9 @@ from mhe_qp.logs import LogStream
 from mhe_qp.logsim import simulate_drive_log, write_log_csv
 from mhe_qp.motor import MotorParams
 
+#: The timings of mhe_qp/estimate.md are the φ-form's (N = 2 condensed), not the default's.
+PHI_FORM = ["--formulation", "condensed"]
+
 
 def _cli(argv: list[str]) -> float:
     t0 = time.perf_counter()
@@ -49,9 +52,23 @@ def bench(samples: int, log: Path | None, folder: Path, truth: bool) -> None:
         rows = sum(len(c) for c in s)
     print(f"log: {rows:,} rows, {size / 1e6:.1f} MB")
     out = folder / "bench_est.csv"
-    _cli(["estimate", "-i", str(log), "-o", str(out), "--backend", "c", "--no-progress"])  # warm
+    _cli(
+        ["estimate", "-i", str(log), "-o", str(out), "--backend", "c", *PHI_FORM, "--no-progress"]
+    )  # warm
     best = min(
-        _cli(["estimate", "-i", str(log), "-o", str(out), "--backend", "c", "--no-progress"])
+        _cli(
+            [
+                "estimate",
+                "-i",
+                str(log),
+                "-o",
+                str(out),
+                "--backend",
+                "c",
+                *PHI_FORM,
+                "--no-progress",
+            ]
+        )
         for _ in range(3)
     )
     print(f"mhe-qp estimate --backend c (whole command): {rows / best:,.0f} samples/s")
@@ -74,7 +91,7 @@ def bench(samples: int, log: Path | None, folder: Path, truth: bool) -> None:
     with open(log) as src, open(head, "w") as dst:
         for _, line in zip(range(20_001), src, strict=False):
             dst.write(line)
-    dt = _cli(["estimate", "-i", str(head), "-o", str(out), "--no-progress"])
+    dt = _cli(["estimate", "-i", str(head), "-o", str(out), *PHI_FORM, "--no-progress"])
     print(f"mhe-qp estimate --backend python (20,000 rows): {20_000 / dt:,.0f} samples/s")
 
 
