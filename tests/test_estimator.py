@@ -129,6 +129,7 @@ def _theta_err(angle_output, log, **pll):
     from mhe_qp.factory import build_estimator
 
     over = {"pll.angle_output": angle_output, **{f"pll.{k}": v for k, v in pll.items()}}
+    over["mhe.formulation"] = "condensed"  # the φ-form's PLL (the default MHE has none)
     est = build_estimator(apply_overrides(EstimatorConfig(), over), ts=log.ts)
     th, _, _ = run_estimator(est, log)
     return np.degrees(np.angle(np.exp(1j * (th - log.theta_e))))[1000:]  # after 0.1 s
@@ -161,5 +162,8 @@ def test_type3_has_a_c_backend():
     from mhe_qp.config import EstimatorConfig, apply_overrides
     from mhe_qp.factory import build_estimator
 
-    cfg = apply_overrides(EstimatorConfig(), {"backend": "c", "pll.angle_output": "type3"})
+    cfg = apply_overrides(
+        EstimatorConfig(),
+        {"mhe.formulation": "condensed", "backend": "c", "pll.angle_output": "type3"},
+    )
     assert isinstance(build_estimator(cfg), CEstimator)
