@@ -13,6 +13,7 @@ from mhe_qp.solvers_compare.harness import (
 
 import mhe_qp.speed_mhe as speed_mhe
 from mhe_qp.cli import main
+from mhe_qp.config import NonlinearConfig
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.solvers import SOLVERS, SolverSettings, solve
 
@@ -22,6 +23,17 @@ def cli(argv, capsys):
         main(argv)
     out = capsys.readouterr()
     return exc.value.code, out.out, out.err
+
+
+#: The 4-state random-walk model with the covariances the speed-state MHE had before ψ_f and
+#: T_L became its default (DAQP does not solve the default's QPs: weights up to 1/q_ψ = 1e11).
+RANDOM_WALK = {
+    "flux_state": False,
+    "load_state": False,
+    "q_diag": (0.003, 0.003, 1e-6, 50.0),
+    "p0_diag": (0.1, 0.1, 10.0, 200.0),
+    "gate": 0.0,
+}
 
 
 def _arrays(qp):
@@ -73,7 +85,8 @@ def test_recorded_qps_are_the_estimators(monkeypatch):
     # samples 1 … N fill the window (N QPs), then one QP per recorded sample
     assert len(handed) == 3 + cfg.windows
     assert all(a is b for a, b in zip(rec.qps, handed[3:], strict=True))
-    nx = 4
+    nl = NonlinearConfig()  # the default model: [i_α, i_β, θ, ω] + ψ_f + T_L
+    nx = 4 + nl.flux_state + nl.load_state
     for qp, x, x_k in zip(rec.qps, rec.x, rec.x_k, strict=True):
         assert qp.kind.value == "equality"
         assert qp.n == 4 * nx + 3 * nx  # x_s … x_k and w_s … w_{k−1}: every state noisy
@@ -104,6 +117,7 @@ def test_osqp_does_not_change_what_the_next_backend_solves():
         formulations=["nonlinear"],
         windows=6,
         repeats=1,
+        weights={"nonlinear": RANDOM_WALK},
     )
     rows = {r.solver: r for r in run_compare(cfg).results}
     assert rows["osqp"].correct
