@@ -114,7 +114,7 @@ def test_without_force_refuses_non_empty_and_accepts_empty(tmp_path, form):
 
 def test_force_replaces_its_own_output(tmp_path, capsys):
     out = tmp_path / "g"
-    args = ["codegen", "-N", "1", "--out", str(out)]
+    args = ["codegen", "-N", "1", "--out", str(out), "--formulation", "condensed"]  # --raw: a QP
     assert _cli(args, capsys)[0] == 0
     meta = json.loads((out / "mhe_meta.json").read_text())
     assert sorted(p.name for p in out.iterdir()) == meta["files"]
@@ -125,6 +125,11 @@ def test_force_replaces_its_own_output(tmp_path, capsys):
     assert "est_raw.c" in meta["files"] and not (out / "mhe.h").exists()
     assert _cli([*args, "--force"], capsys)[0] == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g"]  # nothing left aside
+    # the default (the speed-state MHE, another file set) over the φ-form's output
+    assert _cli(["codegen", "-N", "1", "--out", str(out), "--force"], capsys)[0] == 0
+    meta = json.loads((out / "mhe_meta.json").read_text())
+    assert sorted(p.name for p in out.iterdir()) == meta["files"]
+    assert meta["formulation"] == "nonlinear" and not (out / "mhe_raw.c").exists()
 
 
 class _Boom(Exception):
