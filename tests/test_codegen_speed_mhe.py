@@ -23,16 +23,32 @@ pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compile
 THETA_TOL = {"double": 1e-9, "float": math.radians(0.01)}
 #: Largest |ω_C − ω_Python| (rad/s) in double.
 OMEGA_TOL = 1e-6
+#: The 4-state random-walk model with the covariances it had before ψ_f and T_L became the
+#: default; the other cases add ψ_f (its old covariances) and/or T_L to it explicitly.
+RANDOM_WALK = {
+    "flux_state": False,
+    "load_state": False,
+    "q_diag": (0.003, 0.003, 1e-6, 50.0),
+    "p0_diag": (0.1, 0.1, 10.0, 200.0),
+    "q_psi": 1e-9,
+    "p0_psi": 1e-4,
+}
+PSI = {**RANDOM_WALK, "flux_state": True}
+LOAD = {"flux_state": False, "load_state": True}
+PSI_LOAD = {"flux_state": True, "load_state": True}
 #: (horizon, model options, gate); a gated case gets current spikes for the gate to reject
-PSI, LOAD = {"flux_state": True}, {"load_state": True}
 CASES = {
-    "N5": (5, {}, None),
+    "N5": (5, RANDOM_WALK, None),
     "N5-psi": (5, PSI, None),
     "N5-load": (5, LOAD, None),
-    "N3-gate": (3, {}, 3.0),
+    "N3-gate": (3, RANDOM_WALK, 3.0),
     "N10-psi-gate": (10, PSI, 3.0),
-    "N10-psi-load-gate": (10, {**PSI, **LOAD}, 3.0),
+    "N10-psi-load-gate": (10, PSI_LOAD, 3.0),
 }
+#: Largest |θ_C − θ_Python| (rad), |ω_C − ω_Python| (rad/s) of the default model (ψ_f and T_L)
+#: from a cold start: its weights reach 1/q_ψ = 1e11, and in the first window after the fill
+#: (θ 110° off) rounding differences grow to 2e-8 rad and 2e-6 rad/s, then decay to 1e-11.
+DEFAULT_COLD_TOL = (1e-7, 1e-5)
 RPM0 = 400.0
 DOUBLE_HELPER = r"^(__aeabi_d\w+|__aeabi_f2d|__aeabi_[lu]?l?2d|__\w+df[23]|\w+df2)$"
 
@@ -88,15 +104,23 @@ def test_c_matches_python(case, stream, tmp_path):
     assert np.degrees(np.abs(_wrapped(th_c - tr.theta_e))).max() < 3.0
 
 
-def test_c_matches_python_from_a_cold_start(stream, tmp_path):
+@pytest.mark.parametrize(
+    ("weights", "tol"),
+    [(RANDOM_WALK, (THETA_TOL["double"], OMEGA_TOL)), ({}, DEFAULT_COLD_TOL)],
+    ids=["4-state", "default"],
+)
+def test_c_matches_python_from_a_cold_start(weights, tol, stream, tmp_path):
     """From θ0 = 0, ω0 = 0 (0.3 rad and 400 rpm off), through the start-up transient."""
     tr, u_prev, _ = stream
-    c = make_c_estimator(get_builder("nonlinear"), 5, cache=tmp_path)
+    c = make_c_estimator(get_builder("nonlinear"), 5, weights=weights, cache=tmp_path)
     th_c, om_c, st_c = c.run(tr.y, u_prev)
-    th_p, om_p, st_p = _python(SpeedStateMhe(get_builder("nonlinear"), 5), tr.y, u_prev)
+    py = SpeedStateMhe(get_builder("nonlinear"), 5, weights=weights)
+    th_p, om_p, st_p = _python(py, tr.y, u_prev)
     np.testing.assert_array_equal(st_c, st_p)
-    assert np.max(np.abs(_wrapped(th_c - th_p))) < THETA_TOL["double"]
-    assert np.max(np.abs(om_c - om_p)) < OMEGA_TOL
+    assert np.max(np.abs(_wrapped(th_c - th_p))) < tol[0]
+    assert np.max(np.abs(om_c - om_p)) < tol[1]
+    # after the transient the default model agrees as closely as the 4-state one
+    assert np.max(np.abs(_wrapped(th_c - th_p))[1000:]) < THETA_TOL["double"]
 
 
 @pytest.mark.parametrize("f32", [False, True], ids=["double", "float"])
@@ -125,6 +149,7 @@ def test_factory_and_cli_build_the_c_speed_mhe(stream, tmp_path, monkeypatch):
 
     monkeypatch.setenv("MHE_QP_CACHE", str(tmp_path / "cache"))
     over = {"mhe.formulation": "nonlinear", "mhe.horizon": 4, "nonlinear.gate": 3.0}
+    over.update({f"nonlinear.{k}": v for k, v in RANDOM_WALK.items()})
     cfg = apply_overrides(EstimatorConfig(), over)
     c = build_estimator(cfg, backend="c")
     assert isinstance(c, CEstimator) and c.meta["gate"] == 3.0 and c.horizon == 4
@@ -146,7 +171,9 @@ def test_factory_and_cli_build_the_c_speed_mhe(stream, tmp_path, monkeypatch):
 
 
 @pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="no arm-none-eabi-gcc")
-@pytest.mark.parametrize("weights", [{}, PSI, {**PSI, **LOAD}], ids=["4-state", "psi", "psi-load"])
+@pytest.mark.parametrize(
+    "weights", [RANDOM_WALK, PSI, PSI_LOAD], ids=["4-state", "psi", "psi-load"]
+)
 def test_cross_compiles_for_cortex_m4f_without_double_helpers(weights, tmp_path):
     import re
 
