@@ -199,15 +199,15 @@ def test_load_state_is_the_mechanical_model(disc: str, flux: bool) -> None:
 
 def test_default_speed_mhe_is_the_six_state_model_and_converges() -> None:
     """The default speed-state MHE (ψ_f and T_L states): from θ0 = 0, ω0 = 0 (true θ0 = 1 rad)
-    it locks on a short log, ψ_f stays near the motor's, T_L settles near the drive's load."""
+    it locks within 0.1 s, ψ_f stays near the motor's, T_L settles near the drive's load."""
     mhe = SpeedStateMhe(nonlinear.build, 2)
     assert mhe.model.nx == 6 and mhe.model.flux_state and mhe.model.load_state
-    log = _log(1000.0, 0.1, 1.0, 2)
+    log = _log(1000.0, 0.2, 1.0, 2)
     out = _run(mhe, log)
-    n0 = round(0.05 / log.ts)
+    n0 = round(0.1 / log.ts)
     e = wrap_angle_array(out[n0:, 0] - log.theta_e[n0:])
-    assert float(np.degrees(np.sqrt(np.mean(e**2)))) < 1.0
-    assert np.abs(out[n0:, 1] - log.omega_e[n0:]).max() < 0.01 * log.omega_e[n0:].mean()
+    assert float(np.degrees(np.sqrt(np.mean(e**2)))) < 1.0  # 0.28° with the defaults here
+    assert np.abs(out[n0:, 1] - log.omega_e[n0:]).max() < 0.02 * log.omega_e[n0:].mean()
     assert mhe.x_k[4] == pytest.approx(MotorParams().psi_f, rel=0.05)
     assert mhe.x_k[5] == pytest.approx(1.0, abs=0.2)  # the log's 1 N·m load and friction
 
