@@ -93,6 +93,7 @@ def step_expressions(
     R, L = motor.R, motor.L
     a = R / L
     b = psi / L
+    ct, st = ca.cos(th), ca.sin(th)  # once: the generated C evaluates each node once
     if discretisation == "exact":
         E = math.exp(-a * ts)
         G = (1.0 - E) / R
@@ -100,19 +101,18 @@ def step_expressions(
         den = a * a + w * w
         m_re = ((cw - E) * a + sw * w) / den  # M = (e^{jωT_s} − E)/(a + jω)
         m_im = (sw * a - (cw - E) * w) / den
-        ct, st = ca.cos(th), ca.sin(th)
         p_re = ct * m_re - st * m_im  # e^{jθ} M
         p_im = st * m_re + ct * m_im
         ia_n = E * ia + G * u[0] + b * w * p_im  # −j b ω e^{jθ} M
         ib_n = E * ib + G * u[1] - b * w * p_re
     else:
         E = 1.0 - a * ts
-        ia_n = E * ia + ts * (b * w * ca.sin(th) + u[0] / L)
-        ib_n = E * ib + ts * (-b * w * ca.cos(th) + u[1] / L)
+        ia_n = E * ia + ts * (b * w * st + u[0] / L)
+        ib_n = E * ib + ts * (-b * w * ct + u[1] / L)
     if load_state:
         t_load = x[5 if flux_state else 4]
         p = motor.pole_pairs
-        iq = -ia * ca.sin(th) + ib * ca.cos(th)
+        iq = -ia * st + ib * ct
         w_n = w + ts * p * (1.5 * p * psi * iq - t_load) / motor.J
     else:
         w_n = w
