@@ -170,6 +170,28 @@ def test_factory_and_cli_build_the_c_speed_mhe(stream, tmp_path, monkeypatch):
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
+def test_the_regenerate_command_of_a_python_made_package_reproduces_it(tmp_path):
+    """The header's command writes every model option, so it does not depend on the defaults."""
+    import json
+    import shlex
+
+    from mhe_qp.cli import main
+
+    model = get_builder("nonlinear")(3, **RANDOM_WALK)
+    gen = generate_speed_c(model, tmp_path / "a", gate=2.5)
+    line = next(
+        ln for ln in (gen.out_dir / "mhe.h").read_text().splitlines() if "mhe-qp codegen" in ln
+    )
+    argv = [*shlex.split(line.split("mhe-qp", 1)[1]), "--out", str(tmp_path / "b")]
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code in (0, None)
+    a, b = (json.loads((tmp_path / d / "mhe_meta.json").read_text()) for d in ("a", "b"))
+    keys = ("nx", "flux_state", "load_state", "q_diag", "p0_diag", "r_var", "gate", "horizon")
+    assert {k: a[k] for k in keys} == {k: b[k] for k in keys}
+    assert a["nx"] == 4 and a["gate"] == 2.5
+
+
 @pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="no arm-none-eabi-gcc")
 @pytest.mark.parametrize(
     "weights", [RANDOM_WALK, PSI, PSI_LOAD], ids=["4-state", "psi", "psi-load"]

@@ -242,8 +242,9 @@ MEASURED_M4F: dict[str, dict[int, int]] = {
     "condensed": {1: 658, 2: 755, 5: 1058, 10: 1602, 20: 2712},
     "condensed-kf": {1: 658, 2: 756, 5: 1060, 10: 1604, 20: 2708},
     "noise": {1: 826, 2: 1862, 5: 3775, 10: 6958, 20: 13341},
-    # the speed-state MHE (codegen.speed_mhe; no gate, no ψ_f state), same command and tools
-    "nonlinear": {1: 2183, 2: 3172, 5: 5924, 10: 10532, 20: 19736},
+    # the speed-state MHE (codegen.speed_mhe) with the ψ_f and load-torque states, no gate
+    # (what bench-c builds for it), same command and tools
+    "nonlinear": {1: 3413, 2: 5252, 5: 10329, 10: 18853, 20: 36015},
 }
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import shlex
 from pathlib import Path
 
 import casadi as ca
@@ -155,12 +156,22 @@ def _command(meta: dict) -> str:
         f"--discretisation {meta['discretisation']}",
         f"--ts {meta['ts']!r}",
     ]
-    if meta["flux_state"]:
-        parts.append("--set nonlinear.flux_state=true")
-    if meta["load_state"]:
-        parts.append("--set nonlinear.load_state=true")
-    if meta["gate"] is not None:
-        parts.append(f"--set nonlinear.gate={meta['gate']!r}")
+    # every model option written out: the defaults may change, the package may not
+    q, p0 = meta["q_diag"], meta["p0_diag"]
+    opts = {
+        "flux_state": "true" if meta["flux_state"] else "false",
+        "load_state": "true" if meta["load_state"] else "false",
+        "q_diag": repr(list(q[:4])),
+        "p0_diag": repr(list(p0[:4])),
+        "r_var": repr(meta["r_var"]),
+    }
+    extra = [k for k in ("psi", "load") if meta[f"{'flux' if k == 'psi' else 'load'}_state"]]
+    for i, k in enumerate(extra, start=4):
+        opts[f"q_{k}"], opts[f"p0_{k}"] = repr(q[i]), repr(p0[i])
+    opts["gate"] = repr(meta["gate"] or 0.0)
+    opts["gate_max_skips"] = str(meta["gate_max_skips"])
+    opts["iterations"] = str(meta["iterations"])
+    parts += [f"--set {shlex.quote(f'nonlinear.{k}={v}')}" for k, v in opts.items()]
     if meta["float32"]:
         parts.append("--float")
     return " ".join(parts)
@@ -280,16 +291,14 @@ def generate_speed_c(
             + ["T_L"] * meta["load_state"]
         )
         + "]",
-        "extras": " and ".join(
-            [
-                n
-                for n, on in (
-                    ("the gate", gate_v is not None),
-                    ("the psi_f state", meta["flux_state"]),
-                    ("the load-torque state", meta["load_state"]),
-                )
-                if on
-            ]
+        "differs": "; ".join(
+            text
+            for text, on in (
+                ("it has the innovation gate", gate_v is not None),
+                ("it has no psi_f state", not meta["flux_state"]),
+                ("it has no load-torque state", not meta["load_state"]),
+            )
+            if on
         ),
         "pole_pairs": str(m.pole_pairs),
         "ts": repr(float(model.ts)),
