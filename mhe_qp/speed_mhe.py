@@ -40,6 +40,11 @@ the same multiple of 2π when it leaves (−π, π] at the window start, so the 
 distance to the linearisation point even when an early correction exceeds π); θ̂ is returned
 wrapped to (−π, π].
 
+Flux sign. With a ψ_f state, (θ + π, −ψ_f) explains the same currents and torque as (θ, ψ_f):
+the cost has a mirror minimum on the wrong rotor branch. When the newest state's ψ_f turns
+negative the whole estimator (window, arrival EKF, gate covariance) is mapped to the mirror
+(θ + π, −ψ_f), which leaves the cost unchanged (:attr:`SpeedStateMhe.n_flips` counts these).
+
 Timing (DESIGN §5): ``step`` at t_k takes i_k and u_{k−1}. Sample 0 after :meth:`reset` sets the
 measured states to y_0 (their covariance unchanged, as :class:`mhe_qp.ekf.Ekf` does); the window
 then grows from s = 1 until it holds N + 1 samples.
@@ -331,6 +336,8 @@ class SpeedStateMhe:
         self._r = float(mod.r_var)
         self._ith = None if mod.theta_index is None else int(mod.theta_index)
         self._iom = int(mod.omega_index)
+        #: index of ψ_f in the state (None: no flux state)
+        self._ipsi = 4 if getattr(mod, "flux_state", False) and self._ith is not None else None
         self._layouts: dict[int, _QpLayout] = {}
         self._eye = np.eye(nx)
         self.reset()
@@ -357,6 +364,7 @@ class SpeedStateMhe:
         self._P_head: np.ndarray | None = None  # covariance of x_k given y_s … y_k (gate)
         self._skips = 0
         self.n_gated = 0
+        self.n_flips = 0  # (θ, ψ_f) → (θ + π, −ψ_f) corrections since the reset
 
     def _plausible(self, ia: float, ib: float, ua: float, ub: float) -> bool:
         if not all(map(math.isfinite, (ia, ib, ua, ub))):
@@ -451,12 +459,38 @@ class SpeedStateMhe:
         if not ok:
             X = X_lin  # the prediction
         self._X = X
+        if self._ipsi is not None and X[-1, self._ipsi] < 0.0:
+            self._flip()
+            X = self._X
         self.x_k = X[-1].copy()
         self.theta_e = math.nan if ith is None else wrap_angle(float(X[-1, ith]))
         self.omega_e = float(X[-1, self._iom])
         if not ok:
             return self.theta_e, self.omega_e, STATUS_SOLVER_FAILED
         return self.theta_e, self.omega_e, missing
+
+    def _flip(self) -> None:
+        """(θ, ψ_f) → (θ + π, −ψ_f) in the window, the arrival EKF and the gate's covariance.
+
+        The two explain the same currents (and, with the load-torque state, the same torque),
+        so the window's cost is unchanged; a negative flux is the branch θ + π of the rotor.
+        """
+        ith, ipsi = self._ith, self._ipsi
+        sign = np.ones(self.nx)
+        sign[ipsi] = -1.0
+        self._X = self._X.copy()
+        for x in (self._X, self._x_filt, self._x_bar):
+            if x is None:
+                continue
+            x[..., ith] += math.pi
+            x[..., ipsi] = -x[..., ipsi]
+        S = np.outer(sign, sign)
+        self._P_filt = self._P_filt * S
+        if self._P_bar is not None:
+            self._P_bar = self._P_bar * S
+        if self._P_head is not None:
+            self._P_head = self._P_head * S
+        self.n_flips += 1
 
     def _gate(self, y: np.ndarray, x_pred: np.ndarray, P_pred: np.ndarray) -> bool:
         """Innovation gate on y_k (as :class:`mhe_qp.ekf.Ekf`'s); advances the head covariance.

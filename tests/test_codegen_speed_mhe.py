@@ -247,3 +247,22 @@ def test_bench_c_includes_nonlinear(tmp_path, capsys):
         assert row["formulation"] == "nonlinear" and row["horizon"] == 2
         ins = row.get("instructions_per_step") or row.get("instructions")
         assert 1_000 < ins < 20_000  # loose: a broken harness, not tuning
+
+
+def test_c_matches_python_through_a_flux_sign_flip(tmp_path):
+    """Started at θ + π with a loose ψ_f prior: Python's guard flips (θ, ψ_f) and so does C."""
+    tr = simulate_open_loop(MotorParams(), lambda t: RPM0, 1500, seed=5)
+    u_prev = np.vstack([np.zeros((1, 2)), tr.u[:-1]])
+    weights = {**PSI_LOAD, "p0_psi": 1e-2}
+    c = make_c_estimator(get_builder("nonlinear"), 3, weights=weights, gate=4.0, cache=tmp_path)
+    py = SpeedStateMhe(get_builder("nonlinear"), 3, weights=weights, gate=4.0)
+    w0 = rpm_to_omega_e(RPM0, MotorParams().pole_pairs)
+    for est in (c, py):
+        est.reset(tr.theta_e[0] + math.pi, w0)
+    th_p, om_p, st_p = _python(py, tr.y, u_prev)
+    th_c, om_c, st_c = c.run(tr.y, u_prev)
+    assert py.n_flips >= 1
+    np.testing.assert_array_equal(st_c, st_p)
+    assert np.max(np.abs(_wrapped(th_c - th_p))) < THETA_TOL["double"]
+    assert np.max(np.abs(om_c - om_p)) < OMEGA_TOL
+    assert np.degrees(np.abs(_wrapped(th_c - tr.theta_e)))[-200:].max() < 0.5

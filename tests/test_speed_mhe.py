@@ -13,7 +13,7 @@ from mhe_qp.angles import wrap_angle_array
 from mhe_qp.ekf import Ekf
 from mhe_qp.errors import InvalidParameterError, SolverNotFoundError
 from mhe_qp.logsim import DriveLog, simulate_drive_log
-from mhe_qp.motor import MotorParams
+from mhe_qp.motor import MotorParams, rpm_to_omega_e
 from mhe_qp.speed_mhe import NonlinearModel, SpeedStateMhe
 
 EKF_ORDER = [0, 1, 3, 2]  # Ekf state [i_α, i_β, ω, θ] → [i_α, i_β, θ, ω]
@@ -351,3 +351,31 @@ def test_gate_protects_the_mhe_from_glitches() -> None:
     gated = rms(SpeedStateMhe(nonlinear.build, 5, weights=RANDOM_WALK, gate=4.0), bad)
     assert plain > 3.0 * clean
     assert gated < 1.2 * clean
+
+
+def test_a_negative_flux_is_mapped_to_the_other_rotor_branch():
+    """Started at θ + π, the ψ_f state can explain the currents with −ψ_f (the mirror minimum,
+    180° off for good); the guard maps (θ, ψ_f) → (θ + π, −ψ_f) and the estimate converges."""
+    from mhe_qp.simulate import simulate_open_loop
+
+    tr = simulate_open_loop(MotorParams(), lambda t: 400.0, 2000, seed=5)
+    u_prev = np.vstack([np.zeros((1, 2)), tr.u[:-1]])
+    est = SpeedStateMhe(nonlinear.build, 3, weights={"p0_psi": 1e-2}, gate=4.0)
+    est.reset(tr.theta_e[0] + math.pi, rpm_to_omega_e(400.0, MotorParams().pole_pairs))
+    th = np.array([est.step(tr.y[k], u_prev[k])[0] for k in range(2000)])
+    err = np.degrees(np.abs(np.angle(np.exp(1j * (th - tr.theta_e)))))
+    assert est.n_flips >= 1
+    assert err[-200:].max() < 0.5 and est.x_k[4] == pytest.approx(MotorParams().psi_f, rel=0.01)
+    # the mirror has the same cost: flipping by hand is undone at the next step, same estimates
+    a = SpeedStateMhe(nonlinear.build, 3)
+    b = SpeedStateMhe(nonlinear.build, 3)
+    for e in (a, b):
+        e.reset(tr.theta_e[0], rpm_to_omega_e(400.0, MotorParams().pole_pairs))
+        for k in range(300):
+            e.step(tr.y[k], u_prev[k])
+    b._flip()
+    out_a = [a.step(tr.y[k], u_prev[k]) for k in range(300, 400)]
+    out_b = [b.step(tr.y[k], u_prev[k]) for k in range(300, 400)]
+    assert b.n_flips == 2 and a.n_flips == 0
+    d = np.angle(np.exp(1j * (np.array(out_a)[:, 0] - np.array(out_b)[:, 0])))
+    assert np.abs(d).max() < 1e-9

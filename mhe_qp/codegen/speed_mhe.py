@@ -284,6 +284,7 @@ def generate_speed_c(
         "psi_f": _lit(m.psi_f),
         "flux_state": meta["flux_state"],
         "load_state": meta["load_state"],
+        "psi_cross": [str(packed_index(min(4, b), max(4, b), nx)) for b in range(nx) if b != 4],
         "state_text": "["
         + ", ".join(
             ["i_alpha", "i_beta", "theta", "omega"]
