@@ -16,8 +16,10 @@ row whose step the estimator refused (status −1: the next row, when the voltag
 bad cell), are written with status −1 and the last written θ̂, ω̂. The estimator leaves
 its state untouched on a refused step, so its next window would join i_{k−1} to i_{k+1}
 as if they were one period apart; instead, the first step after refused ones starts the
-estimator again (:class:`_Restart`): ``reset(θ̂ + ω̂·T_s·(skipped + 1), ω̂)`` from its last
-accepted output, after which the window refills (status > 0 rows) and goes on.
+estimator again (:class:`_Restart`): ``restart(θ̂ + ω̂·T_s·(skipped + 1), ω̂)`` (``reset``
+for an estimator without ``restart``; the speed-state MHE's keeps ψ_f, the load torque and
+the newest covariance) from its last accepted output, after which the window refills (status
+> 0 rows) and goes on.
 """
 
 from __future__ import annotations
@@ -239,7 +241,8 @@ class _Restart:
         """Restart ``est`` at the angle the last estimate predicts for the coming sample."""
         if self.skipped:
             theta0 = self.theta + self.omega * ts * (self.skipped + 1)
-            est.reset(math.remainder(theta0, 2.0 * math.pi), self.omega)
+            restart = getattr(est, "restart", est.reset)  # keeps what the estimator knows
+            restart(math.remainder(theta0, 2.0 * math.pi), self.omega)
             self.skipped = 0
 
 

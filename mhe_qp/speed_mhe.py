@@ -366,6 +366,23 @@ class SpeedStateMhe:
         self.n_gated = 0
         self.n_flips = 0  # (θ, ψ_f) → (θ + π, −ψ_f) corrections since the reset
 
+    def restart(self, theta0: float, omega0: float) -> None:
+        """Start again after lost samples at θ0 (rad), ω0 (rad/s), keeping the motor's state.
+
+        As :meth:`reset`, but the states beyond [i_α, i_β, θ, ω] (ψ_f, the load torque) keep
+        their newest estimates, and the covariance is the newest estimate's (the gate's head
+        covariance, else the arrival EKF's, which is older) plus one step of process noise,
+        instead of ``p0_diag``: after a few lost samples the estimator still knows the motor,
+        and θ0, ω0 (extrapolated from its last estimate) are nearly as good as that estimate.
+        """
+        x = self.x_k.copy()
+        head = self.gate is not None and self._P_head is not None
+        P = (self._P_head if head else self._P_filt) + self._Q
+        self.reset(theta0, omega0)
+        self._x_filt[4:] = x[4:]
+        self._P_filt = P
+        self.x_k = self._x_filt.copy()
+
     def _plausible(self, ia: float, ib: float, ua: float, ub: float) -> bool:
         if not all(map(math.isfinite, (ia, ib, ua, ub))):
             return False

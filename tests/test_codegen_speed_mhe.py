@@ -266,3 +266,23 @@ def test_c_matches_python_through_a_flux_sign_flip(tmp_path):
     assert np.max(np.abs(_wrapped(th_c - th_p))) < THETA_TOL["double"]
     assert np.max(np.abs(om_c - om_p)) < OMEGA_TOL
     assert np.degrees(np.abs(_wrapped(th_c - tr.theta_e)))[-200:].max() < 0.5
+
+
+@pytest.mark.parametrize("gate", [None, 3.0], ids=["no-gate", "gate"])
+def test_restart_keeps_the_motor_state_in_c_as_in_python(gate, stream, tmp_path):
+    """``restart`` (after lost samples) in C equals SpeedStateMhe.restart to 1e-9 rad, and
+    keeps ψ_f and the load torque where ``reset`` forgets them."""
+    tr, u_prev, _ = stream
+    c = make_c_estimator(get_builder("nonlinear"), 3, weights=PSI_LOAD, gate=gate, cache=tmp_path)
+    py = SpeedStateMhe(get_builder("nonlinear"), 3, weights=PSI_LOAD, gate=gate)
+    w0 = rpm_to_omega_e(RPM0, MotorParams().pole_pairs)
+    out = []
+    for est in (c, py):
+        est.reset(0.3, w0)
+        a = [est.step(tr.y[k], u_prev[k]) for k in range(1500)]
+        est.restart(a[-1][0] + a[-1][1] * 2e-4, a[-1][1])  # one sample lost
+        b = [est.step(tr.y[k], u_prev[k]) for k in range(1501, 2000)]
+        out.append(np.array(a + b))
+    assert np.max(np.abs(_wrapped(out[0][:, 0] - out[1][:, 0]))) < THETA_TOL["double"]
+    np.testing.assert_array_equal(out[0][:, 2], out[1][:, 2])
+    assert py.x_k[5] > 0.1  # the load torque the open-loop stream needs, kept

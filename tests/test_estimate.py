@@ -219,18 +219,7 @@ def test_hold_restarts_the_estimator_after_skipped_steps(tmp_path):
         assert got[k, 1] == got[k - 1, 1]
 
 
-_SLOW_RESTART = pytest.mark.xfail(
-    strict=True,
-    reason="the speed-state MHE's restart (reset) forgets T_L and ψ_f and restarts θ with "
-    "p0_diag's variance: 3.6× the clean θ rms in the 30 ms after the refill",
-)
-
-
-@pytest.mark.parametrize(
-    ("backend", "formulation"),
-    [pytest.param(*e, marks=_SLOW_RESTART) if e[1] is None and e[0] != "ekf" else e
-     for e in ESTIMATORS],
-)  # fmt: skip
+@pytest.mark.parametrize(("backend", "formulation"), ESTIMATORS)
 def test_hold_rows_after_the_refill_at_clean_level(
     backend, formulation, log_1000, tmp_path, capsys, request
 ):

@@ -56,6 +56,14 @@ FUNCTIONS: tuple[Function, ...] = (
         "the next sample.",
     ),
     Function(
+        "restart",
+        "void",
+        (Arg("state *", "s"), Arg("real", "theta0"), Arg("real", "omega0")),
+        "Start again after lost samples at theta0 (rad), omega0 (rad/s), keeping what the\n"
+        "estimator knows of the motor (the speed-state MHE's psi_f and load torque and its\n"
+        "covariance); the other estimators forget the past as ${prefix}_init does.",
+    ),
+    Function(
         "step",
         "int",
         (

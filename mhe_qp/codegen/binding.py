@@ -86,6 +86,7 @@ class CEstimator:
             fns[fn.suffix] = f
         self._state = ctypes.create_string_buffer(int(fns["state_size"]()))
         self._init = fns["init"]
+        self._restart = fns["restart"]
         self._step = fns["step"]
         self._run = fns["run"]
         self._i = (real * 2)()
@@ -97,6 +98,10 @@ class CEstimator:
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Forget the past; θ0 (rad) and ω0 (rad/s) are the electrical state at the next sample."""
         self._init(self._state, float(theta0), float(omega0))
+
+    def restart(self, theta0: float, omega0: float) -> None:
+        """Start again after lost samples at θ0 (rad), ω0 (rad/s) (``<prefix>_restart``)."""
+        self._restart(self._state, float(theta0), float(omega0))
 
     def step(
         self, i_ab: Sequence[float] | np.ndarray, u_ab_prev: Sequence[float] | np.ndarray

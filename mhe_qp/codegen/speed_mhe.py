@@ -270,6 +270,7 @@ def generate_speed_c(
         "p0_text": ", ".join(repr(p) for p in meta["p0_diag"]),
         "r_var": repr(meta["r_var"]),
         "p0": [(packed_index(j, j, nx), _lit(p)) for j, p in enumerate(meta["p0_diag"])],
+        "q_lit": [(packed_index(j, j, nx), _lit(q)) for j, q in enumerate(meta["q_diag"])],
         "gate": gate_v is not None,
         "gate2_lit": _lit(gate_v * gate_v) if gate_v is not None else "",
         "gate_max_skips": meta["gate_max_skips"],
