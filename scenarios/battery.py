@@ -22,8 +22,8 @@ Metrics (electrical degrees for θ, mechanical rpm for speed):
 Cases (:func:`cases`): 1000 rpm with a 0.5 N·m load step; 500 → 700 → 500 rpm under 0.1 N·m;
 170 and 70 rpm steady under 0.1 N·m; ±300 rpm reversal at 1500 rpm/s; fast acceleration
 200 → 1500 rpm in 0.2 s; 150 rpm with a 0.4 N·m load step; slow reversal ±60 rpm at
-300 rpm/s; the 1000 rpm log estimated with R +20 %, L −10 %, ψ_f +10 %; a second motor
-(3 pole pairs, other R, L, ψ_f, J) sampled at 8 kHz; 2 µs inverter dead time at 300 rpm; a
+300 rpm/s; the 1000 rpm and 70 rpm logs estimated with R +20 %, L −10 %, ψ_f +10 %; a second
+motor (3 pole pairs, other R, L, ψ_f, J) sampled at 8 kHz; 2 µs inverter dead time at 300 rpm; a
 current-sensor offset (+50 mA on a, −30 mA on b) and gain error (+3 % on b) at 500 rpm; current
 glitches on the 1000 rpm log (single-sample ±3 A spikes every 20 ms, 3-sample bursts every
 50 ms, 5-sample dropouts to zero every 70 ms). Seeds fixed (:data:`SEED` for every log and
@@ -182,6 +182,7 @@ def cases(quick: bool = False) -> list[Case]:
         Case("150 rpm, 0.4 N·m step", low_step, (t1,)),
         Case("±60 rpm, 300 rpm/s (slow)", _drive(0.5, slow), (0.05, 0.25)),
         Case("1000 rpm step, wrong model", load_step, (t1,), wrong, nominal=False),
+        Case("70 rpm, wrong model", _drive(d, ((0.0, 70.0),)), (), wrong, nominal=False),
         Case("3 pole pairs, 8 kHz, 800 rpm step", m2, (t1,)),
         Case(
             "dead time 2 µs, 300 rpm", _drive(d, ((0.0, 300.0),), dead_time=2e-6), (), nominal=False
@@ -356,7 +357,8 @@ def estimator_configs(ekf_q: Sequence[float]) -> dict[str, EstimatorConfig]:
     same model at N = 1, where the real-time iteration with the filtering prior is exactly an
     EKF on the default MHE's model (the window's share of the gain against the model's); the
     speed-state MHE on the EKF's own model and Q (the window alone); without the ψ_f state;
-    the paper's φ-form MHE with its two angle outputs.
+    with a ψ_f prior of 10 % (``nonlinear.p0_psi = 1e-4``, for a flux known only roughly); the
+    paper's φ-form MHE with its two angle outputs.
     """
     base = EstimatorConfig()
     q = list(ekf_q)
@@ -381,6 +383,7 @@ def estimator_configs(ekf_q: Sequence[float]) -> dict[str, EstimatorConfig]:
         ),
         "speed MHE N=2, EKF model": mhe(**ekf_model),
         "speed MHE N=2, no ψ_f": mhe(**{"nonlinear.flux_state": False}),
+        "speed MHE N=2, ψ_f prior 10 %": mhe(**{"nonlinear.p0_psi": 1e-4}),
         DEFAULT_MHE: mhe(),
         "speed MHE N=1, default model (= its EKF)": mhe(**{"mhe.horizon": 1}),
         "speed MHE N=10, default model": mhe(**{"mhe.horizon": 10}),
