@@ -16,7 +16,13 @@ from mhe_qp.errors import EstimatorBackendError, InvalidParameterError
 from mhe_qp.estimator import Estimator, MheEstimator
 from mhe_qp.registry import formulation_info
 
-__all__ = ["build_estimator", "check_c_backend", "describe", "nonlinear_model_options"]
+__all__ = [
+    "build_estimator",
+    "check_c_backend",
+    "check_config",
+    "describe",
+    "nonlinear_model_options",
+]
 
 
 def build_estimator(
@@ -129,19 +135,7 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
     from mhe_qp.speed_mhe import SpeedStateMhe
 
     m, nl = config.mhe, config.nonlinear
-    if m.weights:
-        raise InvalidParameterError(
-            f"formulation {info.name!r} has no mhe.weights; its options are the "
-            "[nonlinear] table (q_diag, r_var, p0_diag, flux_state, …)"
-        )
-    if m.float32 and backend != "c":
-        raise InvalidParameterError("mhe.float32 applies to backend c only")
-    if config.arrival.mode != "fixed":
-        raise InvalidParameterError(
-            f"arrival.mode does not apply to formulation {info.name!r} (its arrival prior is "
-            "the filtering EKF, always); leave it 'fixed'"
-        )
-    _check_no_pll(config, info.name)
+    _check_speed_state(config, info.name, backend)
     weights = nonlinear_model_options(nl)
     if backend == "c":
         check_c_backend(config)
@@ -174,6 +168,48 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
         gate=nl.gate or None,
         gate_max_skips=nl.gate_max_skips,
     )
+
+
+def _check_speed_state(config: EstimatorConfig, name: str, backend: str) -> None:
+    """Refuse the options the speed-state MHE does not have (they would silently do nothing)."""
+    if config.mhe.weights:
+        raise InvalidParameterError(
+            f"formulation {name!r} has no mhe.weights; its options are the "
+            "[nonlinear] table (q_diag, r_var, p0_diag, flux_state, …)"
+        )
+    if config.mhe.float32 and backend != "c":
+        raise InvalidParameterError("mhe.float32 applies to backend c only")
+    if config.arrival.mode != "fixed":
+        raise InvalidParameterError(
+            f"arrival.mode does not apply to formulation {name!r} (its arrival prior is "
+            "the filtering EKF, always); leave it 'fixed'"
+        )
+    _check_no_pll(config, name)
+
+
+def check_config(config: EstimatorConfig) -> None:
+    """Refuse, without building anything, a configuration no backend can build.
+
+    The checks :func:`build_estimator` makes before its (slower) build: the formulation
+    exists; the speed-state MHE gets no ``[pll]``, ``mhe.weights`` or Kalman arrival; a QP
+    formulation's weights are its own; ``mhe.float32`` only with the C backend; and
+    :func:`check_c_backend` for ``backend = "c"``. Used by ``mhe-qp config show``.
+
+    Raises
+    ------
+    FormulationNotFoundError, InvalidParameterError
+        Naming the option that cannot be built.
+    """
+    if config.kind == "mhe":
+        info = formulation_info(config.mhe.formulation)
+        if info.kind == "nonlinear":
+            _check_speed_state(config, info.name, config.backend)
+        else:
+            info.resolve_weights(config.mhe.weights)
+            if config.mhe.float32 and config.backend != "c":
+                raise InvalidParameterError("mhe.float32 applies to backend c only")
+    if config.backend == "c":
+        check_c_backend(config)
 
 
 def _check_no_pll(config: EstimatorConfig, name: str) -> None:

@@ -17,7 +17,13 @@ from mhe_qp.errors import MheQpError
 
 __all__ = ["CASES", "main"]
 
-_MHE = {"mhe.horizon": 2, "pll.speed_bandwidth_hz": 80.0, "mhe.weights": {"eta_phi": 1e-3}}
+#: the paper's φ-form MHE (its PLL and weights), as the timings were taken
+_MHE = {
+    "mhe.formulation": "condensed",
+    "mhe.horizon": 2,
+    "pll.speed_bandwidth_hz": 80.0,
+    "mhe.weights": {"eta_phi": 1e-3},
+}
 _MHE_C = {**_MHE, "backend": "c"}
 _EKF = EstimatorSpec.of("ekf", {"kind": "ekf"})
 

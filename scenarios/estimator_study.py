@@ -68,8 +68,12 @@ def _est(overrides: dict) -> Estimator:
     return build_estimator(apply_overrides(EstimatorConfig(), overrides))
 
 
+#: The MHE this study is about: the paper's φ-form (condensed N = 2, its PLL).
+PHI_FORM = {"mhe.formulation": "condensed"}
+
+
 def _mhe(angle_output: str) -> Estimator:
-    return _est({"pll.angle_output": angle_output})
+    return _est({**PHI_FORM, "pll.angle_output": angle_output})
 
 
 def drive_table(seeds: tuple[int, ...]) -> list[str]:
@@ -89,7 +93,9 @@ def drive_table(seeds: tuple[int, ...]) -> list[str]:
             "EKF (DESIGN §4 starting tuning)": _est(
                 {"kind": "ekf", "ekf.q_diag": list(REFERENCE_Q_DIAG)}
             ),
-            "MHE N=2 fixed (η_φ=1e-3, PLL 40 Hz)": _est({"mhe.weights": {"eta_phi": 1e-3}}),
+            "MHE N=2 fixed (η_φ=1e-3, PLL 40 Hz)": _est(
+                {**PHI_FORM, "mhe.weights": {"eta_phi": 1e-3}}
+            ),
             "MHE N=2 Kalman arrival (PLL 10 Hz, window angle)": _est(
                 {**kalman, "pll.speed_bandwidth_hz": 10.0}
             ),

@@ -59,7 +59,11 @@ EXTRA_ESTIMATORS: tuple[dict, ...] = (
     {
         "name": "mhe2_eta1e-4",
         "kind": "mhe",
-        "mhe": {"horizon": 2, "weights": {"eta_i": 1.0, "eta_phi": 1e-4}},
+        "mhe": {
+            "formulation": "condensed",
+            "horizon": 2,
+            "weights": {"eta_i": 1.0, "eta_phi": 1e-4},
+        },
         "pll": {"speed_bandwidth_hz": 80.0},
     },
 )

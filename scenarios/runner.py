@@ -14,8 +14,10 @@ A scenario file has these tables (unknown keys anywhere raise :class:`ScenarioEr
     [metrics]    # window = [t0, t1] (s): the steady part the error statistics cover
     [[estimators]]   # name, optionally config = "estimator.toml" (relative to the scenario),
                  # and any estimator-configuration field (mhe_qp.config), e.g.
-                 #   kind = "mhe", backend = "c", mhe.horizon = 2, pll.speed_bandwidth_hz = 80.0,
-                 #   mhe.weights = { eta_phi = 1e-3 }; kind = "ekf", ekf.q_diag = [...]
+                 #   kind = "mhe", backend = "c", mhe.horizon = 2 (the default speed-state MHE);
+                 #   mhe.formulation = "condensed", pll.speed_bandwidth_hz = 80.0,
+                 #   mhe.weights = { eta_phi = 1e-3 } (the paper's φ-form);
+                 #   kind = "ekf", ekf.q_diag = [...]
                  # the estimators' motor is the scenario's [motor] with its [mismatch]
 
 The file is validated by schema types (pydantic, as the estimator configuration): unknown keys,

@@ -57,7 +57,10 @@ def test_condensed_show_round_trips(tmp_path, capsys):
 
 
 def test_show_applies_named_options_and_set(capsys):
-    text = _show(capsys, "--horizon", "7", "--angle-output", "mhe", "--set", "arrival.r_var=1e-3")
+    text = _show(
+        capsys, "--formulation", "condensed", "--horizon", "7", "--angle-output", "mhe",
+        "--set", "arrival.r_var=1e-3",
+    )  # fmt: skip
     cfg = EstimatorConfig.from_dict(__import__("tomllib").loads(text))
     assert (cfg.mhe.horizon, cfg.pll.angle_output, cfg.arrival.r_var) == (7, "mhe", 1e-3)
 
@@ -346,3 +349,21 @@ def test_the_speed_state_mhe_refuses_pll_options():
     )
     with pytest.raises(Exception, match=r"pll\.angle_output does not apply"):
         build_estimator(cfg)
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--angle-output", "mhe"], "pll.angle_output does not apply to formulation 'nonlinear'"),
+        (["--eta", "eta_phi=1e-3"], "formulation 'nonlinear'"),
+        (["--set", "arrival.mode=kalman"], "arrival.mode does not apply"),
+        (["--formulation", "condensed", "--eta", "bogus=1"], "bogus"),
+    ],
+)
+def test_show_refuses_a_file_nothing_can_build(args, match, capsys):
+    """config show writes only what an estimator can be built from (one line, exit 2)."""
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        main(["config", "show", *args])
+    out, err = capsys.readouterr()
+    assert exc.value.code == 2 and out == "" and err.count("\n") == 1 and match in err, err

@@ -5,7 +5,13 @@ from __future__ import annotations
 import json
 
 import pytest
-from mhe_qp.scenarios.runner import available_scenarios, load_scenario, run_scenario, write_outputs
+from mhe_qp.scenarios.runner import (
+    available_scenarios,
+    build_estimator,
+    load_scenario,
+    run_scenario,
+    write_outputs,
+)
 
 from mhe_qp.cli import main
 from mhe_qp.errors import ScenarioError
@@ -36,6 +42,8 @@ def test_every_paper_scenario_parses():
     for n in names:
         sc = load_scenario(n)
         assert sc.estimators and sc.window[0] < sc.window[1] <= sc.config.duration
+        for e in sc.estimators:  # and builds: a default that changed cannot break a figure
+            assert build_estimator(e, sc.config.motor, sc.config.ts) is not None
 
 
 @pytest.mark.parametrize(

@@ -56,14 +56,9 @@ def register(app: typer.Typer) -> None:
             eta=eta,
         )
         full = cfg.resolved()
-        if full.backend == "c":  # a file nothing can build is refused here, not later
-            from mhe_qp.factory import check_c_backend
+        from mhe_qp.factory import check_config
 
-            check_c_backend(full)
-        elif full.kind == "mhe" and full.mhe.float32:
-            from mhe_qp.errors import InvalidParameterError
-
-            raise InvalidParameterError("mhe.float32 applies to backend c only")
+        check_config(full)  # a file nothing can build is refused here, not later
         sys.stdout.write(full.to_toml())
 
     app.add_typer(group, name="config")
