@@ -134,3 +134,17 @@ def test_documented_layout_is_the_defaults(where):
     walk(shown, real, "")
     missing = {k for k in real if k not in shown and k != "motor"}
     assert not missing, f"{where}: tables or keys not shown: {missing}"
+
+
+def test_scenario_file_example_loads_and_builds(tmp_path):
+    """The documented scenario file is a real one: it loads and every estimator builds."""
+    from mhe_qp.scenarios.runner import build_estimator, load_scenario
+
+    text = (ROOT / "mhe_qp" / "docs" / "scenario_file.md").read_text(encoding="utf-8")
+    (block,) = re.findall(r"^```toml\n(.*?)^```$", text, re.M | re.S)
+    path = tmp_path / "example.toml"
+    path.write_text(block, encoding="utf-8")
+    sc = load_scenario(path)
+    assert [e.name for e in sc.estimators] == ["mhe", "ekf"]
+    for e in sc.estimators:
+        assert build_estimator(e, sc.config.motor, sc.config.ts) is not None
