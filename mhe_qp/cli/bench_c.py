@@ -79,7 +79,8 @@ def make_target_table(result: dict) -> Table:
     """The rich table of a :func:`mhe_qp.codegen.bench.run_target_bench` result."""
     t = Table(title=f"mhe_step on an emulated {result['target']} (float, {result['method']})")
     cols = ("formulation", "N", "solver", "instr/step", "max instr", "% of 100 µs @168 MHz",
-            ".text B", "linked .text B", "state B", "|float − host double| °")  # fmt: skip
+            ".text B", "linked .text B", "state B", "|float − host double| °",
+            "… 2nd half °")  # fmt: skip
     for col in cols:
         t.add_column(col, justify="left" if col in ("formulation", "solver") else "right")
     for r in result["rows"]:
@@ -94,6 +95,7 @@ def make_target_table(result: dict) -> Table:
             f"{r['linked_text_bytes']:,}",
             f"{r['state_bytes']:,}",
             _fmt(r["max_abs_diff_deg"], ".1e"),
+            _fmt(r.get("second_half_max_abs_diff_deg"), ".1e"),
         )
     return t
 

@@ -663,8 +663,10 @@ def run_target_bench(
     dict
         ``{"rows": [{"target", "formulation", "horizon", "real", "instructions_per_step",
         "instructions_max", "text_bytes", "linked_text_bytes", "state_bytes",
-        "max_abs_diff_deg", "steps"}], "method": ...}``; ``instructions_per_step`` is the
-        mean over the steps with a full window (status 0).
+        "max_abs_diff_deg", "second_half_max_abs_diff_deg", "steps"}], "method": ...}``;
+        ``instructions_per_step`` is the mean over the steps with a full window (status 0);
+        ``max_abs_diff_deg`` the largest |θ_float − θ_double| (electrical °) over the stream,
+        ``second_half_…`` the same over its second half (after the start-up transient).
 
     Raises
     ------
@@ -703,6 +705,9 @@ def run_target_bench(
                 th_d, _, st_d = host.run(i_ab, u_prev)
                 ok = (st == 0) & (st_d == 0)
                 dev = np.abs(np.angle(np.exp(1j * (th - th_d))))[ok]
+                # also over the stream's second half: the estimator started at θ = ω = 0
+                # against a rotor at speed, and a start-up transient can part the two
+                late = np.abs(np.angle(np.exp(1j * (th - th_d))))[steps // 2 :][ok[steps // 2 :]]
                 rows.append(
                     {
                         "target": target,
@@ -715,6 +720,9 @@ def run_target_bench(
                         "linked_text_bytes": xb.linked_text_bytes,
                         "state_bytes": int(emu.state_bytes),
                         "max_abs_diff_deg": float(np.degrees(dev.max())) if dev.size else None,
+                        "second_half_max_abs_diff_deg": (
+                            float(np.degrees(late.max())) if late.size else None
+                        ),
                         "steps": int(steps),
                         "solver": gen.solver,
                     }
