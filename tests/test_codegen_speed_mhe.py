@@ -286,3 +286,14 @@ def test_restart_keeps_the_motor_state_in_c_as_in_python(gate, stream, tmp_path)
     assert np.max(np.abs(_wrapped(out[0][:, 0] - out[1][:, 0]))) < THETA_TOL["double"]
     np.testing.assert_array_equal(out[0][:, 2], out[1][:, 2])
     assert py.x_k[5] > 0.1  # the load torque the open-loop stream needs, kept
+
+
+def test_bench_c_set_shapes_the_speed_state_model_only():
+    from mhe_qp.cli.bench_c import _builder
+    from mhe_qp.errors import InvalidParameterError
+
+    build = _builder(["nonlinear.flux_state=false", "nonlinear.load_state=false"])
+    assert build("nonlinear", 2).nx == 4 and _builder([])("nonlinear", 2).nx == 6
+    assert build("condensed", 2).horizon == 2
+    with pytest.raises(InvalidParameterError, match=r"only nonlinear\.KEY=VALUE"):
+        _builder(["mhe.horizon=3"])

@@ -100,6 +100,26 @@ def make_target_table(result: dict) -> Table:
     return t
 
 
+def _builder(sets: list[str]):
+    """(formulation, N) → built model; ``sets`` (``nonlinear.KEY=VALUE``) shape the speed MHE."""
+    from mhe_qp.cli._config import resolve_config
+    from mhe_qp.factory import nonlinear_model_options
+    from mhe_qp.formulations import get_builder
+
+    bad = [s for s in sets if not s.strip().startswith("nonlinear.")]
+    if bad:
+        raise InvalidParameterError(
+            f"--set {bad[0]!r}: bench-c takes only nonlinear.KEY=VALUE (the speed-state MHE's "
+            "model); the QP formulations are timed with their default weights"
+        )
+    options = nonlinear_model_options(resolve_config(None, list(sets)).nonlinear)
+
+    def build(f: str, N: int):
+        return get_builder(f)(N, **options) if f == "nonlinear" else get_builder(f)(N)
+
+    return build
+
+
 def _codegen_formulations() -> list[str]:
     """Every registered formulation the C generator accepts (QPs and the speed-state MHE)."""
     from mhe_qp.codegen import UnsupportedFormulationError
@@ -138,6 +158,12 @@ def bench_c(
         "host", help="host (time + callgrind) or cortex-m4f (cross-compiled, emulated)."
     ),
     steps: int = typer.Option(2000, help="cortex-m4f: samples of the emulated stream."),
+    sets: list[str] = typer.Option(
+        [],
+        "--set",
+        help="nonlinear.KEY=VALUE for the speed-state MHE's model (repeatable), e.g. "
+        "nonlinear.load_state=false.",
+    ),
 ) -> None:
     """Time mhe_step (median, p99 ns), count instructions, compare with OSQP's generated C."""
     from mhe_qp.codegen.bench import (
@@ -149,6 +175,7 @@ def bench_c(
     )
     from mhe_qp.formulations import get_builder
 
+    builder = _builder(sets)
     names = [s.strip() for s in formulations.split(",") if s.strip()]
     if names == ["all"]:
         names = _codegen_formulations()
@@ -162,7 +189,7 @@ def bench_c(
         for f in names:
             get_builder(f)
         res = run_target_bench(
-            lambda f, N: get_builder(f)(N),
+            builder,
             names,
             _ints(horizons, "--horizons"),
             target=target,
@@ -191,7 +218,7 @@ def bench_c(
     for f in cfg.formulations:
         get_builder(f)  # unknown names fail before any build
     result = run_bench(
-        lambda f, N: get_builder(f)(N),
+        builder,
         cfg,
         work_dir=keep,
         progress=lambda msg: console.log(msg),
