@@ -7,7 +7,9 @@ folder (or ``--log``; ``--truth`` adds the truth columns, which are then scored)
 - the C estimator alone on the same data (``CEstimator.run``);
 - the python backend on the first 20,000 rows, for comparison.
 
-Prints samples/s for each. Needs a C compiler for the C backend.
+Prints samples/s for each. Needs a C compiler for the C backend. ``--formulation`` (default
+``condensed``, the φ-form of the table in ``mhe_qp/estimate.md``; ``nonlinear`` is the default
+speed-state MHE) chooses the MHE.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from mhe_qp.logsim import simulate_drive_log, write_log_csv
 from mhe_qp.motor import MotorParams
 
 #: The timings of mhe_qp/estimate.md are the φ-form's (N = 2 condensed), not the default's.
-PHI_FORM = ["--formulation", "condensed"]
+DEFAULT_FORMULATION = "condensed"
 
 
 def _cli(argv: list[str]) -> float:
@@ -39,8 +41,15 @@ def _cli(argv: list[str]) -> float:
     return time.perf_counter() - t0
 
 
-def bench(samples: int, log: Path | None, folder: Path, truth: bool) -> None:
-    """Run the three timings and print them."""
+def bench(
+    samples: int,
+    log: Path | None,
+    folder: Path,
+    truth: bool,
+    formulation: str = DEFAULT_FORMULATION,
+) -> None:
+    """Run the three timings and print them (N = 2 MHE of ``formulation``)."""
+    form = ["--formulation", formulation]
     if log is None:
         log = folder / "bench_log.csv"
         t0 = time.perf_counter()
@@ -53,7 +62,7 @@ def bench(samples: int, log: Path | None, folder: Path, truth: bool) -> None:
     print(f"log: {rows:,} rows, {size / 1e6:.1f} MB")
     out = folder / "bench_est.csv"
     _cli(
-        ["estimate", "-i", str(log), "-o", str(out), "--backend", "c", *PHI_FORM, "--no-progress"]
+        ["estimate", "-i", str(log), "-o", str(out), "--backend", "c", *form, "--no-progress"]
     )  # warm
     best = min(
         _cli(
@@ -65,7 +74,7 @@ def bench(samples: int, log: Path | None, folder: Path, truth: bool) -> None:
                 str(out),
                 "--backend",
                 "c",
-                *PHI_FORM,
+                *form,
                 "--no-progress",
             ]
         )
@@ -73,11 +82,11 @@ def bench(samples: int, log: Path | None, folder: Path, truth: bool) -> None:
     )
     print(f"mhe-qp estimate --backend c (whole command): {rows / best:,.0f} samples/s")
 
-    from mhe_qp.formulations import get_builder
+    from mhe_qp.config import EstimatorConfig, apply_overrides
+    from mhe_qp.factory import build_estimator
 
-    from mhe_qp.codegen.binding import make_c_estimator
-
-    est = make_c_estimator(get_builder("condensed"), 2)
+    cfg = apply_overrides(EstimatorConfig(), {"mhe.formulation": formulation, "mhe.horizon": 2})
+    est = build_estimator(cfg, backend="c", ts=1e-4)
     with LogStream(log) as s:
         chunks = [(c.i, np.vstack([np.zeros((1, 2)), c.u[:-1]])) for c in s]
     est.reset()
@@ -85,13 +94,13 @@ def bench(samples: int, log: Path | None, folder: Path, truth: bool) -> None:
     for i, u in chunks:
         est.run(i, u)
     dt = time.perf_counter() - t0
-    print(f"C estimator alone (CEstimator.run, N=2 condensed): {rows / dt:,.0f} samples/s")
+    print(f"C estimator alone (CEstimator.run, N=2 {formulation}): {rows / dt:,.0f} samples/s")
 
     head = folder / "bench_head.csv"
     with open(log) as src, open(head, "w") as dst:
         for _, line in zip(range(20_001), src, strict=False):
             dst.write(line)
-    dt = _cli(["estimate", "-i", str(head), "-o", str(out), *PHI_FORM, "--no-progress"])
+    dt = _cli(["estimate", "-i", str(head), "-o", str(out), *form, "--no-progress"])
     print(f"mhe-qp estimate --backend python (20,000 rows): {20_000 / dt:,.0f} samples/s")
 
 
@@ -100,7 +109,8 @@ if __name__ == "__main__":
     ap.add_argument("--samples", type=int, default=2_000_000, help="rows to simulate")
     ap.add_argument("--log", type=Path, default=None, help="use this log instead")
     ap.add_argument("--truth", action="store_true", help="also write theta_e, omega_e")
+    ap.add_argument("--formulation", default=DEFAULT_FORMULATION, help="MHE formulation")
     ns = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         os.environ.setdefault("MHE_QP_CACHE", str(Path(tmp) / "cache"))
-        bench(ns.samples, ns.log, Path(tmp), ns.truth)
+        bench(ns.samples, ns.log, Path(tmp), ns.truth, ns.formulation)
