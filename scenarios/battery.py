@@ -163,8 +163,9 @@ def cases(quick: bool = False) -> list[Case]:
     wrong = model_with_mismatch(MotorParams(), r=1.2, l=0.9, psi_f=1.1)
     ts1, ts2 = (0.12, 0.2) if quick else (0.15, 0.3)
     # the reversals and the acceleration keep their length when quick
-    rev = ((0.0, 300.0), (0.05, 300.0), (0.45, -300.0))  # 1500 rpm/s, zero at 0.25 s
-    slow = ((0.0, 60.0), (0.05, 60.0), (0.45, -60.0))  # 300 rpm/s, zero at 0.25 s
+    z = ZERO_CROSSING_S  # the middle of both ramps
+    rev = ((0.0, 300.0), (0.05, 300.0), (0.45, -300.0))  # 1500 rpm/s
+    slow = ((0.0, 60.0), (0.05, 60.0), (0.45, -60.0))  # 300 rpm/s
     acc = ((0.0, 200.0), (0.12, 200.0), (0.32, 1500.0))  # 6500 rpm/s
     low_step = _drive(d, ((0.0, 150.0),), ((0.0, 0.05), (t1, 0.05), (t1, 0.4)))
     m2 = _drive(d, ((0.0, 800.0),), ((0.0, 0.05), (t1, 0.05), (t1, 0.3)), motor=MOTOR2, ts=TS2)
@@ -177,10 +178,10 @@ def cases(quick: bool = False) -> list[Case]:
         ),
         Case("170 rpm", _drive(d, ((0.0, 170.0),)), ()),
         Case("70 rpm", _drive(d, ((0.0, 70.0),)), ()),
-        Case("±300 rpm, 1500 rpm/s", _drive(0.5, rev), (0.05, 0.25)),
+        Case("±300 rpm, 1500 rpm/s", _drive(0.5, rev), (0.05, z)),
         Case("200→1500 rpm in 0.2 s", _drive(0.5, acc), (0.12, 0.32)),
         Case("150 rpm, 0.4 N·m step", low_step, (t1,)),
-        Case("±60 rpm, 300 rpm/s (slow)", _drive(0.5, slow), (0.05, 0.25)),
+        Case("±60 rpm, 300 rpm/s (slow)", _drive(0.5, slow), (0.05, z)),
         Case("1000 rpm step, wrong model", load_step, (t1,), wrong, nominal=False),
         Case("70 rpm, wrong model", _drive(d, ((0.0, 70.0),)), (), wrong, nominal=False),
         Case("3 pole pairs, 8 kHz, 800 rpm step", m2, (t1,)),
@@ -552,6 +553,8 @@ def report_lines(result: dict) -> list[str]:
     return lines
 
 
+#: When the reversals cross zero speed (s; :func:`cases`).
+ZERO_CROSSING_S = 0.25
 #: Case names the targets refer to (see :func:`cases`).
 LOAD_STEP, SPEED_STEPS = "1000 rpm, 0.5 N·m step", "500→700→500 rpm"
 REVERSAL, SLOW_REVERSAL = "±300 rpm, 1500 rpm/s", "±60 rpm, 300 rpm/s (slow)"
@@ -590,6 +593,19 @@ def verdict(result: dict, mhe: str = DEFAULT_MHE) -> list[dict]:
     if SLOW_REVERSAL in ratios:
         r = ratios[SLOW_REVERSAL]
         add("θ rms ≤ 0.7× the EKF through the slow zero crossing", f"{r:.2f}×", r <= 0.7)
+        ests = by[SLOW_REVERSAL]
+
+        def at_zero(name: str) -> float:
+            evs = ests[name].get("events", [])
+            ev = [e for e in evs if abs(e["t"] - ZERO_CROSSING_S) < 1e-9]
+            return ev[0]["theta_rms"] if ev else math.nan
+
+        r = at_zero(mhe) / at_zero(EKF) if EKF in ests else math.nan
+        add(
+            "… and in the 0.1 s after the zero crossing alone",
+            f"{r:.2f}× ({at_zero(mhe):.3f}° against {at_zero(EKF):.3f}°)",
+            r <= 0.7,
+        )
     lost = [n for n, e in by.items() if not e[mhe]["theta_max"] < 90.0]
     add("no lock-up: θ max < 90° after 0.1 s on every case", ", ".join(lost) or "none", not lost)
     for case, lim in ((LOAD_STEP, 1.0), (SPEED_STEPS, 1.0), (REVERSAL, 3.0), (SLOW_REVERSAL, 3.0)):
@@ -603,6 +619,7 @@ def verdict(result: dict, mhe: str = DEFAULT_MHE) -> list[dict]:
     late = []
     for name, ests in by.items():
         a, b = ests[mhe]["convergence_s"], ests.get(EKF, {}).get("convergence_s", math.nan)
+        a, b = (math.nan if v is None else v for v in (a, b))  # None: NaN read from JSON
         if math.isnan(b):
             continue
         if math.isnan(a) or a > b + 1e-12:

@@ -69,8 +69,10 @@ def _fake(values: dict) -> dict:
     """A battery result with the given (case → (mhe θ rms, EKF θ rms)) and sane other metrics."""
     cases = []
     for name, (m, e) in values.items():
-        row = {"theta_rms": m, "theta_max": 0.1, "convergence_s": 0.002}
-        ekf = {"theta_rms": e, "theta_max": 0.1, "convergence_s": 0.002}
+        at_zero = [{"t": bt.ZERO_CROSSING_S, "theta_rms": m}]
+        row = {"theta_rms": m, "theta_max": 0.1, "convergence_s": 0.002, "events": at_zero}
+        at_zero = [{"t": bt.ZERO_CROSSING_S, "theta_rms": e}]
+        ekf = {"theta_rms": e, "theta_max": 0.1, "convergence_s": 0.002, "events": at_zero}
         ests = {bt.DEFAULT_MHE: row, bt.EKF: ekf, bt.EKF_GATED: ekf}
         cases.append({"name": name, "estimators": ests})
     return {"cases": cases}
@@ -82,6 +84,7 @@ def test_verdict_measures_each_target_against_the_ekf_of_the_same_run():
     every = next(r for t, r in v.items() if t.startswith("θ rms ≤ 1.05×"))
     slow = next(r for t, r in v.items() if t.startswith("θ rms ≤ 0.7×"))
     assert every["met"] and slow["met"] and slow["value"] == "0.69×"
+    assert v["… and in the 0.1 s after the zero crossing alone"]["value"].startswith("0.69×")
     res = _fake({bt.LOAD_STEP: (0.0106, 0.01), bt.SLOW_REVERSAL: (0.0071, 0.01)})
     v = {r["target"]: r for r in bt.verdict(res)}
     every = next(r for t, r in v.items() if t.startswith("θ rms ≤ 1.05×"))
