@@ -68,9 +68,11 @@ DEFAULT_Q_DIAG: tuple[float, float, float, float] = _DEFAULTS.q_diag
 DEFAULT_R_VAR: float = _DEFAULTS.r_var
 #: Initial covariance, diag over [i_α, i_β, θ, ω] (the EKF's P₀, reordered).
 DEFAULT_P0_DIAG: tuple[float, float, float, float] = _DEFAULTS.p0_diag
-#: Process noise of the ψ_f random walk per step (Wb²): 10 % of 0.1 Wb in about 0.05 s.
+#: Process noise of the ψ_f random walk per step (Wb²): nearly a constant (1 % of 0.1 Wb in
+#: about 1000 s); ψ_f is learnt from its prior and the data, not tracked.
 DEFAULT_Q_PSI: float = _DEFAULTS.q_psi
-#: Initial variance of ψ_f (Wb²): a 10 % error is one standard deviation for 0.1 Wb.
+#: Initial variance of ψ_f (Wb²): 1 % of 0.1 Wb is one standard deviation (widen it for a
+#: flux known only roughly: the battery's "ψ_f prior 10 %" column, 1e-4).
 DEFAULT_P0_PSI: float = _DEFAULTS.p0_psi
 #: Process noise of the load-torque random walk per step ((N·m)²).
 DEFAULT_Q_LOAD: float = _DEFAULTS.q_load

@@ -115,6 +115,7 @@ seed = [1, 2]
 [[estimators]]
 name = "MHE condensed N=2"
 kind = "mhe"
+mhe.formulation = "condensed"
 
 [[estimators]]
 name = "EKF"

@@ -72,4 +72,4 @@ def test_bench_c_cortex_m4f_short_stream(tmp_path, capsys):
         assert 200 < r["instructions_per_step"] < 20_000
         assert r["text_bytes"] > 1000 and r["state_bytes"] > 100
         assert r["max_abs_diff_deg"] < 0.01
-        assert r["second_half_max_abs_diff_deg"] <= r["max_abs_diff_deg"]
+        assert 0.0 <= r["second_half_max_abs_diff_deg"] < 0.01

@@ -285,7 +285,20 @@ def test_restart_keeps_the_motor_state_in_c_as_in_python(gate, stream, tmp_path)
         out.append(np.array(a + b))
     assert np.max(np.abs(_wrapped(out[0][:, 0] - out[1][:, 0]))) < THETA_TOL["double"]
     np.testing.assert_array_equal(out[0][:, 2], out[1][:, 2])
-    assert py.x_k[5] > 0.1  # the load torque the open-loop stream needs, kept
+    # what restart keeps, and what it buys over reset in the samples after the gap
+    est = SpeedStateMhe(get_builder("nonlinear"), 3, weights=PSI_LOAD, gate=gate)
+    errs = {}
+    for how in ("restart", "reset"):
+        est.reset(0.3, w0)
+        a = [est.step(tr.y[k], u_prev[k]) for k in range(1500)]
+        kept = est.x_k[4:].copy()
+        getattr(est, how)(a[-1][0] + a[-1][1] * 2e-4, a[-1][1])
+        if how == "restart":
+            np.testing.assert_array_equal(est.x_k[4:], kept)  # ψ_f and T_L (≈ 1.2 N·m)
+            assert kept[1] > 0.5
+        th = np.array([est.step(tr.y[k], u_prev[k])[0] for k in range(1501, 1531)])
+        errs[how] = np.degrees(np.abs(_wrapped(th - tr.theta_e[1501:1531]))).max()
+    assert errs["restart"] < 0.5 < errs["reset"], errs
 
 
 def test_bench_c_set_shapes_the_speed_state_model_only():

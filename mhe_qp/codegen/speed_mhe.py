@@ -283,6 +283,7 @@ def generate_speed_c(
         "R": _lit(m.R),
         "L": _lit(m.L),
         "psi_f": _lit(m.psi_f),
+        "J": repr(float(m.J)),
         "flux_state": meta["flux_state"],
         "load_state": meta["load_state"],
         "psi_cross": [str(packed_index(min(4, b), max(4, b), nx)) for b in range(nx) if b != 4],
