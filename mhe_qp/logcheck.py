@@ -644,7 +644,8 @@ def warn_log(
             return None if any(a is None for a in arrs) else np.concatenate(arrs)[:max_rows]
 
         ok = ~cat("bad")
-        t, u, i = cat("t")[ok], cat("u")[ok], cat("i")[ok]
+        t_all = cat("t")
+        t, u, i = t_all[ok], cat("u")[ok], cat("i")[ok]
         th, om = cat("theta_e"), cat("omega_e")
         found = check_arrays(
             t,
@@ -655,6 +656,10 @@ def warn_log(
             omega_e=None if om is None else om[ok],
             ts=T,
         )
+        if not ok.all():  # the rows left out are not gaps in t: judge the sampling on every row
+            found = [f for f in found if f.check != "sampling"]
+            if t_all.size >= 8:
+                found = _check_sampling(np.diff(t_all), float(T)) + found
         return [str(f) for f in found]
     except (MheQpError, OSError, ValueError):
         return []

@@ -296,3 +296,15 @@ def test_emf_angle_is_the_ekf_bias():
         math.degrees(beta),
     )
     assert math.degrees(se) < 0.01
+
+
+def test_a_bad_row_is_not_a_gap_in_t(tmp_path):
+    """A NaN current (held by estimate) leaves t regular: no sampling warning for it."""
+    lg = log("steady")
+    p = tmp_path / "nan.csv"
+    lines = _log_csv(lg, True).decode().splitlines(keepends=True)
+    cells = lines[101].split(",")
+    cells[3] = "nan"
+    lines[101] = ",".join(cells)
+    p.write_text("".join(lines))
+    assert not [w for w in warn_log(p, MOTOR) if w.startswith("sampling")]
