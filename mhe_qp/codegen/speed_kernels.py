@@ -7,18 +7,23 @@ The window QP of :class:`mhe_qp.speed_mhe.SpeedStateMhe` (Gauss–Newton, linear
 
 is an OCP QP with noise on every state (Q diagonal, > 0), m_i ∈ {0, 1} the innovation gate.
 Its minimiser is computed by the forward (dual) Riccati recursion — a Kalman filter along the
-window — and the backward Rauch–Tung–Striebel pass, O(N) in 4×4 (5×5 with ψ_f) blocks:
+window — and a backward modified Bryson–Frazier pass, O(N) in nx × nx blocks:
 
     forward   x⁻_0 = x̄, P⁻_0 = P̄; update with y_0 → x_0|0, P_0|0; per stage i:
-              G_i = P_i|i A_iᵀ, x⁻_{i+1} = F_i + A_i (x_i|i − X_lin,i), P⁻_{i+1} = A_i G_i + Q,
-              P⁻_{i+1} = L D Lᵀ, update with y_{i+1} (if m_{i+1}) → x_{i+1|i+1}, P_{i+1|i+1};
-    backward  x̂_n = x_n|n;  x̂_i = x_i|i + G_i (P⁻_{i+1})⁻¹ (x̂_{i+1} − x⁻_{i+1}).
+              x⁻_{i+1} = F_i + A_i (x_i|i − X_lin,i), P⁻_{i+1} = A_i P_i|i A_iᵀ + Q,
+              update with y_{i+1} (if m_{i+1}): S, K_{i+1}, e_{i+1} = m S⁻¹ ν
+              → x_{i+1|i+1}, P_{i+1|i+1};
+    backward  x̂_n = x_n|n, λ_n = Cᵀ e_n; per stage i = n − 1 … 0:
+              μ = A_iᵀ λ_{i+1}, x̂_i = x_i|i + P_i|i μ, λ_i = μ − Cᵀ (K_iᵀ μ − e_i).
 
-In exact arithmetic this is the QP's minimiser (the KKT system's solution; the noise w_i is not
-needed by the estimator and is not formed); only the covariances of the filter are kept, never
-an inverse. Each stage is one generated Function: the model step f and its Jacobian (sin, cos of
-θ and ωT_s) with the measurement update, CSE'd and with the sparsity of ∂f/∂x and the constants
-(e^{−aT_s}, T_s) folded at generation time. Covariances are packed upper triangles, row by row.
+λ_{i+1} is (P⁻_{i+1})⁻¹ (x̂_{i+1} − x⁻_{i+1}), so x̂ are the Rauch–Tung–Striebel smoother's
+states; in exact arithmetic this is the QP's minimiser (the KKT system's solution; the noise w_i
+is not needed by the estimator and is not formed). Only the 2 × 2 innovation covariance S is
+inverted, never a predicted covariance. Each stage is one generated Function: the model step f
+and its Jacobian (sin, cos of θ and ωT_s) with the measurement update, CSE'd and with the
+sparsity of ∂f/∂x and the constants (e^{−aT_s}, T_s) folded at generation time (the backward
+stage takes only the entries of A_i that are not constants). A P Aᵀ is formed as its upper
+triangle. Covariances are packed upper triangles, row by row.
 
 The arrival EKF (N samples behind the window) and the innovation gate are Functions of the same
 pieces: :func:`predict` (time update), :func:`update` (measurement update), :func:`gate`.
@@ -56,7 +61,11 @@ def _pack(M: ca.SX, nx: int) -> ca.SX:
 
 
 def _measurement_update(x: ca.SX, P: ca.SX, y: ca.SX, m: ca.SX, r: float, nx: int):
-    """x, P after y = C x + v (C = [I₂ 0], var r), weighted by m ∈ {0, 1} (0 leaves them)."""
+    """x, P after y = C x + v (C = [I₂ 0], var r), weighted by m ∈ {0, 1} (0 leaves them).
+
+    Also returns the gain K (nx × 2, times m), e = m S⁻¹ ν (the smoother's measurement term)
+    and S₀₀, det S of S = C P Cᵀ + r I₂ (both > 0 for a definite S, checked in C).
+    """
     s00, s01, s11 = P[0, 0] + r, P[0, 1], P[1, 1] + r
     det = s00 * s11 - s01 * s01
     i00, i01, i11 = s11 / det, -s01 / det, s00 / det
@@ -71,48 +80,9 @@ def _measurement_update(x: ca.SX, P: ca.SX, y: ca.SX, m: ca.SX, r: float, nx: in
         for b in range(a, nx):
             P_new[a, b] = P[a, b] - (K[a, 0] * P[0, b] + K[a, 1] * P[1, b])
             P_new[b, a] = P_new[a, b]
-    return x_new, P_new
-
-
-def _ldl(P: ca.SX, nx: int):
-    """P = L D Lᵀ: the strict lower L row by row, 1/D and D (the pivots, checked in C)."""
-    L = [[None] * nx for _ in range(nx)]
-    d, dinv = [], []
-    for j in range(nx):
-        dj = P[j, j]
-        for k in range(j):
-            dj = dj - L[j][k] * L[j][k] * d[k]
-        d.append(dj)
-        dinv.append(1 / dj)
-        for i in range(j + 1, nx):
-            acc = P[i, j]
-            for k in range(j):
-                acc = acc - L[i][k] * L[j][k] * d[k]
-            L[i][j] = acc * dinv[j]
-    low = [L[i][j] for i in range(nx) for j in range(i)]
-    return ca.vertcat(*low), ca.vertcat(*dinv), ca.vertcat(*d)
-
-
-def _ldl_solve(low: ca.SX, dinv: ca.SX, b: ca.SX, nx: int) -> ca.SX:
-    L = {}
-    k = 0
-    for i in range(nx):
-        for j in range(i):
-            L[(i, j)] = low[k]
-            k += 1
-    z = [None] * nx
-    for i in range(nx):
-        acc = b[i]
-        for j in range(i):
-            acc = acc - L[(i, j)] * z[j]
-        z[i] = acc
-    z = [z[i] * dinv[i] for i in range(nx)]
-    for i in range(nx - 1, -1, -1):
-        acc = z[i]
-        for j in range(i + 1, nx):
-            acc = acc - L[(j, i)] * z[j]
-        z[i] = acc
-    return ca.vertcat(*z)
+    e = ca.vertcat(m * (i00 * nu0 + i01 * nu1), m * (i01 * nu0 + i11 * nu1))
+    piv = ca.vertcat(s00, det)
+    return x_new, P_new, K, e, piv
 
 
 def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
@@ -129,10 +99,10 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
     -------
     dict of ca.Function
         ``model`` (x, u) → f; ``predict`` (x, P, u) → (f, A P Aᵀ + Q); ``update``
-        (x, P, y, m) → (x, P) measured; ``gate`` (y, x, P) → (d², P measured);
-        ``fwd`` (x_i|i, P_i|i, X_lin,i, u_i, y_{i+1}, m_{i+1}) → (G_i, x⁻_{i+1}, L, 1/D, D of
-        P⁻_{i+1}, x_{i+1|i+1}, P_{i+1|i+1}); ``bwd`` (x̂_{i+1}, x⁻_{i+1}, L, 1/D, G_i, x_i|i)
-        → x̂_i.
+        (x, P, y, m) → (x, P measured, K, e, (S₀₀, det S)); ``gate`` (y, x, P) → (d²,
+        P measured); ``fwd`` (x_i|i, P_i|i, X_lin,i, u_i, y_{i+1}, m_{i+1}) → (x_{i+1|i+1},
+        P_{i+1|i+1}, K_{i+1}, e_{i+1}, (S₀₀, det S), the non-constant entries of A_i);
+        ``bwd`` (λ_{i+1}, A_i's entries, P_i|i, x_i|i, K_i, e_i) → (x̂_i, λ_i).
     """
     nx, npk = model.nx, n_packed(model.nx)
     Q = [float(q) for q in model.q_diag]
@@ -147,61 +117,75 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
         return fz, Az
 
     def propagate(A, Pm):
+        """A Pm Aᵀ + Q: the upper triangle formed once, mirrored (a symmetric expression)."""
         G = ca.mtimes(Pm, A.T)
-        Pn = ca.mtimes(A, G)
+        Pn = ca.SX(nx, nx)
         for a in range(nx):
-            Pn[a, a] = Pn[a, a] + Q[a]
-        return G, Pn
+            for b in range(a, nx):
+                Pn[a, b] = ca.mtimes(A[a, :], G[:, b]) + (Q[a] if a == b else 0.0)
+                Pn[b, a] = Pn[a, b]
+        return Pn
 
     out = {}
     fx, Ax = f_and_A(x)
     out["model"] = ca.Function(f"{prefix}_kmodel", [x, u], [fx], ["x", "u"], ["f"])
-    _, Pn = propagate(Ax, P)
+    Pn = propagate(Ax, P)
     out["predict"] = ca.Function(
         f"{prefix}_kpredict", [x, Pp, u], [fx, _pack(Pn, nx)], ["x", "P", "u"], ["f", "P_next"]
     )
-    xu, Pu = _measurement_update(x, P, y, m, r, nx)
+    xu, Pu, Ku, eu, pu = _measurement_update(x, P, y, m, r, nx)
     out["update"] = ca.Function(
         f"{prefix}_kupdate",
         [x, Pp, y, m],
-        [xu, _pack(Pu, nx)],
+        ca.cse([xu, _pack(Pu, nx), ca.vec(Ku), eu, pu]),
         ["x", "P", "y", "m"],
-        ["x_upd", "P_upd"],
+        ["x_upd", "P_upd", "K", "e", "s_piv"],
     )
     # gate: Mahalanobis d² of y − C x against S = C P Cᵀ + r I₂, and P measured
     s00, s01, s11 = P[0, 0] + r, P[0, 1], P[1, 1] + r
     nu0, nu1 = y[0] - x[0], y[1] - x[1]
     det = s00 * s11 - s01 * s01
     d2 = (s11 * nu0 * nu0 - 2 * s01 * nu0 * nu1 + s00 * nu1 * nu1) / det
-    _, Pg = _measurement_update(x, P, y, ca.SX(1), r, nx)
+    _, Pg, _, _, _ = _measurement_update(x, P, y, ca.SX(1), r, nx)
     out["gate"] = ca.Function(
         f"{prefix}_kgate", [y, x, Pp], [d2, _pack(Pg, nx)], ["y", "x", "P"], ["d2", "P_upd"]
     )
-    # one forward stage of the window
+    # one forward stage of the window; the entries of A_i that are not constants go out for
+    # the backward pass
     fl, Al = f_and_A(xl)
-    G, Pm = propagate(Al, P)
+    Pm = propagate(Al, P)
     xm = fl + ca.mtimes(Al, x - xl)
-    low, dinv, piv = _ldl(Pm, nx)
-    xn, Pn2 = _measurement_update(xm, Pm, y, m, r, nx)
+    xn, Pn2, Kn, en, pn = _measurement_update(xm, Pm, y, m, r, nx)
+    varying = [(a, b) for b in range(nx) for a in range(nx) if not Al[a, b].is_constant()]
+    a_nz = ca.vertcat(*[Al[a, b] for a, b in varying])
     out["fwd"] = ca.Function(
         f"{prefix}_kfwd",
         [x, Pp, xl, u, y, m],
-        ca.cse([ca.vec(G), xm, low, dinv, piv, xn, _pack(Pn2, nx)]),
+        ca.cse([xn, _pack(Pn2, nx), ca.vec(Kn), en, pn, a_nz]),
         ["x", "P", "x_lin", "u", "y", "m"],
-        ["G", "x_pred", "L", "dinv", "d", "x_next", "P_next"],
+        ["x_next", "P_next", "K_next", "e_next", "s_piv", "A"],
     )
-    # one backward (RTS) stage
-    xs, xp = ca.SX.sym("xs_next", nx), ca.SX.sym("x_pred", nx)
-    lo = ca.SX.sym("L", nx * (nx - 1) // 2)
-    di = ca.SX.sym("dinv", nx)
-    Gs = ca.SX.sym("G", nx * nx)
-    t = _ldl_solve(lo, di, xs - xp, nx)
-    xb = x + ca.mtimes(ca.reshape(Gs, nx, nx), t)
+    # one backward stage (modified Bryson–Frazier): μ = A_iᵀ λ_{i+1}, x̂_i = x_i|i + P_i|i μ,
+    # λ_i = μ − Cᵀ(K_iᵀ μ − e_i)
+    lam = ca.SX.sym("lam_next", nx)
+    a_s = ca.SX.sym("A", len(varying))
+    Ab = ca.SX(nx, nx)
+    for a in range(nx):
+        for b in range(nx):
+            Ab[a, b] = Al[a, b]  # the constants (0 where structurally zero)
+    for k, (a, b) in enumerate(varying):
+        Ab[a, b] = a_s[k]
+    Ks, es = ca.SX.sym("K", nx * 2), ca.SX.sym("e", 2)
+    mu = ca.mtimes(Ab.T, lam)
+    xb = x + ca.mtimes(P, mu)
+    Km = ca.reshape(Ks, nx, 2)
+    c = ca.mtimes(Km.T, mu) - es
+    lam_i = ca.vertcat(mu[0] - c[0], mu[1] - c[1], mu[2:])
     out["bwd"] = ca.Function(
         f"{prefix}_kbwd",
-        [xs, xp, lo, di, Gs, x],
-        [xb],
-        ["xs_next", "x_pred", "L", "dinv", "G", "x"],
-        ["xs"],
+        [lam, a_s, Pp, x, Ks, es],
+        ca.cse([xb, lam_i]),
+        ["lam_next", "A", "P", "x", "K", "e"],
+        ["xs", "lam"],
     )
     return out

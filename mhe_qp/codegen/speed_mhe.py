@@ -263,7 +263,7 @@ def generate_speed_c(
         "N": str(N),
         "nx": nx,
         "np": n_packed(nx),
-        "nl": nx * (nx - 1) // 2,
+        "na": int(fns["bwd"].numel_in(1)),
         "iterations": meta["iterations"],
         "discretisation": model.discretisation,
         "q_text": ", ".join(repr(q) for q in meta["q_diag"]),
