@@ -310,3 +310,26 @@ def test_bench_c_set_shapes_the_speed_state_model_only():
     assert build("condensed", 2).horizon == 2
     with pytest.raises(InvalidParameterError, match=r"only nonlinear\.KEY=VALUE"):
         _builder(["mhe.horizon=3"])
+
+
+@pytest.mark.parametrize(
+    ("flux", "load"), [(False, False), (True, False), (False, True), (True, True)]
+)
+def test_kernel_step_and_jacobian_are_the_models(flux, load):
+    """The kernels' written-out f and ∂f/∂x equal the model's step_function (AD Jacobian)."""
+    import casadi as ca
+
+    from mhe_qp.codegen.speed_kernels import _exact_step_and_jacobian
+
+    model = get_builder("nonlinear")(5, flux_state=flux, load_state=load)
+    x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", 2)
+    step = ca.Function("step", [x, u], list(_exact_step_and_jacobian(model, x, u)))
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        xv = rng.normal(size=model.nx) * [4.0, 4.0, 3.0, 1500.0, *[0.2] * (model.nx - 4)]
+        uv = rng.normal(size=2) * 100.0
+        for got, want in zip(step(xv, uv), model.step_function(xv, uv), strict=True):
+            want = np.asarray(want)
+            np.testing.assert_allclose(
+                np.asarray(got), want, rtol=1e-12, atol=1e-12 * abs(want).max()
+            )

@@ -31,7 +31,10 @@ pieces: :func:`predict` (time update), :func:`update` (measurement update), :fun
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
+import numpy as np
 
 __all__ = ["kernel_functions", "n_packed", "packed_index"]
 
@@ -68,21 +71,110 @@ def _measurement_update(x: ca.SX, P: ca.SX, y: ca.SX, m: ca.SX, r: float, nx: in
     """
     s00, s01, s11 = P[0, 0] + r, P[0, 1], P[1, 1] + r
     det = s00 * s11 - s01 * s01
-    i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+    md = m / det
+    i00, i01, i11 = s11 * md, -s01 * md, s00 * md  # m S⁻¹
     nu0, nu1 = y[0] - x[0], y[1] - x[1]
     K = ca.SX(nx, 2)
     for a in range(nx):
-        K[a, 0] = m * (P[a, 0] * i00 + P[a, 1] * i01)
-        K[a, 1] = m * (P[a, 0] * i01 + P[a, 1] * i11)
+        K[a, 0] = P[a, 0] * i00 + P[a, 1] * i01
+        K[a, 1] = P[a, 0] * i01 + P[a, 1] * i11
     x_new = ca.vertcat(*[x[a] + (K[a, 0] * nu0 + K[a, 1] * nu1) for a in range(nx)])
     P_new = ca.SX(nx, nx)
     for a in range(nx):
         for b in range(a, nx):
             P_new[a, b] = P[a, b] - (K[a, 0] * P[0, b] + K[a, 1] * P[1, b])
             P_new[b, a] = P_new[a, b]
-    e = ca.vertcat(m * (i00 * nu0 + i01 * nu1), m * (i01 * nu0 + i11 * nu1))
+    e = ca.vertcat(i00 * nu0 + i01 * nu1, i01 * nu0 + i11 * nu1)
     piv = ca.vertcat(s00, det)
     return x_new, P_new, K, e, piv
+
+
+def _exact_step_and_jacobian(model, x: ca.SX, u: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """f(x, u) and A = ∂f/∂x of the ``exact`` model step, the derivatives written out.
+
+    f is :func:`formulations.nonlinear.step_expressions`' (the same operations); A is its
+    Jacobian from the complex form: with M(ω) = (e^{jωT_s} − E)/(a + jω) and
+    p = e^{jθ} M, ∂p/∂θ = j p and ∂M/∂ω = j (T_s e^{jωT_s} − M)/(a + jω) (the AD Jacobian
+    repeats the quotient rule through both parts). Checked against the model's
+    ``step_function`` by :func:`_check_step`.
+    """
+    motor, ts = model.motor, model.ts
+    flux, load = model.flux_state, bool(getattr(model, "load_state", False))
+    nx = model.nx
+    ia, ib, th, w = x[0], x[1], x[2], x[3]
+    psi = x[4] if flux else motor.psi_f
+    R, L = motor.R, motor.L
+    a = R / L
+    b = psi / L
+    ct, st = ca.cos(th), ca.sin(th)
+    E = math.exp(-a * ts)
+    G = (1.0 - E) / R
+    cw, sw = ca.cos(w * ts), ca.sin(w * ts)
+    den = a * a + w * w
+    m_re = ((cw - E) * a + sw * w) / den
+    m_im = (sw * a - (cw - E) * w) / den
+    p_re = ct * m_re - st * m_im
+    p_im = st * m_re + ct * m_im
+    ia_n = E * ia + G * u[0] + b * w * p_im
+    ib_n = E * ib + G * u[1] - b * w * p_re
+    # ∂M/∂ω = j q, q = (T_s e^{jωT_s} − M)/(a + jω); e^{jθ} ∂M/∂ω = j e^{jθ} q = r
+    d_re, d_im = ts * cw - m_re, ts * sw - m_im
+    q_re = (d_re * a + d_im * w) / den
+    q_im = (d_im * a - d_re * w) / den
+    r_re = -(ct * q_im + st * q_re)
+    r_im = ct * q_re - st * q_im
+    bw = b * w
+    A = ca.SX(nx, nx)
+    A[0, 0] = E
+    A[1, 1] = E
+    A[0, 2] = bw * p_re
+    A[1, 2] = bw * p_im
+    A[0, 3] = b * p_im + bw * r_im
+    A[1, 3] = -(b * p_re + bw * r_re)
+    A[2, 2] = 1.0
+    A[2, 3] = ts
+    A[3, 3] = 1.0
+    for k in range(4, nx):
+        A[k, k] = 1.0
+    if flux:
+        A[0, 4] = w * p_im / L
+        A[1, 4] = -(w * p_re / L)
+    if load:
+        t_load = x[5 if flux else 4]
+        p = motor.pole_pairs
+        iq = -ia * st + ib * ct
+        w_n = w + ts * p * (1.5 * p * psi * iq - t_load) / motor.J
+        c = ts * p * 1.5 * p / motor.J
+        cpsi = c * psi
+        A[3, 0] = -(cpsi * st)
+        A[3, 1] = cpsi * ct
+        A[3, 2] = -(cpsi * (ia * ct + ib * st))
+        if flux:
+            A[3, 4] = c * iq
+        A[3, nx - 1] = -(ts * p / motor.J)
+    else:
+        w_n = w
+    out = [ia_n, ib_n, th + w * ts, w_n]
+    if flux:
+        out.append(psi)
+    if load:
+        out.append(t_load)
+    return ca.vertcat(*out), A
+
+
+def _check_step(model, step: ca.Function) -> None:
+    """Raise if ``step`` (x, u) → (f, A) is not the model's ``step_function`` (rel. 1e-10)."""
+    rng = np.random.default_rng(0)
+    nx = model.nx
+    for _ in range(8):
+        x = rng.normal(size=nx) * [5.0, 5.0, 3.0, 800.0, *[0.1] * (nx - 4)]
+        uu = rng.normal(size=2) * 50.0
+        for got, want in zip(step(x, uu), model.step_function(x, uu), strict=True):
+            got, want = np.asarray(got), np.asarray(want)
+            if not np.allclose(got, want, rtol=1e-10, atol=1e-10 * np.abs(want).max()):
+                raise AssertionError(
+                    "the kernels' step and Jacobian differ from the model's step_function"
+                )
 
 
 def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
@@ -112,9 +204,18 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
     Pp = ca.SX.sym("P", npk)
     P = _unpack(Pp, nx)
 
-    def f_and_A(z):
-        fz, Az = model.step_function(z, u)  # the model's own step and Jacobian, inlined
-        return fz, Az
+    if model.discretisation == "exact":
+        zs = ca.SX.sym("z", nx)
+        fz, Az = _exact_step_and_jacobian(model, zs, u)
+        _check_step(model, ca.Function("step", [zs, u], [fz, Az]))
+
+        def f_and_A(z):
+            return _exact_step_and_jacobian(model, z, u)
+    else:
+
+        def f_and_A(z):
+            fz, Az = model.step_function(z, u)  # the model's own step and Jacobian, inlined
+            return fz, Az
 
     def propagate(A, Pm):
         """A Pm Aᵀ + Q: the upper triangle formed once, mirrored (a symmetric expression)."""
@@ -128,10 +229,14 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
 
     out = {}
     fx, Ax = f_and_A(x)
-    out["model"] = ca.Function(f"{prefix}_kmodel", [x, u], [fx], ["x", "u"], ["f"])
+    out["model"] = ca.Function(f"{prefix}_kmodel", [x, u], ca.cse([fx]), ["x", "u"], ["f"])
     Pn = propagate(Ax, P)
     out["predict"] = ca.Function(
-        f"{prefix}_kpredict", [x, Pp, u], [fx, _pack(Pn, nx)], ["x", "P", "u"], ["f", "P_next"]
+        f"{prefix}_kpredict",
+        [x, Pp, u],
+        ca.cse([fx, _pack(Pn, nx)]),
+        ["x", "P", "u"],
+        ["f", "P_next"],
     )
     xu, Pu, Ku, eu, pu = _measurement_update(x, P, y, m, r, nx)
     out["update"] = ca.Function(

@@ -4,9 +4,10 @@ What is generated for a built :class:`formulations.nonlinear.NonlinearModel`:
 
 ``<prefix>_casadi.c/.h``
     The kernels of :mod:`mhe_qp.codegen.speed_kernels`, generated with
-    ``CodeGenerator(with_header=True)``: the model step f(x, u) and its Jacobian (the model's
-    own ``step_function``, inlined), the EKF time and measurement updates, the gate, and one
-    forward and one backward stage of the window solve.
+    ``CodeGenerator(with_header=True)``: the model step f(x, u) and its Jacobian (written out
+    for ``exact`` and checked against the model's ``step_function`` when generated; the
+    ``step_function`` itself, inlined, for ``euler``), the EKF time and measurement updates,
+    the gate, and one forward and one backward stage of the window solve.
 ``<prefix>.h/.c``
     :class:`mhe_qp.speed_mhe.SpeedStateMhe` written out (template ``speed_mhe.c.j2``): sample 0
     sets the measured states, the window grows to N + 1 samples, the arrival EKF runs N samples
