@@ -333,3 +333,50 @@ def test_kernel_step_and_jacobian_are_the_models(flux, load):
             np.testing.assert_allclose(
                 np.asarray(got), want, rtol=1e-12, atol=1e-12 * abs(want).max()
             )
+
+
+@pytest.mark.parametrize("f32", [False, True], ids=["double", "float"])
+def test_forward_stage_sincos_is_libms_to_an_ulp_or_two(f32, tmp_path):
+    """The template's mhe_sincos (θ and ωT_s of the forward stage) against double libm."""
+    import re
+
+    model = get_builder("nonlinear")(2)
+    generate_speed_c(model, tmp_path / "pkg", float32=f32)
+    src = (tmp_path / "pkg" / "mhe.c").read_text()
+    fn = re.search(r"static void mhe_sincos.*?\n}\n", src, re.S).group(0)
+    defs = "\n".join(ln for ln in src.splitlines() if ln.startswith("#define CG_TRIG_MAX"))
+    real = "float" if f32 else "double"
+    (tmp_path / "t.c").write_text(
+        f"""#include <math.h>
+#include <stdio.h>
+typedef {real} real_t;
+{defs}
+{fn}
+int main(void)
+{{
+    double es = 0, ec = 0;
+    long i;
+    for (i = -1000000; i <= 1000000; ++i) {{ /* |a| up to 170 rad, and beyond CG_TRIG_MAX */
+        real_t a = (real_t)(i * 1.7e-4 + (i % 7 == 0 ? i * 0.1 : 0)), s, c;
+        mhe_sincos(a, &s, &c);
+        if (fabs((double)s - sin((double)a)) > es) es = fabs((double)s - sin((double)a));
+        if (fabs((double)c - cos((double)a)) > ec) ec = fabs((double)c - cos((double)a));
+    }}
+    printf("%.17g %.17g\\n", es, ec);
+    return 0;
+}}
+"""
+    )
+    subprocess.run(
+        ["cc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "t.c", "-lm"],
+        cwd=tmp_path,
+        check=True,
+    )
+    es, ec = map(
+        float,
+        subprocess.run(
+            ["./a.out"], cwd=tmp_path, capture_output=True, text=True, check=True
+        ).stdout.split(),
+    )
+    tol = 2.4e-7 if f32 else 2.3e-16  # two ulps of 1
+    assert es < tol and ec < tol

@@ -20,7 +20,8 @@ window — and a backward modified Bryson–Frazier pass, O(N) in nx × nx block
 states; in exact arithmetic this is the QP's minimiser (the KKT system's solution; the noise w_i
 is not needed by the estimator and is not formed). Only the 2 × 2 innovation covariance S is
 inverted, never a predicted covariance. Each stage is one generated Function: the model step f
-and its Jacobian (sin, cos of θ and ωT_s) with the measurement update, CSE'd and with the
+and its Jacobian (sin, cos of θ and ωT_s, an input of the ``exact`` forward stage that the C
+computes with its own reduction and polynomials) with the measurement update, CSE'd and with the
 sparsity of ∂f/∂x and the constants (e^{−aT_s}, T_s) folded at generation time (the backward
 stage takes only the entries of A_i that are not constants). A P Aᵀ is formed as its upper
 triangle. Covariances are packed upper triangles, row by row.
@@ -89,8 +90,13 @@ def _measurement_update(x: ca.SX, P: ca.SX, y: ca.SX, m: ca.SX, r: float, nx: in
     return x_new, P_new, K, e, piv
 
 
-def _exact_step_and_jacobian(model, x: ca.SX, u: ca.SX) -> tuple[ca.SX, ca.SX]:
+def _exact_step_and_jacobian(
+    model, x: ca.SX, u: ca.SX, trig: ca.SX | None = None
+) -> tuple[ca.SX, ca.SX]:
     """f(x, u) and A = ∂f/∂x of the ``exact`` model step, the derivatives written out.
+
+    ``trig`` = (cos θ, sin θ, cos ωT_s, sin ωT_s) given by the caller (the generated C computes
+    them, see ``mhe_sincos``); None: cos and sin of x here.
 
     f is :func:`formulations.nonlinear.step_expressions`' (the same operations); A is its
     Jacobian from the complex form: with M(ω) = (e^{jωT_s} − E)/(a + jω) and
@@ -106,10 +112,12 @@ def _exact_step_and_jacobian(model, x: ca.SX, u: ca.SX) -> tuple[ca.SX, ca.SX]:
     R, L = motor.R, motor.L
     a = R / L
     b = psi / L
-    ct, st = ca.cos(th), ca.sin(th)
+    if trig is None:
+        ct, st, cw, sw = ca.cos(th), ca.sin(th), ca.cos(w * ts), ca.sin(w * ts)
+    else:
+        ct, st, cw, sw = trig[0], trig[1], trig[2], trig[3]
     E = math.exp(-a * ts)
     G = (1.0 - E) / R
-    cw, sw = ca.cos(w * ts), ca.sin(w * ts)
     den = a * a + w * w
     m_re = ((cw - E) * a + sw * w) / den
     m_im = (sw * a - (cw - E) * w) / den
@@ -192,8 +200,9 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
     dict of ca.Function
         ``model`` (x, u) → f; ``predict`` (x, P, u) → (f, A P Aᵀ + Q); ``update``
         (x, P, y, m) → (x, P measured, K, e, (S₀₀, det S)); ``gate`` (y, x, P) → (d²,
-        P measured); ``fwd`` (x_i|i, P_i|i, X_lin,i, u_i, y_{i+1}, m_{i+1}) → (x_{i+1|i+1},
-        P_{i+1|i+1}, K_{i+1}, e_{i+1}, (S₀₀, det S), the non-constant entries of A_i);
+        P measured); ``fwd`` (x_i|i, P_i|i, X_lin,i, u_i, y_{i+1}, m_{i+1}, and with
+        ``exact`` the cos, sin of θ and ωT_s at X_lin,i) → (the non-constant entries of A_i,
+        (S₀₀, det S), e_{i+1}, K_{i+1}, P_{i+1|i+1}, x_{i+1|i+1});
         ``bwd`` (λ_{i+1}, A_i's entries, P_i|i, x_i|i, K_i, e_i) → (x̂_i, λ_i).
     """
     nx, npk = model.nx, n_packed(model.nx)
@@ -256,8 +265,14 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
         f"{prefix}_kgate", [y, x, Pp], [d2, _pack(Pg, nx)], ["y", "x", "P"], ["d2", "P_upd"]
     )
     # one forward stage of the window; the entries of A_i that are not constants go out for
-    # the backward pass
-    fl, Al = f_and_A(xl)
+    # the backward pass. With ``exact``, cos and sin of θ and ωT_s at X_lin,i are an input.
+    trig = ca.SX.sym("trig", 4)
+    if model.discretisation == "exact":
+        fl, Al = _exact_step_and_jacobian(model, xl, u, trig)
+        fwd_in, fwd_names = [x, Pp, xl, u, y, m, trig], ["x", "P", "x_lin", "u", "y", "m", "trig"]
+    else:
+        fl, Al = f_and_A(xl)
+        fwd_in, fwd_names = [x, Pp, xl, u, y, m], ["x", "P", "x_lin", "u", "y", "m"]
     Pm = propagate(Al, P)
     xm = fl + ca.mtimes(Al, x - xl)
     xn, Pn2, Kn, en, pn = _measurement_update(xm, Pm, y, m, r, nx)
@@ -267,9 +282,9 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
     # then spills less in this, the largest kernel (-4 % instructions per stage on x86-64)
     out["fwd"] = ca.Function(
         f"{prefix}_kfwd",
-        [x, Pp, xl, u, y, m],
+        fwd_in,
         ca.cse([a_nz, pn, en, ca.vec(Kn), _pack(Pn2, nx), xn]),
-        ["x", "P", "x_lin", "u", "y", "m"],
+        fwd_names,
         ["A", "s_piv", "e_next", "K_next", "P_next", "x_next"],
         {"live_variables": False},
     )

@@ -178,6 +178,42 @@ def _command(meta: dict) -> str:
     return " ".join(parts)
 
 
+def _trig_subs(on: bool, float32: bool) -> dict:
+    """The constants of the template's ``mhe_sincos`` (``c_trig``: the forward stage's cos, sin).
+
+    π/2 in parts of few significant bits (fdlibm's 33-bit ``pio2_1`` and its tail in double,
+    Cephes' three-part split in float), so that k·part is exact for |a| < ``trig_max``; the
+    Taylor coefficients (−1)^j/(2j+1)! and (−1)^j/(2j)! up to the degree whose remainder on
+    [−π/4, π/4] is below a tenth of an ulp (17 and 16 in double, 11 and 10 in float).
+    """
+    if not on:
+        return {"c_trig": False}
+    if float32:
+        pio2 = (1.5703125, 4.837512969970703125e-4, 7.54978995489188216e-8)
+        trig_max, n_sin, n_cos = 8192.0, 5, 5
+    else:
+        pio2 = (1.57079632673412561417, 6.07710050650619224932e-11)
+        trig_max, n_sin, n_cos = 65536.0, 8, 8
+
+    def horner(coef: list[float]) -> str:
+        text = f"(real_t){_lit(coef[-1])}"
+        for c in reversed(coef[:-1]):
+            text = f"(real_t){_lit(c)} + z * ({text})"
+        return text
+
+    sin_c = [(-1) ** j / math.factorial(2 * j + 1) for j in range(1, n_sin + 1)]
+    # cos = 1 − z (1/2 − z (1/24 − z/720 + …)): the coefficients of the inner bracket
+    cos_c = [(-1) ** j / math.factorial(2 * j) for j in range(2, n_cos + 1)]
+    return {
+        "c_trig": True,
+        "pio2": [_lit(c) for c in pio2],
+        "trig_max": _lit(trig_max),
+        "two_over_pi": _lit(2.0 / math.pi),
+        "sin_poly": horner(sin_c),
+        "cos_poly": horner(cos_c),
+    }
+
+
 def generate_speed_c(
     model,
     out_dir: str | Path,
@@ -324,6 +360,7 @@ def generate_speed_c(
         "m4": m4_own,
         "m4_table": m4_rows,
         "solver": "kalman-rts",
+        **_trig_subs(model.discretisation == "exact", float32),
     }
 
     full_meta = write_package(
