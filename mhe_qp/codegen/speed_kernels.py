@@ -198,7 +198,8 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
     Returns
     -------
     dict of ca.Function
-        ``model`` (x, u) → f; ``predict`` (x, P, u) → (f, A P Aᵀ + Q); ``update``
+        ``model`` (x, u) → f; ``predict`` (x, P, u) → (f, A P Aᵀ + Q) (both with the trig
+        input as ``fwd``'s); ``update``
         (x, P, y, m) → (x, P measured, K, e, (S₀₀, det S)); ``gate`` (y, x, P) → (d²,
         P measured); ``fwd`` (x_i|i, P_i|i, X_lin,i, u_i, y_{i+1}, m_{i+1}, and with
         ``exact`` the cos, sin of θ and ωT_s at X_lin,i) → (the non-constant entries of A_i,
@@ -237,14 +238,20 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
         return Pn
 
     out = {}
-    fx, Ax = f_and_A(x)
-    out["model"] = ca.Function(f"{prefix}_kmodel", [x, u], ca.cse([fx]), ["x", "u"], ["f"])
+    # with ``exact``, cos and sin of θ and ωT_s at x (X_lin,i in fwd) are an input
+    trig = ca.SX.sym("trig", 4)
+    exact = model.discretisation == "exact"
+    tr_in, tr_name = ([trig], ["trig"]) if exact else ([], [])
+    fx, Ax = _exact_step_and_jacobian(model, x, u, trig) if exact else f_and_A(x)
+    out["model"] = ca.Function(
+        f"{prefix}_kmodel", [x, u, *tr_in], ca.cse([fx]), ["x", "u", *tr_name], ["f"]
+    )
     Pn = propagate(Ax, P)
     out["predict"] = ca.Function(
         f"{prefix}_kpredict",
-        [x, Pp, u],
+        [x, Pp, u, *tr_in],
         ca.cse([fx, _pack(Pn, nx)]),
-        ["x", "P", "u"],
+        ["x", "P", "u", *tr_name],
         ["f", "P_next"],
     )
     xu, Pu, Ku, eu, pu = _measurement_update(x, P, y, m, r, nx)
@@ -266,13 +273,9 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
     )
     # one forward stage of the window; the entries of A_i that are not constants go out for
     # the backward pass. With ``exact``, cos and sin of θ and ωT_s at X_lin,i are an input.
-    trig = ca.SX.sym("trig", 4)
-    if model.discretisation == "exact":
-        fl, Al = _exact_step_and_jacobian(model, xl, u, trig)
-        fwd_in, fwd_names = [x, Pp, xl, u, y, m, trig], ["x", "P", "x_lin", "u", "y", "m", "trig"]
-    else:
-        fl, Al = f_and_A(xl)
-        fwd_in, fwd_names = [x, Pp, xl, u, y, m], ["x", "P", "x_lin", "u", "y", "m"]
+    fl, Al = _exact_step_and_jacobian(model, xl, u, trig) if exact else f_and_A(xl)
+    fwd_in = [x, Pp, xl, u, y, m, *tr_in]
+    fwd_names = ["x", "P", "x_lin", "u", "y", "m", *tr_name]
     Pm = propagate(Al, P)
     xm = fl + ca.mtimes(Al, x - xl)
     xn, Pn2, Kn, en, pn = _measurement_update(xm, Pm, y, m, r, nx)
