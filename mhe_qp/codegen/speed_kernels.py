@@ -203,7 +203,7 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
         (x, P, y, m) → (x, P measured, K, e, (S₀₀, det S)); ``gate`` (y, x, P) → (d²,
         P measured); ``fwd`` (x_i|i, P_i|i, X_lin,i, u_i, y_{i+1}, m_{i+1}, and with
         ``exact`` the cos, sin of θ and ωT_s at X_lin,i) → (the non-constant entries of A_i,
-        (S₀₀, det S), e_{i+1}, K_{i+1}, P_{i+1|i+1}, x_{i+1|i+1});
+        e_{i+1}, K_{i+1}, P_{i+1|i+1}, (S₀₀, det S), x_{i+1|i+1});
         ``bwd`` (λ_{i+1}, A_i's entries, P_i|i, x_i|i, K_i, e_i) → (x̂_i, λ_i).
     """
     nx, npk = model.nx, n_packed(model.nx)
@@ -282,13 +282,14 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
     varying = [(a, b) for b in range(nx) for a in range(nx) if not Al[a, b].is_constant()]
     a_nz = ca.vertcat(*[Al[a, b] for a, b in varying])
     # outputs in this order and one C variable per operation (live_variables off): gcc -O3
-    # then spills less in this, the largest kernel (-4 % instructions per stage on x86-64)
+    # then spills less in this, the largest kernel (-6 % instructions per stage on x86-64; the
+    # best of the 720 orders of the six outputs)
     out["fwd"] = ca.Function(
         f"{prefix}_kfwd",
         fwd_in,
-        ca.cse([a_nz, pn, en, ca.vec(Kn), _pack(Pn2, nx), xn]),
+        ca.cse([a_nz, en, ca.vec(Kn), _pack(Pn2, nx), pn, xn]),
         fwd_names,
-        ["A", "s_piv", "e_next", "K_next", "P_next", "x_next"],
+        ["A", "e_next", "K_next", "P_next", "s_piv", "x_next"],
         {"live_variables": False},
     )
     # one backward stage (modified Bryson–Frazier): μ = A_iᵀ λ_{i+1}, x̂_i = x_i|i + P_i|i μ,
