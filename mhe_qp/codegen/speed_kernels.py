@@ -281,16 +281,16 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
     xn, Pn2, Kn, en, pn = _measurement_update(xm, Pm, y, m, r, nx)
     varying = [(a, b) for b in range(nx) for a in range(nx) if not Al[a, b].is_constant()]
     a_nz = ca.vertcat(*[Al[a, b] for a, b in varying])
-    # outputs in this order and one C variable per operation (live_variables off): gcc -O3
-    # then spills less in this, the largest kernel (-6 % instructions per stage on x86-64; the
-    # best of the 720 orders of the six outputs)
+    # the outputs in this order (CasADi computes them in it): gcc -O3 then spills less in
+    # this, the largest kernel (-10 % of its instructions on x86-64 against x_next first).
+    # live_variables stays on: off, it schedules a little better but declares a work array of
+    # one entry per operation (583 reals in every state for no use)
     out["fwd"] = ca.Function(
         f"{prefix}_kfwd",
         fwd_in,
         ca.cse([a_nz, en, ca.vec(Kn), _pack(Pn2, nx), pn, xn]),
         fwd_names,
         ["A", "e_next", "K_next", "P_next", "s_piv", "x_next"],
-        {"live_variables": False},
     )
     # one backward stage (modified Bryson–Frazier): μ = A_iᵀ λ_{i+1}, x̂_i = x_i|i + P_i|i μ,
     # λ_i = μ − Cᵀ(K_iᵀ μ − e_i)
