@@ -244,7 +244,7 @@ MEASURED_M4F: dict[str, dict[int, int]] = {
     "noise": {1: 826, 2: 1862, 5: 3775, 10: 6958, 20: 13341},
     # the speed-state MHE (codegen.speed_mhe) with the ψ_f and load-torque states, no gate
     # (what bench-c builds for it), same command and tools
-    "nonlinear": {1: 3415, 2: 5253, 5: 10337, 10: 18861, 20: 35915},
+    "nonlinear": {1: 2745, 2: 4114, 5: 7861, 10: 14156, 20: 26722},
 }
 
 
