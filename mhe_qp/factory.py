@@ -79,13 +79,13 @@ def build_estimator(
             u_max=u_max,
         )
 
+    check_config(config, backend)
     m = config.mhe
     info = formulation_info(m.formulation)
     if info.kind == "nonlinear":
         return _build_speed_state(config, info, backend, T, i_max, u_max)
     weights = info.resolve_weights(m.weights)
     if backend == "c":
-        check_c_backend(config)
         return _c_estimator(
             info.build,
             m.horizon,
@@ -97,10 +97,6 @@ def build_estimator(
             pll=config.pll,
             i_max=i_max,
             u_max=u_max,
-        )
-    if m.float32:
-        raise InvalidParameterError(
-            "mhe.float32 applies to backend c only (the python backend is double)"
         )
     solver = info.default_solver if m.solver == "auto" else m.solver
     a = config.arrival
@@ -126,8 +122,9 @@ def build_estimator(
 
 def nonlinear_model_options(nl: NonlinearConfig) -> dict:
     """The keyword arguments of a nonlinear formulation's builder from ``[nonlinear]``."""
-    keys = ("q_diag", "r_var", "p0_diag", "flux_state", "q_psi", "p0_psi")
-    return {k: getattr(nl, k) for k in (*keys, "load_state", "q_load", "p0_load")}
+    keys = ("q_diag", "r_var", "p0_diag", "flux_state", "q_psi", "p0_psi", "load_state",
+            "q_load", "p0_load")  # fmt: skip
+    return {k: getattr(nl, k) for k in keys}
 
 
 def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max: float):
@@ -135,10 +132,8 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
     from mhe_qp.speed_mhe import SpeedStateMhe
 
     m, nl = config.mhe, config.nonlinear
-    _check_speed_state(config, info.name, backend)
     weights = nonlinear_model_options(nl)
     if backend == "c":
-        check_c_backend(config)
         return _c_estimator(
             info.build,
             m.horizon,
@@ -170,15 +165,13 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
     )
 
 
-def _check_speed_state(config: EstimatorConfig, name: str, backend: str) -> None:
+def _check_speed_state(config: EstimatorConfig, name: str) -> None:
     """Refuse the options the speed-state MHE does not have (they would silently do nothing)."""
     if config.mhe.weights:
         raise InvalidParameterError(
             f"formulation {name!r} has no mhe.weights; its options are the "
             "[nonlinear] table (q_diag, r_var, p0_diag, flux_state, …)"
         )
-    if config.mhe.float32 and backend != "c":
-        raise InvalidParameterError("mhe.float32 applies to backend c only")
     if config.arrival.mode != "fixed":
         raise InvalidParameterError(
             f"arrival.mode does not apply to formulation {name!r} (its arrival prior is "
@@ -187,28 +180,32 @@ def _check_speed_state(config: EstimatorConfig, name: str, backend: str) -> None
     _check_no_pll(config, name)
 
 
-def check_config(config: EstimatorConfig) -> None:
+def check_config(config: EstimatorConfig, backend: str | None = None) -> None:
     """Refuse, without building anything, a configuration no backend can build.
 
-    The checks :func:`build_estimator` makes before its (slower) build: the formulation
-    exists; the speed-state MHE gets no ``[pll]``, ``mhe.weights`` or Kalman arrival; a QP
-    formulation's weights are its own; ``mhe.float32`` only with the C backend; and
-    :func:`check_c_backend` for ``backend = "c"``. Used by ``mhe-qp config show``.
+    The checks :func:`build_estimator` makes before its (slower) build, and ``mhe-qp config
+    show`` before it writes a file: the formulation exists; the speed-state MHE gets no
+    ``[pll]``, ``mhe.weights`` or Kalman arrival; a QP formulation's weights are its own;
+    ``mhe.float32`` only with the C backend; and :func:`check_c_backend` for the C backend
+    (``backend``, default ``config.backend``).
 
     Raises
     ------
     FormulationNotFoundError, InvalidParameterError
         Naming the option that cannot be built.
     """
+    backend = config.backend if backend is None else backend
     if config.kind == "mhe":
         info = formulation_info(config.mhe.formulation)
         if info.kind == "nonlinear":
-            _check_speed_state(config, info.name, config.backend)
+            _check_speed_state(config, info.name)
         else:
             info.resolve_weights(config.mhe.weights)
-            if config.mhe.float32 and config.backend != "c":
-                raise InvalidParameterError("mhe.float32 applies to backend c only")
-    if config.backend == "c":
+        if config.mhe.float32 and backend != "c":
+            raise InvalidParameterError(
+                "mhe.float32 applies to backend c only (the python backend is double)"
+            )
+    if backend == "c":
         check_c_backend(config)
 
 

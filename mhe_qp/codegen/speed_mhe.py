@@ -166,8 +166,8 @@ def _command(meta: dict) -> str:
         "p0_diag": repr(list(p0[:4])),
         "r_var": repr(meta["r_var"]),
     }
-    extra = [k for k in ("psi", "load") if meta[f"{'flux' if k == 'psi' else 'load'}_state"]]
-    for i, k in enumerate(extra, start=4):
+    extra = [k for k, flag in (("psi", "flux_state"), ("load", "load_state")) if meta[flag]]
+    for i, k in enumerate(extra, start=4):  # their q and p0 follow the four base entries
         opts[f"q_{k}"], opts[f"p0_{k}"] = repr(q[i]), repr(p0[i])
     opts["gate"] = repr(meta["gate"] or 0.0)
     opts["gate_max_skips"] = str(meta["gate_max_skips"])
