@@ -289,10 +289,14 @@ def metrics(th: np.ndarray, w: np.ndarray, log: Log, events: Sequence[float]) ->
 
 
 # ---------------------------------------------------------------- estimators
+def _swap_theta_omega(v: Sequence[float]) -> list[float]:
+    """[i_α, i_β, a, b] → [i_α, i_β, b, a]: the EKF's [.., ω, θ] order ↔ the MHE's [.., θ, ω]."""
+    return [v[0], v[1], v[3], v[2]]
+
+
 def _ekf_config(q_diag: Sequence[float], **over) -> EstimatorConfig:
     """The EKF with ``q_diag`` and the default MHE's P₀ (so both start equally unsure)."""
-    p = EstimatorConfig().nonlinear.p0_diag  # [i_α, i_β, θ, ω] → the EKF's [i_α, i_β, ω, θ]
-    p0 = [p[0], p[1], p[3], p[2]]
+    p0 = _swap_theta_omega(EstimatorConfig().nonlinear.p0_diag)
     return apply_overrides(
         EstimatorConfig(),
         {"kind": "ekf", "ekf.q_diag": list(q_diag), "ekf.p0_diag": p0, **over},
@@ -364,7 +368,7 @@ def estimator_configs(ekf_q: Sequence[float]) -> dict[str, EstimatorConfig]:
     base = EstimatorConfig()
     q = list(ekf_q)
     ekf_model = {
-        "nonlinear.q_diag": [q[0], q[1], q[3], q[2]],
+        "nonlinear.q_diag": _swap_theta_omega(q),
         "nonlinear.r_var": base.ekf.r_var,
         "nonlinear.flux_state": False,
         "nonlinear.load_state": False,
