@@ -26,8 +26,16 @@ Cases (:func:`cases`): 1000 rpm with a 0.5 N·m load step; 500 → 700 → 500 r
 motor (3 pole pairs, other R, L, ψ_f, J) sampled at 8 kHz; 2 µs inverter dead time at 300 rpm; a
 current-sensor offset (+50 mA on a, −30 mA on b) and gain error (+3 % on b) at 500 rpm; current
 glitches on the 1000 rpm log (single-sample ±3 A spikes every 20 ms, 3-sample bursts every
-50 ms, 5-sample dropouts to zero every 70 ms). Seeds fixed (:data:`SEED` for every log and
-fault).
+50 ms, 5-sample dropouts to zero every 70 ms).
+
+Seeds: every case is run once per noise seed of :data:`SEEDS` (8; glitches drawn from the same
+seed) and its metrics are pooled (:func:`_pool`: rms as the root of the mean square over the
+seeds, θ max and the convergence time of the worst seed). One noise draw is not enough: on
+seed 1 alone the default MHE had no start-up failure, on seeds 5 and 8 it has. A seed on which
+the sensored drive itself loses control is left out of that case (``seeds`` in the JSON).
+
+Bound: :func:`theta_bound`, the Cramér–Rao bound on θ along each clean log (what an estimator
+that knew the exact plant and noise could expect at best), pooled the same way.
 
 Estimators (:func:`estimator_configs`), each an :class:`~mhe_qp.config.EstimatorConfig` built by
 :func:`mhe_qp.factory.build_estimator` with the case's motor model and T_s: the EKF tuned on the
@@ -53,7 +61,7 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -103,7 +111,11 @@ SENSOR_GAIN_B = 1.03
 #: The second motor: 3 pole pairs, another R, L, ψ_f, J; sampled at 8 kHz.
 MOTOR2 = MotorParams(R=0.9, L=2.0e-3, psi_f=0.075, pole_pairs=3, J=3.0e-4, rated_rpm=3000.0)
 TS2 = 1.25e-4
-SEED = 1
+#: The noise seeds of every case: the battery runs each case once per seed and pools the
+#: metrics (a single noise draw hides start-up failures that another shows). The EKF is tuned
+#: on the first seed alone, as the default MHE was, so the other seeds are held out for both.
+SEEDS = (1, 2, 3, 4, 5, 6, 7, 8)
+SEED = SEEDS[0]
 _RPM = 60.0 / (2.0 * math.pi)
 
 
@@ -129,6 +141,8 @@ class Log:
     omega_e: np.ndarray
     ts: float
     pole_pairs: int
+    i_true: np.ndarray | None = None  # the plant's currents (A), for the bound
+    t_load: np.ndarray | None = None  # the load torque (N·m), for the bound
 
 
 def _drive(
@@ -201,10 +215,10 @@ def cases(quick: bool = False) -> list[Case]:
     ]
 
 
-def _glitch(i: np.ndarray, ts: float) -> np.ndarray:
+def _glitch(i: np.ndarray, ts: float, seed: int = SEED) -> np.ndarray:
     """Spikes, bursts and dropouts (seeded) on a copy of the measured currents."""
     i = i.copy()
-    rng = np.random.default_rng(SEED)
+    rng = np.random.default_rng(seed)
     n = i.shape[0]
     every = round(SPIKE_EVERY_S / ts)
     for k in range(every // 2, n, every):
@@ -219,6 +233,11 @@ def _glitch(i: np.ndarray, ts: float) -> np.ndarray:
     return i
 
 
+def with_seed(case: Case, seed: int) -> Case:
+    """The case with its drive's noise (and glitches) drawn from ``seed``."""
+    return replace(case, config=replace(case.config, seed=int(seed)))
+
+
 def make_log(case: Case) -> Log:
     """Run the drive closed on the true angle and record what a bench logger sees."""
     r = simulate_drive(case.config, {}, "true")
@@ -229,8 +248,74 @@ def make_log(case: Case) -> Log:
         i = i + np.asarray(SENSOR_OFFSET_A)
         i[:, 1] = SENSOR_GAIN_B * i[:, 1]
     if "glitches" in case.faults:
-        i = _glitch(i, case.config.ts)
-    return Log(i, r.u_ab, r.theta, r.omega, case.config.ts, case.config.motor.pole_pairs)
+        i = _glitch(i, case.config.ts, case.config.seed)
+    return Log(
+        i,
+        r.u_ab,
+        r.theta,
+        r.omega,
+        case.config.ts,
+        case.config.motor.pole_pairs,
+        np.asarray(r.i_ab, dtype=float),
+        np.asarray(r.load, dtype=float),
+    )
+
+
+#: Process noise of the bound's model per step, diag over [i_α, i_β, θ, ω, T_L]: the plant has
+#: none; this only keeps the recursion regular (÷ 100 moves the battery's bounds by < 5 %).
+BOUND_Q = (1e-12, 1e-12, 1e-16, 1e-10, 1e-12)
+
+
+def theta_bound(case: Case, log: Log) -> dict | None:
+    """The Cramér–Rao bound on θ along the log's true trajectory (None for a faulty log).
+
+    The posterior Cramér–Rao bound of Tichavský, Muravchik & Nehorai (1998) for additive
+    Gaussian noise, with the Jacobians taken along the logged (true) trajectory: the
+    covariance recursion of an EKF that knows the exact plant — the true motor, the state
+    [i_α, i_β, θ, ω, T_L] with the mechanical model and a constant unknown load, no process
+    noise (:data:`BOUND_Q`), the true current noise (σ² + lsb²/12) — started from the default
+    MHE's P₀. No estimator can expect a smaller θ error on this log: its mean-square error is
+    at least the bound's variance. Only for logs whose plant and sensor are that model: not
+    with dead time, sensor faults or glitches (the estimators' own motor model does not enter).
+
+    Returns
+    -------
+    dict or None
+        ``theta_rms`` (°, the root of the mean bound variance after :data:`CONVERGENCE_S`),
+        ``events`` (the same over each event window, as :func:`metrics`) and
+        ``event_theta_rms`` (the largest of those).
+    """
+    from mhe_qp.formulations.nonlinear import NonlinearModel
+
+    cfg = case.config
+    if case.faults or cfg.dead_time > 0.0 or log.i_true is None or log.t_load is None:
+        return None
+    nl = EstimatorConfig().nonlinear
+    p0 = np.array([*nl.p0_diag, nl.p0_load], dtype=float)
+    r = cfg.noise_std**2 + cfg.adc_lsb**2 / 12.0
+    model = NonlinearModel(1, cfg.motor, log.ts, "exact", False, BOUND_Q, r, p0, load_state=True)
+    X = np.column_stack([log.i_true, log.theta_e, log.omega_e, log.t_load])
+    _, A = model.step(X[:-1], log.u[:-1])  # x_k → x_{k+1} under u_k
+    P, Q, R = np.diag(p0), np.diag(BOUND_Q), r * np.eye(2)
+    var = np.empty(X.shape[0])
+    for k in range(X.shape[0]):
+        if k:
+            P = A[k - 1] @ P @ A[k - 1].T + Q
+        K = P[:, :2] @ np.linalg.inv(P[:2, :2] + R)
+        P = P - K @ P[:2, :]
+        P = 0.5 * (P + P.T)
+        var[k] = P[2, 2]
+    var = np.degrees(np.degrees(var))  # rad² → °²
+    k0 = round(CONVERGENCE_S / log.ts)
+    ev = []
+    for t in case.events:
+        s = slice(round(t / log.ts), round((t + EVENT_S) / log.ts))
+        ev.append({"t": t, "theta_rms": float(np.sqrt(var[s].mean()))})
+    return {
+        "theta_rms": float(np.sqrt(var[k0:].mean())),
+        "events": ev,
+        "event_theta_rms": max((e["theta_rms"] for e in ev), default=math.nan),
+    }
 
 
 def run_estimator(est, log: Log) -> tuple[np.ndarray, np.ndarray, float]:
@@ -304,9 +389,25 @@ def _ekf_config(q_diag: Sequence[float], **over) -> EstimatorConfig:
     )
 
 
+def _build(cfg: EstimatorConfig, ts: float):
+    """The estimator of ``cfg``: an MHE in its generated C when a C compiler is there.
+
+    The C is checked against the Python reference by the tests and is 100× faster; without a
+    compiler (or for options only Python has) the Python estimator; the EKF in Python.
+    """
+    from mhe_qp.errors import EstimatorBackendError, InvalidParameterError
+
+    if cfg.kind == "mhe":
+        try:
+            return build_estimator(cfg, "c", ts=ts)
+        except (EstimatorBackendError, InvalidParameterError):
+            pass
+    return build_estimator(cfg, ts=ts)
+
+
 def _run_config(cfg: EstimatorConfig, case: Case, log: Log) -> dict:
     cfg = _for_case(cfg, case)
-    th, w, us = run_estimator(build_estimator(cfg, ts=log.ts), log)
+    th, w, us = run_estimator(_build(cfg, log.ts), log)
     return {**metrics(th, w, log, case.events), "us_per_step": us, "_trace": th}
 
 
@@ -403,9 +504,15 @@ class _Job:
     results: dict = field(default_factory=dict)
 
 
-def _run_case(job: _Job) -> dict:
-    """Every estimator on one case's log (a process-pool task)."""
-    log = make_log(job.case)
+def _run_case(job: _Job) -> dict | None:
+    """Every estimator on one case's log (a process-pool task; the case carries its seed).
+
+    None when the sensored drive lost control with this seed (no usable log).
+    """
+    try:
+        log = make_log(job.case)
+    except RuntimeError:
+        return None
     out: dict[str, dict] = {}
     for name, cfg in job.estimators.items():
         out[name] = _run_config(cfg, job.case, log)
@@ -420,7 +527,51 @@ def _run_case(job: _Job) -> dict:
         out[name] = {**metrics(th, w, log, job.case.events), "us_per_step": us, "_trace": th}
     t = np.arange(log.i.shape[0]) * log.ts
     truth = log.theta_e
-    return {"results": out, "t": t, "theta_true": truth}
+    return {"results": out, "t": t, "theta_true": truth, "bound": theta_bound(job.case, log)}
+
+
+def _pool(runs: Sequence[dict]) -> dict:
+    """One case's metrics over its seeds (the runs of :func:`metrics`, or bounds).
+
+    rms pooled (the root of the mean square), θ max and convergence time the worst seed's
+    (NaN if any seed did not converge), events pooled per event; ``theta_rms_per_seed`` kept.
+    """
+
+    def rms(vals) -> float:
+        v = np.asarray([math.nan if x is None else x for x in vals], dtype=float)
+        return float(np.sqrt(np.mean(v**2)))
+
+    def worst(vals) -> float:
+        v = np.asarray([math.nan if x is None else x for x in vals], dtype=float)
+        return float(np.max(v))  # NaN if any is NaN
+
+    first = runs[0]
+    out = {k: v for k, v in first.items() if k not in ("events", "_trace")}
+    for k in ("theta_rms", "speed_rms"):
+        if k in first:
+            out[k] = rms([r[k] for r in runs])
+    for k in ("theta_max", "convergence_s", "us_per_step"):
+        if k in first:
+            out[k] = worst([r[k] for r in runs]) if k != "us_per_step" else first[k]
+    events = []
+    for j, ev in enumerate(first.get("events", [])):
+        per = [r["events"][j] for r in runs]
+        e = {"t": ev["t"], "theta_rms": rms([p["theta_rms"] for p in per])}
+        if "theta_max" in ev:
+            e["theta_max"] = worst([p["theta_max"] for p in per])
+            e["speed_rms"] = rms([p["speed_rms"] for p in per])
+        events.append(e)
+    out["events"] = events
+    for k, src in (("event_theta_rms", "theta_rms"), ("event_theta_max", "theta_max")):
+        vals = [e[src] for e in events if src in e]
+        out[k] = max(vals) if vals else math.nan
+    if "event_speed_rms" in first:
+        vals = [e["speed_rms"] for e in events if "speed_rms" in e]
+        out["event_speed_rms"] = max(vals) if vals else math.nan
+    out["theta_rms_per_seed"] = [r["theta_rms"] for r in runs]
+    if "_trace" in first:
+        out["_trace"] = first["_trace"]
+    return out
 
 
 #: The project's own implementation of the Hinkkanen et al. (2018) observer (always run).
@@ -437,6 +588,7 @@ def battery(
     workers: int = 2,
     case_filter: Callable[[Case], bool] | None = None,
     progress: Callable[[str], None] | None = None,
+    seeds: Sequence[int] = SEEDS,
 ) -> dict:
     """Run the battery; a JSON-ready result (the θ-error traces kept under ``_traces``).
 
@@ -453,6 +605,8 @@ def battery(
         Processes (cases run in parallel; results do not depend on it).
     case_filter : callable, optional
         Keep only the cases it accepts (tests).
+    seeds : sequence of int
+        Noise seeds of every case (:data:`SEEDS`); the EKF is tuned on the first.
     progress : callable, optional
         Called with a line of text per finished stage.
     """
@@ -461,7 +615,8 @@ def battery(
     say = progress or (lambda _s: None)
     t_start = time.perf_counter()
     all_cases = [c for c in cases(quick) if case_filter is None or case_filter(c)]
-    nominal = [c for c in all_cases if c.nominal]
+    seeds = tuple(int(s) for s in seeds) or SEEDS
+    nominal = [with_seed(c, seeds[0]) for c in all_cases if c.nominal]
     with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
         logs = list(pool.map(make_log, nominal))
         say(f"{len(logs)} nominal logs made; tuning the EKF")
@@ -469,16 +624,32 @@ def battery(
         say(f"EKF tuned: q_diag = {q_ekf}")
         ests = dict(estimator_configs(q_ekf))
         ests.update(extra or {})
-        jobs = [_Job(c, ests, peers) for c in all_cases]
-        res = list(pool.map(_run_case, jobs))
+        jobs = [_Job(with_seed(c, s), ests, peers) for c in all_cases for s in seeds]
+        flat = list(pool.map(_run_case, jobs))
     names = [*ests, FLUX_OBSERVER] + ([MOTULATOR] if peers and motulator_available() else [])
     out_cases = []
     traces = {}
-    for c, r in zip(all_cases, res, strict=True):
+    ns = len(seeds)
+    for j, c in enumerate(all_cases):
+        runs = [x for x in flat[j * ns : (j + 1) * ns] if x is not None]
+        used = [s for s, x in zip(seeds, flat[j * ns : (j + 1) * ns], strict=True) if x]
+        if not runs:
+            raise RuntimeError(f"the sensored drive lost control in case {c.name!r}, every seed")
+        r = dict(runs[0])  # the first seed's traces
+        r["results"] = {n: _pool([x["results"][n] for x in runs]) for n in runs[0]["results"]}
+        bounds = [x["bound"] for x in runs]
+        r["bound"] = None if any(b is None for b in bounds) else _pool(bounds)
         per = {n: {k: v for k, v in m.items() if k != "_trace"} for n, m in r["results"].items()}
         best = min(per, key=lambda n: per[n]["theta_rms"])
         out_cases.append(
-            {"name": c.name, "events": list(c.events), "best": best, "estimators": per}
+            {
+                "name": c.name,
+                "events": list(c.events),
+                "best": best,
+                "estimators": per,
+                "bound": r["bound"],
+                "seeds": used,
+            }
         )
         e = {
             n: np.degrees(wrap_angle_array(m["_trace"] - r["theta_true"]))
@@ -489,7 +660,7 @@ def battery(
         "quick": quick,
         "convergence_s": CONVERGENCE_S,
         "event_s": EVENT_S,
-        "seed": SEED,
+        "seeds": list(seeds),
         "ekf_grid": grid,
         "ekf_q_diag": list(q_ekf),
         "estimators": names,
@@ -513,10 +684,21 @@ def _f(v: float, fmt: str) -> str:
     return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
 
 
+#: The bound's column (θ rms tables; :func:`theta_bound`).
+BOUND = "Cramér–Rao bound"
+
+
 def format_table(result: dict, metric: str = "theta_rms", fmt: str = ".3f") -> list[str]:
-    """One markdown table: cases × estimators, the best per case in bold."""
+    """One markdown table: cases × estimators, the best per case in bold.
+
+    The θ rms tables start with the :data:`BOUND` column (never bold: not an estimator).
+    """
     names = result["estimators"]
-    lines = ["| case | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    with_bound = metric in ("theta_rms", "event_theta_rms") and any(
+        c.get("bound") for c in result["cases"]
+    )
+    head = ([BOUND] if with_bound else []) + list(names)
+    lines = ["| case | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
     for c in result["cases"]:
         vals = {n: c["estimators"][n][metric] for n in names if n in c["estimators"]}
         finite = {n: v for n, v in vals.items() if not math.isnan(v)}
@@ -526,6 +708,9 @@ def format_table(result: dict, metric: str = "theta_rms", fmt: str = ".3f") -> l
             v = vals.get(n, math.nan)
             s = _f(v, fmt)
             cells.append(f"**{s}**" if finite and v == best else s)
+        if with_bound:
+            b = c.get("bound") or {}
+            cells.insert(0, _f(b.get(metric, math.nan), fmt))
         lines.append(f"| {c['name']} | " + " | ".join(cells) + " |")
     return lines
 
@@ -573,6 +758,7 @@ def verdict(result: dict, mhe: str = DEFAULT_MHE) -> list[dict]:
     tuned EKF of the same run (the gated one on the glitch case).
     """
     by = {c["name"]: c["estimators"] for c in result["cases"]}
+    bounds = {c["name"]: c.get("bound") for c in result["cases"]}
     rows: list[dict] = []
 
     def add(target: str, value: str, met: bool) -> None:
@@ -596,7 +782,15 @@ def verdict(result: dict, mhe: str = DEFAULT_MHE) -> list[dict]:
         )
     if SLOW_REVERSAL in ratios:
         r = ratios[SLOW_REVERSAL]
-        add("θ rms ≤ 0.7× the EKF through the slow zero crossing", f"{r:.2f}×", r <= 0.7)
+        bound = bounds.get(SLOW_REVERSAL) or {}
+        ekf = by[SLOW_REVERSAL][EKF]["theta_rms"]
+        note = ""
+        if bound.get("theta_rms") is not None:
+            note = (
+                f" (0.7× the EKF is {0.7 * ekf:.3f}°; the Cramér–Rao bound on these logs "
+                f"{bound['theta_rms']:.3f}°)"
+            )
+        add("θ rms ≤ 0.7× the EKF through the slow zero crossing", f"{r:.2f}×{note}", r <= 0.7)
         ests = by[SLOW_REVERSAL]
 
         def at_zero(name: str) -> float:
@@ -605,9 +799,11 @@ def verdict(result: dict, mhe: str = DEFAULT_MHE) -> list[dict]:
             return ev[0]["theta_rms"] if ev else math.nan
 
         r = at_zero(mhe) / at_zero(EKF) if EKF in ests else math.nan
+        bz = [e for e in bound.get("events", []) if abs(e["t"] - ZERO_CROSSING_S) < 1e-9]
+        note = f"; the bound {bz[0]['theta_rms']:.3f}°" if bz else ""
         add(
             "… and in the 0.1 s after the zero crossing alone",
-            f"{r:.2f}× ({at_zero(mhe):.3f}° against {at_zero(EKF):.3f}°)",
+            f"{r:.2f}× ({at_zero(mhe):.3f}° against {at_zero(EKF):.3f}°{note})",
             r <= 0.7,
         )
     lost = [n for n, e in by.items() if not e[mhe]["theta_max"] < 90.0]

@@ -53,14 +53,22 @@ def test_glitches_are_seeded_and_of_three_kinds():
 
 
 def test_battery_writes_one_table_json_and_png(tmp_path):
-    res = bt.battery(True, case_filter=lambda c: c.name == "170 rpm", workers=1, peers=False)
+    res = bt.battery(
+        True, case_filter=lambda c: c.name == "170 rpm", workers=1, peers=False, seeds=(1, 2)
+    )
     paths = bt.write_results(res, tmp_path)
     data = json.loads(paths[0].read_text(encoding="utf-8"))
     (case,) = data["cases"]
     assert case["best"] in data["estimators"]
     assert set(case["estimators"]) == set(data["estimators"])
+    assert data["seeds"] == [1, 2] and case["seeds"] == [1, 2]
+    for m in case["estimators"].values():  # pooled over the two seeds
+        a, b = m["theta_rms_per_seed"]
+        assert a != b and m["theta_rms"] == pytest.approx(math.sqrt((a * a + b * b) / 2))
     table = bt.format_table(res)
-    assert table[2].count("**") == 2  # the best marked, once
+    assert table[0].startswith(f"| case | {bt.BOUND} |")
+    assert table[2].count("**") == 2  # the best marked, once (never the bound)
+    assert 0 < case["bound"]["theta_rms"] < min(m["theta_rms"] for m in case["estimators"].values())
     assert paths[2].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert data["ekf_q_diag"] == data["ekf_grid"][0]["q_diag"]
 
@@ -95,3 +103,34 @@ def test_verdict_measures_each_target_against_the_ekf_of_the_same_run():
     v = {r["target"]: r for r in bt.verdict(res)}
     assert not v["converged (|θ err| < 2°) no later than the EKF"]["met"]
     assert not v["no lock-up: θ max < 90° after 0.1 s on every case"]["met"]
+
+
+def test_pool_takes_the_root_mean_square_and_the_worst_seed():
+    def run(rms, mx, conv, ev):
+        return {"theta_rms": rms, "theta_max": mx, "convergence_s": conv,
+                "events": [{"t": 0.1, "theta_rms": ev}]}  # fmt: skip
+
+    runs = [run(3.0, 5.0, 0.01, 1.0), run(4.0, 9.0, math.nan, 7.0)]
+    p = bt._pool(runs)
+    assert p["theta_rms"] == pytest.approx(math.sqrt(12.5)) and p["theta_max"] == 9.0
+    assert math.isnan(p["convergence_s"])  # one seed did not converge: the case did not
+    assert p["events"][0]["theta_rms"] == pytest.approx(5.0) and p["event_theta_rms"] == 5.0
+    assert p["theta_rms_per_seed"] == [3.0, 4.0]
+
+
+def test_theta_bound_scales_with_the_noise_and_skips_faulty_logs():
+    """The Cramér–Rao bound: below the estimators, ∝ σ of the current noise, only for clean logs."""
+    from dataclasses import replace
+
+    case = next(c for c in bt.cases(quick=True) if c.name == "170 rpm")
+    log = bt.make_log(case)
+    b = bt.theta_bound(case, log)
+    assert 0.0 < b["theta_rms"] < _metrics(case, log, "EKF (tuned)")["theta_rms"]
+    quiet = replace(case, config=replace(case.config, noise_std=0.01))  # half the noise
+    b2 = bt.theta_bound(quiet, bt.make_log(quiet))
+    # the information of many samples dominates the prior, so the bound scales with σ (the 5 mA
+    # quantisation adds lsb²/12 to both variances)
+    ratio = b2["theta_rms"] / b["theta_rms"]
+    assert 0.45 < ratio < 0.6
+    faulty = next(c for c in bt.cases(quick=True) if c.faults)
+    assert bt.theta_bound(faulty, bt.make_log(faulty)) is None
