@@ -380,3 +380,74 @@ int main(void)
     )
     tol = 2.4e-7 if f32 else 2.3e-16  # two ulps of 1
     assert es < tol and ec < tol
+
+
+@pytest.mark.parametrize("f32", [False, True], ids=["double", "float"])
+def test_small_angle_sincos_is_libms_to_an_ulp(f32, tmp_path):
+    """mhe_sincos_small (ωT_s below CG_SMALL, no reduction) against double libm over its
+    range, at its boundary and at tiny angles: within an ulp of sin a and of cos a."""
+    import re
+
+    model = get_builder("nonlinear")(2)
+    generate_speed_c(model, tmp_path / "pkg", float32=f32)
+    src = (tmp_path / "pkg" / "mhe.c").read_text()
+    fn = re.search(r"static void mhe_sincos_small.*?\n}\n", src, re.S).group(0)
+    defs = "\n".join(ln for ln in src.splitlines() if ln.startswith("#define CG_SMALL"))
+    real = "float" if f32 else "double"
+    eps = "FLT_EPSILON" if f32 else "DBL_EPSILON"
+    nextafter = "nextafterf" if f32 else "nextafter"
+    tiny = -149 if f32 else -1074
+    (tmp_path / "t.c").write_text(
+        f"""#include <float.h>
+#include <math.h>
+#include <stdio.h>
+typedef {real} real_t;
+{defs}
+{fn}
+static double worst_s = 0, worst_c = 0;
+static void check(real_t a)
+{{
+    real_t s, c;
+    double es, ec, us, uc;
+    mhe_sincos_small(a, &s, &c);
+    /* an ulp of the libm value (sin a: its binade; cos a is in [1/2, 1]) */
+    us = sin((double)a) == 0 ? 0 : ldexp({eps}, ilogb(sin((double)a)));
+    if (us < ldexp(1.0, {tiny})) us = ldexp(1.0, {tiny}); /* the subnormals' ulp */
+    uc = {eps} / 2;
+    es = fabs((double)s - sin((double)a)) / us;
+    ec = fabs((double)c - cos((double)a)) / uc;
+    if (es > worst_s) worst_s = es;
+    if (ec > worst_c) worst_c = ec;
+}}
+int main(void)
+{{
+    long i;
+    const real_t b = CG_SMALL, below = {nextafter}(CG_SMALL, 0);
+    for (i = -1000000; i <= 1000000; ++i) check((real_t)(i * 1e-6) * b);
+    check(b);
+    check(-b);
+    check(below);
+    check(-below);
+    for (i = 4; i < 1080; ++i) {{ /* 2^-4 .. tiny angles, down to the subnormals */
+        check((real_t)ldexp(1.0, -(int)i));
+        check((real_t)-ldexp(1.3, -(int)i));
+    }}
+    check((real_t)0);
+    check(-(real_t)0);
+    printf("%.17g %.17g\\n", worst_s, worst_c);
+    return 0;
+}}
+"""
+    )
+    subprocess.run(
+        ["cc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "t.c", "-lm"],
+        cwd=tmp_path,
+        check=True,
+    )
+    es, ec = map(
+        float,
+        subprocess.run(
+            ["./a.out"], cwd=tmp_path, capture_output=True, text=True, check=True
+        ).stdout.split(),
+    )
+    assert es <= 1.0 and ec <= 1.0, (es, ec)

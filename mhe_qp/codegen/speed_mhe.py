@@ -184,7 +184,8 @@ def _trig_subs(on: bool, float32: bool) -> dict:
     π/2 in parts of few significant bits (fdlibm's 33-bit ``pio2_1`` and its tail in double,
     Cephes' three-part split in float), so that k·part is exact for |a| < ``trig_max``; the
     Taylor coefficients (−1)^j/(2j+1)! and (−1)^j/(2j)! up to the degree whose remainder on
-    [−π/4, π/4] is below a tenth of an ulp (17 and 16 in double, 11 and 10 in float).
+    [−π/4, π/4] is below a tenth of an ulp (17 and 16 in double, 11 and 10 in float); for
+    |ωT_s| < :data:`SMALL_ANGLE` shorter ones without the reduction (:func:`_small_angle_degrees`).
     """
     if not on:
         return {"c_trig": False}
@@ -201,17 +202,47 @@ def _trig_subs(on: bool, float32: bool) -> dict:
             text = f"(real_t){_lit(c)} + z * ({text})"
         return text
 
-    sin_c = [(-1) ** j / math.factorial(2 * j + 1) for j in range(1, n_sin + 1)]
-    # cos = 1 − z (1/2 − z (1/24 − z/720 + …)): the coefficients of the inner bracket
-    cos_c = [(-1) ** j / math.factorial(2 * j) for j in range(2, n_cos + 1)]
+    def sin_c(n: int) -> list[float]:
+        return [(-1) ** j / math.factorial(2 * j + 1) for j in range(1, n + 1)]
+
+    def cos_c(n: int) -> list[float]:
+        # cos = 1 − z (1/2 − z (1/24 − z/720 + …)): the coefficients of the inner bracket
+        return [(-1) ** j / math.factorial(2 * j) for j in range(2, n + 1)]
+
+    n_sin_small, n_cos_small = _small_angle_degrees(SMALL_ANGLE, float32)
     return {
         "c_trig": True,
         "pio2": [_lit(c) for c in pio2],
         "trig_max": _lit(trig_max),
         "two_over_pi": _lit(2.0 / math.pi),
-        "sin_poly": horner(sin_c),
-        "cos_poly": horner(cos_c),
+        "sin_poly": horner(sin_c(n_sin)),
+        "cos_poly": horner(cos_c(n_cos)),
+        "small_max": _lit(SMALL_ANGLE),
+        "small_sin_poly": horner(sin_c(n_sin_small)),
+        "small_cos_poly": horner(cos_c(n_cos_small)),
     }
+
+
+#: |ωT_s| below which the template's ``mhe_trig`` takes sin, cos of ωT_s from short Taylor
+#: polynomials without the range reduction (|ωT_s| ≲ 0.1 rad at the rated speed and 10 kHz).
+SMALL_ANGLE = 0.125
+
+
+def _small_angle_degrees(bound: float, float32: bool) -> tuple[int, int]:
+    """Taylor terms after a (sin) and after 1 − z/2 (cos) for |a| ≤ ``bound``.
+
+    The fewest whose remainder is below a tenth of an ulp of sin a (relative to |a| ≥ |sin a|;
+    ulp(v) > |v| 2^−p) and of cos a (≥ cos ``bound``, in [1/2, 1): ulp 2^−p); p = 24 or 53.
+    """
+    tenth = 0.1 * 2.0 ** -(24 if float32 else 53)
+    z = bound * bound
+    n_sin = 1
+    while z ** (n_sin + 1) / math.factorial(2 * n_sin + 3) / (math.sin(bound) / bound) >= tenth:
+        n_sin += 1
+    n_cos = 2
+    while z ** (n_cos + 1) / math.factorial(2 * n_cos + 2) >= tenth * math.cos(bound):
+        n_cos += 1
+    return n_sin, n_cos
 
 
 def generate_speed_c(
