@@ -451,3 +451,81 @@ int main(void)
         ).stdout.split(),
     )
     assert es <= 1.0 and ec <= 1.0, (es, ec)
+
+
+@pytest.mark.parametrize(
+    ("disc", "real"), [("exact", "double"), ("exact", "float"), ("euler", "double")]
+)
+def test_written_out_kernels_are_casadis_bit_for_bit(disc, real, tmp_path):
+    """kernel_c's update, forward and backward stage against CasADi's C of the same Functions:
+    the same outputs bit for bit on random inputs (m = 0 and 1)."""
+    import casadi as ca
+
+    from mhe_qp.codegen import speed_kernels as sk
+    from mhe_qp.codegen.generator import float_math, strip_null_tests
+
+    model = get_builder("nonlinear")(3, discretisation=disc)
+    fns = sk.kernel_functions(model, "b")
+    opts = {"with_header": True, "casadi_real": real, "casadi_int": "int"}
+    cg = ca.CodeGenerator("bc.c", opts)
+    for k in ("update", "fwd", "bwd"):
+        cg.add(fns[k])
+    cg.generate(str(tmp_path) + "/")
+    text = strip_null_tests((tmp_path / "bc.c").read_text())
+    (tmp_path / "bc.c").write_text(float_math(text) if real == "float" else text)
+    f = "f" if real == "float" else ""
+    fwd_out = list(fns["fwd"].name_out())
+    src = [
+        f"#include <math.h>\n#include <stdio.h>\n#include <stdlib.h>\n#include <string.h>\n"
+        f'#include "bc.h"\ntypedef {real} real_t;',
+        sk.kernel_c(fns["update"], "mhe_upd", fns["update"].name_out(), f=f, reload=True),
+        sk.kernel_c(fns["fwd_c"], "mhe_fwd", fwd_out, f=f, reload=True),
+        sk.kernel_c(fns["bwd"], "mhe_bwd", fns["bwd"].name_out(), f=f, restrict=True),
+    ]
+    calls = []
+    for key, mine in (("update", "mhe_upd"), ("fwd", "mhe_fwd"), ("bwd", "mhe_bwd")):
+        fn = fns[key]
+        nin, nout = fn.n_in(), fn.n_out()
+        m_set = (
+            f"in[{fn.name_in().index('m')}][0] = (real_t)(r % 3 != 0);"
+            if "m" in fn.name_in()
+            else ""
+        )
+        mine_args = [f"in[{i}]" for i in range(nin)] + [f"o2[{i}]" for i in range(nout)]
+        mine_args += ["w"] if key == "fwd" else []
+        cmp = " ".join(
+            f"bad += memcmp(o1[{i}], o2[{i}], sizeof(real_t) * {fn.nnz_out(i)}) != 0;"
+            for i in range(nout)
+        )
+        src.append(
+            f"""static int t_{key}(void)
+{{
+    real_t in[{nin}][64], o1[{nout}][64], o2[{nout}][64], w[256], cw[1024];
+    const real_t *arg[16];
+    real_t *res[16];
+    int iw[64], bad = 0, r, j;
+    for (r = 0; r < 3000; ++r) {{
+        for (j = 0; j < {nin} * 64; ++j)
+            in[j / 64][j % 64] = (real_t)(rand() / (double)RAND_MAX * 4 - 2);
+        {m_set}
+        for (j = 0; j < {nin}; ++j) arg[j] = in[j];
+        for (j = 0; j < {nout}; ++j) res[j] = o1[j];
+        b_k{key}(arg, res, iw, cw, 0);
+        {mine}({", ".join(mine_args)});
+        {cmp}
+    }}
+    (void)w;
+    return bad;
+}}"""
+        )
+        calls.append(f"t_{key}()")
+    src.append(f'int main(void) {{ printf("%d\\n", {" + ".join(calls)}); return 0; }}')
+    (tmp_path / "h.c").write_text("\n".join(src) + "\n")
+    flags = ["-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+    subprocess.run(
+        ["cc", *flags, "-Wno-unused-parameter", "h.c", "bc.c", "-lm", "-o", "h"],
+        cwd=tmp_path,
+        check=True,
+    )
+    out = subprocess.run(["./h"], cwd=tmp_path, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["0"]

@@ -3,11 +3,13 @@
 What is generated for a built :class:`formulations.nonlinear.NonlinearModel`:
 
 ``<prefix>_casadi.c/.h``
-    The kernels of :mod:`mhe_qp.codegen.speed_kernels`, generated with
-    ``CodeGenerator(with_header=True)``: the model step f(x, u) and its Jacobian (written out
+    Kernels of :mod:`mhe_qp.codegen.speed_kernels`, generated with
+    ``CodeGenerator(with_header=True)``: the model step f(x, u) (its Jacobian written out
     for ``exact`` and checked against the model's ``step_function`` when generated; the
-    ``step_function`` itself, inlined, for ``euler``), the EKF time and measurement updates,
-    the gate, and one forward and one backward stage of the window solve.
+    ``step_function`` itself, inlined, for ``euler``), the EKF time update and the gate. The
+    window's kernels (measurement update, one forward and one backward stage of the solve)
+    are written into ``<prefix>.c`` by :func:`~mhe_qp.codegen.speed_kernels.kernel_c`: the
+    same operations, scheduled for fewer register spills.
 ``<prefix>.h/.c``
     :class:`mhe_qp.speed_mhe.SpeedStateMhe` written out (template ``speed_mhe.c.j2``): sample 0
     sets the measured states, the window grows to N + 1 samples, the arrival EKF runs N samples
@@ -41,14 +43,17 @@ from mhe_qp.codegen.generator import (
     options_key,
     write_package,
 )
-from mhe_qp.codegen.speed_kernels import kernel_functions, n_packed, packed_index
+from mhe_qp.codegen.speed_kernels import kernel_c, kernel_functions, n_packed, packed_index
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.motor import rpm_to_omega_e
 
 __all__ = ["generate_speed_c", "is_speed_model", "speed_generation_meta"]
 
-#: Kernels in the order they are generated into ``<prefix>_casadi.c``.
+#: Kernels (their CasADi instruction counts in the meta).
 _KERNELS = ("model", "predict", "update", "gate", "fwd", "bwd")
+#: Those generated into ``<prefix>_casadi.c`` by CasADi, in this order; the window's (update,
+#: forward and backward stage) are written into ``<prefix>.c`` by :func:`kernel_c`.
+_CASADI_KERNELS = ("model", "predict", "gate")
 #: mhe_call passes 6 inputs and 7 outputs.
 _MIN_ARG, _MIN_RES = 6, 7
 
@@ -315,7 +320,20 @@ def generate_speed_c(
     real = "float" if float32 else "double"
     key = options_key(meta)
     nx, N = model.nx, model.horizon
-    kern = [fns[k] for k in _KERNELS]
+    kern = [fns[k] for k in _CASADI_KERNELS]
+    f = "f" if float32 else ""
+    fwd_out = ["A", "e_next", "K_next", "P_next", "s_piv", "x_next"]
+    kernels_c = "\n".join(
+        (
+            kernel_c(fns["update"], "mhe_upd", fns["update"].name_out(), f=f, reload=True),
+            kernel_c(fns["fwd_c"], "mhe_fwd", fwd_out, f=f, reload=True),
+            kernel_c(fns["bwd"], "mhe_bwd", fns["bwd"].name_out(), f=f, restrict=True),
+        )
+    )
+    # the forward stage's work array: x⁻ and P⁻ (the kernels' "w_" outputs)
+    fwd_w = sum(
+        fns["fwd_c"].nnz_out(i) for i, n in enumerate(fns["fwd_c"].name_out()) if n.startswith("w_")
+    )
     m = model.motor
     gate_v = meta["gate"]
     m4_own, m4_rows = cortex_m.m4f_readme_values("nonlinear", N)
@@ -381,10 +399,11 @@ def generate_speed_c(
         "u_max_lit": _lit(meta["u_max"]),
         "real": real,
         "f": "f" if float32 else "",
-        "sz_arg": str(max(_MIN_ARG, *(f.sz_arg() for f in kern))),
-        "sz_res": str(max(_MIN_RES, *(f.sz_res() for f in kern))),
-        "sz_iw": str(max(f.sz_iw() for f in kern)),
-        "sz_w": str(max(f.sz_w() for f in kern)),
+        "sz_arg": str(max(_MIN_ARG, *(k.sz_arg() for k in kern))),
+        "sz_res": str(max(_MIN_RES, *(k.sz_res() for k in kern))),
+        "sz_iw": str(max(k.sz_iw() for k in kern)),
+        "sz_w": str(max(fwd_w, *(k.sz_w() for k in kern))),
+        "kernels_c": kernels_c,
         "functions": [abi.prototype(fn, prefix) for fn in abi.FUNCTIONS],
         "rpm": _lit(rpm),
         "omega_e": _lit(rpm_to_omega_e(rpm, m.pole_pairs)),
