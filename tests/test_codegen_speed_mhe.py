@@ -457,8 +457,8 @@ int main(void)
     ("disc", "real"), [("exact", "double"), ("exact", "float"), ("euler", "double")]
 )
 def test_written_out_kernels_are_casadis_bit_for_bit(disc, real, tmp_path):
-    """kernel_c's update, forward and backward stage against CasADi's C of the same Functions:
-    the same outputs bit for bit on random inputs (m = 0 and 1)."""
+    """kernel_c's kernels (update, forward and backward stage, time update, model step) against
+    CasADi's C of the same Functions: the same outputs bit for bit on random inputs (m = 0, 1)."""
     import casadi as ca
 
     from mhe_qp.codegen import speed_kernels as sk
@@ -468,7 +468,7 @@ def test_written_out_kernels_are_casadis_bit_for_bit(disc, real, tmp_path):
     fns = sk.kernel_functions(model, "b")
     opts = {"with_header": True, "casadi_real": real, "casadi_int": "int"}
     cg = ca.CodeGenerator("bc.c", opts)
-    for k in ("update", "fwd", "bwd"):
+    for k in ("update", "fwd", "bwd", "predict", "model"):
         cg.add(fns[k])
     cg.generate(str(tmp_path) + "/")
     text = strip_null_tests((tmp_path / "bc.c").read_text())
@@ -480,10 +480,20 @@ def test_written_out_kernels_are_casadis_bit_for_bit(disc, real, tmp_path):
         f'#include "bc.h"\ntypedef {real} real_t;',
         sk.kernel_c(fns["update"], "mhe_upd", fns["update"].name_out(), f=f, reload=True),
         sk.kernel_c(fns["fwd_c"], "mhe_fwd", fwd_out, f=f, reload=True),
-        sk.kernel_c(fns["bwd"], "mhe_bwd", fns["bwd"].name_out(), f=f, restrict=True),
+        sk.kernel_c(fns["bwd_c"], "mhe_bwd", fns["bwd"].name_out(), f=f, restrict=True),
+        sk.kernel_c(fns["predict"], "mhe_pred", fns["predict"].name_out(), f=f),
+        sk.kernel_c(fns["model"], "mhe_model", fns["model"].name_out(), f=f),
     ]
     calls = []
-    for key, mine in (("update", "mhe_upd"), ("fwd", "mhe_fwd"), ("bwd", "mhe_bwd")):
+    pairs = (
+        ("update", "upd"),
+        ("fwd", "fwd"),
+        ("bwd", "bwd"),
+        ("predict", "pred"),
+        ("model", "model"),
+    )
+    for key, mine in pairs:
+        mine = f"mhe_{mine}"
         fn = fns[key]
         nin, nout = fn.n_in(), fn.n_out()
         m_set = (

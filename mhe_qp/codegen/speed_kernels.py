@@ -327,6 +327,14 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
         ["lam_next", "A", "P", "x", "K", "e"],
         ["xs", "lam"],
     )
+    # as kernel_c writes it: λ_i first (x86-64 -O3: 175 instructions against 182 x̂ first)
+    out["bwd_c"] = ca.Function(
+        f"{prefix}_kbwd",
+        [lam, a_s, Pp, x, Ks, es],
+        ca.cse([lam_i, xb]),
+        ["lam_next", "A", "P", "x", "K", "e"],
+        ["lam", "xs"],
+    )
     return out
 
 

@@ -51,9 +51,9 @@ __all__ = ["generate_speed_c", "is_speed_model", "speed_generation_meta"]
 
 #: Kernels (their CasADi instruction counts in the meta).
 _KERNELS = ("model", "predict", "update", "gate", "fwd", "bwd")
-#: Those generated into ``<prefix>_casadi.c`` by CasADi, in this order; the window's (update,
-#: forward and backward stage) are written into ``<prefix>.c`` by :func:`kernel_c`.
-_CASADI_KERNELS = ("model", "predict", "gate")
+#: Those generated into ``<prefix>_casadi.c`` by CasADi; the others are written into
+#: ``<prefix>.c`` by :func:`kernel_c`.
+_CASADI_KERNELS = ("gate",)
 #: mhe_call passes 6 inputs and 7 outputs.
 _MIN_ARG, _MIN_RES = 6, 7
 
@@ -321,13 +321,17 @@ def generate_speed_c(
     key = options_key(meta)
     nx, N = model.nx, model.horizon
     kern = [fns[k] for k in _CASADI_KERNELS]
+    gate_v = meta["gate"]
     f = "f" if float32 else ""
     fwd_out = ["A", "e_next", "K_next", "P_next", "s_piv", "x_next"]
     kernels_c = "\n".join(
         (
             kernel_c(fns["update"], "mhe_upd", fns["update"].name_out(), f=f, reload=True),
             kernel_c(fns["fwd_c"], "mhe_fwd", fwd_out, f=f, reload=True),
-            kernel_c(fns["bwd"], "mhe_bwd", fns["bwd"].name_out(), f=f, restrict=True),
+            kernel_c(fns["bwd_c"], "mhe_bwd", fns["bwd"].name_out(), f=f, restrict=True),
+            kernel_c(fns["predict"], "mhe_pred", fns["predict"].name_out(), f=f),
+            # the gated window's newest state comes with its covariance (mhe_pred)
+            *([] if gate_v is not None else [kernel_c(fns["model"], "mhe_model", ["f"], f=f)]),
         )
     )
     # the forward stage's work array: x⁻ and P⁻ (the kernels' "w_" outputs)
@@ -335,7 +339,6 @@ def generate_speed_c(
         fns["fwd_c"].nnz_out(i) for i, n in enumerate(fns["fwd_c"].name_out()) if n.startswith("w_")
     )
     m = model.motor
-    gate_v = meta["gate"]
     m4_own, m4_rows = cortex_m.m4f_readme_values("nonlinear", N)
     rpm = 1000.0
     subs = {
