@@ -162,7 +162,13 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
         u_max=u_max,
         gate=nl.gate or None,
         gate_max_skips=nl.gate_max_skips,
+        psi_hold=psi_hold_samples(nl, T),
     )
+
+
+def psi_hold_samples(nl: NonlinearConfig, ts: float) -> int:
+    """``nonlinear.psi_hold_s`` in samples of ``ts`` (0 without the ψ_f state)."""
+    return round(nl.psi_hold_s / ts) if nl.flux_state else 0
 
 
 def _check_speed_state(config: EstimatorConfig, name: str) -> None:

@@ -83,6 +83,9 @@ __all__ = [
 STATUS_INVALID_INPUT = -1
 STATUS_SOLVER_FAILED = -2
 _TWO_PI = 2.0 * math.pi
+#: Variance of ψ_f while it is held (Wb²; ``psi_hold``): σ = 1 µWb, a millionth of a typical
+#: ψ_f, and still invertible for the window QP's prior weight.
+PSI_HOLD_VAR = 1e-12
 
 _MHE, _NL = MheConfig(), NonlinearConfig()  # the defaults live in mhe_qp.config
 
@@ -266,6 +269,13 @@ class SpeedStateMhe:
         prediction x_{k|k−1} exceeds ``gate``; None = no gate.
     gate_max_skips : int
         Consecutive rejections after which the next sample is used anyway.
+    psi_hold : int
+        Samples after a :meth:`reset` during which the ψ_f state is held at its initial value
+        (the model's ψ_f), 0 = none: its covariance rows are zero (variance
+        :data:`PSI_HOLD_VAR`) and each solution's ψ_f is set back, so the start-up transient
+        from a wrong θ0 (a θ + π, −ω branch the window believes) cannot drag ψ_f; at the end
+        its variance is the prior's again. ψ_f changes with the magnet temperature, over
+        minutes; learning it only once the angle has locked loses nothing. Needs the ψ_f state.
 
     Raises
     ------
@@ -291,6 +301,7 @@ class SpeedStateMhe:
         u_max: float | None = None,
         gate: float | None = None,
         gate_max_skips: int = _NL.gate_max_skips,
+        psi_hold: int = 0,
     ) -> None:
         if isinstance(model, NonlinearModel):
             if weights:
@@ -338,6 +349,11 @@ class SpeedStateMhe:
         self._iom = int(mod.omega_index)
         #: index of ψ_f in the state (None: no flux state)
         self._ipsi = 4 if getattr(mod, "flux_state", False) and self._ith is not None else None
+        if isinstance(psi_hold, bool) or not (isinstance(psi_hold, int) and psi_hold >= 0):
+            raise InvalidParameterError(f"psi_hold must be an integer >= 0, got {psi_hold!r}")
+        if psi_hold and self._ipsi is None:
+            raise InvalidParameterError("psi_hold needs the ψ_f state (flux_state = true)")
+        self.psi_hold = psi_hold
         self._layouts: dict[int, _QpLayout] = {}
         self._eye = np.eye(nx)
         self.reset()
@@ -365,6 +381,7 @@ class SpeedStateMhe:
         self._skips = 0
         self.n_gated = 0
         self.n_flips = 0  # (θ, ψ_f) → (θ + π, −ψ_f) corrections since the reset
+        self._hold_left = self.psi_hold  # samples ψ_f is still held (psi_hold)
 
     def restart(self, theta0: float, omega0: float) -> None:
         """Start again after lost samples at θ0 (rad), ω0 (rad/s), keeping the motor's state.
@@ -378,9 +395,11 @@ class SpeedStateMhe:
         x = self.x_k.copy()
         head = self.gate is not None and self._P_head is not None
         P = (self._P_head if head else self._P_filt) + self._Q
+        hold = self._hold_left
         self.reset(theta0, omega0)
         self._x_filt[4:] = x[4:]
         self._P_filt = P
+        self._hold_left = hold  # a start-up hold goes on; a finished one is not started again
         self.x_k = self._x_filt.copy()
 
     def _plausible(self, ia: float, ib: float, ua: float, ub: float) -> bool:
@@ -479,12 +498,42 @@ class SpeedStateMhe:
         if self._ipsi is not None and X[-1, self._ipsi] < 0.0:
             self._flip()
             X = self._X
+        if self._hold_left > 0:
+            self._hold_psi()
+            X = self._X
         self.x_k = X[-1].copy()
         self.theta_e = math.nan if ith is None else wrap_angle(float(X[-1, ith]))
         self.omega_e = float(X[-1, self._iom])
         if not ok:
             return self.theta_e, self.omega_e, STATUS_SOLVER_FAILED
         return self.theta_e, self.omega_e, missing
+
+    def _hold_psi(self) -> None:
+        """One sample of the start-up hold of ψ_f (``psi_hold``); the last one releases it."""
+        i = self._ipsi
+        self._hold_left -= 1
+        mats = ("_P_filt", "_P_bar", "_P_head")
+        if self._hold_left == 0:  # released: the prior's variance, no correlation
+            for name in mats:
+                P = getattr(self, name)
+                if P is not None:
+                    P = P.copy()
+                    P[i, i] = self.model.p0_diag[i]
+                    setattr(self, name, P)
+            return
+        psi = self.model.motor.psi_f
+        self._X = self._X.copy()
+        for x in (self._X, self._x_filt, self._x_bar):
+            if x is not None:
+                x[..., i] = psi
+        for name in mats:
+            P = getattr(self, name)
+            if P is not None:
+                P = P.copy()
+                P[i, :] = 0.0
+                P[:, i] = 0.0
+                P[i, i] = PSI_HOLD_VAR
+                setattr(self, name, P)
 
     def _flip(self) -> None:
         """(θ, ψ_f) → (θ + π, −ψ_f) in the window, the arrival EKF and the gate's covariance.

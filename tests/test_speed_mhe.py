@@ -379,3 +379,49 @@ def test_a_negative_flux_is_mapped_to_the_other_rotor_branch():
     assert b.n_flips == 2 and a.n_flips == 0
     d = np.angle(np.exp(1j * (np.array(out_a)[:, 0] - np.array(out_b)[:, 0])))
     assert np.abs(d).max() < 1e-9
+
+
+def test_psi_hold_keeps_the_start_up_transient_from_dragging_psi_f():
+    """The battery's second motor on noise seed 8: from θ0 = 0 every estimator first follows the
+    θ + π, −ω branch; a ψ_f learned there went to 2.4× the motor's and took 0.2 s to come
+    back (1.5° rms after 0.1 s). Held for 0.05 s after the reset, ψ_f is learned once the
+    angle has locked (0.02°, as the EKF's)."""
+    from mhe_qp.scenarios import battery as bt
+
+    case = bt.with_seed(next(c for c in bt.cases() if c.name.startswith("3 pole pairs")), 8)
+    log = bt.make_log(case)
+    model = case.config.motor
+    hold = round(0.05 / log.ts)
+
+    def run(psi_hold: int):
+        est = SpeedStateMhe(nonlinear.build, 2, model, log.ts, gate=4.0, psi_hold=psi_hold)
+        est.reset(0.0, 0.0)
+        th, psi = np.empty(log.i.shape[0]), np.empty(log.i.shape[0])
+        for k in range(log.i.shape[0]):
+            th[k] = est.step(log.i[k], log.u[k - 1] if k else log.u[0])[0]
+            psi[k] = est.x_k[4]
+        k0 = round(0.1 / log.ts)
+        e = np.degrees(wrap_angle_array(th[k0:] - log.theta_e[k0:]))
+        return float(np.sqrt(np.mean(e**2))), psi, est
+
+    rms_free, psi_free, _ = run(0)
+    rms_held, psi_held, est = run(hold)
+    assert rms_free > 0.5 and psi_free.max() > 1.5 * model.psi_f  # the failure, measured
+    assert rms_held < 0.05
+    np.testing.assert_array_equal(psi_held[1:hold], model.psi_f)  # held exactly …
+    assert np.abs(psi_held[hold + 50 :] - model.psi_f).max() > 0  # … then learned again
+    assert est.model.p0_diag[4] == pytest.approx(1e-6)
+    # a restart during the hold goes on holding; after it, it does not hold again
+    est.reset(0.0, 0.0)
+    for k in range(10):
+        est.step(log.i[k], log.u[k - 1] if k else log.u[0])
+    left = est._hold_left
+    est.restart(est.theta_e, est.omega_e)
+    assert est._hold_left == left > 0
+    est._hold_left = 0
+    est.restart(est.theta_e, est.omega_e)
+    assert est._hold_left == 0
+    with pytest.raises(InvalidParameterError, match="psi_hold"):
+        SpeedStateMhe(nonlinear.build, 2, weights={"flux_state": False}, psi_hold=5)
+    with pytest.raises(InvalidParameterError, match="psi_hold"):
+        SpeedStateMhe(nonlinear.build, 2, psi_hold=-1)
