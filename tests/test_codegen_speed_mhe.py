@@ -453,16 +453,19 @@ int main(void)
     assert es <= 1.0 and ec <= 1.0, (es, ec)
 
 
+@pytest.mark.parametrize("style", ["x86", "other"])
 @pytest.mark.parametrize(
     ("disc", "real"), [("exact", "double"), ("exact", "float"), ("euler", "double")]
 )
-def test_written_out_kernels_are_casadis_bit_for_bit(disc, real, tmp_path):
-    """kernel_c's kernels (update, forward and backward stage, time update, model step) against
-    CasADi's C of the same Functions: the same outputs bit for bit on random inputs (m = 0, 1)."""
+def test_written_out_kernels_are_casadis_bit_for_bit(disc, real, style, tmp_path):
+    """The kernels as kernel_c writes them for <prefix>.c (update, forward and backward stage,
+    time update, model step; both target styles) against CasADi's C of the same Functions:
+    the same outputs bit for bit on random inputs (m = 0 and 1)."""
     import casadi as ca
 
     from mhe_qp.codegen import speed_kernels as sk
     from mhe_qp.codegen.generator import float_math, strip_null_tests
+    from mhe_qp.codegen.speed_mhe import _kernel_style_c
 
     model = get_builder("nonlinear")(3, discretisation=disc)
     fns = sk.kernel_functions(model, "b")
@@ -473,16 +476,10 @@ def test_written_out_kernels_are_casadis_bit_for_bit(disc, real, tmp_path):
     cg.generate(str(tmp_path) + "/")
     text = strip_null_tests((tmp_path / "bc.c").read_text())
     (tmp_path / "bc.c").write_text(float_math(text) if real == "float" else text)
-    f = "f" if real == "float" else ""
-    fwd_out = list(fns["fwd"].name_out())
     src = [
         f"#include <math.h>\n#include <stdio.h>\n#include <stdlib.h>\n#include <string.h>\n"
         f'#include "bc.h"\ntypedef {real} real_t;',
-        sk.kernel_c(fns["update"], "mhe_upd", fns["update"].name_out(), f=f, reload=True),
-        sk.kernel_c(fns["fwd_c"], "mhe_fwd", fwd_out, f=f, reload=True),
-        sk.kernel_c(fns["bwd_c"], "mhe_bwd", fns["bwd"].name_out(), f=f, restrict=True),
-        sk.kernel_c(fns["predict"], "mhe_pred", fns["predict"].name_out(), f=f),
-        sk.kernel_c(fns["model"], "mhe_model", fns["model"].name_out(), f=f),
+        _kernel_style_c(fns, "f" if real == "float" else "", style, gate=False),
     ]
     calls = []
     pairs = (

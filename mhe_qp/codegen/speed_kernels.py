@@ -350,17 +350,19 @@ def kernel_c(
     f: str = "",
     restrict: bool = False,
     reload: bool = False,
+    work: bool = False,
 ) -> str:
     """C99 of ``fn``'s algorithm as ``static void name(inputs, outputs[, w])`` (type real_t).
 
     The operations of CasADi's generated C, in its order, with the same constants (so the
     same results bit for bit), written so that gcc allocates registers better: an input is
-    read where it is used (a memory operand, not a variable kept live), every value a
-    ``const`` of its own. ``outputs`` orders the output parameters (names of ``fn``); an
+    read where it is used (on x86-64 a memory operand, not a variable kept live), every value
+    a ``const`` of its own. ``outputs`` orders the output parameters (names of ``fn``); an
     output named ``w_*`` is not one: its values go into ``w`` (in order) as they are formed
     and are read from there. ``reload``: a value written to an output is read back from it
     too. ``restrict``: the inputs are ``const real_t *restrict`` (their reads may then be
-    merged). ``f``: the libm suffix ("f" for float).
+    merged: fewer loads where there are registers enough). ``work``: the ``w`` parameter even
+    without ``w_*`` outputs. ``f``: the libm suffix ("f" for float).
     """
     g = ca.Function("g", fn.sx_in(), fn.call(fn.sx_in()), {"live_variables": False})
     in_names = fn.name_in()
@@ -419,8 +421,9 @@ def kernel_c(
         body += [f"    {d} = {home[o[0]]};" for d in dests if d != first]
     qual = "*restrict " if restrict else "*"
     params = [f"const real_t {qual}{n}" for n in in_names] + [f"real_t *{n}" for n in outputs]
-    if offset:
+    if offset or work:
         params.append("real_t *w")
     text = "\n".join(body)
-    unused = "".join(f"    (void){n};\n" for n in in_names if not re.search(rf"\b{n}\[", text))
+    names = [*in_names, *(["w"] if offset or work else [])]
+    unused = "".join(f"    (void){n};\n" for n in names if not re.search(rf"\b{n}\[", text))
     return f"static void {name}({', '.join(params)})\n{{\n{unused}{text}\n}}\n"

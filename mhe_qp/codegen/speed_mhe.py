@@ -54,6 +54,48 @@ _KERNELS = ("model", "predict", "update", "gate", "fwd", "bwd")
 #: Those generated into ``<prefix>_casadi.c`` by CasADi; the others are written into
 #: ``<prefix>.c`` by :func:`kernel_c`.
 _CASADI_KERNELS = ("gate",)
+#: How :func:`kernel_c` writes the kernels: (C name, Function, output parameters, options) per
+#: target, chosen by instruction counts (gcc -O3 on x86-64, -O2 on the Cortex-M4F): x86-64
+#: (SSE's 16 registers, memory operands) reads inputs where used, the forward stage in its
+#: kernel_c order with x⁻, P⁻ in the work array; other targets (the Cortex-M4F: 32 single
+#: registers, loads separate instructions) read each input once (restrict) in CasADi's order.
+#: Every style gives CasADi's results bit for bit.
+_FWD_OUT = ["A", "e_next", "K_next", "P_next", "s_piv", "x_next"]
+_KERNEL_STYLES = {
+    "x86": (
+        ("mhe_upd", "update", None, {"reload": True}),
+        ("mhe_fwd", "fwd_c", _FWD_OUT, {"reload": True}),
+        ("mhe_bwd", "bwd_c", ["xs", "lam"], {"restrict": True}),
+        ("mhe_pred", "predict", None, {}),
+        ("mhe_model", "model", None, {}),
+    ),
+    "other": (
+        ("mhe_upd", "update", None, {"restrict": True}),
+        ("mhe_fwd", "fwd", _FWD_OUT, {"restrict": True, "work": True}),
+        ("mhe_bwd", "bwd_c", ["xs", "lam"], {"restrict": True}),
+        ("mhe_pred", "predict", None, {"restrict": True}),
+        ("mhe_model", "model", None, {"restrict": True}),
+    ),
+}
+_X86 = "defined(__x86_64__) || defined(_M_X64) || defined(__i386__) || defined(_M_IX86)"
+
+
+def _kernel_style_c(fns: dict, f: str, style: str, *, gate: bool) -> str:
+    """The kernels' C in one of the :data:`_KERNEL_STYLES`."""
+    return "\n".join(
+        kernel_c(fns[key], c_name, outs or list(fns[key].name_out()), f=f, **opts)
+        for c_name, key, outs, opts in _KERNEL_STYLES[style]
+        # the gated window's newest state comes with its covariance (mhe_pred)
+        if not (gate and c_name == "mhe_model")
+    )
+
+
+def _kernels_c(fns: dict, f: str, *, gate: bool) -> str:
+    """The kernels' C for ``<prefix>.c``: :data:`_KERNEL_STYLES`, chosen by the preprocessor."""
+    x86, other = (_kernel_style_c(fns, f, k, gate=gate) for k in ("x86", "other"))
+    return f"#if {_X86}\n{x86}#else\n{other}#endif\n"
+
+
 #: mhe_call passes 6 inputs and 7 outputs.
 _MIN_ARG, _MIN_RES = 6, 7
 
@@ -322,19 +364,7 @@ def generate_speed_c(
     nx, N = model.nx, model.horizon
     kern = [fns[k] for k in _CASADI_KERNELS]
     gate_v = meta["gate"]
-    f = "f" if float32 else ""
-    fwd_out = ["A", "e_next", "K_next", "P_next", "s_piv", "x_next"]
-    kernels_c = "\n".join(
-        (
-            kernel_c(fns["update"], "mhe_upd", fns["update"].name_out(), f=f, reload=True),
-            kernel_c(fns["fwd_c"], "mhe_fwd", fwd_out, f=f, reload=True),
-            kernel_c(fns["bwd_c"], "mhe_bwd", fns["bwd"].name_out(), f=f, restrict=True),
-            kernel_c(fns["predict"], "mhe_pred", fns["predict"].name_out(), f=f),
-            # the gated window's newest state comes with its covariance (mhe_pred)
-            *([] if gate_v is not None else [kernel_c(fns["model"], "mhe_model", ["f"], f=f)]),
-        )
-    )
-    # the forward stage's work array: x⁻ and P⁻ (the kernels' "w_" outputs)
+    kernels_c = _kernels_c(fns, "f" if float32 else "", gate=meta["gate"] is not None)
     fwd_w = sum(
         fns["fwd_c"].nnz_out(i) for i, n in enumerate(fns["fwd_c"].name_out()) if n.startswith("w_")
     )
