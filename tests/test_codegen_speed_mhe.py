@@ -478,7 +478,7 @@ def test_written_out_kernels_are_casadis_bit_for_bit(disc, real, style, tmp_path
     (tmp_path / "bc.c").write_text(float_math(text) if real == "float" else text)
     src = [
         f"#include <math.h>\n#include <stdio.h>\n#include <stdlib.h>\n#include <string.h>\n"
-        f'#include "bc.h"\ntypedef {real} real_t;',
+        f'#include "bc.h"\ntypedef {real} real_t;\n#define CG_NOINLINE',
         _kernel_style_c(fns, "f" if real == "float" else "", style, gate=False),
     ]
     calls = []

@@ -351,6 +351,7 @@ def kernel_c(
     restrict: bool = False,
     reload: bool = False,
     work: bool = False,
+    qualifier: str = "",
 ) -> str:
     """C99 of ``fn``'s algorithm as ``static void name(inputs, outputs[, w])`` (type real_t).
 
@@ -362,7 +363,8 @@ def kernel_c(
     and are read from there. ``reload``: a value written to an output is read back from it
     too. ``restrict``: the inputs are ``const real_t *restrict`` (their reads may then be
     merged: fewer loads where there are registers enough). ``work``: the ``w`` parameter even
-    without ``w_*`` outputs. ``f``: the libm suffix ("f" for float).
+    without ``w_*`` outputs. ``qualifier``: written before ``void`` (e.g. a macro that keeps
+    the compiler from inlining it). ``f``: the libm suffix ("f" for float).
     """
     g = ca.Function("g", fn.sx_in(), fn.call(fn.sx_in()), {"live_variables": False})
     in_names = fn.name_in()
@@ -426,4 +428,4 @@ def kernel_c(
     text = "\n".join(body)
     names = [*in_names, *(["w"] if offset or work else [])]
     unused = "".join(f"    (void){n};\n" for n in names if not re.search(rf"\b{n}\[", text))
-    return f"static void {name}({', '.join(params)})\n{{\n{unused}{text}\n}}\n"
+    return f"static {qualifier}void {name}({', '.join(params)})\n{{\n{unused}{text}\n}}\n"

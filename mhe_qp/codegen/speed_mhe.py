@@ -64,8 +64,8 @@ _FWD_OUT = ["A", "e_next", "K_next", "P_next", "s_piv", "x_next"]
 _KERNEL_STYLES = {
     "x86": (
         ("mhe_upd", "update", None, {"reload": True}),
-        ("mhe_fwd", "fwd_c", _FWD_OUT, {"reload": True}),
-        ("mhe_bwd", "bwd_c", ["xs", "lam"], {"restrict": True}),
+        ("mhe_fwd", "fwd_c", _FWD_OUT, {"reload": True, "qualifier": "CG_NOINLINE "}),
+        ("mhe_bwd", "bwd_c", ["xs", "lam"], {"restrict": True, "qualifier": "CG_NOINLINE "}),
         ("mhe_pred", "predict", None, {}),
         ("mhe_model", "model", None, {}),
     ),
