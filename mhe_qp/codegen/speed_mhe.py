@@ -229,19 +229,20 @@ def _trig_subs(on: bool, float32: bool) -> dict:
     """The constants of the template's ``mhe_sincos`` (``c_trig``: the forward stage's cos, sin).
 
     π/2 in parts of few significant bits (fdlibm's 33-bit ``pio2_1`` and its tail in double,
-    Cephes' three-part split in float), so that k·part is exact for |a| < ``trig_max``; the
-    Taylor coefficients (−1)^j/(2j+1)! and (−1)^j/(2j)! up to the degree whose remainder on
-    [−π/4, π/4] is below a tenth of an ulp (17 and 16 in double, 11 and 10 in float); for
-    |ωT_s| < :data:`SMALL_ANGLE` shorter ones without the reduction (:func:`_small_angle_degrees`).
+    Cephes' three-part split in float), so that k·part is exact for |a| < ``trig_max``; on
+    [−π/4, π/4] the minimax polynomials of :data:`_MINIMAX` (degree 13 and 14 in double, 7 and
+    8 in float; their errors below a tenth of an ulp); for |ωT_s| < :data:`SMALL_ANGLE` the
+    Taylor polynomials without the reduction (:func:`_small_angle_degrees`).
     """
     if not on:
         return {"c_trig": False}
     if float32:
         pio2 = (1.5703125, 4.837512969970703125e-4, 7.54978995489188216e-8)
-        trig_max, n_sin, n_cos = 8192.0, 5, 5
+        trig_max = 8192.0
     else:
         pio2 = (1.57079632673412561417, 6.07710050650619224932e-11)
-        trig_max, n_sin, n_cos = 65536.0, 8, 8
+        trig_max = 65536.0
+    minimax_sin, minimax_cos = _MINIMAX["float" if float32 else "double"]
 
     def horner(coef: list[float]) -> str:
         text = f"(real_t){_lit(coef[-1])}"
@@ -262,13 +263,43 @@ def _trig_subs(on: bool, float32: bool) -> dict:
         "pio2": [_lit(c) for c in pio2],
         "trig_max": _lit(trig_max),
         "two_over_pi": _lit(2.0 / math.pi),
-        "sin_poly": horner(sin_c(n_sin)),
-        "cos_poly": horner(cos_c(n_cos)),
+        "sin_poly": horner(minimax_sin),
+        "cos_poly": horner(minimax_cos),
         "small_max": _lit(SMALL_ANGLE),
         "small_sin_poly": horner(sin_c(n_sin_small)),
         "small_cos_poly": horner(cos_c(n_cos_small)),
     }
 
+
+#: sin r = r + r z S(z), cos r = 1 − z (1/2 − z C(z)), z = r², on [−π/4, π/4]: the coefficients
+#: of S and C, minimax (fdlibm's __kernel_sin and __kernel_cos in double, Cephes' sinf and
+#: cosf in float). Their errors there, against long double: sin 0.035 ulp (relative), cos
+#: 0.009 ulp in double; 0.064 and 0.002 ulp in float (the Taylor polynomials of the same
+#: error would need two more terms each).
+_MINIMAX = {
+    "double": (
+        (
+            -1.66666666666666324348e-01,
+            8.33333333332248946124e-03,
+            -1.98412698298579493134e-04,
+            2.75573137070700676789e-06,
+            -2.50507602534068634195e-08,
+            1.58969099521155010221e-10,
+        ),
+        (
+            4.16666666666666019037e-02,
+            -1.38888888888741095749e-03,
+            2.48015872894767294178e-05,
+            -2.75573143513906633035e-07,
+            2.08757232129817482790e-09,
+            -1.13596475577881948265e-11,
+        ),
+    ),
+    "float": (
+        (-1.6666654611e-1, 8.3321608736e-3, -1.9515295891e-4),
+        (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5),
+    ),
+}
 
 #: |ωT_s| below which the template's ``mhe_trig`` takes sin, cos of ωT_s from short Taylor
 #: polynomials without the range reduction (|ωT_s| ≲ 0.1 rad at the rated speed and 10 kHz).
