@@ -536,3 +536,29 @@ def test_written_out_kernels_are_casadis_bit_for_bit(disc, real, style, tmp_path
     )
     out = subprocess.run(["./h"], cwd=tmp_path, capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["0"]
+
+
+@pytest.mark.skipif(
+    np.finfo(np.longdouble).eps >= np.finfo(np.float64).eps, reason="no long double"
+)
+@pytest.mark.parametrize("f32", [False, True], ids=["double", "float"])
+def test_minimax_sincos_polynomials_err_below_a_tenth_of_an_ulp(f32):
+    """The coefficients of the template's mhe_sincos on [−π/4, π/4], in long double."""
+    from mhe_qp.codegen.speed_mhe import _MINIMAX
+
+    ld = np.longdouble
+    x = np.linspace(ld(-np.pi) / 4, ld(np.pi) / 4, 100001, dtype=ld)
+    x = x[x != 0]
+    z = x * x
+
+    def horner(coef):
+        acc = ld(coef[-1])
+        for c in reversed(coef[:-1]):
+            acc = ld(c) + z * acc
+        return acc
+
+    sin_c, cos_c = _MINIMAX["float" if f32 else "double"]
+    ulp = 2.0 ** -(24 if f32 else 53)
+    err_s = np.abs((x + x * z * horner(sin_c)) / np.sin(x) - 1).max()
+    err_c = np.abs(1 - z * (ld(0.5) - z * horner(cos_c)) - np.cos(x)).max()  # cos ≥ 1/√2
+    assert float(err_s) < 0.1 * ulp and float(err_c) < 0.1 * ulp
