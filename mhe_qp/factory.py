@@ -147,6 +147,7 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
             gate=nl.gate or None,
             gate_max_skips=nl.gate_max_skips,
             iterations=nl.iterations,
+            psi_hold=psi_hold_samples(nl, T),
         )
     solver = info.default_solver if m.solver == "auto" else m.solver
     return SpeedStateMhe(

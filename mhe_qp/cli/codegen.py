@@ -170,6 +170,7 @@ def codegen(
 
     if formulation_info(cfg.mhe.formulation).kind == "nonlinear":
         from mhe_qp.codegen.speed_mhe import generate_speed_c
+        from mhe_qp.factory import psi_hold_samples
 
         if raw:
             raise InvalidParameterError(
@@ -188,6 +189,7 @@ def codegen(
             gate=nl.gate or None,
             gate_max_skips=nl.gate_max_skips,
             iterations=nl.iterations,
+            psi_hold=psi_hold_samples(nl, form.ts),
             command=_command_line(ctx),
         )
         typer.echo(

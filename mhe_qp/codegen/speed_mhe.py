@@ -136,6 +136,7 @@ def speed_generation_meta(
     gate: float | None = None,
     gate_max_skips: int = 5,
     iterations: int = 1,
+    psi_hold: int = 0,
 ) -> dict:
     """The options that determine the generated code (JSON-serialisable).
 
@@ -167,6 +168,10 @@ def speed_generation_meta(
         )
     if isinstance(iterations, bool) or not (isinstance(iterations, int) and iterations >= 1):
         raise InvalidParameterError(f"iterations must be an integer >= 1, got {iterations!r}")
+    if isinstance(psi_hold, bool) or not (isinstance(psi_hold, int) and psi_hold >= 0):
+        raise InvalidParameterError(f"psi_hold must be an integer >= 0, got {psi_hold!r}")
+    if psi_hold and not model.flux_state:
+        raise InvalidParameterError("psi_hold needs the ψ_f state (flux_state = true)")
     src = b"".join(
         Path(__file__).with_name(n).read_bytes() for n in ("speed_mhe.py", "speed_kernels.py")
     )
@@ -189,6 +194,7 @@ def speed_generation_meta(
         "gate": None if gate is None else float(gate),
         "gate_max_skips": int(gate_max_skips),
         "iterations": int(iterations),
+        "psi_hold": int(psi_hold),
         "mhe_qp_version": __version__,
         "functions_sha256": hashlib.sha256(
             model.step_function.serialize().encode() + src
@@ -219,6 +225,8 @@ def _command(meta: dict) -> str:
     opts["gate"] = repr(meta["gate"] or 0.0)
     opts["gate_max_skips"] = str(meta["gate_max_skips"])
     opts["iterations"] = str(meta["iterations"])
+    if meta["flux_state"]:
+        opts["psi_hold_s"] = repr(meta.get("psi_hold", 0) * meta["ts"])
     parts += [f"--set {shlex.quote(f'nonlinear.{k}={v}')}" for k, v in opts.items()]
     if meta["float32"]:
         parts.append("--float")
@@ -336,6 +344,7 @@ def generate_speed_c(
     gate: float | None = None,
     gate_max_skips: int = 5,
     iterations: int = 1,
+    psi_hold: int = 0,
 ) -> GeneratedCode:
     """Write the C speed-state MHE of a built model into ``out_dir``.
 
@@ -363,6 +372,9 @@ def generate_speed_c(
         Consecutive rejections after which the next sample is used anyway.
     iterations : int
         Gauss–Newton iterations per sample (1: the real-time iteration).
+    psi_hold : int
+        Samples after ``_init`` during which ψ_f is held at the model's value
+        (:class:`~mhe_qp.speed_mhe.SpeedStateMhe`'s ``psi_hold``); 0 = none.
 
     Returns
     -------
@@ -386,6 +398,7 @@ def generate_speed_c(
         gate=gate,
         gate_max_skips=gate_max_skips,
         iterations=iterations,
+        psi_hold=psi_hold,
     )
     out = Path(out_dir)
     check_output_dir(out, overwrite=overwrite)
@@ -424,6 +437,7 @@ def generate_speed_c(
         "gate": gate_v is not None,
         "gate2_lit": _lit(gate_v * gate_v) if gate_v is not None else "",
         "gate_max_skips": meta["gate_max_skips"],
+        "psi_hold": meta["psi_hold"],
         "gate_text": (
             "none"
             if gate_v is None

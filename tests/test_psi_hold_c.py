@@ -1,0 +1,56 @@
+"""The start-up hold of ψ_f (nonlinear.psi_hold_s) in the generated C: the Python reference's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mhe_qp.scenarios import battery as bt
+
+from mhe_qp.config import EstimatorConfig, apply_overrides
+from mhe_qp.errors import InvalidParameterError
+from mhe_qp.factory import build_estimator
+
+
+@pytest.fixture(scope="module")
+def second_motor_seed8():
+    """The battery's second motor on noise seed 8, where a ψ_f learned at start-up went wrong."""
+    case = bt.with_seed(next(c for c in bt.cases() if c.name.startswith("3 pole pairs")), 8)
+    return case, bt.make_log(case)
+
+
+@pytest.mark.parametrize("float32", [False, True])
+def test_c_holds_psi_f_as_python_does(second_motor_seed8, float32):
+    case, log = second_motor_seed8
+    over = {"nonlinear.psi_hold_s": 0.05, "mhe.float32": float32}
+    cfg = bt._for_case(apply_overrides(EstimatorConfig(), over, source="test"), case)
+    py = build_estimator(
+        cfg.model_copy(update={"mhe": cfg.mhe.model_copy(update={"float32": False})}),
+        "python",
+        ts=log.ts,
+    )
+    c = build_estimator(cfg, "c", ts=log.ts)
+    th_py, _, _ = bt.run_estimator(py, log)
+    th_c, _, _ = bt.run_estimator(c, log)
+    d = np.abs(np.angle(np.exp(1j * (th_c - th_py))))
+    # double: the same operations (1e-9 rad); float: single precision once locked
+    assert d.max() < (1e-9 if not float32 else 1e-3)
+    m = bt.metrics(th_c, np.zeros_like(th_c), log, case.events)
+    assert m["theta_rms"] < 0.05  # held: 0.02°; free, this log gives 1.5°
+
+
+def test_codegen_records_the_hold(tmp_path):
+    from mhe_qp.formulations import nonlinear
+
+    from mhe_qp.codegen.speed_mhe import generate_speed_c, speed_generation_meta
+
+    model = nonlinear.build(2)
+    gen = generate_speed_c(model, tmp_path / "pkg", prefix="est", psi_hold=500)
+    text = (gen.out_dir / "est.c").read_text(encoding="utf-8")
+    assert "#define CG_PSI_HOLD 500" in text and "mhe_hold(s)" in text
+    header = (gen.out_dir / "est.h").read_text(encoding="utf-8")
+    assert "nonlinear.psi_hold_s=0.05" in header  # the regenerate command
+    off = generate_speed_c(model, tmp_path / "off", prefix="est")
+    assert "mhe_hold" not in (off.out_dir / "est.c").read_text(encoding="utf-8")
+    assert speed_generation_meta(model, psi_hold=500)["psi_hold"] == 500
+    with pytest.raises(InvalidParameterError, match="psi_hold"):
+        speed_generation_meta(nonlinear.build(2, flux_state=False), psi_hold=5)
