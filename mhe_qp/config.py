@@ -310,8 +310,9 @@ class NonlinearConfig(_Section):
         After a reset, ψ_f is held at the model's value for this long (s; rounded to samples),
         then learned: the start-up from a wrong θ0 passes through the θ + π, −ω branch, and
         a ψ_f learned there is wrong for a long time (on the battery's 8 seeds, without the
-        hold: 24× the EKF on the second motor, 2.9× through the ±300 rpm reversal). 0 = off;
-        without the ψ_f state it does not apply.
+        hold: 24× the EKF on the second motor, 2.9× through the ±300 rpm reversal; 0.1 s
+        holds into the metrics and costs the wrong-model case, 0.05 s is the default). 0 =
+        off; without the ψ_f state it does not apply.
     """
 
     q_diag: Diag4 = (3e-4, 3e-4, 1e-8, 0.05)
@@ -326,7 +327,7 @@ class NonlinearConfig(_Section):
     iterations: int = Field(1, ge=1, le=100)
     gate: NonNegative = 4.0
     gate_max_skips: int = Field(5, ge=1, le=1_000_000)
-    psi_hold_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.0
+    psi_hold_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.05
 
 
 class LimitsConfig(_Section):

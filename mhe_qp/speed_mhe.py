@@ -83,9 +83,6 @@ __all__ = [
 STATUS_INVALID_INPUT = -1
 STATUS_SOLVER_FAILED = -2
 _TWO_PI = 2.0 * math.pi
-#: Variance of ψ_f while it is held (Wb²; ``psi_hold``): σ = 1 µWb, a millionth of a typical
-#: ψ_f, and still invertible for the window QP's prior weight.
-PSI_HOLD_VAR = 1e-12
 
 _MHE, _NL = MheConfig(), NonlinearConfig()  # the defaults live in mhe_qp.config
 
@@ -271,11 +268,11 @@ class SpeedStateMhe:
         Consecutive rejections after which the next sample is used anyway.
     psi_hold : int
         Samples after a :meth:`reset` during which the ψ_f state is held at its initial value
-        (the model's ψ_f), 0 = none: its covariance rows are zero (variance
-        :data:`PSI_HOLD_VAR`) and each solution's ψ_f is set back, so the start-up transient
-        from a wrong θ0 (a θ + π, −ω branch the window believes) cannot drag ψ_f; at the end
-        its variance is the prior's again. ψ_f changes with the magnet temperature, over
-        minutes; learning it only once the angle has locked loses nothing. Needs the ψ_f state.
+        (the model's ψ_f), 0 = none: after each solve ψ_f is set back and its covariance row
+        to the prior's (variance ``p0_psi``, no correlation), so the start-up transient from a
+        wrong θ0 (a θ + π, −ω branch the window believes) cannot drag ψ_f. ψ_f changes with
+        the magnet temperature, over minutes; learning it only once the angle has locked loses
+        nothing. Needs the ψ_f state.
 
     Raises
     ------
@@ -512,27 +509,20 @@ class SpeedStateMhe:
         """One sample of the start-up hold of ψ_f (``psi_hold``); the last one releases it."""
         i = self._ipsi
         self._hold_left -= 1
-        mats = ("_P_filt", "_P_bar", "_P_head")
-        if self._hold_left == 0:  # released: the prior's variance, no correlation
-            for name in mats:
-                P = getattr(self, name)
-                if P is not None:
-                    P = P.copy()
-                    P[i, i] = self.model.p0_diag[i]
-                    setattr(self, name, P)
+        if self._hold_left == 0:  # released: ψ_f is learned from here
             return
         psi = self.model.motor.psi_f
         self._X = self._X.copy()
         for x in (self._X, self._x_filt, self._x_bar):
             if x is not None:
                 x[..., i] = psi
-        for name in mats:
+        for name in ("_P_filt", "_P_bar", "_P_head"):
             P = getattr(self, name)
             if P is not None:
                 P = P.copy()
                 P[i, :] = 0.0
                 P[:, i] = 0.0
-                P[i, i] = PSI_HOLD_VAR
+                P[i, i] = self.model.p0_diag[i]
                 setattr(self, name, P)
 
     def _flip(self) -> None:
