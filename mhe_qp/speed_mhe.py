@@ -83,6 +83,10 @@ __all__ = [
 STATUS_INVALID_INPUT = -1
 STATUS_SOLVER_FAILED = -2
 _TWO_PI = 2.0 * math.pi
+#: Variance of ψ_f while it is held, relative to its prior's (``psi_hold``): small enough that
+#: the window cannot move ψ_f either (with the prior's own variance, an ungated N = 10 window
+#: diverged on bench-c's start-up), large enough for the window QP's prior weight.
+PSI_HOLD_SCALE = 1e-6
 
 _MHE, _NL = MheConfig(), NonlinearConfig()  # the defaults live in mhe_qp.config
 
@@ -268,11 +272,11 @@ class SpeedStateMhe:
         Consecutive rejections after which the next sample is used anyway.
     psi_hold : int
         Samples after a :meth:`reset` during which the ψ_f state is held at its initial value
-        (the model's ψ_f), 0 = none: after each solve ψ_f is set back and its covariance row
-        to the prior's (variance ``p0_psi``, no correlation), so the start-up transient from a
-        wrong θ0 (a θ + π, −ω branch the window believes) cannot drag ψ_f. ψ_f changes with
-        the magnet temperature, over minutes; learning it only once the angle has locked loses
-        nothing. Needs the ψ_f state.
+        (the model's ψ_f), 0 = none: after each solve ψ_f is set back, its covariance row
+        cleared and its variance made :data:`PSI_HOLD_SCALE` × ``p0_psi``, so the start-up
+        transient from a wrong θ0 (a θ + π, −ω branch the window believes) cannot drag ψ_f.
+        ψ_f changes with the magnet temperature, over minutes; learning it only once the
+        angle has locked loses nothing. Needs the ψ_f state.
 
     Raises
     ------
@@ -499,7 +503,8 @@ class SpeedStateMhe:
             self._hold_psi()
             X = self._X
         self.x_k = X[-1].copy()
-        self.theta_e = math.nan if ith is None else wrap_angle(float(X[-1, ith]))
+        th = math.nan if ith is None else float(X[-1, ith])
+        self.theta_e = wrap_angle(th) if math.isfinite(th) else math.nan  # as the C's
         self.omega_e = float(X[-1, self._iom])
         if not ok:
             return self.theta_e, self.omega_e, STATUS_SOLVER_FAILED
@@ -522,7 +527,7 @@ class SpeedStateMhe:
                 P = P.copy()
                 P[i, :] = 0.0
                 P[:, i] = 0.0
-                P[i, i] = self.model.p0_diag[i]
+                P[i, i] = PSI_HOLD_SCALE * self.model.p0_diag[i]
                 setattr(self, name, P)
 
     def _flip(self) -> None:

@@ -54,3 +54,28 @@ def test_codegen_records_the_hold(tmp_path):
     assert speed_generation_meta(model, psi_hold=500)["psi_hold"] == 500
     with pytest.raises(InvalidParameterError, match="psi_hold"):
         speed_generation_meta(nonlinear.build(2, flux_state=False), psi_hold=5)
+
+
+@pytest.mark.parametrize("gate", [None, 4.0])
+def test_hold_is_stable_without_the_gate_at_n10(gate):
+    """bench-c's start-up (1000 rpm from θ0 = ω0 = 0): with ψ_f's prior variance kept during
+    the hold an ungated N = 10 window moved ψ_f inside the window and diverged (ω → −1e45);
+    held tight (PSI_HOLD_SCALE) it locks, in C as in Python."""
+    from mhe_qp.formulations import nonlinear
+
+    from mhe_qp.codegen.bench import model_stream
+    from mhe_qp.codegen.binding import make_c_estimator
+    from mhe_qp.factory import nonlinear_model_options
+    from mhe_qp.motor import MotorParams, rpm_to_omega_e
+    from mhe_qp.speed_mhe import SpeedStateMhe
+
+    fi, fu, _ = model_stream(MotorParams(), 1000.0, 3000, seed=2)
+    opts = nonlinear_model_options(EstimatorConfig().nonlinear)
+    c = make_c_estimator(nonlinear.build(10, **opts), gate=gate, psi_hold=500)
+    _, om_c, st = c.run(fi, fu)
+    py = SpeedStateMhe(nonlinear.build, 10, weights=opts, gate=gate, psi_hold=500)
+    py.reset(0.0, 0.0)
+    out = np.array([py.step(fi[k], fu[k]) for k in range(fi.shape[0])])
+    w = rpm_to_omega_e(1000.0, MotorParams().pole_pairs)
+    assert np.all(st[11:] == 0) and abs(om_c[-1] - w) < 0.01 * w
+    np.testing.assert_allclose(om_c, out[:, 1], rtol=1e-7, atol=1e-6 * w)

@@ -101,9 +101,14 @@ def make_target_table(result: dict) -> Table:
 
 
 def _builder(sets: list[str]):
-    """(formulation, N) → built model; ``sets`` (``nonlinear.KEY=VALUE``) shape the speed MHE."""
+    """(formulation, N) → built model; ``sets`` (``nonlinear.KEY=VALUE``) shape the speed MHE.
+
+    The speed-state model carries the C options of ``[nonlinear]`` (gate, hold, iterations)
+    as ``c_options`` (:func:`mhe_qp.codegen.bench.speed_c_options`): bench-c times the
+    estimator ``mhe-qp codegen`` writes; ``--set nonlinear.gate=0`` for the bare RTI.
+    """
     from mhe_qp.cli._config import resolve_config
-    from mhe_qp.factory import nonlinear_model_options
+    from mhe_qp.factory import nonlinear_model_options, psi_hold_samples
     from mhe_qp.formulations import get_builder
 
     bad = [s for s in sets if not s.strip().startswith("nonlinear.")]
@@ -112,10 +117,20 @@ def _builder(sets: list[str]):
             f"--set {bad[0]!r}: bench-c takes only nonlinear.KEY=VALUE (the speed-state MHE's "
             "model); the QP formulations are timed with their default weights"
         )
-    options = nonlinear_model_options(resolve_config(None, list(sets)).nonlinear)
+    nl = resolve_config(None, list(sets)).nonlinear
+    options = nonlinear_model_options(nl)
 
     def build(f: str, N: int):
-        return get_builder(f)(N, **options) if f == "nonlinear" else get_builder(f)(N)
+        if f != "nonlinear":
+            return get_builder(f)(N)
+        model = get_builder(f)(N, **options)
+        model.c_options = {
+            "gate": nl.gate or None,
+            "gate_max_skips": nl.gate_max_skips,
+            "iterations": nl.iterations,
+            "psi_hold": psi_hold_samples(nl, model.ts),
+        }
+        return model
 
     return build
 

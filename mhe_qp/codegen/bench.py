@@ -291,12 +291,25 @@ def model_stream(
     return i_ab, u_prev, np.angle(np.exp(1j * theta))
 
 
+def speed_c_options(form) -> dict:
+    """The C options of a speed-state model's estimator (none for a QP formulation).
+
+    A built speed-state model may carry them as ``c_options`` (``gate``, ``gate_max_skips``,
+    ``iterations``, ``psi_hold``: what ``mhe-qp codegen`` writes from ``[nonlinear]``;
+    ``bench-c`` sets them, so that it measures the estimator a user generates); without,
+    the bare real-time iteration (no gate, no hold).
+    """
+    from mhe_qp.codegen.speed_mhe import is_speed_model
+
+    return dict(getattr(form, "c_options", {})) if is_speed_model(form) else {}
+
+
 def _generate(form, out: Path, prefix: str, float32: bool):
     """:func:`generate_c` of a QP formulation, :func:`generate_speed_c` of the speed-state MHE."""
     from mhe_qp.codegen.speed_mhe import generate_speed_c, is_speed_model
 
     if is_speed_model(form):
-        return generate_speed_c(form, out, prefix=prefix, float32=float32)
+        return generate_speed_c(form, out, prefix=prefix, float32=float32, **speed_c_options(form))
     return generate_c(form, out, prefix=prefix, float32=float32)
 
 
@@ -554,7 +567,9 @@ def run_bench(
                 say(f"float vs double over {cfg.float_check_steps} steps, {fname} N = {N}")
                 th = {}
                 for real in ("double", "float"):
-                    est = make_c_estimator(form, float32=real == "float", cache=cache)
+                    est = make_c_estimator(
+                        form, float32=real == "float", cache=cache, **speed_c_options(form)
+                    )
                     th[real] = est.run(fi, fu)[0]
                 dev = np.abs(np.angle(np.exp(1j * (th["float"] - th["double"]))))[N + 1 :]
                 for row in rows:
@@ -701,7 +716,9 @@ def run_target_bench(
                 emu = cortex_m.CortexM4(xb, pfx)
                 emu.reset(0.0, 0.0)
                 th, st, ins = emu.run(i_ab, u_prev)
-                host = make_c_estimator(form, float32=False, cache=work / "cache")
+                host = make_c_estimator(
+                    form, float32=False, cache=work / "cache", **speed_c_options(form)
+                )
                 th_d, _, st_d = host.run(i_ab, u_prev)
                 ok = (st == 0) & (st_d == 0)
                 dev = np.abs(np.angle(np.exp(1j * (th - th_d))))[ok]

@@ -46,6 +46,7 @@ from mhe_qp.codegen.generator import (
 from mhe_qp.codegen.speed_kernels import kernel_c, kernel_functions, n_packed, packed_index
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.motor import rpm_to_omega_e
+from mhe_qp.speed_mhe import PSI_HOLD_SCALE
 
 __all__ = ["generate_speed_c", "is_speed_model", "speed_generation_meta"]
 
@@ -438,6 +439,7 @@ def generate_speed_c(
         "gate2_lit": _lit(gate_v * gate_v) if gate_v is not None else "",
         "gate_max_skips": meta["gate_max_skips"],
         "psi_hold": meta["psi_hold"],
+        "psi_hold_scale": _lit(PSI_HOLD_SCALE),
         "gate_text": (
             "none"
             if gate_v is None
