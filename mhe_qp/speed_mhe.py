@@ -274,7 +274,8 @@ class SpeedStateMhe:
         Samples after a :meth:`reset` during which the ψ_f state is held at its initial value
         (the model's ψ_f), 0 = none: after each solve ψ_f is set back, its covariance row
         cleared and its variance made :data:`PSI_HOLD_SCALE` × ``p0_psi``, so the start-up
-        transient from a wrong θ0 (a θ + π, −ω branch the window believes) cannot drag ψ_f.
+        transient from a wrong θ0 (a θ + π, −ω branch the window believes) cannot drag ψ_f;
+        the last sample releases it with the prior's variance ``p0_psi``.
         ψ_f changes with the magnet temperature, over minutes; learning it only once the
         angle has locked loses nothing. Needs the ψ_f state.
 
@@ -514,14 +515,21 @@ class SpeedStateMhe:
         """One sample of the start-up hold of ψ_f (``psi_hold``); the last one releases it."""
         i = self._ipsi
         self._hold_left -= 1
-        if self._hold_left == 0:  # released: ψ_f is learned from here
+        mats = ("_P_filt", "_P_bar", "_P_head")
+        if self._hold_left == 0:  # released: the prior's variance, ψ_f learned from here
+            for name in mats:
+                P = getattr(self, name)
+                if P is not None:
+                    P = P.copy()
+                    P[i, i] = self.model.p0_diag[i]
+                    setattr(self, name, P)
             return
         psi = self.model.motor.psi_f
         self._X = self._X.copy()
         for x in (self._X, self._x_filt, self._x_bar):
             if x is not None:
                 x[..., i] = psi
-        for name in ("_P_filt", "_P_bar", "_P_head"):
+        for name in mats:
             P = getattr(self, name)
             if P is not None:
                 P = P.copy()

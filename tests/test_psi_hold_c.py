@@ -79,3 +79,18 @@ def test_hold_is_stable_without_the_gate_at_n10(gate):
     w = rpm_to_omega_e(1000.0, MotorParams().pole_pairs)
     assert np.all(st[11:] == 0) and abs(om_c[-1] - w) < 0.01 * w
     np.testing.assert_allclose(om_c, out[:, 1], rtol=1e-7, atol=1e-6 * w)
+
+
+def test_the_release_gives_psi_f_its_prior_variance_back():
+    """After the hold ψ_f is learned again from its prior (a wrong model's ψ_f is corrected):
+    the battery's 1000 rpm log with ψ_f +10 % in the model stays within 0.5° rms."""
+    case = next(c for c in bt.cases(quick=True) if c.name == "1000 rpm step, wrong model")
+    log = bt.make_log(case)
+    cfg = bt._for_case(EstimatorConfig(), case)
+    for backend in ("python", "c"):
+        est = build_estimator(cfg, backend, ts=log.ts)
+        th, w, _ = bt.run_estimator(est, log)
+        assert bt.metrics(th, w, log, case.events)["theta_rms"] < 0.5, backend
+    py = build_estimator(cfg, "python", ts=log.ts)
+    bt.run_estimator(py, log)
+    assert py.x_k[4] == pytest.approx(case.config.motor.psi_f, rel=0.02)  # the true ψ_f
