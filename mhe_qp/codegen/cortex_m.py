@@ -242,9 +242,10 @@ MEASURED_M4F: dict[str, dict[int, int]] = {
     "condensed": {1: 658, 2: 755, 5: 1058, 10: 1602, 20: 2712},
     "condensed-kf": {1: 658, 2: 756, 5: 1060, 10: 1604, 20: 2708},
     "noise": {1: 826, 2: 1862, 5: 3775, 10: 6958, 20: 13341},
-    # the speed-state MHE (codegen.speed_mhe) with the ψ_f and load-torque states, no gate
-    # (what bench-c builds for it), same command and tools
-    "nonlinear": {1: 2745, 2: 4114, 5: 7861, 10: 14156, 20: 26722},
+    # the default speed-state MHE (codegen.speed_mhe): ψ_f and load-torque states, gate 4, ψ_f
+    # hold, as codegen writes it and bench-c builds it; `mhe-qp bench-c --target cortex-m4f
+    # --formulations nonlinear --horizons 1,2,5,10,20 --steps 2000`, same tools
+    "nonlinear": {1: 3101, 2: 4200, 5: 7445, 10: 12849, 20: 23678},
 }
 
 
