@@ -31,7 +31,8 @@ glitches on the 1000 rpm log (single-sample ±3 A spikes every 20 ms, 3-sample b
 Seeds: every case is run once per noise seed of :data:`SEEDS` (8; glitches drawn from the same
 seed) and its metrics are pooled (:func:`_pool`: rms as the root of the mean square over the
 seeds, θ max and the convergence time of the worst seed). One noise draw is not enough: on
-seed 1 alone the default MHE had no start-up failure, on seeds 5 and 8 it has. A seed on which
+seed 1 alone the default MHE had no start-up failure; seeds 5 and 8 showed two (seed 8's, a
+ψ_f learned during the start-up, is why ``nonlinear.psi_hold_s`` exists). A seed on which
 the sensored drive itself loses control is left out of that case (``seeds`` in the JSON).
 
 Bound: :func:`theta_bound`, the Cramér–Rao bound on θ along each clean log (what an estimator
@@ -44,10 +45,10 @@ battery (:func:`tune_ekf`: the grid :data:`Q_I_GRID` × :data:`Q_OMEGA_GRID` ×
 P₀ the default MHE's, so that both start equally unsure), the same EKF with an innovation
 gate, the paper's φ-form MHE (condensed N = 2, PLL angle, and the lag-free
 ``pll.angle_output = "type3"``), the default MHE (the speed-state MHE with the ψ_f and
-load-torque states and the gate, N = 2) with the same model at N = 1 (its EKF) and N = 10,
-without the ψ_f state, the speed-state MHE on the EKF's own model and Q, estimator files
-given by the caller, and motulator's sensorless flux observer of Hinkkanen et al. (2018) with
-motulator's sensorless gains: this project's implementation
+load-torque states, the gate and the ψ_f hold, N = 2) with the same model at N = 1 (its
+EKF) and N = 10, without the ψ_f state, the speed-state MHE on the EKF's own model and Q,
+estimator files given by the caller, and motulator's sensorless flux observer of Hinkkanen
+et al. (2018) with motulator's sensorless gains: this project's implementation
 (:class:`mhe_qp.peers.FluxObserver`, always) and motulator's own
 (:class:`mhe_qp.peers.MotulatorObserver`) when motulator is installed.
 """
