@@ -134,3 +134,23 @@ def test_theta_bound_scales_with_the_noise_and_skips_faulty_logs():
     assert 0.45 < ratio < 0.6
     faulty = next(c for c in bt.cases(quick=True) if c.faults)
     assert bt.theta_bound(faulty, bt.make_log(faulty)) is None
+
+
+@pytest.mark.parametrize(
+    ("text", "seeds"), [("1-8", (1, 2, 3, 4, 5, 6, 7, 8)), ("3", (3,)), ("1,5,8", (1, 5, 8))]
+)
+def test_seeds_option_parses_ranges_and_lists(text, seeds):
+    from mhe_qp.cli.study import _seeds
+
+    assert _seeds(text) == seeds
+
+
+@pytest.mark.parametrize("text", ["", "a", "1,1", "-1", "3-1", "1-2-3"])
+def test_seeds_option_refuses_bad_text_before_the_run(text, tmp_path, capsys):
+    from mhe_qp.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["study", "estimators", "--seeds", text, "--out", str(tmp_path / "b")])
+    assert exc.value.code != 0
+    assert "--seeds" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()  # nothing written

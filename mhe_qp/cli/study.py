@@ -116,6 +116,12 @@ def register(app: typer.Typer) -> None:
             None, "--config", help="An estimator file to add to the battery (repeatable)."
         ),
         workers: int = typer.Option(2, "--workers", help="Processes (results do not depend)."),
+        seeds: str = typer.Option(
+            "1-8",
+            "--seeds",
+            help="Noise seeds of every case, pooled: a range 1-8 or a list 1,5,8; the EKF is "
+            "tuned on the first.",
+        ),
     ) -> None:
         """Every estimator on the battery's logs: table (best per case bold), JSON and PNG."""
         from rich.console import Console
@@ -132,6 +138,7 @@ def register(app: typer.Typer) -> None:
                 check_output(out / name, option="--out")
         if workers < 1:
             raise InvalidParameterError(f"--workers must be >= 1, got {workers}")
+        seed_list = _seeds(seeds)
         extra = {}
         for p in config or []:
             name = p.stem
@@ -143,7 +150,26 @@ def register(app: typer.Typer) -> None:
             except MheQpError as exc:
                 raise InvalidParameterError(f"{p}: {exc}") from None
         console = Console(stderr=True)
-        res = battery(quick, extra=extra, workers=workers, progress=console.print)
+        res = battery(quick, extra=extra, workers=workers, progress=console.print, seeds=seed_list)
         typer.echo("\n".join(report_lines(res)))
         paths = write_results(res, out)
         console.print(f"wrote {', '.join(str(p) for p in paths)} ({res['wall_s']:.0f} s)")
+
+
+def _seeds(text: str) -> tuple[int, ...]:
+    """``--seeds``: ``a-b`` (inclusive) or ``a,b,…``; non-negative integers, no repeats."""
+    t = text.strip()
+    try:
+        if "-" in t and "," not in t:
+            a, b = (int(v) for v in t.split("-", 1))
+            out = tuple(range(a, b + 1))
+        else:
+            out = tuple(int(v) for v in t.split(","))
+    except ValueError:
+        out = ()
+    if not out or min(out) < 0 or len(set(out)) != len(out):
+        raise InvalidParameterError(
+            f"--seeds must be a range like 1-8 or a list like 1,5,8 of distinct non-negative "
+            f"integers, got {text!r}"
+        )
+    return out
