@@ -546,14 +546,14 @@ def _pool(runs: Sequence[dict]) -> dict:
         v = np.asarray([math.nan if x is None else x for x in vals], dtype=float)
         return float(np.max(v))  # NaN if any is NaN
 
-    first = runs[0]
+    first = runs[0]  # its other entries (the step time) are kept as they are
     out = {k: v for k, v in first.items() if k not in ("events", "_trace")}
     for k in ("theta_rms", "speed_rms"):
         if k in first:
             out[k] = rms([r[k] for r in runs])
-    for k in ("theta_max", "convergence_s", "us_per_step"):
+    for k in ("theta_max", "convergence_s"):
         if k in first:
-            out[k] = worst([r[k] for r in runs]) if k != "us_per_step" else first[k]
+            out[k] = worst([r[k] for r in runs])
     events = []
     for j, ev in enumerate(first.get("events", [])):
         per = [r["events"][j] for r in runs]

@@ -71,6 +71,14 @@ def _wrapped(a):
     return np.angle(np.exp(1j * np.asarray(a)))
 
 
+def _compile_and_run(work) -> list[float]:
+    """Compile ``work/t.c`` with the strict flags, run it, the numbers it prints."""
+    flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+    subprocess.run(["cc", *flags, "t.c", "-lm"], cwd=work, check=True)
+    out = subprocess.run(["./a.out"], cwd=work, capture_output=True, text=True, check=True)
+    return [float(v) for v in out.stdout.split()]
+
+
 def _python(est, y, u_prev):
     res = [est.step(y[k], u_prev[k]) for k in range(len(y))]
     return (np.array(v) for v in zip(*res, strict=True))
@@ -367,17 +375,7 @@ int main(void)
 }}
 """
     )
-    subprocess.run(
-        ["cc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "t.c", "-lm"],
-        cwd=tmp_path,
-        check=True,
-    )
-    es, ec = map(
-        float,
-        subprocess.run(
-            ["./a.out"], cwd=tmp_path, capture_output=True, text=True, check=True
-        ).stdout.split(),
-    )
+    es, ec = _compile_and_run(tmp_path)
     tol = 2.4e-7 if f32 else 2.3e-16  # two ulps of 1
     assert es < tol and ec < tol
 
@@ -439,17 +437,7 @@ int main(void)
 }}
 """
     )
-    subprocess.run(
-        ["cc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "t.c", "-lm"],
-        cwd=tmp_path,
-        check=True,
-    )
-    es, ec = map(
-        float,
-        subprocess.run(
-            ["./a.out"], cwd=tmp_path, capture_output=True, text=True, check=True
-        ).stdout.split(),
-    )
+    es, ec = _compile_and_run(tmp_path)
     assert es <= 1.0 and ec <= 1.0, (es, ec)
 
 

@@ -90,6 +90,7 @@ _LOCAL_NAMES = frozenset(
     "CG_ANGLE_MHE CG_N CG_M CG_KKT_N CG_KKT_BW CG_HALF_TS2 CG_TS_3 CG_W3_MAX CG_W3_MIN "
     "CG_W3_FULL CG_NX CG_NP CG_ITER CG_GATE2 CG_GATE_MAX_SKIPS real_t mhe_wrap mhe_pll "
     "mhe_solve mhe_call mhe_gate mhe_kernel mhe_flip mhe_sincos mhe_trig CG_TRIG_MAX "
+    "mhe_hold mhe_psi_cross CG_N_CROSS CG_PSI_HOLD "
     "PI wrap uniform rng_state".split()
 )
 #: Suffixes of the names the package defines for a prefix p: p_<lower>, P_<UPPER>.

@@ -320,20 +320,13 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
     Km = ca.reshape(Ks, nx, 2)
     c = ca.mtimes(Km.T, mu) - es
     lam_i = ca.vertcat(mu[0] - c[0], mu[1] - c[1], mu[2:])
+    bwd_in = ([lam, a_s, Pp, x, Ks, es], ["lam_next", "A", "P", "x", "K", "e"])
     out["bwd"] = ca.Function(
-        f"{prefix}_kbwd",
-        [lam, a_s, Pp, x, Ks, es],
-        ca.cse([xb, lam_i]),
-        ["lam_next", "A", "P", "x", "K", "e"],
-        ["xs", "lam"],
+        f"{prefix}_kbwd", bwd_in[0], ca.cse([xb, lam_i]), bwd_in[1], ["xs", "lam"]
     )
     # as kernel_c writes it: λ_i first (x86-64 -O3: 175 instructions against 182 x̂ first)
     out["bwd_c"] = ca.Function(
-        f"{prefix}_kbwd",
-        [lam, a_s, Pp, x, Ks, es],
-        ca.cse([lam_i, xb]),
-        ["lam_next", "A", "P", "x", "K", "e"],
-        ["lam", "xs"],
+        f"{prefix}_kbwd", bwd_in[0], ca.cse([lam_i, xb]), bwd_in[1], ["lam", "xs"]
     )
     return out
 

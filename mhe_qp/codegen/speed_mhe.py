@@ -227,7 +227,7 @@ def _command(meta: dict) -> str:
     opts["gate_max_skips"] = str(meta["gate_max_skips"])
     opts["iterations"] = str(meta["iterations"])
     if meta["flux_state"]:
-        opts["psi_hold_s"] = repr(meta.get("psi_hold", 0) * meta["ts"])
+        opts["psi_hold_s"] = repr(meta["psi_hold"] * meta["ts"])
     parts += [f"--set {shlex.quote(f'nonlinear.{k}={v}')}" for k, v in opts.items()]
     if meta["float32"]:
         parts.append("--float")
