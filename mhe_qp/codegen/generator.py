@@ -89,7 +89,7 @@ _LOCAL_NAMES = frozenset(
     "CG_PI CG_TWO_PI CG_HALF_PI CG_TS CG_TS_KP CG_TS_KI CG_SIGN_BAND CG_SIGN_HOLD "
     "CG_ANGLE_MHE CG_N CG_M CG_KKT_N CG_KKT_BW CG_HALF_TS2 CG_TS_3 CG_W3_MAX CG_W3_MIN "
     "CG_W3_FULL CG_NX CG_NP CG_ITER CG_GATE2 CG_GATE_MAX_SKIPS real_t mhe_wrap mhe_pll "
-    "mhe_solve mhe_call mhe_gate mhe_kernel mhe_flip mhe_sincos mhe_trig CG_TRIG_MAX "
+    "mhe_solve mhe_gate mhe_flip mhe_sincos mhe_sincos_small mhe_trig CG_TRIG_MAX CG_SMALL "
     "mhe_hold mhe_psi_cross CG_N_CROSS CG_PSI_HOLD "
     "PI wrap uniform rng_state".split()
 )

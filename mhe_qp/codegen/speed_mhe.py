@@ -97,8 +97,8 @@ def _kernels_c(fns: dict, f: str, *, gate: bool) -> str:
     return f"#if {_X86}\n{x86}#else\n{other}#endif\n"
 
 
-#: mhe_call passes 6 inputs and 7 outputs.
-_MIN_ARG, _MIN_RES = 6, 7
+#: mhe_gate passes 3 inputs and 2 outputs.
+_MIN_ARG, _MIN_RES = 3, 2
 
 
 def is_speed_model(obj: object) -> bool:
