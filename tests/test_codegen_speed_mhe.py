@@ -343,6 +343,60 @@ def test_kernel_step_and_jacobian_are_the_models(flux, load):
             )
 
 
+def test_joseph_update_is_the_plain_one_in_double_and_keeps_p_in_single():
+    """The Joseph-form measurement update (the float build's) equals the plain one to rounding
+    in double, for m = 1 and 0; in single precision, from a start-up covariance (current
+    variances 10²–10⁴ × r), it stays near the exact update where the plain form cancels."""
+    from mhe_qp.codegen import speed_kernels as sk
+
+    model = get_builder("nonlinear")(2)
+    plain, jos = (sk.kernel_functions(model, "b", joseph=j) for j in (False, True))
+    nx, r = model.nx, float(model.r_var)
+    rng = np.random.default_rng(3)
+    scale = np.array([12.0, 3.0, 1.5, 300.0, *[0.05] * (nx - 4)])  # std of each state
+    for _ in range(20):
+        L = np.tril(rng.normal(size=(nx, nx))) * 0.3 + np.eye(nx)
+        P = np.diag(scale) @ (L @ L.T) @ np.diag(scale)
+        Pp = np.array([P[a, b] for a in range(nx) for b in range(a, nx)])
+        x, y = rng.normal(size=nx), rng.normal(size=2)
+        for m in (1.0, 0.0):
+            want = plain["update"](x, Pp, y, m)
+            got = jos["update"](x, Pp, y, m)
+            for g, w in zip(got, want, strict=True):
+                w = np.asarray(w)
+                np.testing.assert_allclose(np.asarray(g), w, rtol=1e-9, atol=1e-9 * abs(w).max())
+        d2p, Pg_p = plain["gate"](y, x, Pp)
+        d2j, Pg_j = jos["gate"](y, x, Pp)
+        assert float(d2j) == pytest.approx(float(d2p), rel=1e-12)
+        np.testing.assert_allclose(
+            np.asarray(Pg_j), np.asarray(Pg_p), rtol=1e-9, atol=1e-9 * P.max()
+        )
+
+    # single precision: the same packed update evaluated in float32 (numpy), both forms
+    def upd32(P, joseph):
+        P = P.astype(np.float32)
+        S = P[:2, :2] + np.float32(r) * np.eye(2, dtype=np.float32)
+        K = np.linalg.solve(S, P[:2, :]).T.astype(np.float32)
+        M = P - K @ P[:2, :]
+        if joseph:
+            M = M - (M[:, :2] - np.float32(r) * K) @ K.T
+        return M.astype(np.float64)
+
+    def corr_err(A, B):
+        d = np.sqrt(np.diag(B))
+        return np.abs((A - B) / np.outer(d, d)).max()
+
+    worst = {False: 0.0, True: 0.0}
+    for _ in range(50):
+        L = np.tril(rng.normal(size=(nx, nx))) * 0.3 + np.eye(nx)
+        P = np.diag(scale) @ (L @ L.T) @ np.diag(scale)
+        S = P[:2, :2] + r * np.eye(2)
+        exact = P - np.linalg.solve(S, P[:2, :]).T @ P[:2, :]
+        for j in worst:
+            worst[j] = max(worst[j], corr_err(upd32(P, j), exact))
+    assert worst[True] < 0.1 * worst[False], worst
+
+
 @pytest.mark.parametrize("f32", [False, True], ids=["double", "float"])
 def test_forward_stage_sincos_is_libms_to_an_ulp_or_two(f32, tmp_path):
     """The template's mhe_sincos (θ and ωT_s of the forward stage) against double libm."""
@@ -456,7 +510,7 @@ def test_written_out_kernels_are_casadis_bit_for_bit(disc, real, style, tmp_path
     from mhe_qp.codegen.speed_mhe import _kernel_style_c
 
     model = get_builder("nonlinear")(3, discretisation=disc)
-    fns = sk.kernel_functions(model, "b")
+    fns = sk.kernel_functions(model, "b", joseph=real == "float")  # as generate_speed_c
     opts = {"with_header": True, "casadi_real": real, "casadi_int": "int"}
     cg = ca.CodeGenerator("bc.c", opts)
     for k in ("update", "fwd", "bwd", "predict", "model"):

@@ -245,7 +245,7 @@ MEASURED_M4F: dict[str, dict[int, int]] = {
     # the default speed-state MHE (codegen.speed_mhe): ψ_f and load-torque states, gate 4, ψ_f
     # hold, as codegen writes it and bench-c builds it; `mhe-qp bench-c --target cortex-m4f
     # --formulations nonlinear --horizons 1,2,5,10,20 --steps 2000`, same tools
-    "nonlinear": {1: 3101, 2: 4200, 5: 7445, 10: 12849, 20: 23678},
+    "nonlinear": {1: 3337, 2: 4434, 5: 7669, 10: 13052, 20: 23756},
 }
 
 

@@ -65,11 +65,18 @@ def _pack(M: ca.SX, nx: int) -> ca.SX:
     return ca.vertcat(*[M[a, b] for a in range(nx) for b in range(a, nx)])
 
 
-def _measurement_update(x: ca.SX, P: ca.SX, y: ca.SX, m: ca.SX, r: float, nx: int):
+def _measurement_update(
+    x: ca.SX, P: ca.SX, y: ca.SX, m: ca.SX, r: float, nx: int, *, joseph: bool = False
+):
     """x, P after y = C x + v (C = [I₂ 0], var r), weighted by m ∈ {0, 1} (0 leaves them).
 
     Also returns the gain K (nx × 2, times m), e = m S⁻¹ ν (the smoother's measurement term)
     and S₀₀, det S of S = C P Cᵀ + r I₂ (both > 0 for a definite S, checked in C).
+
+    ``joseph``: P in the Joseph form (I − K C) P (I − K C)ᵀ + r K Kᵀ, written M − (M Cᵀ − r K) Kᵀ
+    with M = (I − K C) P. M Cᵀ − r K is 0 in exact arithmetic; its rounding is the first-order
+    correction that keeps P where P − K C P cancels (C P Cᵀ ≫ r, as from P₀ at start-up: in
+    single precision the plain form loses the covariance's small directions there).
     """
     s00, s01, s11 = P[0, 0] + r, P[0, 1], P[1, 1] + r
     det = s00 * s11 - s01 * s01
@@ -81,10 +88,17 @@ def _measurement_update(x: ca.SX, P: ca.SX, y: ca.SX, m: ca.SX, r: float, nx: in
         K[a, 0] = P[a, 0] * i00 + P[a, 1] * i01
         K[a, 1] = P[a, 0] * i01 + P[a, 1] * i11
     x_new = ca.vertcat(*[x[a] + (K[a, 0] * nu0 + K[a, 1] * nu1) for a in range(nx)])
+
+    def m_ab(a: int, b: int) -> ca.SX:
+        return P[a, b] - (K[a, 0] * P[0, b] + K[a, 1] * P[1, b])
+
+    res = [[m_ab(a, c) - r * K[a, c] for c in range(2)] for a in range(nx)] if joseph else None
     P_new = ca.SX(nx, nx)
     for a in range(nx):
         for b in range(a, nx):
-            P_new[a, b] = P[a, b] - (K[a, 0] * P[0, b] + K[a, 1] * P[1, b])
+            P_new[a, b] = m_ab(a, b)
+            if res is not None:
+                P_new[a, b] -= res[a][0] * K[b, 0] + res[a][1] * K[b, 1]
             P_new[b, a] = P_new[a, b]
     e = ca.vertcat(i00 * nu0 + i01 * nu1, i01 * nu0 + i11 * nu1)
     piv = ca.vertcat(s00, det)
@@ -186,7 +200,7 @@ def _check_step(model, step: ca.Function) -> None:
                 )
 
 
-def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
+def kernel_functions(model, prefix: str, *, joseph: bool = False) -> dict[str, ca.Function]:
     """The CasADi Functions the generated ``<prefix>.c`` calls (names ``<prefix>_k<kernel>``).
 
     Parameters
@@ -195,6 +209,15 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
         Every entry of ``q_diag`` > 0.
     prefix : str
         C prefix.
+    joseph : bool
+        The arrival EKF's and the gate's measurement updates (``update``, ``gate``) in the
+        Joseph form (:func:`_measurement_update`), as the float build has them: the same
+        covariance in exact arithmetic, at about 410 more instructions a step on the
+        Cortex-M4F (10 % at N = 2). From P₀, their current variances are 10²–10⁴ × r, and in
+        single precision the plain form's P − K C P cancels: on bench-c's start-up at
+        1000 rpm from θ0 = 0, where the gate lets in samples 14–110 σ off, it left P̄'s
+        correlations 17 % wrong, and θ̂ 17° from the double build's (0.21° in the Joseph
+        form). The window's forward stages keep the plain form (their P is small by then).
 
     Returns
     -------
@@ -255,7 +278,7 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
         ["x", "P", "u", *tr_name],
         ["f", "P_next"],
     )
-    xu, Pu, Ku, eu, pu = _measurement_update(x, P, y, m, r, nx)
+    xu, Pu, Ku, eu, pu = _measurement_update(x, P, y, m, r, nx, joseph=joseph)
     out["update"] = ca.Function(
         f"{prefix}_kupdate",
         [x, Pp, y, m],
@@ -268,7 +291,7 @@ def kernel_functions(model, prefix: str) -> dict[str, ca.Function]:
     nu0, nu1 = y[0] - x[0], y[1] - x[1]
     det = s00 * s11 - s01 * s01
     d2 = (s11 * nu0 * nu0 - 2 * s01 * nu0 * nu1 + s00 * nu1 * nu1) / det
-    _, Pg, _, _, _ = _measurement_update(x, P, y, ca.SX(1), r, nx)
+    _, Pg, _, _, _ = _measurement_update(x, P, y, ca.SX(1), r, nx, joseph=joseph)
     out["gate"] = ca.Function(
         f"{prefix}_kgate", [y, x, Pp], [d2, _pack(Pg, nx)], ["y", "x", "P"], ["d2", "P_upd"]
     )

@@ -403,7 +403,7 @@ def generate_speed_c(
     )
     out = Path(out_dir)
     check_output_dir(out, overwrite=overwrite)
-    fns = kernel_functions(model, prefix)
+    fns = kernel_functions(model, prefix, joseph=float32)  # see kernel_functions
     real = "float" if float32 else "double"
     key = options_key(meta)
     nx, N = model.nx, model.horizon
