@@ -748,6 +748,11 @@ ZERO_CROSSING_S = 0.25
 #: Case names the targets refer to (see :func:`cases`).
 LOAD_STEP, SPEED_STEPS = "1000 rpm, 0.5 N·m step", "500→700→500 rpm"
 REVERSAL, SLOW_REVERSAL = "±300 rpm, 1500 rpm/s", "±60 rpm, 300 rpm/s (slow)"
+#: θ max (electrical degrees, after the convergence time) from which the verdict calls a case a
+#: lock-up: far beyond a wrong model's bias (the EKF's 7° here), so only the mirror branch
+#: (θ + π, −ω) or an escape from it reaches it. At 90° an escape peaking at 89° (18° rms on its
+#: seed) passed for converged.
+LOCK_UP_DEG = 30.0
 WRONG_MODEL, LOW_SPEED = "1000 rpm step, wrong model", "70 rpm"
 GLITCHES = "1000 rpm step, current glitches"
 
@@ -774,7 +779,7 @@ def verdict(result: dict, mhe: str = DEFAULT_MHE) -> list[dict]:
             ratios[name] = ests[mhe]["theta_rms"] / ests[peer]["theta_rms"]
     if ratios:
         worst = max(ratios, key=ratios.get)
-        over = [f"{n} {r:.2f}×" for n, r in ratios.items() if not r <= 1.05]
+        over = [f"{n} {r:.3f}×" for n, r in ratios.items() if not r <= 1.05]
         add(
             "θ rms ≤ 1.05× the EKF on every case (the gated EKF with glitches)",
             f"worst {ratios[worst]:.2f}× ({worst})"
@@ -807,8 +812,16 @@ def verdict(result: dict, mhe: str = DEFAULT_MHE) -> list[dict]:
             f"{r:.2f}× ({at_zero(mhe):.3f}° against {at_zero(EKF):.3f}°{note})",
             r <= 0.7,
         )
-    lost = [n for n, e in by.items() if not e[mhe]["theta_max"] < 90.0]
-    add("no lock-up: θ max < 90° after 0.1 s on every case", ", ".join(lost) or "none", not lost)
+    lost = [
+        f"{n} ({e[mhe]['theta_max']:.0f}°)"
+        for n, e in by.items()
+        if not e[mhe]["theta_max"] < LOCK_UP_DEG
+    ]
+    add(
+        f"no lock-up: θ max < {LOCK_UP_DEG:g}° after 0.1 s on every case",
+        ", ".join(lost) or "none",
+        not lost,
+    )
     for case, lim in ((LOAD_STEP, 1.0), (SPEED_STEPS, 1.0), (REVERSAL, 3.0), (SLOW_REVERSAL, 3.0)):
         if case in by:
             v = by[case][mhe]["theta_max"]

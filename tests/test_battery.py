@@ -97,12 +97,14 @@ def test_verdict_measures_each_target_against_the_ekf_of_the_same_run():
     v = {r["target"]: r for r in bt.verdict(res)}
     every = next(r for t, r in v.items() if t.startswith("θ rms ≤ 1.05×"))
     slow = next(r for t, r in v.items() if t.startswith("θ rms ≤ 0.7×"))
-    assert not every["met"] and "1.06×" in every["value"] and not slow["met"]
-    # a later convergence is a miss, a lock-up (θ max ≥ 90°) too
-    res["cases"][0]["estimators"][bt.DEFAULT_MHE].update(convergence_s=0.003, theta_max=120.0)
+    assert not every["met"] and "1.060×" in every["value"] and not slow["met"]
+    lock = "no lock-up: θ max < 30° after 0.1 s on every case"
+    assert v[lock]["met"]
+    # a later convergence is a miss, a lock-up (θ max ≥ 30°, as an escape peaking at 89°) too
+    res["cases"][0]["estimators"][bt.DEFAULT_MHE].update(convergence_s=0.003, theta_max=89.0)
     v = {r["target"]: r for r in bt.verdict(res)}
     assert not v["converged (|θ err| < 2°) no later than the EKF"]["met"]
-    assert not v["no lock-up: θ max < 90° after 0.1 s on every case"]["met"]
+    assert not v[lock]["met"] and "(89°)" in v[lock]["value"]
 
 
 def test_pool_takes_the_root_mean_square_and_the_worst_seed():
