@@ -60,6 +60,8 @@ Layout of an estimator file (units SI; angles and speeds electrical)::
     iterations = 1            # Gauss–Newton iterations per sample (1 = RTI)
     gate = 4.0                # innovation gate (Mahalanobis distance), 0 = off
     gate_max_skips = 5
+    psi_hold_s = 0.05         # ψ_f held at the model's value this long after a reset (s)
+    mirror_start_s = 0.05     # the mirror start (θ0 + π, −ω0) runs beside θ0's this long (s)
 
     [limits]                  # plausibility of a measured sample (mhe_qp.bounds)
     i_max = "auto"            # |i_α|, |i_β| above this (A) is refused like a NaN;
@@ -88,6 +90,7 @@ from pydantic import (
     Field,
     ValidationError,
     field_validator,
+    model_validator,
 )
 
 from mhe_qp.bounds import MAX_TS_S, MIN_TS_S, plausible_limits
@@ -313,6 +316,14 @@ class NonlinearConfig(_Section):
         hold: 24× the EKF on the second motor, 2.9× through the ±300 rpm reversal; 0.1 s
         holds into the metrics and costs the wrong-model case, 0.05 s is the default). 0 =
         off; without the ψ_f state it does not apply.
+    mirror_start_s : float
+        After a reset, a second estimator started at the mirror (θ0 + π, −ω0) runs beside
+        the one started at (θ0, ω0) for this long (s; rounded to samples); then the one whose
+        gate distances d² (each clipped at the gate's) sum smaller is kept, the other dropped.
+        From θ0 = 0 at standstill either start can settle into the mirror branch
+        (θ + π, −ω, −T_L), which explains the same currents and torque until the rotor has
+        turned; which one does depends on the noise, and the mirror's innovations grow once
+        it turns. Each step costs twice as much until the pick. Needs the gate (0 = off).
     """
 
     q_diag: Diag4 = (3e-4, 3e-4, 1e-8, 0.05)
@@ -328,6 +339,16 @@ class NonlinearConfig(_Section):
     gate: NonNegative = 4.0
     gate_max_skips: int = Field(5, ge=1, le=1_000_000)
     psi_hold_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.05
+    mirror_start_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.05
+
+    @model_validator(mode="after")
+    def _mirror_needs_gate(self) -> NonlinearConfig:
+        if self.mirror_start_s > 0 and not self.gate > 0:
+            raise ValueError(
+                "mirror_start_s > 0 scores the two starts by the gate's d², so it needs gate "
+                "> 0; with gate = 0 set mirror_start_s = 0 too"
+            )
+        return self
 
 
 class LimitsConfig(_Section):

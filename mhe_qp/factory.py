@@ -144,10 +144,7 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
             m.float32,
             i_max=i_max,
             u_max=u_max,
-            gate=nl.gate or None,
-            gate_max_skips=nl.gate_max_skips,
-            iterations=nl.iterations,
-            psi_hold=psi_hold_samples(nl, T),
+            **speed_c_options(nl, T),
         )
     solver = info.default_solver if m.solver == "auto" else m.solver
     return SpeedStateMhe(
@@ -164,7 +161,29 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
         gate=nl.gate or None,
         gate_max_skips=nl.gate_max_skips,
         psi_hold=psi_hold_samples(nl, T),
+        mirror_start=mirror_start_samples(nl, T),
     )
+
+
+def mirror_start_samples(nl: NonlinearConfig, ts: float) -> int:
+    """``nonlinear.mirror_start_s`` in samples of ``ts``."""
+    return round(nl.mirror_start_s / ts)
+
+
+def speed_c_options(nl: NonlinearConfig, ts: float) -> dict:
+    """The options of the speed-state MHE's C (``generate_speed_c``) from ``[nonlinear]``.
+
+    The one translation of the table for the C backend, ``mhe-qp codegen`` and ``bench-c``:
+    ``gate``, ``gate_max_skips``, ``iterations``, ``psi_hold``, ``mirror_start`` (samples of
+    ``ts``, s).
+    """
+    return {
+        "gate": nl.gate or None,
+        "gate_max_skips": nl.gate_max_skips,
+        "iterations": nl.iterations,
+        "psi_hold": psi_hold_samples(nl, ts),
+        "mirror_start": mirror_start_samples(nl, ts),
+    }
 
 
 def psi_hold_samples(nl: NonlinearConfig, ts: float) -> int:

@@ -57,6 +57,7 @@ Status codes (as :class:`mhe_qp.estimator.MheEstimator`): 0 valid; > 0 while the
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Protocol, runtime_checkable
@@ -278,6 +279,17 @@ class SpeedStateMhe:
         the last sample releases it with the prior's variance ``p0_psi``.
         ψ_f changes with the magnet temperature, over minutes; learning it only once the
         angle has locked loses nothing. Needs the ψ_f state.
+    mirror_start : int
+        Samples after a :meth:`reset` during which a second estimator, started at the
+        mirror (θ0 + π, −ω0), runs beside this one (0 = none). Each estimator sums its gate
+        distances d² (each clipped at ``gate``²) from the reset; after ``mirror_start``
+        samples (valid ones) the one with the smaller sum is kept (this one on a tie) and
+        the other dropped. Until then θ̂, ω̂ are the (θ0, ω0) start's (following the better
+        start so far made the output jump between the two and converge later). From standstill
+        either start can settle into the mirror branch (θ + π, −ω, −T_L), which explains
+        the same currents and torque until the rotor has turned; the branch that does not
+        fit shows in the innovations. :attr:`mirror_kept` says which start was kept. Needs
+        the gate.
 
     Raises
     ------
@@ -304,6 +316,7 @@ class SpeedStateMhe:
         gate: float | None = None,
         gate_max_skips: int = _NL.gate_max_skips,
         psi_hold: int = 0,
+        mirror_start: int = 0,
     ) -> None:
         if isinstance(model, NonlinearModel):
             if weights:
@@ -356,13 +369,39 @@ class SpeedStateMhe:
         if psi_hold and self._ipsi is None:
             raise InvalidParameterError("psi_hold needs the ψ_f state (flux_state = true)")
         self.psi_hold = psi_hold
+        if isinstance(mirror_start, bool) or not (
+            isinstance(mirror_start, int) and mirror_start >= 0
+        ):
+            raise InvalidParameterError(
+                f"mirror_start must be an integer >= 0, got {mirror_start!r}"
+            )
+        if mirror_start and self.gate is None:
+            raise InvalidParameterError(
+                "mirror_start scores the starts by the gate's d²: give gate"
+            )
+        self.mirror_start = mirror_start
         self._layouts: dict[int, _QpLayout] = {}
         self._eye = np.eye(nx)
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
-        """Forget the past; start from electrical angle θ0 (rad) and speed ω0 (rad/s)."""
+        """Forget the past; start from electrical angle θ0 (rad) and speed ω0 (rad/s).
+
+        With ``mirror_start``, also the estimator started at (θ0 + π, −ω0) beside it.
+        """
+        self._reset_one(theta0, omega0)
+        self.mirror_kept = False  # whether the mirror start was kept (mirror_start)
+        self._twin: SpeedStateMhe | None = None
+        self._pick_left = 0
+        if self.mirror_start:
+            twin = copy.copy(self)  # the settings, model and QP layouts shared
+            twin.mirror_start = 0
+            twin._reset_one(float(theta0) + math.pi, -float(omega0))
+            self._twin, self._pick_left = twin, self.mirror_start
+
+    def _reset_one(self, theta0: float, omega0: float) -> None:
+        """:meth:`reset` of this estimator alone."""
         x0 = np.asarray(self.model.initial_state(float(theta0), float(omega0)), dtype=float)
         if self._ith is not None:
             x0[self._ith] = wrap_angle(x0[self._ith])
@@ -384,6 +423,7 @@ class SpeedStateMhe:
         self.n_gated = 0
         self.n_flips = 0  # (θ, ψ_f) → (θ + π, −ψ_f) corrections since the reset
         self._hold_left = self.psi_hold  # samples ψ_f is still held (psi_hold)
+        self._score = 0.0  # Σ min(d², gate²) since the reset (mirror_start)
 
     def restart(self, theta0: float, omega0: float) -> None:
         """Start again after lost samples at θ0 (rad), ω0 (rad/s), keeping the motor's state.
@@ -394,11 +434,13 @@ class SpeedStateMhe:
         instead of ``p0_diag``: after a few lost samples the estimator still knows the motor,
         and θ0, ω0 (extrapolated from its last estimate) are nearly as good as that estimate.
         """
+        if self._twin is not None:  # the pick is made now, on the scores so far
+            self._pick()
         x = self.x_k.copy()
         head = self.gate is not None and self._P_head is not None
         P = (self._P_head if head else self._P_filt) + self._Q
         hold = self._hold_left
-        self.reset(theta0, omega0)
+        self._reset_one(theta0, omega0)
         self._x_filt[4:] = x[4:]
         self._P_filt = P
         self._hold_left = hold  # a start-up hold goes on; a finished one is not started again
@@ -428,8 +470,17 @@ class SpeedStateMhe:
         P = P - K @ P[:2, :]
         self._x_filt, self._P_filt = x, 0.5 * (P + P.T)
 
+    def _pick(self) -> None:
+        """Keep the start with the smaller score (this one on a tie); drop the other."""
+        twin, self._twin, self._pick_left = self._twin, None, 0
+        if twin._score < self._score:
+            mirror = self.mirror_start
+            self.__dict__.update(twin.__dict__)
+            self.mirror_start, self.mirror_kept = mirror, True
+            self._twin, self._pick_left = None, 0
+
     def step(self, i_ab: Sequence[float], u_ab_prev: Sequence[float]) -> tuple[float, float, int]:
-        """Process one sample.
+        """Process one sample (both starts while ``mirror_start`` runs; see there).
 
         Parameters
         ----------
@@ -448,6 +499,22 @@ class SpeedStateMhe:
         status : int
             See the module docstring.
         """
+        out = self._step_one(i_ab, u_ab_prev)
+        twin = self._twin
+        if twin is None or out[2] == STATUS_INVALID_INPUT:
+            return out
+        out_twin = twin._step_one(i_ab, u_ab_prev)
+        self._pick_left -= 1
+        if self._pick_left == 0:
+            self._pick()
+            if self.mirror_kept:
+                return out_twin
+        return out
+
+    def _step_one(
+        self, i_ab: Sequence[float], u_ab_prev: Sequence[float]
+    ) -> tuple[float, float, int]:
+        """:meth:`step` of this estimator alone."""
         ia, ib = float(i_ab[0]), float(i_ab[1])
         ua, ub = float(u_ab_prev[0]), float(u_ab_prev[1])
         if not self._plausible(ia, ib, ua, ub):
@@ -570,6 +637,8 @@ class SpeedStateMhe:
         S = P_pred[:2, :2] + self._r * np.eye(2)
         nu = y - x_pred[:2]
         d2 = float(nu @ np.linalg.solve(S, nu))
+        g2 = self.gate * self.gate
+        self._score += d2 if d2 < g2 else g2  # as the C's (a NaN d² counts g²)
         if d2 > self.gate * self.gate and self._skips < self.gate_max_skips:
             self._skips += 1
             self.n_gated += 1

@@ -334,11 +334,13 @@ def nonlinear_qps(config: CompareConfig, horizon: int, name: str = "nonlinear") 
     from mhe_qp.factory import build_estimator
     from mhe_qp.speed_mhe import STATUS_INVALID_INPUT
 
-    options = _nonlinear_options(name, config.weights.get(name, {}))
-    if "psi_hold_s" not in config.weights.get(name, {}):
-        # a tracking run from the true start: no start-up transient to hold ψ_f through, and
-        # each recorded x_k is then its QP's solution as solved
-        options = options.model_copy(update={"psi_hold_s": 0.0})
+    given = config.weights.get(name, {})
+    options = _nonlinear_options(name, given)
+    # a tracking run from the true start: no start-up transient to hold ψ_f through or to
+    # start from the mirror too, and each recorded x_k is then its QP's solution as solved
+    off = {k: 0.0 for k in ("psi_hold_s", "mirror_start_s") if k not in given}
+    if off:
+        options = options.model_copy(update=off)
     est_config = EstimatorConfig(
         mhe=MheConfig(formulation=name, horizon=horizon, solver=RTI_SOLVER),
         nonlinear=options,

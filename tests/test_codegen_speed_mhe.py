@@ -309,6 +309,48 @@ def test_restart_keeps_the_motor_state_in_c_as_in_python(gate, stream, tmp_path)
     assert errs["restart"] < 0.5 < errs["reset"], errs
 
 
+@pytest.mark.parametrize("restart_at", [None, 100], ids=["through", "restart-in-the-phase"])
+def test_mirror_start_keeps_the_start_that_fits_in_c_as_in_python(restart_at, stream, tmp_path):
+    """``mirror_start``: from the mirror of the true state (θ + π, −ω) the start at the truth
+    (its mirror) is kept, in C as in Python to 1e-9 rad; from the true state the first start
+    is kept and the estimate is, sample for sample, the estimator's without the mirror start.
+    A restart during the two-start phase makes the pick on the scores so far (C = Python)."""
+    tr, u_prev, spiked = stream
+    w0 = rpm_to_omega_e(RPM0, MotorParams().pole_pairs)
+    opts = {"weights": RANDOM_WALK, "gate": 3.0}
+    c = make_c_estimator(get_builder("nonlinear"), 3, mirror_start=200, cache=tmp_path, **opts)
+    py = SpeedStateMhe(get_builder("nonlinear"), 3, mirror_start=200, **opts)
+
+    def run(est, th0, om0, n=1200):
+        est.reset(th0, om0)
+        out = []
+        for k in range(n):
+            if k == restart_at:
+                est.restart(out[-1][0] + out[-1][1] * 2e-4, out[-1][1])
+                continue
+            out.append(est.step(spiked[k], u_prev[k]))
+        return np.array(out)
+
+    mirror = (0.3 + math.pi, -w0)
+    th_c, th_p = (run(est, *mirror) for est in (c, py))
+    assert py.mirror_kept
+    assert np.max(np.abs(_wrapped(th_c[:, 0] - th_p[:, 0]))) < THETA_TOL["double"]
+    np.testing.assert_array_equal(th_c[:, 2], th_p[:, 2])
+    truth = tr.theta_e[: th_p.shape[0] + (restart_at is not None)]
+    if restart_at is not None:
+        truth = np.delete(truth, restart_at)
+    err = np.degrees(np.abs(_wrapped(th_p[:, 0] - truth)))
+    if restart_at is None:
+        assert err[:150].max() > 90.0  # the first start's (the mirror's) estimate until the pick
+    assert err[400:].max() < 3.0  # then the start at the truth's
+    plain = run(SpeedStateMhe(get_builder("nonlinear"), 3, **opts), 0.3, w0)
+    np.testing.assert_array_equal(run(py, 0.3, w0), plain)
+    assert not py.mirror_kept
+    got = run(c, 0.3, w0)
+    assert np.max(np.abs(_wrapped(got[:, 0] - plain[:, 0]))) < THETA_TOL["double"]
+    np.testing.assert_array_equal(got[:, 2], plain[:, 2])
+
+
 def test_bench_c_set_shapes_the_speed_state_model_only():
     from mhe_qp.cli.bench_c import _builder
     from mhe_qp.errors import InvalidParameterError

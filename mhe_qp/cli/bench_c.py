@@ -103,12 +103,13 @@ def make_target_table(result: dict) -> Table:
 def _builder(sets: list[str]):
     """(formulation, N) → built model; ``sets`` (``nonlinear.KEY=VALUE``) shape the speed MHE.
 
-    The speed-state model carries the C options of ``[nonlinear]`` (gate, hold, iterations)
+    The speed-state model carries the C options of ``[nonlinear]`` (gate, hold, mirror start,
+    iterations)
     as ``c_options`` (:func:`mhe_qp.codegen.bench.speed_c_options`): bench-c times the
     estimator ``mhe-qp codegen`` writes; ``--set nonlinear.gate=0`` for the bare RTI.
     """
     from mhe_qp.cli._config import resolve_config
-    from mhe_qp.factory import nonlinear_model_options, psi_hold_samples
+    from mhe_qp.factory import nonlinear_model_options, speed_c_options
     from mhe_qp.formulations import get_builder
 
     bad = [s for s in sets if not s.strip().startswith("nonlinear.")]
@@ -124,12 +125,7 @@ def _builder(sets: list[str]):
         if f != "nonlinear":
             return get_builder(f)(N)
         model = get_builder(f)(N, **options)
-        model.c_options = {
-            "gate": nl.gate or None,
-            "gate_max_skips": nl.gate_max_skips,
-            "iterations": nl.iterations,
-            "psi_hold": psi_hold_samples(nl, model.ts),
-        }
+        model.c_options = speed_c_options(nl, model.ts)
         return model
 
     return build

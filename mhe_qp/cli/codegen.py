@@ -170,7 +170,7 @@ def codegen(
 
     if formulation_info(cfg.mhe.formulation).kind == "nonlinear":
         from mhe_qp.codegen.speed_mhe import generate_speed_c
-        from mhe_qp.factory import psi_hold_samples
+        from mhe_qp.factory import speed_c_options
 
         if raw:
             raise InvalidParameterError(
@@ -186,10 +186,7 @@ def codegen(
             overwrite=force,
             i_max=lim_i,
             u_max=lim_u,
-            gate=nl.gate or None,
-            gate_max_skips=nl.gate_max_skips,
-            iterations=nl.iterations,
-            psi_hold=psi_hold_samples(nl, form.ts),
+            **speed_c_options(nl, form.ts),
             command=_command_line(ctx),
         )
         typer.echo(

@@ -295,7 +295,8 @@ def speed_c_options(form) -> dict:
     """The C options of a speed-state model's estimator (none for a QP formulation).
 
     A built speed-state model may carry them as ``c_options`` (``gate``, ``gate_max_skips``,
-    ``iterations``, ``psi_hold``: what ``mhe-qp codegen`` writes from ``[nonlinear]``;
+    ``iterations``, ``psi_hold``, ``mirror_start``: what ``mhe-qp codegen`` writes from
+    ``[nonlinear]``, :func:`mhe_qp.factory.speed_c_options`;
     ``bench-c`` sets them, so that it measures the estimator a user generates); without,
     the bare real-time iteration (no gate, no hold).
     """

@@ -259,6 +259,7 @@ def build_speed_library(
     gate_max_skips: int = 5,
     iterations: int = 1,
     psi_hold: int = 0,
+    mirror_start: int = 0,
 ) -> tuple[Path, dict]:
     """:func:`build_library` of the speed-state MHE (a built ``formulations.nonlinear`` model).
 
@@ -283,6 +284,7 @@ def build_speed_library(
         "gate_max_skips": gate_max_skips,
         "iterations": iterations,
         "psi_hold": psi_hold,
+        "mirror_start": mirror_start,
     }
     meta = speed_generation_meta(model, **opts)
 
@@ -312,6 +314,7 @@ def make_c_estimator(
     gate_max_skips: int = 5,
     iterations: int = 1,
     psi_hold: int = 0,
+    mirror_start: int = 0,
 ) -> CEstimator:
     """Compile (or load from the cache) the C estimator and return it.
 
@@ -347,11 +350,12 @@ def make_c_estimator(
     kkt : {"riccati", "banded"}, optional
         Kernel of equality-constrained windows (see :func:`~mhe_qp.codegen.generate_c`);
         default riccati where the QP has the stage structure, else banded.
-    gate, gate_max_skips, iterations, psi_hold
+    gate, gate_max_skips, iterations, psi_hold, mirror_start
         The speed-state MHE only (``formulations.nonlinear``, see
         :func:`~mhe_qp.codegen.speed_mhe.generate_speed_c`): innovation gate (None: none),
         consecutive rejections before a sample is used anyway, Gauss–Newton iterations per
-        sample, samples ψ_f is held after a reset. ``weights`` are then the model builder's
+        sample, samples ψ_f is held after a reset, samples the mirror start runs beside the
+        first. ``weights`` are then the model builder's
         keywords (``q_diag``, ``r_var``, ``p0_diag``, ``flux_state``, ``q_psi``, ``p0_psi``).
 
     Returns
@@ -408,12 +412,13 @@ def make_c_estimator(
             gate_max_skips=gate_max_skips,
             iterations=iterations,
             psi_hold=psi_hold,
+            mirror_start=mirror_start,
         )
         return CEstimator(lib, prefix, float32, meta)
-    if gate is not None or gate_max_skips != 5 or iterations != 1 or psi_hold:
+    if gate is not None or gate_max_skips != 5 or iterations != 1 or psi_hold or mirror_start:
         raise InvalidParameterError(
-            "gate, gate_max_skips, iterations and psi_hold apply to the speed-state MHE "
-            "(formulation 'nonlinear') only"
+            "gate, gate_max_skips, iterations, psi_hold and mirror_start apply to the "
+            "speed-state MHE (formulation 'nonlinear') only"
         )
     lib, meta = build_library(
         form,

@@ -138,6 +138,7 @@ def speed_generation_meta(
     gate_max_skips: int = 5,
     iterations: int = 1,
     psi_hold: int = 0,
+    mirror_start: int = 0,
 ) -> dict:
     """The options that determine the generated code (JSON-serialisable).
 
@@ -173,6 +174,10 @@ def speed_generation_meta(
         raise InvalidParameterError(f"psi_hold must be an integer >= 0, got {psi_hold!r}")
     if psi_hold and not model.flux_state:
         raise InvalidParameterError("psi_hold needs the ψ_f state (flux_state = true)")
+    if isinstance(mirror_start, bool) or not (isinstance(mirror_start, int) and mirror_start >= 0):
+        raise InvalidParameterError(f"mirror_start must be an integer >= 0, got {mirror_start!r}")
+    if mirror_start and gate is None:
+        raise InvalidParameterError("mirror_start scores the starts by the gate's d²: give gate")
     src = b"".join(
         Path(__file__).with_name(n).read_bytes() for n in ("speed_mhe.py", "speed_kernels.py")
     )
@@ -196,6 +201,7 @@ def speed_generation_meta(
         "gate_max_skips": int(gate_max_skips),
         "iterations": int(iterations),
         "psi_hold": int(psi_hold),
+        "mirror_start": int(mirror_start),
         "mhe_qp_version": __version__,
         "functions_sha256": hashlib.sha256(
             model.step_function.serialize().encode() + src
@@ -228,6 +234,7 @@ def _command(meta: dict) -> str:
     opts["iterations"] = str(meta["iterations"])
     if meta["flux_state"]:
         opts["psi_hold_s"] = repr(meta["psi_hold"] * meta["ts"])
+    opts["mirror_start_s"] = repr(meta.get("mirror_start", 0) * meta["ts"])
     parts += [f"--set {shlex.quote(f'nonlinear.{k}={v}')}" for k, v in opts.items()]
     if meta["float32"]:
         parts.append("--float")
@@ -346,6 +353,7 @@ def generate_speed_c(
     gate_max_skips: int = 5,
     iterations: int = 1,
     psi_hold: int = 0,
+    mirror_start: int = 0,
 ) -> GeneratedCode:
     """Write the C speed-state MHE of a built model into ``out_dir``.
 
@@ -376,6 +384,10 @@ def generate_speed_c(
     psi_hold : int
         Samples after ``_init`` during which ψ_f is held at the model's value
         (:class:`~mhe_qp.speed_mhe.SpeedStateMhe`'s ``psi_hold``); 0 = none.
+    mirror_start : int
+        Samples after ``_init`` during which the start at (θ0 + π, −ω0) runs beside the one
+        at (θ0, ω0) (:class:`~mhe_qp.speed_mhe.SpeedStateMhe`'s ``mirror_start``; the state
+        holds both); 0 = none. Needs the gate.
 
     Returns
     -------
@@ -400,6 +412,7 @@ def generate_speed_c(
         gate_max_skips=gate_max_skips,
         iterations=iterations,
         psi_hold=psi_hold,
+        mirror_start=mirror_start,
     )
     out = Path(out_dir)
     check_output_dir(out, overwrite=overwrite)
@@ -439,6 +452,7 @@ def generate_speed_c(
         "gate2_lit": _lit(gate_v * gate_v) if gate_v is not None else "",
         "gate_max_skips": meta["gate_max_skips"],
         "psi_hold": meta["psi_hold"],
+        "mirror_start": meta["mirror_start"],
         "psi_hold_scale": _lit(PSI_HOLD_SCALE),
         "gate_text": (
             "none"
