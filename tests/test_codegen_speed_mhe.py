@@ -242,7 +242,9 @@ def test_bench_c_includes_nonlinear(tmp_path, capsys):
     pytest.importorskip("unicorn")
     from mhe_qp.cli import main
 
-    for extra in (["--target", "cortex-m4f", "--steps", "150"],
+    # a short stream: without the two-start phase (its 500 samples are refused below)
+    for extra in (["--target", "cortex-m4f", "--steps", "150",
+                   "--set", "nonlinear.mirror_start_s=0"],
                   ["--calls", "2000", "--callgrind-steps", "200", "--osqp-calls", "0",
                    "--float-steps", "0", "--reals", "double"]):  # fmt: skip
         out = tmp_path / "b.json"
@@ -255,6 +257,12 @@ def test_bench_c_includes_nonlinear(tmp_path, capsys):
         assert row["formulation"] == "nonlinear" and row["horizon"] == 2
         ins = row.get("instructions_per_step") or row.get("instructions")
         assert 1_000 < ins < 20_000  # loose: a broken harness, not tuning
+    argv = ["bench-c", "--formulations", "nonlinear", "--horizons", "2", "--target", "cortex-m4f",
+            "--steps", "150"]  # fmt: skip
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code not in (0, None)
+    assert "two-start phase (500 samples" in capsys.readouterr().err
 
 
 def test_c_matches_python_through_a_flux_sign_flip(tmp_path):

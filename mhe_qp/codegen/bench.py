@@ -680,7 +680,9 @@ def run_target_bench(
         ``{"rows": [{"target", "formulation", "horizon", "real", "instructions_per_step",
         "instructions_max", "text_bytes", "linked_text_bytes", "state_bytes",
         "max_abs_diff_deg", "second_half_max_abs_diff_deg", "steps"}], "method": ...}``;
-        ``instructions_per_step`` is the mean over the steps with a full window (status 0);
+        ``instructions_per_step`` is the mean over the steps with a full window (status 0)
+        after the speed-state MHE's two-start phase (``mirror_start``; its steps, twice as
+        dear, are in ``instructions_max``, the largest over the stream);
         ``max_abs_diff_deg`` the largest |θ_float − θ_double| (electrical °) over the stream,
         ``second_half_…`` the same over its second half (after the start-up transient).
 
@@ -709,6 +711,13 @@ def run_target_bench(
         for fname in formulations:
             for N in horizons:
                 form = build(fname, N)
+                phase = speed_c_options(form).get("mirror_start", 0)
+                if steps <= phase + N + 1:
+                    raise InvalidParameterError(
+                        f"steps = {steps} ends inside the speed-state MHE's two-start phase "
+                        f"({phase} samples, nonlinear.mirror_start_s) and window fill: give "
+                        f"more than {phase + N + 1} steps, or --set nonlinear.mirror_start_s=0"
+                    )
                 i_ab, u_prev, _ = model_stream(form.motor, rpm, steps, ts=form.ts, seed=1)
                 say(f"{target}: cross-compiling and emulating {fname} N = {N}")
                 pfx = "m4"
@@ -722,6 +731,7 @@ def run_target_bench(
                 )
                 th_d, _, st_d = host.run(i_ab, u_prev)
                 ok = (st == 0) & (st_d == 0)
+                steady = (st == 0) & (np.arange(st.size) >= phase)
                 dev = np.abs(np.angle(np.exp(1j * (th - th_d))))[ok]
                 # also over the stream's second half: the estimator started at θ = ω = 0
                 # against a rotor at speed, and a start-up transient can part the two
@@ -732,7 +742,7 @@ def run_target_bench(
                         "formulation": fname,
                         "horizon": int(N),
                         "real": "float",
-                        "instructions_per_step": float(ins[st == 0].mean()),
+                        "instructions_per_step": float(ins[steady].mean()),
                         "instructions_max": int(ins.max()),
                         "text_bytes": xb.text_bytes,
                         "linked_text_bytes": xb.linked_text_bytes,
