@@ -243,9 +243,10 @@ MEASURED_M4F: dict[str, dict[int, int]] = {
     "condensed-kf": {1: 658, 2: 756, 5: 1060, 10: 1604, 20: 2708},
     "noise": {1: 826, 2: 1862, 5: 3775, 10: 6958, 20: 13341},
     # the default speed-state MHE (codegen.speed_mhe): ψ_f and load-torque states, gate 4, ψ_f
-    # hold, as codegen writes it and bench-c builds it; `mhe-qp bench-c --target cortex-m4f
-    # --formulations nonlinear --horizons 1,2,5,10,20 --steps 2000`, same tools
-    "nonlinear": {1: 3337, 2: 4434, 5: 7669, 10: 13052, 20: 23756},
+    # hold, mirror start, as codegen writes it and bench-c builds it (the mean after the
+    # two-start phase); `mhe-qp bench-c --target cortex-m4f --formulations nonlinear
+    # --horizons 1,2,5,10,20 --steps 2000`, same tools
+    "nonlinear": {1: 3233, 2: 4329, 5: 7562, 10: 12948, 20: 23641},
 }
 
 

@@ -477,9 +477,11 @@ def generate_speed_c(
         "differs": "; ".join(
             text
             for text, on in (
-                ("it has the innovation gate", gate_v is not None),
+                ("it has no innovation gate", gate_v is None),
                 ("it has no psi_f state", not meta["flux_state"]),
                 ("it has no load-torque state", not meta["load_state"]),
+                ("it has no psi_f hold", meta["flux_state"] and not meta["psi_hold"]),
+                ("it has no mirror start", gate_v is not None and not meta["mirror_start"]),
             )
             if on
         ),
