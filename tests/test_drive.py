@@ -196,7 +196,8 @@ def run_170_speed_mhe():
 @pytest.mark.xfail(
     strict=True,
     reason="paper Fig. 8 claim not reproduced: with the default MHE (speed-state, N = 2, ψ_f "
-    "and load-torque states, gate 4, ψ_f hold) closing the loop, the battery-tuned EKF is still "
+    "and load-torque states, gate 4, ψ_f hold, mirror start) closing the loop, the battery-tuned "
+    "EKF is still "
     "slightly better at 170 rpm (θ rms 0.0380° against the MHE's 0.0382°)",
 )
 def test_mhe_beats_ekf_at_170_rpm(run_170_speed_mhe):
