@@ -112,6 +112,25 @@ def test_c_matches_python(case, stream, tmp_path):
     assert np.degrees(np.abs(_wrapped(th_c - tr.theta_e))).max() < 3.0
 
 
+@pytest.mark.parametrize("gate", [None, 3.0], ids=["no-gate", "gate"])
+def test_c_matches_python_at_n0(gate, stream, tmp_path):
+    """N = 0 (the window is x_k alone: an EKF): the arrival EKF's time update takes this
+    sample's voltage (none is stored), in C as in Python to 1e-9 rad."""
+    tr, u_prev, _ = stream
+    model = get_builder("nonlinear")(0, **RANDOM_WALK)
+    c = make_c_estimator(model, gate=gate, cache=tmp_path)
+    py = SpeedStateMhe(model, gate=gate)
+    w0 = rpm_to_omega_e(RPM0, MotorParams().pole_pairs)
+    for est in (c, py):
+        est.reset(0.3, w0)
+    th_c, om_c, st_c = c.run(tr.y, u_prev)
+    th_p, om_p, st_p = _python(py, tr.y, u_prev)
+    np.testing.assert_array_equal(st_c, st_p)
+    assert np.max(np.abs(_wrapped(th_c - th_p))) < THETA_TOL["double"]
+    assert np.max(np.abs(om_c - om_p)) < OMEGA_TOL
+    assert np.degrees(np.abs(_wrapped(th_c - tr.theta_e))).max() < 3.0
+
+
 @pytest.mark.parametrize(
     ("weights", "tol"),
     [(RANDOM_WALK, (THETA_TOL["double"], OMEGA_TOL)), ({}, DEFAULT_COLD_TOL)],
