@@ -90,7 +90,6 @@ from pydantic import (
     Field,
     ValidationError,
     field_validator,
-    model_validator,
 )
 
 from mhe_qp.bounds import MAX_TS_S, MIN_TS_S, plausible_limits
@@ -323,7 +322,9 @@ class NonlinearConfig(_Section):
         From θ0 = 0 at standstill either start can settle into the mirror branch
         (θ + π, −ω, −T_L), which explains the same currents and torque until the rotor has
         turned; which one does depends on the noise, and the mirror's innovations grow once
-        it turns. Each step costs twice as much until the pick. Needs the gate (0 = off).
+        it turns. Each step costs twice as much until the pick. 0 = off; scored by the gate,
+        it does not apply without it (``gate = 0``); at one sample (the gate scores from the
+        second) the first start is always kept.
     """
 
     q_diag: Diag4 = (3e-4, 3e-4, 1e-8, 0.05)
@@ -340,15 +341,6 @@ class NonlinearConfig(_Section):
     gate_max_skips: int = Field(5, ge=1, le=1_000_000)
     psi_hold_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.05
     mirror_start_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.05
-
-    @model_validator(mode="after")
-    def _mirror_needs_gate(self) -> NonlinearConfig:
-        if self.mirror_start_s > 0 and not self.gate > 0:
-            raise ValueError(
-                "mirror_start_s > 0 scores the two starts by the gate's d², so it needs gate "
-                "> 0; with gate = 0 set mirror_start_s = 0 too"
-            )
-        return self
 
 
 class LimitsConfig(_Section):

@@ -166,8 +166,8 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
 
 
 def mirror_start_samples(nl: NonlinearConfig, ts: float) -> int:
-    """``nonlinear.mirror_start_s`` in samples of ``ts``."""
-    return round(nl.mirror_start_s / ts)
+    """``nonlinear.mirror_start_s`` in samples of ``ts`` (0 without the gate, which scores it)."""
+    return round(nl.mirror_start_s / ts) if nl.gate > 0 else 0
 
 
 def speed_c_options(nl: NonlinearConfig, ts: float) -> dict:

@@ -475,7 +475,6 @@ def estimator_configs(ekf_q: Sequence[float]) -> dict[str, EstimatorConfig]:
         "nonlinear.flux_state": False,
         "nonlinear.load_state": False,
         "nonlinear.gate": 0.0,
-        "nonlinear.mirror_start_s": 0.0,  # the EKF's start
     }
 
     def mhe(**over) -> EstimatorConfig:

@@ -337,14 +337,23 @@ def test_restart_keeps_the_motor_state_in_c_as_in_python(gate, stream, tmp_path)
 
 
 @pytest.mark.parametrize("restart_at", [None, 100], ids=["through", "restart-in-the-phase"])
-def test_mirror_start_keeps_the_start_that_fits_in_c_as_in_python(restart_at, stream, tmp_path):
+@pytest.mark.parametrize(
+    "opts",
+    [{"weights": RANDOM_WALK, "gate": 3.0}, {"weights": PSI_LOAD, "gate": 4.0, "psi_hold": 100}],
+    ids=["4-state", "psi-load-hold"],
+)
+def test_mirror_start_keeps_the_start_that_fits_in_c_as_in_python(
+    restart_at, opts, stream, tmp_path
+):
     """``mirror_start``: from the mirror of the true state (θ + π, −ω) the start at the truth
     (its mirror) is kept, in C as in Python to 1e-9 rad; from the true state the first start
     is kept and the estimate is, sample for sample, the estimator's without the mirror start.
-    A restart during the two-start phase makes the pick on the scores so far (C = Python)."""
+    A restart during the two-start phase makes the pick on the scores so far (C = Python).
+    Two refused (NaN) samples, the first and one in the phase, count in neither."""
     tr, u_prev, spiked = stream
+    spiked = spiked.copy()
+    spiked[[0, 150], 0] = np.nan
     w0 = rpm_to_omega_e(RPM0, MotorParams().pole_pairs)
-    opts = {"weights": RANDOM_WALK, "gate": 3.0}
     c = make_c_estimator(get_builder("nonlinear"), 3, mirror_start=200, cache=tmp_path, **opts)
     py = SpeedStateMhe(get_builder("nonlinear"), 3, mirror_start=200, **opts)
 
@@ -369,7 +378,7 @@ def test_mirror_start_keeps_the_start_that_fits_in_c_as_in_python(restart_at, st
     err = np.degrees(np.abs(_wrapped(th_p[:, 0] - truth)))
     if restart_at is None:
         assert err[:150].max() > 90.0  # the first start's (the mirror's) estimate until the pick
-    assert err[400:].max() < 3.0  # then the start at the truth's
+    assert err[800:].max() < 3.0  # then the start at the truth's (not the mirror's 180°)
     plain = run(SpeedStateMhe(get_builder("nonlinear"), 3, **opts), 0.3, w0)
     np.testing.assert_array_equal(run(py, 0.3, w0), plain)
     assert not py.mirror_kept
@@ -420,7 +429,7 @@ def test_joseph_update_is_the_plain_one_in_double_and_keeps_p_in_single():
 
     model = get_builder("nonlinear")(2)
     plain, jos = (sk.kernel_functions(model, "b", joseph=j) for j in (False, True))
-    nx, r = model.nx, float(model.r_var)
+    nx = model.nx
     rng = np.random.default_rng(3)
     scale = np.array([12.0, 3.0, 1.5, 300.0, *[0.05] * (nx - 4)])  # std of each state
     for _ in range(20):
@@ -441,29 +450,78 @@ def test_joseph_update_is_the_plain_one_in_double_and_keeps_p_in_single():
             np.asarray(Pg_j), np.asarray(Pg_p), rtol=1e-9, atol=1e-9 * P.max()
         )
 
-    # single precision: the same packed update evaluated in float32 (numpy), both forms
-    def upd32(P, joseph):
-        P = P.astype(np.float32)
-        S = P[:2, :2] + np.float32(r) * np.eye(2, dtype=np.float32)
-        K = np.linalg.solve(S, P[:2, :]).T.astype(np.float32)
-        M = P - K @ P[:2, :]
-        if joseph:
-            M = M - (M[:, :2] - np.float32(r) * K) @ K.T
-        return M.astype(np.float64)
 
-    def corr_err(A, B):
-        d = np.sqrt(np.diag(B))
-        return np.abs((A - B) / np.outer(d, d)).max()
+def test_joseph_update_keeps_p_in_single_precision(tmp_path):
+    """The float build's update kernels in C (CasADi's, casadi_real = float), Joseph and plain,
+    on start-up covariances (current variances 10²–10⁴ × r): the Joseph form's P stays near the
+    exact (double) update where the plain form's P − K C P cancels."""
+    import casadi as ca
 
-    worst = {False: 0.0, True: 0.0}
+    from mhe_qp.codegen import speed_kernels as sk
+    from mhe_qp.codegen.generator import float_math, strip_null_tests
+
+    model = get_builder("nonlinear")(2)
+    nx, r = model.nx, float(model.r_var)
+    opts = {"with_header": True, "casadi_real": "float", "casadi_int": "int"}
+    cg = ca.CodeGenerator("k.c", opts)
+    for pfx, joseph in (("bp", False), ("bj", True)):
+        cg.add(sk.kernel_functions(model, pfx, joseph=joseph)["update"])
+    cg.generate(str(tmp_path) + "/")
+    (tmp_path / "k.c").write_text(float_math(strip_null_tests((tmp_path / "k.c").read_text())))
+    rng = np.random.default_rng(3)
+    scale = np.array([12.0, 3.0, 1.5, 300.0, *[0.05] * (nx - 4)])  # std of each state
+    cases = []
     for _ in range(50):
         L = np.tril(rng.normal(size=(nx, nx))) * 0.3 + np.eye(nx)
-        P = np.diag(scale) @ (L @ L.T) @ np.diag(scale)
+        P = (np.diag(scale) @ (L @ L.T) @ np.diag(scale)).astype(np.float32).astype(float)
+        cases.append(P)
+    npk = nx * (nx + 1) // 2
+    packed = [[P[a, b] for a in range(nx) for b in range(a, nx)] for P in cases]
+    lits = ",\n".join("{" + ", ".join(f"{float(v)!r}f" for v in row) + "}" for row in packed)
+    (tmp_path / "t.c").write_text(
+        f"""#include <stdio.h>
+#include "k.h"
+static const float P[{len(cases)}][{npk}] = {{{lits}}};
+int main(void)
+{{
+    float x[{nx}] = {{0}}, y[2] = {{0.5f, -0.25f}}, m = 1, xo[{nx}], Po[{npk}], K[{2 * nx}], e[2],
+          piv[2], w[4096];
+    const float *arg[8];
+    float *res[8];
+    int iw[64], c, j, f;
+    for (c = 0; c < {len(cases)}; ++c)
+        for (f = 0; f < 2; ++f) {{
+            arg[0] = x; arg[1] = P[c]; arg[2] = y; arg[3] = &m;
+            res[0] = xo; res[1] = Po; res[2] = K; res[3] = e; res[4] = piv;
+            (f ? bj_kupdate : bp_kupdate)(arg, res, iw, w, 0);
+            for (j = 0; j < {npk}; ++j) printf("%.9g ", (double)Po[j]);
+            printf("\\n");
+        }}
+    return 0;
+}}
+"""
+    )
+    flags = ["-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+    subprocess.run(
+        ["cc", *flags, "-Wno-unused-parameter", "t.c", "k.c", "-lm", "-o", "t"],
+        cwd=tmp_path,
+        check=True,
+    )
+    out = subprocess.run(["./t"], cwd=tmp_path, capture_output=True, text=True, check=True)
+    rows = np.array([[float(v) for v in line.split()] for line in out.stdout.splitlines()])
+    worst = {"plain": 0.0, "joseph": 0.0}
+    iu = np.triu_indices(nx)
+    for c, P in enumerate(cases):
         S = P[:2, :2] + r * np.eye(2)
         exact = P - np.linalg.solve(S, P[:2, :]).T @ P[:2, :]
-        for j in worst:
-            worst[j] = max(worst[j], corr_err(upd32(P, j), exact))
-    assert worst[True] < 0.1 * worst[False], worst
+        d = np.sqrt(np.diag(exact))
+        for f, name in enumerate(worst):
+            got = np.zeros((nx, nx))
+            got[iu] = rows[2 * c + f]
+            got = got + np.triu(got, 1).T
+            err = np.abs((got - exact) / np.outer(d, d)).max()  # in correlation units
+            worst[name] = max(worst[name], err)
+    assert worst["joseph"] < 0.1 * worst["plain"], worst
 
 
 @pytest.mark.parametrize("f32", [False, True], ids=["double", "float"])

@@ -244,14 +244,11 @@ def test_nonlinear_config_reaches_the_speed_state_mhe():
     assert (plain.nx, list(plain.q_diag), list(plain.p0_diag)) == (4, nl["q_diag"], nl["p0_diag"])
     assert (est.iterations, est.gate, est.gate_max_skips) == (2, 4.5, 7)
     assert (est.i_max, est.u_max, est.backend.name) == (40.0, 400.0, "kkt")
-    # gate 0 is off (and the mirror start with it: scored by the gate, it is refused alone);
-    # the options that do not apply are refused, naming the table
-    off = build_estimator(
-        apply_overrides(cfg, {"nonlinear.gate": 0.0, "nonlinear.mirror_start_s": 0.0})
-    )
+    # gate 0 is off, and the mirror start (scored by the gate) with it; the options that do not
+    # apply are refused, naming the table
+    off = build_estimator(apply_overrides(cfg, {"nonlinear.gate": 0.0}))
     assert off.gate is None and off.mirror_start == 0
-    with pytest.raises(Exception, match="mirror_start_s = 0 too"):
-        apply_overrides(cfg, {"nonlinear.gate": 0.0})
+    assert est.mirror_start == 250  # the default 0.05 s at T_s = 2e-4 s
     for bad, match in [
         ({"mhe.weights": {"eta_phi": 1.0}}, r"\[nonlinear\] table"),
         ({"backend": "c"}, "mhe.solver does not apply to backend c"),

@@ -712,7 +712,7 @@ def run_target_bench(
             for N in horizons:
                 form = build(fname, N)
                 phase = speed_c_options(form).get("mirror_start", 0)
-                if steps <= phase + N + 1:
+                if phase and steps <= phase + N + 1:
                     raise InvalidParameterError(
                         f"steps = {steps} ends inside the speed-state MHE's two-start phase "
                         f"({phase} samples, nonlinear.mirror_start_s) and window fill: give "

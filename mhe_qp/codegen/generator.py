@@ -90,13 +90,15 @@ _LOCAL_NAMES = frozenset(
     "CG_ANGLE_MHE CG_N CG_M CG_KKT_N CG_KKT_BW CG_HALF_TS2 CG_TS_3 CG_W3_MAX CG_W3_MIN "
     "CG_W3_FULL CG_NX CG_NP CG_ITER CG_GATE2 CG_GATE_MAX_SKIPS real_t mhe_wrap mhe_pll "
     "mhe_solve mhe_gate mhe_flip mhe_sincos mhe_sincos_small mhe_trig CG_TRIG_MAX CG_SMALL "
-    "mhe_hold mhe_psi_cross CG_N_CROSS CG_PSI_HOLD "
+    "mhe_hold mhe_psi_cross CG_N_CROSS CG_PSI_HOLD mhe_init1 mhe_restart1 mhe_step1 mhe_step2 "
+    "mhe_pick CG_MIRROR "
     "PI wrap uniform rng_state".split()
 )
 #: Suffixes of the names the package defines for a prefix p: p_<lower>, P_<UPPER>.
 _LOWER_SUFFIXES = (
     "real",
     "state",
+    "core",
     *(fn.suffix for fn in abi.FUNCTIONS),
     "window",
     "propagate",
