@@ -475,9 +475,8 @@ class SpeedStateMhe:
         twin, self._twin, self._pick_left = self._twin, None, 0
         if twin._score < self._score:
             mirror = self.mirror_start
-            self.__dict__.update(twin.__dict__)
+            self.__dict__.update(twin.__dict__)  # its _twin None, _pick_left 0 (see reset)
             self.mirror_start, self.mirror_kept = mirror, True
-            self._twin, self._pick_left = None, 0
 
     def step(self, i_ab: Sequence[float], u_ab_prev: Sequence[float]) -> tuple[float, float, int]:
         """Process one sample (both starts while ``mirror_start`` runs; see there).

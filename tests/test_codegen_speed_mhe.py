@@ -71,12 +71,17 @@ def _wrapped(a):
     return np.angle(np.exp(1j * np.asarray(a)))
 
 
-def _compile_and_run(work) -> list[float]:
-    """Compile ``work/t.c`` with the strict flags, run it, the numbers it prints."""
+def _compile_and_run(work, sources=("t.c",), kernels: bool = False) -> str:
+    """Compile ``sources`` in ``work`` with the strict flags, run it, what it prints.
+
+    ``kernels``: CasADi's C among them (no FMA contraction, its unused parameters allowed).
+    """
     flags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-    subprocess.run(["cc", *flags, "t.c", "-lm"], cwd=work, check=True)
+    if kernels:
+        flags += ["-ffp-contract=off", "-Wno-unused-parameter"]
+    subprocess.run(["cc", *flags, *sources, "-lm"], cwd=work, check=True)
     out = subprocess.run(["./a.out"], cwd=work, capture_output=True, text=True, check=True)
-    return [float(v) for v in out.stdout.split()]
+    return out.stdout
 
 
 def _python(est, y, u_prev):
@@ -501,14 +506,8 @@ int main(void)
 }}
 """
     )
-    flags = ["-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-    subprocess.run(
-        ["cc", *flags, "-Wno-unused-parameter", "t.c", "k.c", "-lm", "-o", "t"],
-        cwd=tmp_path,
-        check=True,
-    )
-    out = subprocess.run(["./t"], cwd=tmp_path, capture_output=True, text=True, check=True)
-    rows = np.array([[float(v) for v in line.split()] for line in out.stdout.splitlines()])
+    out = _compile_and_run(tmp_path, ("t.c", "k.c"), kernels=True)
+    rows = np.array([[float(v) for v in line.split()] for line in out.splitlines()])
     worst = {"plain": 0.0, "joseph": 0.0}
     iu = np.triu_indices(nx)
     for c, P in enumerate(cases):
@@ -556,7 +555,7 @@ int main(void)
 }}
 """
     )
-    es, ec = _compile_and_run(tmp_path)
+    es, ec = map(float, _compile_and_run(tmp_path).split())
     tol = 2.4e-7 if f32 else 2.3e-16  # two ulps of 1
     assert es < tol and ec < tol
 
@@ -618,7 +617,7 @@ int main(void)
 }}
 """
     )
-    es, ec = _compile_and_run(tmp_path)
+    es, ec = map(float, _compile_and_run(tmp_path).split())
     assert es <= 1.0 and ec <= 1.0, (es, ec)
 
 
@@ -697,14 +696,7 @@ def test_written_out_kernels_are_casadis_bit_for_bit(disc, real, style, tmp_path
         calls.append(f"t_{key}()")
     src.append(f'int main(void) {{ printf("%d\\n", {" + ".join(calls)}); return 0; }}')
     (tmp_path / "h.c").write_text("\n".join(src) + "\n")
-    flags = ["-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-    subprocess.run(
-        ["cc", *flags, "-Wno-unused-parameter", "h.c", "bc.c", "-lm", "-o", "h"],
-        cwd=tmp_path,
-        check=True,
-    )
-    out = subprocess.run(["./h"], cwd=tmp_path, capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["0"]
+    assert _compile_and_run(tmp_path, ("h.c", "bc.c"), kernels=True).split() == ["0"]
 
 
 @pytest.mark.skipif(
