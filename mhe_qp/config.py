@@ -52,7 +52,7 @@ Layout of an estimator file (units SI; angles and speeds electrical)::
     r_var = 0.01              # current measurement variance (A²)
     p0_diag = [0.1, 0.1, 10.0, 200.0]   # covariance after a reset, same order
     flux_state = true         # ψ_f as a fifth, random-walk state
-    q_psi = 1e-11             # its process noise per step (Wb²)
+    q_psi = 3e-12             # its process noise per step (Wb²)
     p0_psi = 1e-06            # its initial variance (Wb²): 1 % of 0.1 Wb
     load_state = true         # load torque T_L as the last state, mechanical model for ω
     q_load = 0.001            # its process noise per step ((N·m)²)
@@ -61,7 +61,8 @@ Layout of an estimator file (units SI; angles and speeds electrical)::
     gate = 4.0                # innovation gate (Mahalanobis distance), 0 = off
     gate_max_skips = 5
     psi_hold_s = 0.05         # ψ_f held at the model's value this long after a reset (s)
-    mirror_start_s = 0.05     # the mirror start (θ0 + π, −ω0) runs beside θ0's this long (s)
+    mirror_start_s = 0.05     # the mirror start (θ0 + π, −ω0) runs beside θ0's this long (s) …
+    mirror_margin = 23.0      # … or until one start's score leads by this (0 = to the end)
 
     [limits]                  # plausibility of a measured sample (mhe_qp.bounds)
     i_max = "auto"            # |i_α|, |i_β| above this (A) is refused like a NaN;
@@ -291,7 +292,11 @@ class NonlinearConfig(_Section):
     flux_state : bool
         ψ_f as a fifth, random-walk state (absorbs a wrong ψ_f and most of a wrong R, L).
     q_psi : float
-        Process noise of the ψ_f state per step (Wb²).
+        Process noise of the ψ_f state per step (Wb²). 3e-12 has the smallest worst ratio
+        to the tuned EKF over the battery's cases (1e-11 had the current-sensor gain error at
+        1.050×, as ψ_f follows the error's 2ω ripple; 1e-12 adapts slowest to a wrong ψ_f):
+        ``python -m scenarios.benchmarks.battery_grid nonlinear.q_psi 1e-12 2e-12 3e-12 5e-12
+        1e-11 3e-11``.
     p0_psi : float
         Initial variance of the ψ_f state (Wb²).
     load_state : bool
@@ -325,13 +330,20 @@ class NonlinearConfig(_Section):
         it turns. Each step costs twice as much until the pick. 0 = off; scored by the gate,
         it does not apply without it (``gate = 0``); at one sample (the gate scores from the
         second) the first start is always kept.
+    mirror_margin : float
+        The pick is made earlier, as soon as one start's sum leads the other's by this much
+        (Wald's sequential test: the sums are −2 log-likelihoods, so a lead of 2 ln(1/α)
+        leaves about α chance that the other start fits better; 23 ≈ 2 ln 10⁵). One clipped
+        outlier moves a sum by at most gate² − E[d²] ≈ 14, less than the margin. On the
+        battery the pick comes 3–7 ms after a reset at 500–1000 rpm and 30–40 ms at 60–70 rpm
+        instead of 50 ms, with the same starts kept. 0 = only at the end of ``mirror_start_s``.
     """
 
     q_diag: Diag4 = (3e-4, 3e-4, 1e-8, 0.05)
     r_var: Positive = 0.01
     p0_diag: PosDiag4 = (0.1, 0.1, 10.0, 200.0)
     flux_state: bool = True
-    q_psi: NonNegative = 1e-11
+    q_psi: NonNegative = 3e-12
     p0_psi: Positive = 1e-6
     load_state: bool = True
     q_load: NonNegative = 1e-3
@@ -341,6 +353,7 @@ class NonlinearConfig(_Section):
     gate_max_skips: int = Field(5, ge=1, le=1_000_000)
     psi_hold_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.05
     mirror_start_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.05
+    mirror_margin: Annotated[float, Field(ge=0.0, le=1e9, allow_inf_nan=False)] = 23.0
 
 
 class LimitsConfig(_Section):

@@ -9,12 +9,17 @@ configuration reaches all of them. Backends: ``"python"`` (:class:`~mhe_qp.estim
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from mhe_qp.config import DEFAULT_TS, EstimatorConfig, NonlinearConfig, PllConfig
 from mhe_qp.errors import EstimatorBackendError, InvalidParameterError
 from mhe_qp.estimator import Estimator, MheEstimator
 from mhe_qp.registry import formulation_info
+
+if TYPE_CHECKING:
+    from mhe_qp.speed_mhe import SpeedOptions
 
 __all__ = [
     "build_estimator",
@@ -144,7 +149,7 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
             m.float32,
             i_max=i_max,
             u_max=u_max,
-            **speed_c_options(nl, T),
+            speed=speed_options(nl, T),
         )
     solver = info.default_solver if m.solver == "auto" else m.solver
     return SpeedStateMhe(
@@ -154,14 +159,10 @@ def _build_speed_state(config, info, backend: str, T: float, i_max: float, u_max
         T,
         weights,
         config.discretisation,
-        iterations=nl.iterations,
         solver=solver,
         i_max=i_max,
         u_max=u_max,
-        gate=nl.gate or None,
-        gate_max_skips=nl.gate_max_skips,
-        psi_hold=psi_hold_samples(nl, T),
-        mirror_start=mirror_start_samples(nl, T),
+        **speed_options(nl, T).as_dict(),
     )
 
 
@@ -170,20 +171,25 @@ def mirror_start_samples(nl: NonlinearConfig, ts: float) -> int:
     return round(nl.mirror_start_s / ts) if nl.gate > 0 else 0
 
 
-def speed_c_options(nl: NonlinearConfig, ts: float) -> dict:
-    """The options of the speed-state MHE's C (``generate_speed_c``) from ``[nonlinear]``.
+def speed_options(nl: NonlinearConfig, ts: float) -> SpeedOptions:
+    """The speed-state MHE's :class:`~mhe_qp.speed_mhe.SpeedOptions` from ``[nonlinear]``.
 
-    The one translation of the table for the C backend, ``mhe-qp codegen`` and ``bench-c``:
-    ``gate``, ``gate_max_skips``, ``iterations``, ``psi_hold``, ``mirror_start`` (samples of
-    ``ts``, s).
+    The one translation of the table, for the Python estimator, the C backend,
+    ``mhe-qp codegen`` and ``bench-c``: durations in samples of ``ts`` (s), the gate's 0 as
+    None, and what does not apply left out (the ψ_f hold without the ψ_f state, the mirror
+    start and its margin without the gate).
     """
-    return {
-        "gate": nl.gate or None,
-        "gate_max_skips": nl.gate_max_skips,
-        "iterations": nl.iterations,
-        "psi_hold": psi_hold_samples(nl, ts),
-        "mirror_start": mirror_start_samples(nl, ts),
-    }
+    from mhe_qp.speed_mhe import SpeedOptions
+
+    mirror = mirror_start_samples(nl, ts)
+    return SpeedOptions(
+        gate=nl.gate or None,
+        gate_max_skips=nl.gate_max_skips,
+        iterations=nl.iterations,
+        psi_hold=psi_hold_samples(nl, ts),
+        mirror_start=mirror,
+        mirror_margin=nl.mirror_margin if mirror else 0.0,
+    )
 
 
 def psi_hold_samples(nl: NonlinearConfig, ts: float) -> int:

@@ -60,6 +60,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -77,6 +78,7 @@ __all__ = [
     "STATUS_INVALID_INPUT",
     "STATUS_SOLVER_FAILED",
     "NonlinearModel",
+    "SpeedOptions",
     "SpeedStateMhe",
     "window_qp",
 ]
@@ -90,6 +92,76 @@ _TWO_PI = 2.0 * math.pi
 PSI_HOLD_SCALE = 1e-6
 
 _MHE, _NL = MheConfig(), NonlinearConfig()  # the defaults live in mhe_qp.config
+
+
+def _count(name: str, value: object, least: int) -> int:
+    if isinstance(value, bool) or not (isinstance(value, int) and value >= least):
+        raise InvalidParameterError(f"{name} must be an integer >= {least}, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class SpeedOptions:
+    """The speed-state MHE's options beyond its model, shared by Python and the generated C.
+
+    :class:`SpeedStateMhe` takes them as keyword arguments and the C generator
+    (:func:`mhe_qp.codegen.speed_mhe.generate_speed_c`, :func:`mhe_qp.codegen.make_c_estimator`)
+    as this object; :func:`mhe_qp.factory.speed_options` makes it from ``[nonlinear]``. They
+    are checked here, once.
+
+    Parameters
+    ----------
+    gate : float or None
+        Innovation gate (Mahalanobis distance), None = none (see :class:`SpeedStateMhe`).
+    gate_max_skips : int
+        Consecutive rejections after which the next sample is used anyway.
+    iterations : int
+        Gauss–Newton iterations per sample (1: the real-time iteration).
+    psi_hold : int
+        Samples ψ_f is held after a reset (needs the ψ_f state).
+    mirror_start : int
+        Samples the mirror start (θ0 + π, −ω0) runs at most beside the first (needs the gate).
+    mirror_margin : float
+        Lead of one start's score (Σ min(d², gate²)) over the other's at which the pick is
+        made before ``mirror_start`` samples (0: only at the end).
+
+    Raises
+    ------
+    InvalidParameterError
+        On a value out of range, or a mirror start without the gate.
+    """
+
+    gate: float | None = None
+    gate_max_skips: int = _NL.gate_max_skips
+    iterations: int = _NL.iterations
+    psi_hold: int = 0
+    mirror_start: int = 0
+    mirror_margin: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.gate is not None:
+            object.__setattr__(self, "gate", check_positive("gate", self.gate))
+        _count("gate_max_skips", self.gate_max_skips, 1)
+        _count("iterations", self.iterations, 1)
+        _count("psi_hold", self.psi_hold, 0)
+        _count("mirror_start", self.mirror_start, 0)
+        m = self.mirror_margin
+        if isinstance(m, bool) or not (isinstance(m, (int, float)) and math.isfinite(m) and m >= 0):
+            raise InvalidParameterError(f"mirror_margin must be a finite number >= 0, got {m!r}")
+        object.__setattr__(self, "mirror_margin", float(m))
+        if self.mirror_start and self.gate is None:
+            raise InvalidParameterError(
+                "mirror_start scores the starts by the gate's d²: give gate"
+            )
+
+    def check_model(self, flux_state: bool) -> None:
+        """Refuse ``psi_hold`` on a model without the ψ_f state."""
+        if self.psi_hold and not flux_state:
+            raise InvalidParameterError("psi_hold needs the ψ_f state (flux_state = true)")
+
+    def as_dict(self) -> dict:
+        """The options as keyword arguments of :class:`SpeedStateMhe` (JSON-ready)."""
+        return asdict(self)
 
 
 @runtime_checkable
@@ -290,6 +362,13 @@ class SpeedStateMhe:
         the same currents and torque until the rotor has turned; the branch that does not
         fit shows in the innovations. :attr:`mirror_kept` says which start was kept. Needs
         the gate.
+    mirror_margin : float
+        With ``mirror_start``: the pick is made as soon as one start's sum leads the other's
+        by ``mirror_margin`` (0 = only after ``mirror_start`` samples). The sums are
+        −2 log-likelihoods of the innovations, so this is Wald's sequential test between the
+        two starts: a lead of 2 ln(1/α) leaves about α chance that the other start fits
+        better (``nonlinear.mirror_margin`` = 23, α ≈ 10⁻⁵). A clipped outlier adds at most
+        ``gate``² − E[d²] ≈ 14 to one sum, so one glitch cannot make the pick.
 
     Raises
     ------
@@ -317,7 +396,11 @@ class SpeedStateMhe:
         gate_max_skips: int = _NL.gate_max_skips,
         psi_hold: int = 0,
         mirror_start: int = 0,
+        mirror_margin: float = 0.0,
     ) -> None:
+        options = SpeedOptions(
+            gate, gate_max_skips, iterations, psi_hold, mirror_start, mirror_margin
+        )
         if isinstance(model, NonlinearModel):
             if weights:
                 raise InvalidParameterError(
@@ -337,23 +420,17 @@ class SpeedStateMhe:
         self.model = mod
         self.horizon = int(mod.horizon)
         self.ts = float(mod.ts)
-        if isinstance(iterations, bool) or int(iterations) != iterations or iterations < 1:
-            raise InvalidParameterError(f"iterations must be an integer >= 1, got {iterations!r}")
-        self.iterations = int(iterations)
+        options.check_model(bool(getattr(mod, "flux_state", False)) and mod.theta_index is not None)
+        self.options = options
+        self.iterations = options.iterations
         self.backend = get_backend(solver)
         self.settings = settings or SolverSettings()
         m = motor or getattr(mod, "motor", None) or MotorParams()
         i_lim, u_lim = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
         self.i_max = check_positive("i_max", i_lim if i_max is None else i_max)
         self.u_max = check_positive("u_max", u_lim if u_max is None else u_max)
-        self.gate = None if gate is None else check_positive("gate", gate)
-        if isinstance(gate_max_skips, bool) or not (
-            isinstance(gate_max_skips, int) and gate_max_skips >= 1
-        ):
-            raise InvalidParameterError(
-                f"gate_max_skips must be an integer >= 1, got {gate_max_skips!r}"
-            )
-        self.gate_max_skips = gate_max_skips
+        self.gate = options.gate
+        self.gate_max_skips = options.gate_max_skips
         nx = self.nx = int(mod.nx)
         q = np.asarray(mod.q_diag, dtype=float)
         self._noisy = np.flatnonzero(q > 0.0)
@@ -364,22 +441,9 @@ class SpeedStateMhe:
         self._iom = int(mod.omega_index)
         #: index of ψ_f in the state (None: no flux state)
         self._ipsi = 4 if getattr(mod, "flux_state", False) and self._ith is not None else None
-        if isinstance(psi_hold, bool) or not (isinstance(psi_hold, int) and psi_hold >= 0):
-            raise InvalidParameterError(f"psi_hold must be an integer >= 0, got {psi_hold!r}")
-        if psi_hold and self._ipsi is None:
-            raise InvalidParameterError("psi_hold needs the ψ_f state (flux_state = true)")
-        self.psi_hold = psi_hold
-        if isinstance(mirror_start, bool) or not (
-            isinstance(mirror_start, int) and mirror_start >= 0
-        ):
-            raise InvalidParameterError(
-                f"mirror_start must be an integer >= 0, got {mirror_start!r}"
-            )
-        if mirror_start and self.gate is None:
-            raise InvalidParameterError(
-                "mirror_start scores the starts by the gate's d²: give gate"
-            )
-        self.mirror_start = mirror_start
+        self.psi_hold = options.psi_hold
+        self.mirror_start = options.mirror_start
+        self.mirror_margin = options.mirror_margin
         self._layouts: dict[int, _QpLayout] = {}
         self._eye = np.eye(nx)
         self.reset()
@@ -392,6 +456,7 @@ class SpeedStateMhe:
         """
         self._reset_one(theta0, omega0)
         self.mirror_kept = False  # whether the mirror start was kept (mirror_start)
+        self.picked_after = 0  # valid samples from the reset to the pick (0: none yet)
         self._twin: SpeedStateMhe | None = None
         self._pick_left = 0
         if self.mirror_start:
@@ -472,11 +537,13 @@ class SpeedStateMhe:
 
     def _pick(self) -> None:
         """Keep the start with the smaller score (this one on a tie); drop the other."""
-        twin, self._twin, self._pick_left = self._twin, None, 0
+        twin, self._twin = self._twin, None
+        after, self._pick_left = self.mirror_start - self._pick_left, 0
         if twin._score < self._score:
             mirror = self.mirror_start
             self.__dict__.update(twin.__dict__)  # its _twin None, _pick_left 0 (see reset)
             self.mirror_start, self.mirror_kept = mirror, True
+        self.picked_after = after
 
     def step(self, i_ab: Sequence[float], u_ab_prev: Sequence[float]) -> tuple[float, float, int]:
         """Process one sample (both starts while ``mirror_start`` runs; see there).
@@ -504,7 +571,8 @@ class SpeedStateMhe:
             return out
         out_twin = twin._step_one(i_ab, u_ab_prev)
         self._pick_left -= 1
-        if self._pick_left == 0:
+        lead = abs(twin._score - self._score)
+        if self._pick_left == 0 or (self.mirror_margin and lead >= self.mirror_margin):
             self._pick()
             if self.mirror_kept:
                 return out_twin

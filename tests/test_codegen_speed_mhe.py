@@ -15,7 +15,7 @@ from mhe_qp.codegen.cortex_m import CORTEX_M4F_FLAGS
 from mhe_qp.codegen.speed_mhe import generate_speed_c
 from mhe_qp.motor import MotorParams, rpm_to_omega_e
 from mhe_qp.simulate import simulate_open_loop
-from mhe_qp.speed_mhe import SpeedStateMhe
+from mhe_qp.speed_mhe import SpeedOptions, SpeedStateMhe
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
 
@@ -95,7 +95,7 @@ def test_c_matches_python(case, stream, tmp_path):
     N, weights, gate = CASES[case]
     tr, u_prev, spiked = stream
     y = tr.y if gate is None else spiked
-    opts = {"weights": weights, "gate": gate, "cache": tmp_path}
+    opts = {"weights": weights, "speed": SpeedOptions(gate=gate), "cache": tmp_path}
     c = make_c_estimator(get_builder("nonlinear"), N, **opts)
     c32 = make_c_estimator(get_builder("nonlinear"), N, float32=True, **opts)
     py = SpeedStateMhe(get_builder("nonlinear"), N, weights=weights, gate=gate)
@@ -123,7 +123,7 @@ def test_c_matches_python_at_n0(gate, stream, tmp_path):
     sample's voltage (none is stored), in C as in Python to 1e-9 rad."""
     tr, u_prev, _ = stream
     model = get_builder("nonlinear")(0, **RANDOM_WALK)
-    c = make_c_estimator(model, gate=gate, cache=tmp_path)
+    c = make_c_estimator(model, speed=SpeedOptions(gate=gate), cache=tmp_path)
     py = SpeedStateMhe(model, gate=gate)
     w0 = rpm_to_omega_e(RPM0, MotorParams().pole_pairs)
     for est in (c, py):
@@ -210,7 +210,7 @@ def test_the_regenerate_command_of_a_python_made_package_reproduces_it(tmp_path)
     from mhe_qp.cli import main
 
     model = get_builder("nonlinear")(3, **RANDOM_WALK)
-    gen = generate_speed_c(model, tmp_path / "a", gate=2.5)
+    gen = generate_speed_c(model, tmp_path / "a", options=SpeedOptions(gate=2.5))
     line = next(
         ln for ln in (gen.out_dir / "mhe.h").read_text().splitlines() if "mhe-qp codegen" in ln
     )
@@ -232,7 +232,7 @@ def test_cross_compiles_for_cortex_m4f_without_double_helpers(weights, tmp_path)
     import re
 
     gen = generate_speed_c(get_builder("nonlinear")(5, **weights), tmp_path / "g",
-                           float32=True, gate=3.0)  # fmt: skip
+                           float32=True, options=SpeedOptions(gate=3.0))  # fmt: skip
     for src in gen.sources:
         obj = tmp_path / f"{src}.o"
         cmd = ["arm-none-eabi-gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic",
@@ -294,7 +294,9 @@ def test_c_matches_python_through_a_flux_sign_flip(tmp_path):
     tr = simulate_open_loop(MotorParams(), lambda t: RPM0, 1500, seed=5)
     u_prev = np.vstack([np.zeros((1, 2)), tr.u[:-1]])
     weights = {**PSI_LOAD, "p0_psi": 1e-2}
-    c = make_c_estimator(get_builder("nonlinear"), 3, weights=weights, gate=4.0, cache=tmp_path)
+    c = make_c_estimator(
+        get_builder("nonlinear"), 3, weights=weights, speed=SpeedOptions(gate=4.0), cache=tmp_path
+    )
     py = SpeedStateMhe(get_builder("nonlinear"), 3, weights=weights, gate=4.0)
     w0 = rpm_to_omega_e(RPM0, MotorParams().pole_pairs)
     for est in (c, py):
@@ -313,7 +315,9 @@ def test_restart_keeps_the_motor_state_in_c_as_in_python(gate, stream, tmp_path)
     """``restart`` (after lost samples) in C equals SpeedStateMhe.restart to 1e-9 rad, and
     keeps ψ_f and the load torque where ``reset`` forgets them."""
     tr, u_prev, _ = stream
-    c = make_c_estimator(get_builder("nonlinear"), 3, weights=PSI_LOAD, gate=gate, cache=tmp_path)
+    c = make_c_estimator(
+        get_builder("nonlinear"), 3, weights=PSI_LOAD, speed=SpeedOptions(gate=gate), cache=tmp_path
+    )
     py = SpeedStateMhe(get_builder("nonlinear"), 3, weights=PSI_LOAD, gate=gate)
     w0 = rpm_to_omega_e(RPM0, MotorParams().pole_pairs)
     out = []
@@ -341,6 +345,7 @@ def test_restart_keeps_the_motor_state_in_c_as_in_python(gate, stream, tmp_path)
     assert errs["restart"] < 0.5 < errs["reset"], errs
 
 
+@pytest.mark.parametrize("margin", [0.0, 23.0], ids=["pick-at-the-end", "early-pick"])
 @pytest.mark.parametrize("restart_at", [None, 100], ids=["through", "restart-in-the-phase"])
 @pytest.mark.parametrize(
     "opts",
@@ -348,19 +353,24 @@ def test_restart_keeps_the_motor_state_in_c_as_in_python(gate, stream, tmp_path)
     ids=["4-state", "psi-load-hold"],
 )
 def test_mirror_start_keeps_the_start_that_fits_in_c_as_in_python(
-    restart_at, opts, stream, tmp_path
+    margin, restart_at, opts, stream, tmp_path
 ):
     """``mirror_start``: from the mirror of the true state (θ + π, −ω) the start at the truth
     (its mirror) is kept, in C as in Python to 1e-9 rad; from the true state the first start
     is kept and the estimate is, sample for sample, the estimator's without the mirror start.
     A restart during the two-start phase makes the pick on the scores so far (C = Python).
-    Two refused (NaN) samples, the first and one in the phase, count in neither."""
+    Two refused (NaN) samples, the first and one in the phase, count in neither. With
+    ``mirror_margin`` the pick comes as soon as a score leads by it, in C as in Python."""
     tr, u_prev, spiked = stream
     spiked = spiked.copy()
     spiked[[0, 150], 0] = np.nan
     w0 = rpm_to_omega_e(RPM0, MotorParams().pole_pairs)
-    c = make_c_estimator(get_builder("nonlinear"), 3, mirror_start=200, cache=tmp_path, **opts)
-    py = SpeedStateMhe(get_builder("nonlinear"), 3, mirror_start=200, **opts)
+    kw = {**opts, "mirror_start": 200, "mirror_margin": margin}
+    weights = kw.pop("weights")
+    c = make_c_estimator(
+        get_builder("nonlinear"), 3, weights=weights, speed=SpeedOptions(**kw), cache=tmp_path
+    )
+    py = SpeedStateMhe(get_builder("nonlinear"), 3, weights=weights, **kw)
 
     def run(est, th0, om0, n=1200):
         est.reset(th0, om0)
@@ -375,14 +385,16 @@ def test_mirror_start_keeps_the_start_that_fits_in_c_as_in_python(
     mirror = (0.3 + math.pi, -w0)
     th_c, th_p = (run(est, *mirror) for est in (c, py))
     assert py.mirror_kept
+    # 99 valid samples before the restart (sample 0 is refused); the early pick comes sooner
+    assert (py.picked_after < 99) if margin else (py.picked_after == (99 if restart_at else 200))
     assert np.max(np.abs(_wrapped(th_c[:, 0] - th_p[:, 0]))) < THETA_TOL["double"]
     np.testing.assert_array_equal(th_c[:, 2], th_p[:, 2])
     truth = tr.theta_e[: th_p.shape[0] + (restart_at is not None)]
     if restart_at is not None:
         truth = np.delete(truth, restart_at)
     err = np.degrees(np.abs(_wrapped(th_p[:, 0] - truth)))
-    if restart_at is None:
-        assert err[:150].max() > 90.0  # the first start's (the mirror's) estimate until the pick
+    if restart_at is None:  # the first start's (the mirror's) estimate until the pick
+        assert err[: py.picked_after].max() > 90.0
     assert err[800:].max() < 3.0  # then the start at the truth's (not the mirror's 180°)
     plain = run(SpeedStateMhe(get_builder("nonlinear"), 3, **opts), 0.3, w0)
     np.testing.assert_array_equal(run(py, 0.3, w0), plain)

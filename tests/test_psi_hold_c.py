@@ -42,18 +42,20 @@ def test_codegen_records_the_hold(tmp_path):
     from mhe_qp.formulations import nonlinear
 
     from mhe_qp.codegen.speed_mhe import generate_speed_c, speed_generation_meta
+    from mhe_qp.speed_mhe import SpeedOptions
 
     model = nonlinear.build(2)
-    gen = generate_speed_c(model, tmp_path / "pkg", prefix="est", psi_hold=500)
+    hold = SpeedOptions(psi_hold=500)
+    gen = generate_speed_c(model, tmp_path / "pkg", prefix="est", options=hold)
     text = (gen.out_dir / "est.c").read_text(encoding="utf-8")
     assert "#define CG_PSI_HOLD 500" in text and "mhe_hold(s)" in text
     header = (gen.out_dir / "est.h").read_text(encoding="utf-8")
     assert "nonlinear.psi_hold_s=0.05" in header  # the regenerate command
     off = generate_speed_c(model, tmp_path / "off", prefix="est")
     assert "mhe_hold" not in (off.out_dir / "est.c").read_text(encoding="utf-8")
-    assert speed_generation_meta(model, psi_hold=500)["psi_hold"] == 500
+    assert speed_generation_meta(model, options=hold)["psi_hold"] == 500
     with pytest.raises(InvalidParameterError, match="psi_hold"):
-        speed_generation_meta(nonlinear.build(2, flux_state=False), psi_hold=5)
+        speed_generation_meta(nonlinear.build(2, flux_state=False), options=hold)
 
 
 @pytest.mark.parametrize("gate", [None, 4.0])
@@ -67,11 +69,11 @@ def test_hold_is_stable_without_the_gate_at_n10(gate):
     from mhe_qp.codegen.binding import make_c_estimator
     from mhe_qp.factory import nonlinear_model_options
     from mhe_qp.motor import MotorParams, rpm_to_omega_e
-    from mhe_qp.speed_mhe import SpeedStateMhe
+    from mhe_qp.speed_mhe import SpeedOptions, SpeedStateMhe
 
     fi, fu, _ = model_stream(MotorParams(), 1000.0, 3000, seed=2)
     opts = nonlinear_model_options(EstimatorConfig().nonlinear)
-    c = make_c_estimator(nonlinear.build(10, **opts), gate=gate, psi_hold=500)
+    c = make_c_estimator(nonlinear.build(10, **opts), speed=SpeedOptions(gate=gate, psi_hold=500))
     _, om_c, st = c.run(fi, fu)
     py = SpeedStateMhe(nonlinear.build, 10, weights=opts, gate=gate, psi_hold=500)
     py.reset(0.0, 0.0)

@@ -105,11 +105,11 @@ def _builder(sets: list[str]):
 
     The speed-state model carries the C options of ``[nonlinear]`` (gate, hold, mirror start,
     iterations)
-    as ``c_options`` (:func:`mhe_qp.codegen.bench.speed_c_options`): bench-c times the
+    as ``c_options`` (:func:`mhe_qp.codegen.bench.speed_options_of`): bench-c times the
     estimator ``mhe-qp codegen`` writes; ``--set nonlinear.gate=0`` for the bare RTI.
     """
     from mhe_qp.cli._config import resolve_config
-    from mhe_qp.factory import nonlinear_model_options, speed_c_options
+    from mhe_qp.factory import nonlinear_model_options, speed_options
     from mhe_qp.formulations import get_builder
 
     bad = [s for s in sets if not s.strip().startswith("nonlinear.")]
@@ -125,7 +125,7 @@ def _builder(sets: list[str]):
         if f != "nonlinear":
             return get_builder(f)(N)
         model = get_builder(f)(N, **options)
-        model.c_options = speed_c_options(nl, model.ts)
+        model.c_options = speed_options(nl, model.ts)
         return model
 
     return build

@@ -170,7 +170,7 @@ def codegen(
 
     if formulation_info(cfg.mhe.formulation).kind == "nonlinear":
         from mhe_qp.codegen.speed_mhe import generate_speed_c
-        from mhe_qp.factory import speed_c_options
+        from mhe_qp.factory import speed_options
 
         if raw:
             raise InvalidParameterError(
@@ -186,7 +186,7 @@ def codegen(
             overwrite=force,
             i_max=lim_i,
             u_max=lim_u,
-            **speed_c_options(nl, form.ts),
+            options=speed_options(nl, form.ts),
             command=_command_line(ctx),
         )
         typer.echo(

@@ -291,18 +291,17 @@ def model_stream(
     return i_ab, u_prev, np.angle(np.exp(1j * theta))
 
 
-def speed_c_options(form) -> dict:
-    """The C options of a speed-state model's estimator (none for a QP formulation).
+def speed_options_of(form):
+    """The :class:`~mhe_qp.speed_mhe.SpeedOptions` a speed-state model carries (else None).
 
-    A built speed-state model may carry them as ``c_options`` (``gate``, ``gate_max_skips``,
-    ``iterations``, ``psi_hold``, ``mirror_start``: what ``mhe-qp codegen`` writes from
-    ``[nonlinear]``, :func:`mhe_qp.factory.speed_c_options`;
-    ``bench-c`` sets them, so that it measures the estimator a user generates); without,
-    the bare real-time iteration (no gate, no hold).
+    A built speed-state model may carry them as ``c_options``: what ``mhe-qp codegen`` writes
+    from ``[nonlinear]`` (:func:`mhe_qp.factory.speed_options`); ``bench-c`` sets them, so
+    that it measures the estimator a user generates. Without them (and for a QP
+    formulation), None: the bare real-time iteration (no gate, no hold).
     """
     from mhe_qp.codegen.speed_mhe import is_speed_model
 
-    return dict(getattr(form, "c_options", {})) if is_speed_model(form) else {}
+    return getattr(form, "c_options", None) if is_speed_model(form) else None
 
 
 def _generate(form, out: Path, prefix: str, float32: bool):
@@ -310,7 +309,9 @@ def _generate(form, out: Path, prefix: str, float32: bool):
     from mhe_qp.codegen.speed_mhe import generate_speed_c, is_speed_model
 
     if is_speed_model(form):
-        return generate_speed_c(form, out, prefix=prefix, float32=float32, **speed_c_options(form))
+        return generate_speed_c(
+            form, out, prefix=prefix, float32=float32, options=speed_options_of(form)
+        )
     return generate_c(form, out, prefix=prefix, float32=float32)
 
 
@@ -569,7 +570,7 @@ def run_bench(
                 th = {}
                 for real in ("double", "float"):
                     est = make_c_estimator(
-                        form, float32=real == "float", cache=cache, **speed_c_options(form)
+                        form, float32=real == "float", cache=cache, speed=speed_options_of(form)
                     )
                     th[real] = est.run(fi, fu)[0]
                 dev = np.abs(np.angle(np.exp(1j * (th["float"] - th["double"]))))[N + 1 :]
@@ -711,7 +712,8 @@ def run_target_bench(
         for fname in formulations:
             for N in horizons:
                 form = build(fname, N)
-                phase = speed_c_options(form).get("mirror_start", 0)
+                opts = speed_options_of(form)
+                phase = opts.mirror_start if opts is not None else 0
                 if phase and steps <= phase + N + 1:
                     raise InvalidParameterError(
                         f"steps = {steps} ends inside the speed-state MHE's two-start phase "
@@ -727,7 +729,7 @@ def run_target_bench(
                 emu.reset(0.0, 0.0)
                 th, st, ins = emu.run(i_ab, u_prev)
                 host = make_c_estimator(
-                    form, float32=False, cache=work / "cache", **speed_c_options(form)
+                    form, float32=False, cache=work / "cache", speed=speed_options_of(form)
                 )
                 th_d, _, st_d = host.run(i_ab, u_prev)
                 ok = (st == 0) & (st_d == 0)

@@ -33,6 +33,7 @@ from mhe_qp.config import PllConfig
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import QpFormulation, check_horizon
 from mhe_qp.motor import MotorParams
+from mhe_qp.speed_mhe import SpeedOptions
 
 __all__ = [
     "CEstimator",
@@ -255,11 +256,7 @@ def build_speed_library(
     cache: Path | None = None,
     i_max: float | None = None,
     u_max: float | None = None,
-    gate: float | None = None,
-    gate_max_skips: int = 5,
-    iterations: int = 1,
-    psi_hold: int = 0,
-    mirror_start: int = 0,
+    options: SpeedOptions | None = None,
 ) -> tuple[Path, dict]:
     """:func:`build_library` of the speed-state MHE (a built ``formulations.nonlinear`` model).
 
@@ -280,11 +277,7 @@ def build_speed_library(
         "float32": float32,
         "i_max": i_max,
         "u_max": u_max,
-        "gate": gate,
-        "gate_max_skips": gate_max_skips,
-        "iterations": iterations,
-        "psi_hold": psi_hold,
-        "mirror_start": mirror_start,
+        "options": options,
     }
     meta = speed_generation_meta(model, **opts)
 
@@ -310,11 +303,7 @@ def make_c_estimator(
     i_max: float | None = None,
     u_max: float | None = None,
     kkt: str | None = None,
-    gate: float | None = None,
-    gate_max_skips: int = 5,
-    iterations: int = 1,
-    psi_hold: int = 0,
-    mirror_start: int = 0,
+    speed: SpeedOptions | None = None,
 ) -> CEstimator:
     """Compile (or load from the cache) the C estimator and return it.
 
@@ -350,13 +339,12 @@ def make_c_estimator(
     kkt : {"riccati", "banded"}, optional
         Kernel of equality-constrained windows (see :func:`~mhe_qp.codegen.generate_c`);
         default riccati where the QP has the stage structure, else banded.
-    gate, gate_max_skips, iterations, psi_hold, mirror_start
+    speed : SpeedOptions, optional
         The speed-state MHE only (``formulations.nonlinear``, see
-        :func:`~mhe_qp.codegen.speed_mhe.generate_speed_c`): innovation gate (None: none),
-        consecutive rejections before a sample is used anyway, Gauss–Newton iterations per
-        sample, samples ψ_f is held after a reset, samples the mirror start runs beside the
-        first. ``weights`` are then the model builder's
-        keywords (``q_diag``, ``r_var``, ``p0_diag``, ``flux_state``, ``q_psi``, ``p0_psi``).
+        :func:`~mhe_qp.codegen.speed_mhe.generate_speed_c`): gate, ψ_f hold, mirror start,
+        iterations (:class:`~mhe_qp.speed_mhe.SpeedOptions`; default: none of them, the bare
+        real-time iteration). ``weights`` are then the model builder's keywords
+        (``q_diag``, ``r_var``, ``p0_diag``, ``flux_state``, ``q_psi``, ``p0_psi``).
 
     Returns
     -------
@@ -408,17 +396,13 @@ def make_c_estimator(
             cache=Path(cache) if cache is not None else None,
             i_max=i_max,
             u_max=u_max,
-            gate=gate,
-            gate_max_skips=gate_max_skips,
-            iterations=iterations,
-            psi_hold=psi_hold,
-            mirror_start=mirror_start,
+            options=speed,
         )
         return CEstimator(lib, prefix, float32, meta)
-    if gate is not None or gate_max_skips != 5 or iterations != 1 or psi_hold or mirror_start:
+    if speed is not None:
         raise InvalidParameterError(
-            "gate, gate_max_skips, iterations, psi_hold and mirror_start apply to the "
-            "speed-state MHE (formulation 'nonlinear') only"
+            "speed (gate, ψ_f hold, mirror start, iterations) applies to the speed-state MHE "
+            "(formulation 'nonlinear') only"
         )
     lib, meta = build_library(
         form,

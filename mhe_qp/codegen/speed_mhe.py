@@ -46,7 +46,7 @@ from mhe_qp.codegen.generator import (
 from mhe_qp.codegen.speed_kernels import kernel_c, kernel_functions, n_packed, packed_index
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.motor import rpm_to_omega_e
-from mhe_qp.speed_mhe import PSI_HOLD_SCALE
+from mhe_qp.speed_mhe import PSI_HOLD_SCALE, SpeedOptions
 
 __all__ = ["generate_speed_c", "is_speed_model", "speed_generation_meta"]
 
@@ -134,11 +134,7 @@ def speed_generation_meta(
     float32: bool = False,
     i_max: float | None = None,
     u_max: float | None = None,
-    gate: float | None = None,
-    gate_max_skips: int = 5,
-    iterations: int = 1,
-    psi_hold: int = 0,
-    mirror_start: int = 0,
+    options: SpeedOptions | None = None,
 ) -> dict:
     """The options that determine the generated code (JSON-serialisable).
 
@@ -160,24 +156,10 @@ def speed_generation_meta(
         if not (math.isfinite(v) and v > 0):
             raise InvalidParameterError(f"{name} must be a positive finite number, got {value!r}")
         limits[name] = v
-    if gate is not None and not (math.isfinite(float(gate)) and float(gate) > 0):
-        raise InvalidParameterError(f"gate must be a positive number or None, got {gate!r}")
-    if isinstance(gate_max_skips, bool) or not (
-        isinstance(gate_max_skips, int) and gate_max_skips >= 1
-    ):
-        raise InvalidParameterError(
-            f"gate_max_skips must be an integer >= 1, got {gate_max_skips!r}"
-        )
-    if isinstance(iterations, bool) or not (isinstance(iterations, int) and iterations >= 1):
-        raise InvalidParameterError(f"iterations must be an integer >= 1, got {iterations!r}")
-    if isinstance(psi_hold, bool) or not (isinstance(psi_hold, int) and psi_hold >= 0):
-        raise InvalidParameterError(f"psi_hold must be an integer >= 0, got {psi_hold!r}")
-    if psi_hold and not model.flux_state:
-        raise InvalidParameterError("psi_hold needs the ψ_f state (flux_state = true)")
-    if isinstance(mirror_start, bool) or not (isinstance(mirror_start, int) and mirror_start >= 0):
-        raise InvalidParameterError(f"mirror_start must be an integer >= 0, got {mirror_start!r}")
-    if mirror_start and gate is None:
-        raise InvalidParameterError("mirror_start scores the starts by the gate's d²: give gate")
+    opt = SpeedOptions() if options is None else options
+    if not isinstance(opt, SpeedOptions):
+        raise InvalidParameterError(f"options must be a SpeedOptions, got {options!r}")
+    opt.check_model(bool(model.flux_state))
     src = b"".join(
         Path(__file__).with_name(n).read_bytes() for n in ("speed_mhe.py", "speed_kernels.py")
     )
@@ -197,11 +179,7 @@ def speed_generation_meta(
         "float32": bool(float32),
         "i_max": limits["i_max"],
         "u_max": limits["u_max"],
-        "gate": None if gate is None else float(gate),
-        "gate_max_skips": int(gate_max_skips),
-        "iterations": int(iterations),
-        "psi_hold": int(psi_hold),
-        "mirror_start": int(mirror_start),
+        **opt.as_dict(),
         "mhe_qp_version": __version__,
         "functions_sha256": hashlib.sha256(
             model.step_function.serialize().encode() + src
@@ -235,6 +213,8 @@ def _command(meta: dict) -> str:
     if meta["flux_state"]:
         opts["psi_hold_s"] = repr(meta["psi_hold"] * meta["ts"])
     opts["mirror_start_s"] = repr(meta.get("mirror_start", 0) * meta["ts"])
+    if meta.get("mirror_start"):
+        opts["mirror_margin"] = repr(meta.get("mirror_margin", 0.0))
     parts += [f"--set {shlex.quote(f'nonlinear.{k}={v}')}" for k, v in opts.items()]
     if meta["float32"]:
         parts.append("--float")
@@ -349,11 +329,7 @@ def generate_speed_c(
     command: str | None = None,
     i_max: float | None = None,
     u_max: float | None = None,
-    gate: float | None = None,
-    gate_max_skips: int = 5,
-    iterations: int = 1,
-    psi_hold: int = 0,
-    mirror_start: int = 0,
+    options: SpeedOptions | None = None,
 ) -> GeneratedCode:
     """Write the C speed-state MHE of a built model into ``out_dir``.
 
@@ -374,20 +350,11 @@ def generate_speed_c(
     i_max, u_max : float, optional
         Largest plausible |i_α|, |i_β| (A) and |u_α|, |u_β| (V) (status −1 beyond them);
         default :func:`mhe_qp.bounds.plausible_limits` of the model's motor.
-    gate : float, optional
-        Innovation gate (Mahalanobis distance) as :class:`~mhe_qp.speed_mhe.SpeedStateMhe`'s;
-        None: no gate.
-    gate_max_skips : int
-        Consecutive rejections after which the next sample is used anyway.
-    iterations : int
-        Gauss–Newton iterations per sample (1: the real-time iteration).
-    psi_hold : int
-        Samples after ``_init`` during which ψ_f is held at the model's value
-        (:class:`~mhe_qp.speed_mhe.SpeedStateMhe`'s ``psi_hold``); 0 = none.
-    mirror_start : int
-        Samples after ``_init`` during which the start at (θ0 + π, −ω0) runs beside the one
-        at (θ0, ω0) (:class:`~mhe_qp.speed_mhe.SpeedStateMhe`'s ``mirror_start``; the state
-        holds both); 0 = none. Needs the gate.
+    options : SpeedOptions, optional
+        Gate, ψ_f hold, mirror start and its margin, iterations, as
+        :class:`~mhe_qp.speed_mhe.SpeedStateMhe`'s (:class:`~mhe_qp.speed_mhe.SpeedOptions`;
+        the state holds both starts with a mirror start); default: none, the bare real-time
+        iteration.
 
     Returns
     -------
@@ -408,11 +375,7 @@ def generate_speed_c(
         float32=float32,
         i_max=i_max,
         u_max=u_max,
-        gate=gate,
-        gate_max_skips=gate_max_skips,
-        iterations=iterations,
-        psi_hold=psi_hold,
-        mirror_start=mirror_start,
+        options=options,
     )
     out = Path(out_dir)
     check_output_dir(out, overwrite=overwrite)
@@ -453,6 +416,8 @@ def generate_speed_c(
         "gate_max_skips": meta["gate_max_skips"],
         "psi_hold": meta["psi_hold"],
         "mirror_start": meta["mirror_start"],
+        "mirror_margin_lit": _lit(meta["mirror_margin"]),
+        "mirror_margin": meta["mirror_margin"],
         "psi_hold_scale": _lit(PSI_HOLD_SCALE),
         "gate_text": (
             "none"
