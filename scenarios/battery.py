@@ -5,10 +5,11 @@ Also ``python -m mhe_qp.scenarios.battery``.
 Logs. Each case is one run of the project's drive (:mod:`mhe_qp.drive`) closed on the true
 angle and speed, as a sensored test bench records it: dq PI current control, one-sample
 delay, 0.02 A current noise, 5 mA ADC quantisation, rotor starting at θ = 1 rad (so no
-estimator starts on the truth); the log is (i_k measured, u_k commanded over [t_k, t_{k+1}),
-θ_k, ω_k true). Sensor faults (offset and gain, glitches) are applied to the logged currents
-after the run: the bench's controller saw clean currents, the estimators see the faulty ones.
-Every estimator then runs offline on the same log from θ0 = 0, ω0 = 0.
+estimator starts on the truth; two cases start at :data:`BAD_START_RAD`); the log is
+(i_k measured, u_k commanded over [t_k, t_{k+1}), θ_k, ω_k true). Sensor faults (offset and
+gain, glitches) are applied to the logged currents after the run: the bench's controller saw
+clean currents, the estimators see the faulty ones. Every estimator then runs offline on the
+same log from θ0 = 0, ω0 = 0.
 
 Metrics (electrical degrees for θ, mechanical rpm for speed):
 
@@ -26,7 +27,12 @@ Cases (:func:`cases`): 1000 rpm with a 0.5 N·m load step; 500 → 700 → 500 r
 motor (3 pole pairs, other R, L, ψ_f, J) sampled at 8 kHz; 2 µs inverter dead time at 300 rpm; a
 current-sensor offset (+50 mA on a, −30 mA on b) and gain error (+3 % on b) at 500 rpm; current
 glitches on the 1000 rpm log (single-sample ±3 A spikes every 20 ms, 3-sample bursts every
-50 ms, 5-sample dropouts to zero every 70 ms).
+50 ms, 5-sample dropouts to zero every 70 ms); the 70 rpm drive and the slow reversal with the
+rotor starting at :data:`BAD_START_RAD` = 2.5 rad, 143° off: in a sensorless start the true
+angle is unknown, and the 1 rad of every other case is within 90° of θ0 = 0, where an EKF
+settles into the near branch (from 143° the tuned EKF can lock up in the mirror branch).
+The EKF is tuned on the nominal cases only: not the wrong-model, dead-time, fault or
+bad-start ones.
 
 Seeds: every case is run once per noise seed of :data:`SEEDS` (8; glitches drawn from the same
 seed) and its metrics are pooled (:func:`_pool`: rms as the root of the mean square over the
@@ -75,6 +81,7 @@ from mhe_qp.factory import build_estimator
 from mhe_qp.motor import MotorParams
 
 __all__ = [
+    "BAD_START_RAD",
     "CONVERGENCE_S",
     "EVENT_S",
     "Case",
@@ -117,6 +124,12 @@ TS2 = 1.25e-4
 #: on the first seed alone, as the default MHE was, so the other seeds are held out for both.
 SEEDS = (1, 2, 3, 4, 5, 6, 7, 8)
 SEED = SEEDS[0]
+#: The rotor's start (rad) in the bad-start cases: 143° from the estimators' θ0 = 0, beyond the
+#: 90° within which an EKF settles into the near branch (every other case starts at 1 rad).
+BAD_START_RAD = 2.5
+_OFF = f"rotor {round(math.degrees(BAD_START_RAD))}° off"
+#: The bad-start cases' names: the 70 rpm drive and the slow reversal from :data:`BAD_START_RAD`.
+LOW_SPEED_BAD_START, SLOW_REVERSAL_BAD_START = f"70 rpm, {_OFF}", f"±60 rpm slow, {_OFF}"
 _RPM = 60.0 / (2.0 * math.pi)
 
 
@@ -154,6 +167,7 @@ def _drive(
     motor: MotorParams | None = None,
     ts: float = 1e-4,
     dead_time: float = 0.0,
+    theta0: float = 1.0,
 ) -> DriveConfig:
     return DriveConfig(
         motor=motor or MotorParams(),
@@ -164,7 +178,7 @@ def _drive(
         startup="none",
         noise_std=0.02,
         adc_lsb=0.005,
-        theta0=1.0,
+        theta0=theta0,
         seed=SEED,
         dead_time=dead_time,
     )
@@ -212,6 +226,18 @@ def cases(quick: bool = False) -> list[Case]:
         ),
         Case(
             "1000 rpm step, current glitches", load_step, (t1,), faults=("glitches",), nominal=False
+        ),
+        Case(
+            LOW_SPEED_BAD_START,
+            _drive(d, ((0.0, 70.0),), theta0=BAD_START_RAD),
+            (),
+            nominal=False,
+        ),
+        Case(
+            SLOW_REVERSAL_BAD_START,
+            _drive(0.5, slow, theta0=BAD_START_RAD),
+            (0.05, z),
+            nominal=False,
         ),
     ]
 

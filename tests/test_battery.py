@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -43,6 +44,26 @@ def test_convergence_time_is_the_last_bad_sample_before_the_first_event():
     assert bt.metrics(th, np.zeros(10), log, (0.8,))["convergence_s"] == pytest.approx(0.4)
     th[7] = math.radians(5.0)  # still bad at the last sample before the event
     assert math.isnan(bt.metrics(th, np.zeros(10), log, (0.8,))["convergence_s"])
+
+
+@pytest.mark.parametrize("quick", [False, True])
+def test_bad_start_cases_start_the_rotor_143_degrees_off_and_do_not_tune_the_ekf(quick):
+    """The 70 rpm drive and the slow reversal from θ = 2.5 rad, after the other cases."""
+    every = bt.cases(quick)
+    by = {c.name: c for c in every}
+    names = [bt.LOW_SPEED_BAD_START, bt.SLOW_REVERSAL_BAD_START]
+    assert [c.name for c in every[-2:]] == names
+    assert bt.BAD_START_RAD == 2.5 and all("rotor 143° off" in n for n in names)
+    low, slow = by[bt.LOW_SPEED_BAD_START], by[bt.SLOW_REVERSAL_BAD_START]
+    for c in (low, slow):
+        assert c.config.theta0 == bt.BAD_START_RAD and not c.nominal
+        assert c.model is None and c.faults == ()
+    assert all(c.config.theta0 == 1.0 for c in every[:-2])  # the others as before
+    ref = by[bt.SLOW_REVERSAL]
+    assert slow.config.speed_profile == ref.config.speed_profile and slow.events == ref.events
+    assert slow.config.duration == ref.config.duration == 0.5  # quick keeps the reversals
+    assert low.config == replace(by[bt.LOW_SPEED].config, theta0=bt.BAD_START_RAD)
+    assert low.events == by[bt.LOW_SPEED].events
 
 
 def test_glitches_are_seeded_and_of_three_kinds():
@@ -122,8 +143,6 @@ def test_pool_takes_the_root_mean_square_and_the_worst_seed():
 
 def test_theta_bound_scales_with_the_noise_and_skips_faulty_logs():
     """The Cramér–Rao bound: below the estimators, ∝ σ of the current noise, only for clean logs."""
-    from dataclasses import replace
-
     case = next(c for c in bt.cases(quick=True) if c.name == "170 rpm")
     log = bt.make_log(case)
     b = bt.theta_bound(case, log)
