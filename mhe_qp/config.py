@@ -335,8 +335,9 @@ class NonlinearConfig(_Section):
         (Wald's sequential test: the sums are −2 log-likelihoods, so a lead of 2 ln(1/α)
         leaves about α chance that the other start fits better; 23 ≈ 2 ln 10⁵). One clipped
         outlier moves a sum by at most gate² − E[d²] ≈ 14, less than the margin. On the
-        battery the pick comes 3–7 ms after a reset at 500–1000 rpm and 30–40 ms at 60–70 rpm
-        instead of 50 ms, with the same starts kept. 0 = only at the end of ``mirror_start_s``.
+        battery the pick comes 4–6 ms after a reset at 500–1000 rpm, 32–34 ms at 70 rpm and
+        40–42 ms through the ±60 rpm reversal instead of at 50 ms, with the same θ rms. 0 = only
+        at the end of ``mirror_start_s``.
     """
 
     q_diag: Diag4 = (3e-4, 3e-4, 1e-8, 0.05)

@@ -319,6 +319,54 @@ def test_bad_arguments_are_refused() -> None:
         SpeedStateMhe(nonlinear.build, 2, weights={"eta": 1.0})
 
 
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"gate": 0.0}, "gate must be positive"),
+        ({"gate_max_skips": 0}, "gate_max_skips must be an integer >= 1"),
+        ({"iterations": True}, "iterations must be an integer >= 1"),
+        ({"psi_hold": -1}, "psi_hold must be an integer >= 0"),
+        ({"mirror_start": 2.5, "gate": 4.0}, "mirror_start must be an integer >= 0"),
+        ({"mirror_start": 10}, "mirror_start scores the starts by the gate"),
+        ({"mirror_margin": -1.0}, "mirror_margin must be a finite number >= 0"),
+        ({"mirror_margin": math.inf}, "mirror_margin must be a finite number >= 0"),
+    ],
+)
+def test_speed_options_are_checked_once_for_python_and_c(kw, match) -> None:
+    """One check (SpeedOptions) behind the Python estimator and the C generator."""
+    from mhe_qp.codegen.speed_mhe import speed_generation_meta
+    from mhe_qp.speed_mhe import SpeedOptions
+
+    with pytest.raises(InvalidParameterError, match=match):
+        SpeedOptions(**kw)
+    with pytest.raises(InvalidParameterError, match=match):
+        SpeedStateMhe(nonlinear.build, 2, **kw)
+    with pytest.raises(InvalidParameterError, match="options must be a SpeedOptions"):
+        speed_generation_meta(nonlinear.build(2), options=kw)
+
+
+def test_speed_options_apply_to_the_speed_state_mhe_only() -> None:
+    from mhe_qp.formulations import get_builder
+
+    from mhe_qp.codegen import make_c_estimator
+    from mhe_qp.speed_mhe import SpeedOptions
+
+    with pytest.raises(InvalidParameterError, match="applies to the speed-state MHE"):
+        make_c_estimator(get_builder("condensed"), 2, speed=SpeedOptions(gate=4.0))
+
+
+def test_factory_leaves_out_what_does_not_apply() -> None:
+    """[nonlinear] → SpeedOptions: durations in samples; no mirror start (nor margin) without
+    the gate, no ψ_f hold without the ψ_f state."""
+    from mhe_qp.config import NonlinearConfig
+    from mhe_qp.factory import speed_options
+
+    d = speed_options(NonlinearConfig(), 1e-4)
+    assert (d.gate, d.psi_hold, d.mirror_start, d.mirror_margin) == (4.0, 500, 500, 23.0)
+    off = speed_options(NonlinearConfig(gate=0.0, flux_state=False), 1e-4)
+    assert (off.gate, off.psi_hold, off.mirror_start, off.mirror_margin) == (None, 0, 0, 0.0)
+
+
 # ---------------------------------------------------------------- innovation gate
 def _glitched(log: DriveLog, every: int = 150, amp: float = 3.0) -> DriveLog:
     i = log.i.copy()
