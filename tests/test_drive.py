@@ -198,7 +198,7 @@ def run_170_speed_mhe():
     reason="paper Fig. 8 claim not reproduced: with the default MHE (speed-state, N = 2, ψ_f "
     "and load-torque states, gate 4, ψ_f hold, mirror start) closing the loop, the battery-tuned "
     "EKF is still "
-    "slightly better at 170 rpm (θ rms 0.0380° against the MHE's 0.0382°)",
+    "slightly better at 170 rpm (θ rms 0.0377° against the MHE's 0.0378°)",
 )
 def test_mhe_beats_ekf_at_170_rpm(run_170_speed_mhe):
     """The paper's Fig. 8 claim (MHE better than the EKF at 170 rpm, the MHE closing the loop),
