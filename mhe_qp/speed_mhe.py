@@ -369,6 +369,7 @@ class SpeedStateMhe:
         two starts: a lead of 2 ln(1/α) leaves about α chance that the other start fits
         better (``nonlinear.mirror_margin`` = 23, α ≈ 10⁻⁵). A clipped outlier adds at most
         ``gate``² − E[d²] ≈ 14 to one sum, so one glitch cannot make the pick.
+        :attr:`picked_after` is the number of valid samples from the reset to the pick.
 
     Raises
     ------
