@@ -254,6 +254,16 @@ def test_readme_states_its_own_cortex_m4f_count(tmp_path):
     assert f"**{MEASURED_M4F['nonlinear'][5]:,} instructions**" in text
     gen = generate_speed_c(get_builder("nonlinear")(7), tmp_path / "h")
     assert "Not measured for these options" in (gen.out_dir / "README.md").read_text()
+    # with the mirror start: its largest step too, in the text and the table
+    from mhe_qp.codegen.cortex_m import MEASURED_M4F_PHASE
+
+    opts = SpeedOptions(gate=4.0, mirror_start=500, mirror_margin=23.0)
+    gen = generate_speed_c(get_builder("nonlinear")(5), tmp_path / "m", options=opts)
+    text = (gen.out_dir / "README.md").read_text()
+    phase = MEASURED_M4F_PHASE["nonlinear"]
+    assert f"up to **{phase[5]:,} instructions**" in text
+    assert f"| 20 | {MEASURED_M4F['nonlinear'][20]:,} | 140.7 | {phase[20]:,} | 234.4 |" in text
+    assert "mhe_step` executes" in text and "pick a few samples apart" in text
 
 
 @pytest.mark.skipif(

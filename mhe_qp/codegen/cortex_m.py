@@ -248,15 +248,32 @@ MEASURED_M4F: dict[str, dict[int, int]] = {
     # --horizons 1,2,5,10,20 --steps 2000`, same tools
     "nonlinear": {1: 3233, 2: 4329, 5: 7562, 10: 12948, 20: 23641},
 }
+#: The largest step of the speed-state MHE's two-start phase (the mirror start, both estimators
+#: until the pick; bench-c's ``max instr``), same measurement.
+MEASURED_M4F_PHASE: dict[str, dict[int, int]] = {
+    "nonlinear": {1: 8177, 2: 10525, 5: 17454, 10: 27075, 20: 39384},
+}
 
 
 def m4f_readme_values(formulation: str, horizon: int, mhz: float = 168.0, period_us: float = 100.0):
-    """README values: the package's own count (or None) and its formulation's table."""
+    """README values: the package's own count (or None) and its formulation's table.
+
+    Rows are (N, instructions, % of the period) and, where the formulation has a two-start
+    phase (:data:`MEASURED_M4F_PHASE`), its largest step and % as well.
+    """
     table = MEASURED_M4F.get(formulation, {})
+    phase = MEASURED_M4F_PHASE.get(formulation, {})
     cycles_per_period = mhz * period_us
-    rows = [
-        (n, f"{ins:,}", f"{100 * ins / cycles_per_period:.1f}") for n, ins in sorted(table.items())
-    ]
+
+    def pct(ins: int, scale: float = 1.0) -> str:
+        return f"{100 * scale * ins / cycles_per_period:.1f}"
+
+    rows = []
+    for n, ins in sorted(table.items()):
+        row = (n, f"{ins:,}", pct(ins))
+        if n in phase:
+            row += (f"{phase[n]:,}", pct(phase[n]))
+        rows.append(row)
     ins = table.get(int(horizon))
     if ins is None:
         return None, rows
@@ -264,7 +281,10 @@ def m4f_readme_values(formulation: str, horizon: int, mhz: float = 168.0, period
         "instructions": f"{ins:,}",
         "us_lo": f"{ins / mhz:.1f}",
         "us_hi": f"{1.5 * ins / mhz:.1f}",
-        "pct_lo": f"{100 * ins / cycles_per_period:.1f}",
-        "pct_hi": f"{150 * ins / cycles_per_period:.1f}",
+        "pct_lo": pct(ins),
+        "pct_hi": pct(ins, 1.5),
     }
+    p = phase.get(int(horizon))
+    if p is not None:
+        own.update(phase_instructions=f"{p:,}", phase_pct_lo=pct(p), phase_pct_hi=pct(p, 1.5))
     return own, rows
