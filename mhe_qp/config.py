@@ -164,7 +164,8 @@ class MheConfig(_Section):
     formulation : str
         Registered formulation name (``condensed``, ``fullspace``, ``paper``, …).
     horizon : int
-        N, 1 … 500.
+        N, 1 … 500; 0 for the speed-state MHE (formulation ``nonlinear``) alone, whose window
+        is then x_k: its step is an EKF's, with the gate and the mirror start.
     solver : str
         Solver backend name, or ``"auto"`` (the formulation's default backend).
     float32 : bool
@@ -174,7 +175,7 @@ class MheConfig(_Section):
     """
 
     formulation: str = "nonlinear"
-    horizon: int = Field(2, ge=1, le=MAX_HORIZON)
+    horizon: int = Field(2, ge=0, le=MAX_HORIZON)
     solver: str = "auto"
     float32: bool = False
     weights: dict[str, Positive] = Field(default_factory=dict)

@@ -232,6 +232,7 @@ def check_config(config: EstimatorConfig, backend: str | None = None) -> None:
         if info.kind == "nonlinear":
             _check_speed_state(config, info.name)
         else:
+            _check_window(config, info.name)
             info.resolve_weights(config.mhe.weights)
         if config.mhe.float32 and backend != "c":
             raise InvalidParameterError(
@@ -239,6 +240,15 @@ def check_config(config: EstimatorConfig, backend: str | None = None) -> None:
             )
     if backend == "c":
         check_c_backend(config)
+
+
+def _check_window(config: EstimatorConfig, name: str) -> None:
+    """N = 0 is the speed-state MHE's alone (its window is then x_k: an EKF step)."""
+    if config.mhe.horizon < 1:
+        raise InvalidParameterError(
+            f"mhe.horizon = {config.mhe.horizon}: formulation {name!r} needs N >= 1 (N = 0 is "
+            "the speed-state MHE's EKF step, formulation 'nonlinear')"
+        )
 
 
 def _check_no_pll(config: EstimatorConfig, name: str) -> None:
@@ -277,6 +287,8 @@ def check_c_backend(config: EstimatorConfig) -> None:
     info = formulation_info(config.mhe.formulation)
     if info.kind == "nonlinear":
         _check_no_pll(config, info.name)
+    else:
+        _check_window(config, info.name)
     if info.kind not in ("qp", "nonlinear"):
         raise InvalidParameterError(
             f"formulation {info.name!r} has no C code yet; use backend = 'python'"

@@ -49,7 +49,7 @@ by :func:`mhe_qp.factory.build_estimator` with the case's motor model and T_s: t
 the battery (:func:`tune_ekf`: the grid :data:`Q_I_GRID` × :data:`Q_OMEGA_GRID` ×
 :data:`Q_THETA_GRID`, the best geometric mean of θ rms over the nominal cases; R its default,
 P₀ the default MHE's, so that both start equally unsure), the same EKF with an innovation gate,
-and with the gate and the default MHE's mirror start (the speed-state MHE at N = 1 on the EKF's
+and with the gate and the default MHE's mirror start (the speed-state MHE at N = 0 on the EKF's
 model: an EKF step, two starts), the paper's φ-form MHE (condensed N = 2, PLL angle, and the
 lag-free ``pll.angle_output = "type3"``), the default MHE (the speed-state MHE with the ψ_f and
 load-torque states, the gate, the ψ_f hold and the mirror start, N = 2) with the same model at
@@ -482,7 +482,7 @@ DEFAULT_MHE = "speed MHE N=2 (default)"
 #: The tuned EKF's name, and the gated one's.
 EKF = "EKF (tuned)"
 EKF_GATED = f"EKF (tuned, gate {GATE:g})"
-#: The gated EKF with the default MHE's mirror start (the speed-state MHE at N = 1 on the EKF's
+#: The gated EKF with the default MHE's mirror start (the speed-state MHE at N = 0 on the EKF's
 #: model and Q, whose step is exactly an EKF's): what the two starts alone buy.
 EKF_MIRROR = f"EKF (tuned, gate {GATE:g}, mirror start)"
 
@@ -496,7 +496,7 @@ def estimator_configs(ekf_q: Sequence[float]) -> dict[str, EstimatorConfig]:
     speed-state MHE on the EKF's own model and Q (the window alone); without the ψ_f state;
     with a ψ_f prior of 10 % (``nonlinear.p0_psi = 1e-4``, for a flux known only roughly); the
     paper's φ-form MHE with its two angle outputs; and the gated EKF with the mirror start
-    (:data:`EKF_MIRROR`, the speed-state MHE at N = 1 on the EKF's model, gate and start).
+    (:data:`EKF_MIRROR`, the speed-state MHE at N = 0 on the EKF's model, gate and start).
     """
     base = EstimatorConfig()
     q = list(ekf_q)
@@ -515,7 +515,7 @@ def estimator_configs(ekf_q: Sequence[float]) -> dict[str, EstimatorConfig]:
     return {
         EKF: _ekf_config(q),
         EKF_GATED: _ekf_config(q, **{"ekf.gate": GATE}),
-        EKF_MIRROR: mhe(**{**ekf_model, "nonlinear.gate": GATE, "mhe.horizon": 1}),
+        EKF_MIRROR: mhe(**{**ekf_model, "nonlinear.gate": GATE, "mhe.horizon": 0}),
         "paper MHE N=2, PLL angle": mhe(**phi, **{"pll.angle_output": "pll"}),
         "paper MHE N=2, type-3 angle": mhe(
             **phi, **{"pll.angle_output": "type3", "pll.sign_band": 5.0}

@@ -229,7 +229,7 @@ def test_cli_codegen(tmp_path, capsys):
     for argv in (
         ["codegen", "--formulation", "condensed", "--eta", "1", "--out", str(tmp_path / "d")],
         ["codegen", "--formulation", "nope", "--out", str(tmp_path / "d")],
-        ["codegen", "--horizon", "0", "--out", str(tmp_path / "d")],
+        ["codegen", "--formulation", "condensed", "--horizon", "0", "--out", str(tmp_path / "d")],
     ):
         with pytest.raises(SystemExit) as exc:
             main(argv)

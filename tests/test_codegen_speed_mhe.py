@@ -414,6 +414,39 @@ def test_mirror_start_keeps_the_start_that_fits_in_c_as_in_python(
     np.testing.assert_array_equal(got[:, 2], plain[:, 2])
 
 
+def test_the_ekf_with_the_mirror_start_at_n0_from_an_estimator_file(stream, tmp_path):
+    """``mhe.horizon = 0`` on the EKF's four states: an EKF step with the gate and the mirror
+    start, from the configuration to the C (C = Python to 1e-9 rad); the QP formulations
+    refuse N = 0 in one line."""
+    from mhe_qp.cli import main
+    from mhe_qp.config import EstimatorConfig, apply_overrides
+    from mhe_qp.errors import InvalidParameterError
+    from mhe_qp.factory import build_estimator
+
+    over = {"mhe.horizon": 0, "nonlinear.flux_state": False, "nonlinear.load_state": False}
+    cfg = apply_overrides(EstimatorConfig(), over, source="test")
+    py, c = build_estimator(cfg, "python"), build_estimator(cfg, "c")
+    tr, u_prev, spiked = stream
+    w0 = rpm_to_omega_e(RPM0, MotorParams().pole_pairs)
+    out = []
+    for est in (py, c):
+        est.reset(0.3 + math.pi, -w0)  # the mirror of the true state
+        out.append(np.array([est.step(spiked[k], u_prev[k]) for k in range(1500)]))
+    inner = py._mhe if hasattr(py, "_mhe") else py
+    assert inner.mirror_kept and 0 < inner.picked_after < 500
+    assert np.max(np.abs(_wrapped(out[1][:, 0] - out[0][:, 0]))) < THETA_TOL["double"]
+    np.testing.assert_array_equal(out[1][:, 2], out[0][:, 2])
+    assert np.degrees(np.abs(_wrapped(out[0][500:, 0] - tr.theta_e[500:1500]))).max() < 3.0
+    with pytest.raises(SystemExit) as exc:
+        main(["codegen", "--horizon", "0", "--set", "nonlinear.flux_state=false", "--set",
+              "nonlinear.load_state=false", "--out", str(tmp_path / "ekf")])  # fmt: skip
+    assert exc.value.code in (0, None) and (tmp_path / "ekf" / "mhe.c").exists()
+    bad = apply_overrides(EstimatorConfig(), {"mhe.formulation": "condensed", "mhe.horizon": 0},
+                          source="test")  # fmt: skip
+    with pytest.raises(InvalidParameterError, match="needs N >= 1"):
+        build_estimator(bad)
+
+
 def test_bench_c_set_shapes_the_speed_state_model_only():
     from mhe_qp.cli.bench_c import _builder
     from mhe_qp.errors import InvalidParameterError

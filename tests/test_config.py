@@ -70,7 +70,7 @@ def test_show_applies_named_options_and_set(capsys):
     [
         ("horizon = 3\n", "horizon: unknown key"),
         ("[mhe]\nhorizon = 2.5\n", r"\[mhe\] horizon: .*integer"),
-        ("[mhe]\nhorizon = 0\n", r"\[mhe\] horizon: .*greater than or equal to 1"),
+        ("[mhe]\nhorizon = -1\n", r"\[mhe\] horizon: .*greater than or equal to 0"),
         ('[pll]\nangle_output = "both"\n', r"\[pll\] angle_output"),
         ("[arrival]\nq_diag = [1, 2, 3]\n", r"\[arrival\] q_diag\[3\]: Field required"),
         ('[arrival]\nq_diag = [1, 2, "x", 3]\n', r"\[arrival\] q_diag\[2\]: .*number"),

@@ -109,7 +109,7 @@ def test_summary_per_estimator():
         ('[conditions]\nspeed = 1\n[[estimators]]\nname = "e"\n', "unknown condition"),
         ('[conditions]\nnoise_std = -1.0\n[[estimators]]\nname = "e"\n', "must be >= 0"),
         ('[[estimators]]\nkind = "ekf"\n', "needs a name"),
-        ('[[estimators]]\nname = "e"\nmhe = {horizon = 0}\n', "estimators[0] (e): [mhe] horizon"),
+        ('[[estimators]]\nname = "e"\nmhe = {horizon = -1}\n', "estimators[0] (e): [mhe] horizon"),
         ('[[estimators]]\nname = "e"\nconfig = "nope.toml"\n', "cannot read estimator file"),
         ("mode = [\n", "invalid TOML"),
     ],

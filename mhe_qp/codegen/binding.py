@@ -31,7 +31,7 @@ from mhe_qp.codegen.generator import (
 from mhe_qp.codegen.speed_mhe import is_speed_model
 from mhe_qp.config import PllConfig
 from mhe_qp.errors import InvalidParameterError
-from mhe_qp.formulation import QpFormulation, check_horizon
+from mhe_qp.formulation import QpFormulation
 from mhe_qp.motor import MotorParams
 from mhe_qp.speed_mhe import SpeedOptions
 
@@ -375,8 +375,8 @@ def make_c_estimator(
                 "formulation must be a builder (e.g. formulations.get_builder('condensed')) or "
                 f"a built formulation, got {formulation!r}"
             )
-        form = builder(
-            check_horizon(d["horizon"] if horizon is None else horizon),
+        form = builder(  # the builder checks N (0 is the speed-state model's alone)
+            d["horizon"] if horizon is None else horizon,
             motor=motor or MotorParams(),
             ts=d["ts"] if ts is None else ts,
             discretisation=d["discretisation"] if discretisation is None else discretisation,
