@@ -335,7 +335,7 @@ class NonlinearConfig(_Section):
         The pick is made earlier, as soon as one start's sum leads the other's by this much
         (Wald's sequential test: the sums are −2 log-likelihoods, so a lead of 2 ln(1/α)
         leaves about α chance that the other start fits better; 23 ≈ 2 ln 10⁵). One clipped
-        outlier moves a sum by at most gate² − E[d²] ≈ 14, less than the margin. On the
+        outlier adds at most gate² = 16 to a sum, less than the margin. On the
         battery the pick comes 4–6 ms after a reset at 500–1000 rpm, 32–34 ms at 70 rpm and
         40–42 ms through the ±60 rpm reversal instead of at 50 ms, with the same θ rms. 0 = only
         at the end of ``mirror_start_s``.

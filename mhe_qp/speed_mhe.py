@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import copy
 import math
+import numbers
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Protocol, runtime_checkable
@@ -95,9 +96,10 @@ _MHE, _NL = MheConfig(), NonlinearConfig()  # the defaults live in mhe_qp.config
 
 
 def _count(name: str, value: object, least: int) -> int:
-    if isinstance(value, bool) or not (isinstance(value, int) and value >= least):
+    """``value`` as int if it is an integer (NumPy's too; not a bool) >= ``least``, else raise."""
+    if isinstance(value, bool) or not (isinstance(value, numbers.Integral) and value >= least):
         raise InvalidParameterError(f"{name} must be an integer >= {least}, got {value!r}")
-    return value
+    return int(value)
 
 
 @dataclass(frozen=True)
@@ -123,7 +125,7 @@ class SpeedOptions:
         Samples the mirror start (θ0 + π, −ω0) runs at most beside the first (needs the gate).
     mirror_margin : float
         Lead of one start's score (Σ min(d², gate²)) over the other's at which the pick is
-        made before ``mirror_start`` samples (0: only at the end).
+        made before ``mirror_start`` samples (0: only at the end; 0 without a mirror start).
 
     Raises
     ------
@@ -141,14 +143,14 @@ class SpeedOptions:
     def __post_init__(self) -> None:
         if self.gate is not None:
             object.__setattr__(self, "gate", check_positive("gate", self.gate))
-        _count("gate_max_skips", self.gate_max_skips, 1)
-        _count("iterations", self.iterations, 1)
-        _count("psi_hold", self.psi_hold, 0)
-        _count("mirror_start", self.mirror_start, 0)
+        for name, least in (("gate_max_skips", 1), ("iterations", 1), ("psi_hold", 0),
+                            ("mirror_start", 0)):  # fmt: skip
+            object.__setattr__(self, name, _count(name, getattr(self, name), least))
         m = self.mirror_margin
-        if isinstance(m, bool) or not (isinstance(m, (int, float)) and math.isfinite(m) and m >= 0):
+        if isinstance(m, bool) or not (isinstance(m, numbers.Real) and math.isfinite(m) and m >= 0):
             raise InvalidParameterError(f"mirror_margin must be a finite number >= 0, got {m!r}")
-        object.__setattr__(self, "mirror_margin", float(m))
+        # no mirror start, no margin: one meaning, one cache key
+        object.__setattr__(self, "mirror_margin", float(m) if self.mirror_start else 0.0)
         if self.mirror_start and self.gate is None:
             raise InvalidParameterError(
                 "mirror_start scores the starts by the gate's d²: give gate"
@@ -367,8 +369,9 @@ class SpeedStateMhe:
         by ``mirror_margin`` (0 = only after ``mirror_start`` samples). The sums are
         −2 log-likelihoods of the innovations, so this is Wald's sequential test between the
         two starts: a lead of 2 ln(1/α) leaves about α chance that the other start fits
-        better (``nonlinear.mirror_margin`` = 23, α ≈ 10⁻⁵). A clipped outlier adds at most
-        ``gate``² − E[d²] ≈ 14 to one sum, so one glitch cannot make the pick.
+        better (``nonlinear.mirror_margin`` = 23, α ≈ 10⁻⁵; the sums leave out the log det S
+        terms and are clipped, so this is the test's scale, not an exact rate). A clipped
+        outlier adds at most ``gate``² = 16 to one sum, so one glitch cannot make the pick.
         :attr:`picked_after` is the number of valid samples from the reset to the pick.
 
     Raises

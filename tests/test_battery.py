@@ -175,3 +175,18 @@ def test_seeds_option_refuses_bad_text_before_the_run(text, tmp_path, capsys):
     assert exc.value.code != 0
     assert "--seeds" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()  # nothing written
+
+
+def test_the_gated_ekf_with_the_mirror_start_is_the_ekf_with_two_starts():
+    """EKF_MIRROR: the speed-state MHE at N = 0 (an EKF step) on the tuned EKF's model, Q, R
+    and P₀, with the gate and the default mirror start."""
+    q = (3e-4, 3e-4, 5.0, 1e-8)
+    confs = bt.estimator_configs(q)
+    c, ekf = confs[bt.EKF_MIRROR], confs[bt.EKF_GATED]
+    nl = c.nonlinear
+    assert c.kind == "mhe" and c.mhe.formulation == "nonlinear" and c.mhe.horizon == 0
+    assert not nl.flux_state and not nl.load_state
+    assert list(nl.q_diag) == [q[0], q[1], q[3], q[2]]  # [.., ω, θ] → [.., θ, ω]
+    assert nl.r_var == ekf.ekf.r_var and nl.gate == ekf.ekf.gate == bt.GATE
+    assert list(nl.p0_diag) == bt._swap_theta_omega(list(ekf.ekf.p0_diag))
+    assert nl.mirror_start_s > 0 and nl.mirror_margin > 0

@@ -19,9 +19,14 @@ def test_grid_prints_a_row_per_value_and_the_pick(capsys):
         cells = [c.strip() for c in r.strip("|").split("|")]
         assert len(cells) == 4 and cells[2].endswith("(170 rpm)")
         assert 0.5 < float(cells[3]) < 2.0  # the default MHE about the EKF's θ rms at 170 rpm
+    # the pick is the row with the smallest worst ratio, then the smallest geometric mean
+    key = {}
+    for r in rows:
+        cells = [c.strip() for c in r.strip("|").split("|")]
+        key[cells[0]] = (float(cells[2].split("×")[0]), float(cells[1]))
     (pick,) = [ln for ln in out.splitlines() if ln.startswith("pick: ")]
+    assert res.pick() == min(key, key=key.get)
     assert pick.startswith(f"pick: nonlinear.q_psi = {res.pick()} (worst ratio ")
-    assert res.pick() in ("1e-12", "1e-11")
 
 
 def test_values_are_read_as_set_reads_them_and_bad_ones_refused_before_the_run():

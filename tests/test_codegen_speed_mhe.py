@@ -232,7 +232,8 @@ def test_cross_compiles_for_cortex_m4f_without_double_helpers(weights, tmp_path)
     import re
 
     gen = generate_speed_c(get_builder("nonlinear")(5, **weights), tmp_path / "g",
-                           float32=True, options=SpeedOptions(gate=3.0))  # fmt: skip
+                           float32=True, options=SpeedOptions(gate=3.0, mirror_start=100,
+                                                              mirror_margin=23.0))  # fmt: skip
     for src in gen.sources:
         obj = tmp_path / f"{src}.o"
         cmd = ["arm-none-eabi-gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic",
@@ -356,7 +357,9 @@ def test_restart_keeps_the_motor_state_in_c_as_in_python(gate, stream, tmp_path)
 
 
 @pytest.mark.parametrize("margin", [0.0, 23.0], ids=["pick-at-the-end", "early-pick"])
-@pytest.mark.parametrize("restart_at", [None, 100], ids=["through", "restart-in-the-phase"])
+@pytest.mark.parametrize(
+    "restart_at", [None, 12, 100], ids=["through", "restart-early", "restart-in-the-phase"]
+)
 @pytest.mark.parametrize(
     "opts",
     [{"weights": RANDOM_WALK, "gate": 3.0}, {"weights": PSI_LOAD, "gate": 4.0, "psi_hold": 100}],
@@ -395,8 +398,14 @@ def test_mirror_start_keeps_the_start_that_fits_in_c_as_in_python(
     mirror = (0.3 + math.pi, -w0)
     th_c, th_p = (run(est, *mirror) for est in (c, py))
     assert py.mirror_kept
-    # 99 valid samples before the restart (sample 0 is refused); the early pick comes sooner
-    assert (py.picked_after < 99) if margin else (py.picked_after == (99 if restart_at else 200))
+    # the early pick comes after 15-19 valid samples here: before the restart at 100, after
+    # the one at 12 (11 valid samples before it, sample 0 is refused)
+    if restart_at == 12:
+        assert py.picked_after == 11
+    elif margin:
+        assert 0 < py.picked_after < 99
+    else:
+        assert py.picked_after == (99 if restart_at else 200)
     assert np.max(np.abs(_wrapped(th_c[:, 0] - th_p[:, 0]))) < THETA_TOL["double"]
     np.testing.assert_array_equal(th_c[:, 2], th_p[:, 2])
     truth = tr.theta_e[: th_p.shape[0] + (restart_at is not None)]

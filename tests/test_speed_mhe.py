@@ -341,8 +341,28 @@ def test_speed_options_are_checked_once_for_python_and_c(kw, match) -> None:
         SpeedOptions(**kw)
     with pytest.raises(InvalidParameterError, match=match):
         SpeedStateMhe(nonlinear.build, 2, **kw)
+    with pytest.raises(InvalidParameterError, match=match):
+        speed_generation_meta(nonlinear.build(2), options=SpeedOptions(**kw))
+
+
+def test_speed_options_take_numpy_numbers_and_drop_a_margin_without_a_mirror_start() -> None:
+    """NumPy integers and floats are numbers; a margin without a mirror start means nothing,
+    so it is 0 and the generated package (its meta and cache key) is the one without it."""
+    import numpy as np
+
+    from mhe_qp.codegen.speed_mhe import speed_generation_meta
+    from mhe_qp.speed_mhe import SpeedOptions
+
+    o = SpeedOptions(gate=np.float32(4.0), iterations=np.int64(2), mirror_start=np.int32(10),
+                     mirror_margin=np.float32(23.0))  # fmt: skip
+    assert (o.iterations, o.mirror_start, o.mirror_margin) == (2, 10, 23.0)
+    assert type(o.iterations) is int and type(o.mirror_start) is int
+    assert SpeedOptions(gate=4.0, mirror_margin=23.0).mirror_margin == 0.0
+    model = nonlinear.build(2)
+    a = speed_generation_meta(model, options=SpeedOptions(gate=4.0, mirror_margin=23.0))
+    assert a == speed_generation_meta(model, options=SpeedOptions(gate=4.0))
     with pytest.raises(InvalidParameterError, match="options must be a SpeedOptions"):
-        speed_generation_meta(nonlinear.build(2), options=kw)
+        speed_generation_meta(model, options={"gate": 4.0})
 
 
 def test_speed_options_apply_to_the_speed_state_mhe_only() -> None:

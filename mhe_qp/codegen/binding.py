@@ -313,7 +313,8 @@ def make_c_estimator(
         A builder (``formulations.get_builder("condensed")``; the core does not import the
         registry) or a built formulation.
     horizon : int, optional
-        N; default: :class:`~mhe_qp.estimator.MheEstimator`'s.
+        N (the builder checks it: ≥ 1, or ≥ 0 for the speed-state model); default:
+        :class:`~mhe_qp.estimator.MheEstimator`'s.
     motor : MotorParams, optional
         Estimator model (default: the paper's motor).
     ts : float, optional
@@ -341,9 +342,9 @@ def make_c_estimator(
         default riccati where the QP has the stage structure, else banded.
     speed : SpeedOptions, optional
         The speed-state MHE only (``formulations.nonlinear``, see
-        :func:`~mhe_qp.codegen.speed_mhe.generate_speed_c`): gate, ψ_f hold, mirror start,
-        iterations (:class:`~mhe_qp.speed_mhe.SpeedOptions`; default: none of them, the bare
-        real-time iteration). ``weights`` are then the model builder's keywords
+        :func:`~mhe_qp.codegen.speed_mhe.generate_speed_c`): gate, ψ_f hold, mirror start and
+        its margin, iterations (:class:`~mhe_qp.speed_mhe.SpeedOptions`; default: none of
+        them, the bare real-time iteration). ``weights`` are then the model builder's keywords
         (``q_diag``, ``r_var``, ``p0_diag``, ``flux_state``, ``q_psi``, ``p0_psi``).
 
     Returns

@@ -143,7 +143,8 @@ def speed_generation_meta(
     Raises
     ------
     InvalidParameterError
-        On a bad prefix, limit, gate or iteration count.
+        On a bad prefix or limit, options that are not a
+        :class:`~mhe_qp.speed_mhe.SpeedOptions`, or a ψ_f hold without the ψ_f state.
     UnsupportedFormulationError
         On a model the generator does not handle (a state without process noise).
     """
