@@ -22,6 +22,7 @@ from mhe_qp.drive.metrics import estimator_metrics
 from mhe_qp.drive.sim import DriveConfig, simulate_drive
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.formulation import check_horizon
+from mhe_qp.registry import formulation_info
 
 __all__ = ["horizon_figure", "horizon_study", "plot_horizon_study", "write_study"]
 
@@ -44,7 +45,7 @@ def horizon_study(
     Parameters
     ----------
     horizons : sequence of int
-        Horizons N (1 … 500).
+        Horizons N (1 … 500; 0 too for the speed-state MHE, whose N = 0 is its EKF step).
     rpms : sequence of float
         Mechanical speeds (rpm), non-zero.
     estimator : EstimatorConfig, optional
@@ -75,10 +76,14 @@ def horizon_study(
     InvalidParameterError
         On an invalid horizon or a zero speed.
     """
-    hs = [check_horizon(h) for h in horizons]
     base = (estimator or EstimatorConfig()).resolved()
     if base.kind != "mhe":
         raise InvalidParameterError("the horizon study needs an MHE configuration (kind = 'mhe')")
+    # N = 0 (an EKF step) is the speed-state MHE's alone
+    zero_ok = formulation_info(base.mhe.formulation).kind == "nonlinear"
+    hs = [
+        0 if zero_ok and h == 0 and not isinstance(h, bool) else check_horizon(h) for h in horizons
+    ]
     formulation, solver, backend = base.mhe.formulation, base.mhe.solver, base.backend
     if not rpms or any(not math.isfinite(r) or r == 0 for r in rpms):
         raise InvalidParameterError(f"speeds must be finite and non-zero rpm, got {list(rpms)}")

@@ -14,7 +14,8 @@ from mhe_qp.scenarios.runner import (
 )
 
 from mhe_qp.cli import main
-from mhe_qp.errors import ScenarioError
+from mhe_qp.config import EstimatorConfig
+from mhe_qp.errors import InvalidParameterError, ScenarioError
 
 GOOD = """
 name = "tiny"
@@ -190,7 +191,7 @@ def test_cli_study_horizon(tmp_path):
                 "study",
                 "horizon",
                 "--horizons",
-                "1,2",
+                "0,2",
                 "--rpm",
                 "500",
                 "--duration",
@@ -201,8 +202,12 @@ def test_cli_study_horizon(tmp_path):
         )
     assert ok.value.code in (0, None)
     s = json.loads((tmp_path / "horizon_study.json").read_text())
-    assert [r["horizon"] for r in s["rows"]] == [1, 2, None]
+    assert [r["horizon"] for r in s["rows"]] == [0, 2, None]  # N = 0: the speed-state MHE's EKF
     assert (tmp_path / "horizon_study.png").exists()
+    from mhe_qp.scenarios.study import horizon_study
+
+    with pytest.raises(InvalidParameterError, match="between 1 and 500"):
+        horizon_study([0], [500.0], estimator=EstimatorConfig(mhe={"formulation": "condensed"}))
 
 
 def test_horizon_figure_integer_ticks_speed_error_and_ekf_legend():
