@@ -181,14 +181,13 @@ def speed_options(nl: NonlinearConfig, ts: float) -> SpeedOptions:
     """
     from mhe_qp.speed_mhe import SpeedOptions
 
-    mirror = mirror_start_samples(nl, ts)
-    return SpeedOptions(
+    return SpeedOptions(  # it drops the margin where there is no mirror start
         gate=nl.gate or None,
         gate_max_skips=nl.gate_max_skips,
         iterations=nl.iterations,
         psi_hold=psi_hold_samples(nl, ts),
-        mirror_start=mirror,
-        mirror_margin=nl.mirror_margin if mirror else 0.0,
+        mirror_start=mirror_start_samples(nl, ts),
+        mirror_margin=nl.mirror_margin,
     )
 
 

@@ -425,7 +425,6 @@ class SpeedStateMhe:
         self.horizon = int(mod.horizon)
         self.ts = float(mod.ts)
         options.check_model(bool(getattr(mod, "flux_state", False)) and mod.theta_index is not None)
-        self.options = options
         self.iterations = options.iterations
         self.backend = get_backend(solver)
         self.settings = settings or SolverSettings()

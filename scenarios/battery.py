@@ -473,8 +473,14 @@ def tune_ekf(
 
 def _score(args) -> float:
     q, pairs = args
-    rms = [_run_config(_ekf_config(q), c, lg)["theta_rms"] for c, lg in pairs]
-    return float(np.exp(np.mean(np.log(rms))))
+    return geomean([_run_config(_ekf_config(q), c, lg)["theta_rms"] for c, lg in pairs])
+
+
+def geomean(values: Sequence[float]) -> float:
+    """The geometric mean of positive ``values`` (the battery's score over cases)."""
+    from scipy.stats import gmean
+
+    return float(gmean(np.asarray(values, dtype=float)))
 
 
 #: The default MHE's name in the battery (the estimator the targets are about).
@@ -789,6 +795,11 @@ WRONG_MODEL, LOW_SPEED = "1000 rpm step, wrong model", "70 rpm"
 GLITCHES = "1000 rpm step, current glitches"
 
 
+def ekf_peer(case: str) -> str:
+    """The EKF a case's ratios are taken against: the gated one with glitches, else the plain."""
+    return EKF_GATED if case == GLITCHES else EKF
+
+
 def verdict(result: dict, mhe: str = DEFAULT_MHE) -> list[dict]:
     """The estimator-quality targets, measured on this run for ``mhe``.
 
@@ -806,7 +817,7 @@ def verdict(result: dict, mhe: str = DEFAULT_MHE) -> list[dict]:
         return rows
     ratios = {}
     for name, ests in by.items():
-        peer = EKF_GATED if name == GLITCHES else EKF
+        peer = ekf_peer(name)
         if peer in ests:
             ratios[name] = ests[mhe]["theta_rms"] / ests[peer]["theta_rms"]
     if ratios:

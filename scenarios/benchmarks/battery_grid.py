@@ -36,7 +36,6 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 from mhe_qp.scenarios import battery as bt
 
 from mhe_qp.config import ConfigError, EstimatorConfig, apply_overrides, parse_assignment
@@ -90,7 +89,7 @@ class GridResult:
 
     def geomean(self, value: str) -> float:
         """The geometric mean of ``value``'s θ rms over the cases (electrical °)."""
-        return float(np.exp(np.mean(np.log([self.theta_rms[value][c] for c in self.cases]))))
+        return bt.geomean([self.theta_rms[value][c] for c in self.cases])
 
     def worst(self, value: str) -> tuple[str, float]:
         """The case of ``value``'s largest ratio to the EKF, and that ratio."""
@@ -213,13 +212,9 @@ def grid(
     if not chosen:
         raise InvalidParameterError(f"no battery case's name contains any of {list(case_substr)}")
     q = tuple(float(x) for x in ekf_q)
-    ekf, ekf_gated = bt._ekf_config(q), bt._ekf_config(q, **{"ekf.gate": bt.GATE})
+    peers = {bt.EKF: bt._ekf_config(q), bt.EKF_GATED: bt._ekf_config(q, **{"ekf.gate": bt.GATE})}
     mhes = {t: apply_overrides(EstimatorConfig(), {key: v}, source=SOURCE) for t, v in parsed}
-    jobs = [
-        (bt.with_seed(c, s), ekf_gated if c.name == bt.GLITCHES else ekf, mhes)
-        for c in chosen
-        for s in seeds
-    ]
+    jobs = [(bt.with_seed(c, s), peers[bt.ekf_peer(c.name)], mhes) for c in chosen for s in seeds]
     if progress is not None:
         progress(f"{len(chosen)} cases × {len(seeds)} seeds × {len(mhes)} values + the EKF")
     with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -253,7 +248,7 @@ def format_grid(res: GridResult) -> list[str]:
     """The table (the EKF's θ rms row, then one row per value) and the pick line."""
     head = [res.key, "geomean θ rms (°)", "worst ratio (case)", *res.cases]
     lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
-    g_ekf = float(np.exp(np.mean(np.log([res.ekf[c] for c in res.cases]))))
+    g_ekf = bt.geomean([res.ekf[c] for c in res.cases])
     ekf_cells = [f"{res.ekf[c]:.4f}" for c in res.cases]
     lines.append(
         f"| EKF θ rms (°; q = {list(res.ekf_q)}) | {g_ekf:.4f} | – | "
