@@ -88,8 +88,13 @@ def step_expressions(
     discretisation: str,
     flux_state: bool,
     load_state: bool = False,
+    mechanical: bool = True,
 ) -> ca.SX:
-    """x⁺ = f(x, u) as an SX expression (see the module docstring)."""
+    """x⁺ = f(x, u) as an SX expression (see the module docstring).
+
+    ``mechanical = False`` with ``load_state``: ω⁺ = ω, the load torque a state the step does
+    not use (the start-up model, :meth:`NonlinearModel.startup_variant`).
+    """
     ia, ib, th, w = x[0], x[1], x[2], x[3]
     psi = x[4] if flux_state else motor.psi_f
     R, L = motor.R, motor.L
@@ -115,7 +120,7 @@ def step_expressions(
         t_load = x[5 if flux_state else 4]
         p = motor.pole_pairs
         iq = -ia * st + ib * ct
-        w_n = w + ts * p * (1.5 * p * psi * iq - t_load) / motor.J
+        w_n = w + ts * p * (1.5 * p * psi * iq - t_load) / motor.J if mechanical else w
     else:
         w_n = w
     out = [ia_n, ib_n, th + w * ts, w_n]
@@ -147,6 +152,9 @@ class NonlinearModel:
         Whether ψ_f is the fifth state.
     load_state : bool
         Whether the load torque T_L (N·m) is the last state (with the mechanical model).
+    mechanical : bool
+        With ``load_state``: whether ω follows the mechanical model (False: a random walk, T_L
+        unused; :meth:`startup_variant`).
     nx : int
         4, plus one with ``flux_state`` and one with ``load_state``.
     q_diag, p0_diag : tuple of nx floats
@@ -173,6 +181,7 @@ class NonlinearModel:
         r_var: float,
         p0_diag: Sequence[float],
         load_state: bool = False,
+        mechanical: bool = True,
     ) -> None:
         if isinstance(horizon, bool) or int(horizon) != horizon or not 0 <= horizon <= 500:
             raise InvalidParameterError(f"horizon must be an integer 0 … 500, got {horizon!r}")
@@ -182,6 +191,7 @@ class NonlinearModel:
         self.discretisation = check_discretisation(discretisation)
         self.flux_state = bool(flux_state)
         self.load_state = bool(load_state)
+        self.mechanical = bool(mechanical) and self.load_state
         self.nx = 4 + self.flux_state + self.load_state
         self.q_diag = _check_cov("q_diag", q_diag, self.nx, allow_zero=True)
         self.p0_diag = _check_cov("p0_diag", p0_diag, self.nx, allow_zero=False)
@@ -189,7 +199,14 @@ class NonlinearModel:
         x = ca.SX.sym("x", self.nx)
         u = ca.SX.sym("u", 2)
         xn = step_expressions(
-            x, u, motor, self.ts, self.discretisation, self.flux_state, self.load_state
+            x,
+            u,
+            motor,
+            self.ts,
+            self.discretisation,
+            self.flux_state,
+            self.load_state,
+            self.mechanical,
         )
         self.step_function = ca.Function(
             "pmsm_speed_step",
@@ -208,6 +225,21 @@ class NonlinearModel:
         if self.load_state:
             x.append(0.0)
         return np.array(x)
+
+    def startup_variant(self, q_omega: float) -> NonlinearModel:
+        """The model with the speed a random walk of variance ``q_omega`` ((rad/s)² per step).
+
+        The EKF's speed dynamics: no torque coupling (the load torque, if a state, is kept
+        but unused) and a larger q_ω, for the start-up after a reset
+        (:class:`~mhe_qp.speed_mhe.SpeedOptions` ``startup``). Everything else (motor,
+        discretisation, the other variances, p0) is this model's.
+        """
+        q = list(self.q_diag)
+        q[self.omega_index] = check_positive("startup_q_omega", q_omega)
+        return NonlinearModel(
+            self.horizon, self.motor, self.ts, self.discretisation, self.flux_state, q,
+            self.r_var, self.p0_diag, self.load_state, mechanical=False,
+        )  # fmt: skip
 
     def step(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The steps f(x_i, u_i) and their Jacobians ∂f/∂x at n stages at once.
@@ -235,7 +267,9 @@ class NonlinearModel:
     def __repr__(self) -> str:
         return (
             f"NonlinearModel(horizon={self.horizon}, discretisation={self.discretisation!r}, "
-            f"flux_state={self.flux_state}, load_state={self.load_state})"
+            f"flux_state={self.flux_state}, load_state={self.load_state}"
+            + ("" if self.mechanical or not self.load_state else ", mechanical=False")
+            + ")"
         )
 
 

@@ -63,6 +63,8 @@ Layout of an estimator file (units SI; angles and speeds electrical)::
     psi_hold_s = 0.05         # ψ_f held at the model's value this long after a reset (s)
     mirror_start_s = 0.05     # the mirror start (θ0 + π, −ω0) runs beside θ0's this long (s) …
     mirror_margin = 23.0      # … or until one start's score leads by this (0 = to the end)
+    startup_s = 0.02          # after a reset, this long on the EKF's speed dynamics (s) …
+    startup_q_omega = 5.0     # … a random walk of this variance per step ((rad/s)²)
 
     [limits]                  # plausibility of a measured sample (mhe_qp.bounds)
     i_max = "auto"            # |i_α|, |i_β| above this (A) is refused like a NaN;
@@ -339,6 +341,16 @@ class NonlinearConfig(_Section):
         battery the pick comes 4–6 ms after a reset at 500–1000 rpm, 32–34 ms at 70 rpm and
         40–42 ms through the ±60 rpm reversal instead of at 50 ms, with the same θ rms. 0 = only
         at the end of ``mirror_start_s``.
+    startup_s : float
+        After a reset, the estimator (both starts, with ``mirror_start_s``) runs this long
+        (s; rounded to samples) on the EKF's speed dynamics: the speed a random walk of
+        variance ``startup_q_omega``, no torque coupling (the load-torque state kept but
+        unused), then on the model above. From a wrong θ0 the mechanical model computes the
+        torque with the wrong angle, and a start is drawn into the mirror branch more often;
+        on the battery's slow reversal through zero speed the default converged 40 ms after
+        the reset (at the pick) against the EKF's 17 ms without it. 0 = off.
+    startup_q_omega : float
+        The start-up's speed process noise per step ((rad/s)²), the tuned EKF's.
     """
 
     q_diag: Diag4 = (3e-4, 3e-4, 1e-8, 0.05)
@@ -356,6 +368,8 @@ class NonlinearConfig(_Section):
     psi_hold_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.05
     mirror_start_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.05
     mirror_margin: Annotated[float, Field(ge=0.0, le=1e9, allow_inf_nan=False)] = 23.0
+    startup_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.02
+    startup_q_omega: Annotated[float, Field(gt=0.0, le=1e9, allow_inf_nan=False)] = 5.0
 
 
 class LimitsConfig(_Section):

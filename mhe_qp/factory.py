@@ -188,6 +188,8 @@ def speed_options(nl: NonlinearConfig, ts: float) -> SpeedOptions:
         psi_hold=psi_hold_samples(nl, ts),
         mirror_start=mirror_start_samples(nl, ts),
         mirror_margin=nl.mirror_margin,
+        startup=round(nl.startup_s / ts),
+        startup_q_omega=nl.startup_q_omega,
     )
 
 

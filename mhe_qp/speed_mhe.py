@@ -126,6 +126,11 @@ class SpeedOptions:
     mirror_margin : float
         Lead of one start's score (Σ min(d², gate²)) over the other's at which the pick is
         made before ``mirror_start`` samples (0: only at the end; 0 without a mirror start).
+    startup : int
+        Samples after a reset that run on the model's :meth:`startup_variant` (the speed a
+        random walk, no torque coupling), 0 = none.
+    startup_q_omega : float
+        The start-up model's q_ω ((rad/s)² per step), > 0 (0 without a start-up).
 
     Raises
     ------
@@ -139,18 +144,26 @@ class SpeedOptions:
     psi_hold: int = 0
     mirror_start: int = 0
     mirror_margin: float = 0.0
+    startup: int = 0
+    startup_q_omega: float = 0.0
 
     def __post_init__(self) -> None:
         if self.gate is not None:
             object.__setattr__(self, "gate", check_positive("gate", self.gate))
         for name, least in (("gate_max_skips", 1), ("iterations", 1), ("psi_hold", 0),
-                            ("mirror_start", 0)):  # fmt: skip
+                            ("mirror_start", 0), ("startup", 0)):  # fmt: skip
             object.__setattr__(self, name, _count(name, getattr(self, name), least))
         m = self.mirror_margin
         if isinstance(m, bool) or not (isinstance(m, numbers.Real) and math.isfinite(m) and m >= 0):
             raise InvalidParameterError(f"mirror_margin must be a finite number >= 0, got {m!r}")
         # no mirror start, no margin: one meaning, one cache key
         object.__setattr__(self, "mirror_margin", float(m) if self.mirror_start else 0.0)
+        q = self.startup_q_omega
+        if self.startup:
+            if isinstance(q, bool) or not isinstance(q, numbers.Real):
+                raise InvalidParameterError(f"startup_q_omega must be a number > 0, got {q!r}")
+            q = check_positive("startup_q_omega", q)
+        object.__setattr__(self, "startup_q_omega", float(q) if self.startup else 0.0)
         if self.mirror_start and self.gate is None:
             raise InvalidParameterError(
                 "mirror_start scores the starts by the gate's d²: give gate"
@@ -160,6 +173,24 @@ class SpeedOptions:
         """Refuse ``psi_hold`` on a model without the ψ_f state."""
         if self.psi_hold and not flux_state:
             raise InvalidParameterError("psi_hold needs the ψ_f state (flux_state = true)")
+
+    def startup_model(self, model: NonlinearModel) -> NonlinearModel | None:
+        """The model of the first ``startup`` samples (None without a start-up).
+
+        Raises
+        ------
+        InvalidParameterError
+            If the model has no ``startup_variant``.
+        """
+        if not self.startup:
+            return None
+        variant = getattr(model, "startup_variant", None)
+        if variant is None:
+            raise InvalidParameterError(
+                "startup needs a model with startup_variant (formulations.nonlinear), "
+                f"got {model!r}"
+            )
+        return variant(self.startup_q_omega)
 
     def as_dict(self) -> dict:
         """The options as keyword arguments of :class:`SpeedStateMhe` (JSON-ready)."""
@@ -191,6 +222,13 @@ class NonlinearModel(Protocol):
     def step(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(f(x_i, u_i) (n, nx), ∂f/∂x (n, nx, nx)) for X (n, nx), U (n, 2)."""
         ...
+
+
+def _dynamics(model: NonlinearModel) -> tuple:
+    """(model, Q, the noisy states' indices, their variances) of a model."""
+    q = np.asarray(model.q_diag, dtype=float)
+    noisy = np.flatnonzero(q > 0.0)
+    return model, np.diag(q), noisy, q[noisy]
 
 
 class _QpLayout:
@@ -373,6 +411,18 @@ class SpeedStateMhe:
         terms and are clipped, so this is the test's scale, not an exact rate). A clipped
         outlier adds at most ``gate``² = 16 to one sum, so one glitch cannot make the pick.
         :attr:`picked_after` is the number of valid samples from the reset to the pick.
+    startup : int
+        Valid samples after a :meth:`reset` (sample 0 included) during which every stage of
+        the window, the arrival EKF and the gate run on the model's ``startup_variant``: the
+        speed a random walk of variance ``startup_q_omega`` and no torque coupling, the EKF's
+        speed dynamics (0 = none). From a wrong θ0 the mechanical model ties the speed to a
+        torque computed with the wrong angle, and a start settles into the mirror branch
+        more often and more slowly than the random walk (on the battery's slow reversal the
+        pick then came 40 ms after the reset against the EKF's 17 ms convergence). From
+        the next sample on, the window is linearised on the model itself. A :meth:`restart`
+        lets a start-up in progress go on and does not begin one.
+    startup_q_omega : float
+        The start-up model's q_ω ((rad/s)² per step; with ``startup``).
 
     Raises
     ------
@@ -401,10 +451,13 @@ class SpeedStateMhe:
         psi_hold: int = 0,
         mirror_start: int = 0,
         mirror_margin: float = 0.0,
+        startup: int = 0,
+        startup_q_omega: float = 0.0,
     ) -> None:
         options = SpeedOptions(
-            gate, gate_max_skips, iterations, psi_hold, mirror_start, mirror_margin
-        )
+            gate, gate_max_skips, iterations, psi_hold, mirror_start, mirror_margin, startup,
+            startup_q_omega,
+        )  # fmt: skip
         if isinstance(model, NonlinearModel):
             if weights:
                 raise InvalidParameterError(
@@ -435,10 +488,14 @@ class SpeedStateMhe:
         self.gate = options.gate
         self.gate_max_skips = options.gate_max_skips
         nx = self.nx = int(mod.nx)
-        q = np.asarray(mod.q_diag, dtype=float)
-        self._noisy = np.flatnonzero(q > 0.0)
-        self._q_noisy = q[self._noisy]
-        self._Q = np.diag(q)
+        self.startup = options.startup
+        self.startup_q_omega = options.startup_q_omega
+        #: the dynamics of a sample: (model, Q, noisy states, their variances), the model's
+        #: own and the start-up's (``startup``)
+        self._base = _dynamics(mod)
+        su = options.startup_model(mod)
+        self._su = None if su is None else _dynamics(su)
+        self._dyn, self._Q, self._noisy, self._q_noisy = self._base
         self._r = float(mod.r_var)
         self._ith = None if mod.theta_index is None else int(mod.theta_index)
         self._iom = int(mod.omega_index)
@@ -492,6 +549,7 @@ class SpeedStateMhe:
         self.n_flips = 0  # (θ, ψ_f) → (θ + π, −ψ_f) corrections since the reset
         self._hold_left = self.psi_hold  # samples ψ_f is still held (psi_hold)
         self._score = 0.0  # Σ min(d², gate²) since the reset (mirror_start)
+        self._startup_left = self.startup  # samples still on the start-up model
 
     def restart(self, theta0: float, omega0: float) -> None:
         """Start again after lost samples at θ0 (rad), ω0 (rad/s), keeping the motor's state.
@@ -507,11 +565,12 @@ class SpeedStateMhe:
         x = self.x_k.copy()
         head = self.gate is not None and self._P_head is not None
         P = (self._P_head if head else self._P_filt) + self._Q
-        hold = self._hold_left
+        hold, startup = self._hold_left, self._startup_left
         self._reset_one(theta0, omega0)
         self._x_filt[4:] = x[4:]
         self._P_filt = P
-        self._hold_left = hold  # a start-up hold goes on; a finished one is not started again
+        # a start-up hold or model goes on; a finished one is not started again
+        self._hold_left, self._startup_left = hold, startup
         self.x_k = self._x_filt.copy()
 
     def _plausible(self, ia: float, ib: float, ua: float, ub: float) -> bool:
@@ -521,7 +580,7 @@ class SpeedStateMhe:
 
     def _predict_arrival(self, u: np.ndarray) -> None:
         """Time update of the arrival EKF: filtered at s − 1 → prediction at s."""
-        F, A = self.model.step(self._x_filt[None, :], u[None, :])
+        F, A = self._dyn.step(self._x_filt[None, :], u[None, :])
         self._x_bar = F[0]
         P = A[0] @ self._P_filt @ A[0].T + self._Q
         self._P_bar = 0.5 * (P + P.T)
@@ -590,6 +649,11 @@ class SpeedStateMhe:
         if not self._plausible(ia, ib, ua, ub):
             return self.theta_e, self.omega_e, STATUS_INVALID_INPUT
         y, u = np.array([ia, ib]), np.array([ua, ub])
+        if self._startup_left > 0:  # this sample on the start-up model (startup)
+            self._startup_left -= 1
+            self._dyn, self._Q, self._noisy, self._q_noisy = self._su
+        elif self._dyn is not self._base[0]:
+            self._dyn, self._Q, self._noisy, self._q_noisy = self._base
         N = self.horizon
         self._count += 1
         if self._count == 1:
@@ -604,7 +668,7 @@ class SpeedStateMhe:
             X_lin = self._x_bar[None, :].copy()
             P_pred = self._P_bar
         else:
-            F_ext, A_ext = self.model.step(self._X[-1:], u[None, :])
+            F_ext, A_ext = self._dyn.step(self._X[-1:], u[None, :])
             X_lin = np.vstack([self._X, F_ext])
             if self.gate is not None:
                 P_pred = A_ext[0] @ self._P_head @ A_ext[0].T + self._Q
@@ -723,14 +787,15 @@ class SpeedStateMhe:
     def _gauss_newton(self, x_bar: np.ndarray, X_lin: np.ndarray) -> tuple[np.ndarray, bool]:
         """``iterations`` Gauss–Newton QPs from X_lin; (solution, solved)."""
         n = X_lin.shape[0] - 1
-        layout = self._layouts.get(n)
+        key = (n, self._noisy.tobytes())
+        layout = self._layouts.get(key)
         if layout is None:
-            layout = self._layouts[n] = _QpLayout(n, self.nx, self._noisy)
+            layout = self._layouts[key] = _QpLayout(n, self.nx, self._noisy)
         nx = self.nx
         X = X_lin
         for _ in range(self.iterations):
             if n:
-                F, A = self.model.step(X[:n], self._U)
+                F, A = self._dyn.step(X[:n], self._U)
             else:
                 F, A = np.zeros((0, nx)), np.zeros((0, nx, nx))
             qp = window_qp(

@@ -423,6 +423,50 @@ def test_mirror_start_keeps_the_start_that_fits_in_c_as_in_python(
     np.testing.assert_array_equal(got[:, 2], plain[:, 2])
 
 
+@pytest.mark.parametrize("mirror", [0, 200], ids=["one-start", "mirror-start"])
+@pytest.mark.parametrize(
+    "restart_at", [None, 40, 300], ids=["through", "restart-in-it", "restart-after"]
+)
+def test_the_startup_model_in_c_as_in_python(mirror, restart_at, stream, tmp_path):
+    """``startup``: the first 150 valid samples on the start-up model's kernels (``_su``),
+    then on the model's; C = Python to 1e-9 rad with and without the mirror start (the early
+    pick comes inside the start-up here), through a restart in the start-up (it goes on) and
+    after it, from the mirror of the true state and from θ0 = 0, a refused sample inside."""
+    _, u_prev, spiked = stream
+    spiked = spiked.copy()
+    spiked[70, 1] = np.nan
+    w0 = rpm_to_omega_e(RPM0, MotorParams().pole_pairs)
+    kw = {"gate": 4.0, "psi_hold": 100, "startup": 150, "startup_q_omega": 5.0}
+    if mirror:
+        kw.update(mirror_start=mirror, mirror_margin=23.0)
+    c = make_c_estimator(
+        get_builder("nonlinear"), 3, weights=PSI_LOAD, speed=SpeedOptions(**kw), cache=tmp_path
+    )
+    py = SpeedStateMhe(get_builder("nonlinear"), 3, weights=PSI_LOAD, **kw)
+
+    def run(est, th0, om0, n=1000):
+        est.reset(th0, om0)
+        out = []
+        for k in range(n):
+            if k == restart_at:
+                est.restart(out[-1][0] + out[-1][1] * 2e-4, out[-1][1])
+                continue
+            out.append(est.step(spiked[k], u_prev[k]))
+        return np.array(out)
+
+    for start in ((0.3 + math.pi, -w0), (0.0, 0.0)):
+        th_c, th_p = (run(est, *start) for est in (c, py))
+        assert np.max(np.abs(_wrapped(th_c[:, 0] - th_p[:, 0]))) < THETA_TOL["double"]
+        assert np.max(np.abs(th_c[:, 1] - th_p[:, 1])) < OMEGA_TOL
+        np.testing.assert_array_equal(th_c[:, 2], th_p[:, 2])
+        assert py._startup_left == 0
+        if mirror and restart_at is None:
+            assert 0 < py.picked_after < 150
+    plain = SpeedStateMhe(get_builder("nonlinear"), 3, weights=PSI_LOAD,
+                          **{**kw, "startup": 0})  # fmt: skip
+    assert not np.array_equal(run(plain, 0.0, 0.0)[:, 0], th_p[:, 0])
+
+
 def test_the_ekf_with_the_mirror_start_at_n0_from_an_estimator_file(stream, tmp_path):
     """``mhe.horizon = 0`` on the EKF's four states: an EKF step with the gate and the mirror
     start, from the configuration to the C (C = Python to 1e-9 rad); the QP formulations

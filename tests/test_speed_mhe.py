@@ -330,6 +330,9 @@ def test_bad_arguments_are_refused() -> None:
         ({"mirror_start": 10}, "mirror_start scores the starts by the gate"),
         ({"mirror_margin": -1.0}, "mirror_margin must be a finite number >= 0"),
         ({"mirror_margin": math.inf}, "mirror_margin must be a finite number >= 0"),
+        ({"startup": -1}, "startup must be an integer >= 0"),
+        ({"startup": 10, "startup_q_omega": 0.0}, "startup_q_omega must be positive"),
+        ({"startup": 10, "startup_q_omega": True}, "startup_q_omega must be a number > 0"),
     ],
 )
 def test_speed_options_are_checked_once_for_python_and_c(kw, match) -> None:
@@ -383,8 +386,68 @@ def test_factory_leaves_out_what_does_not_apply() -> None:
 
     d = speed_options(NonlinearConfig(), 1e-4)
     assert (d.gate, d.psi_hold, d.mirror_start, d.mirror_margin) == (4.0, 500, 500, 23.0)
-    off = speed_options(NonlinearConfig(gate=0.0, flux_state=False), 1e-4)
+    assert (d.startup, d.startup_q_omega) == (200, 5.0)
+    off = speed_options(NonlinearConfig(gate=0.0, flux_state=False, startup_s=0.0), 1e-4)
     assert (off.gate, off.psi_hold, off.mirror_start, off.mirror_margin) == (None, 0, 0, 0.0)
+    assert (off.startup, off.startup_q_omega) == (0, 0.0)  # one meaning, one cache key
+
+
+def test_the_startup_variant_is_the_ekf_speed_model() -> None:
+    """``startup_variant``: ω⁺ = ω whatever the current and the load torque (the Jacobian's ω
+    row is e₃ᵀ), q_ω replaced, everything else the model's."""
+    import numpy as np
+
+    m = nonlinear.build(2)  # ψ_f + load torque, the mechanical model
+    su = m.startup_variant(5.0)
+    assert su.q_diag == (*m.q_diag[:3], 5.0, *m.q_diag[4:]) and su.p0_diag == m.p0_diag
+    assert (su.nx, su.r_var, su.flux_state, su.load_state) == (6, m.r_var, True, True)
+    assert m.mechanical and not su.mechanical
+    x = np.array([[3.0, -2.0, 0.7, 300.0, 0.1, 0.8]])
+    u = np.array([[20.0, -5.0]])
+    F, A = m.step(x, u)
+    Fs, As = su.step(x, u)
+    assert F[0, 3] != x[0, 3] and Fs[0, 3] == x[0, 3]
+    np.testing.assert_array_equal(As[0, 3], np.eye(6)[3])
+    np.testing.assert_array_equal(np.delete(Fs, 3, axis=1), np.delete(F, 3, axis=1))
+    np.testing.assert_array_equal(np.delete(As, 3, axis=1), np.delete(A, 3, axis=1))
+    with pytest.raises(InvalidParameterError, match="startup_q_omega must be positive"):
+        m.startup_variant(-1.0)
+
+
+def test_the_startup_runs_on_the_variant_then_on_the_model() -> None:
+    """``startup = K``: the first K valid samples are, sample for sample, the estimator on the
+    start-up model; from sample K on the window is linearised on the model itself (the
+    estimate then differs from the variant's). A refused sample does not count; a restart
+    lets the phase go on."""
+    import numpy as np
+
+    m = nonlinear.build(2)
+    K = 60
+    log = _log(1000.0, 0.05, 1.0, 1)
+    i = log.i.copy()
+    i[5, 0] = np.nan  # refused: not one of the K
+    both = SpeedStateMhe(m, gate=4.0, startup=K, startup_q_omega=5.0)
+    only_su = SpeedStateMhe(m.startup_variant(5.0), gate=4.0)
+    plain = SpeedStateMhe(m, gate=4.0)
+    runs = []
+    for est in (both, only_su, plain):
+        est.reset(0.0, 0.0)
+        runs.append(np.array([est.step(i[k], log.u[k - 1] if k else log.u[0])
+                              for k in range(K + 41)]))  # fmt: skip
+    a, b, c = runs
+    np.testing.assert_array_equal(a[: K + 1], b[: K + 1])  # K valid samples (one refused)
+    assert not np.array_equal(a[: K + 1, :2], c[: K + 1, :2])
+    assert np.all(a[K + 2 :, 1] != b[K + 2 :, 1])
+    # restart during the phase: it goes on (samples left kept), and after it: none begins
+    both.reset(0.0, 0.0)
+    for k in range(20):
+        both.step(i[k], log.u[k - 1] if k else log.u[0])
+    left = both._startup_left
+    both.restart(both.theta_e, both.omega_e)
+    assert both._startup_left == left == K - 19
+    both._startup_left = 0
+    both.restart(both.theta_e, both.omega_e)
+    assert both._startup_left == 0
 
 
 # ---------------------------------------------------------------- innovation gate

@@ -121,6 +121,7 @@ def _exact_step_and_jacobian(
     """
     motor, ts = model.motor, model.ts
     flux, load = model.flux_state, bool(getattr(model, "load_state", False))
+    mech = load and bool(getattr(model, "mechanical", True))  # ω from the torque
     nx = model.nx
     ia, ib, th, w = x[0], x[1], x[2], x[3]
     psi = x[4] if flux else motor.psi_f
@@ -162,8 +163,8 @@ def _exact_step_and_jacobian(
     if flux:
         A[0, 4] = w * p_im / L
         A[1, 4] = -(w * p_re / L)
-    if load:
-        t_load = x[5 if flux else 4]
+    t_load = x[5 if flux else 4] if load else None
+    if mech:
         p = motor.pole_pairs
         iq = -ia * st + ib * ct
         w_n = w + ts * p * (1.5 * p * psi * iq - t_load) / motor.J

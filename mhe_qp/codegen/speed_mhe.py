@@ -81,20 +81,33 @@ _KERNEL_STYLES = {
 _X86 = "defined(__x86_64__) || defined(_M_X64) || defined(__i386__) || defined(_M_IX86)"
 
 
-def _kernel_style_c(fns: dict, f: str, style: str, *, gate: bool) -> str:
-    """The kernels' C in one of the :data:`_KERNEL_STYLES`."""
+#: The kernels that depend on the model's dynamics: a start-up model has its own, their names
+#: suffixed ``_su`` (the measurement update and the gate are the same).
+_DYNAMIC = ("mhe_fwd", "mhe_bwd", "mhe_pred", "mhe_model")
+
+
+def _kernel_style_c(fns: dict, f: str, style: str, *, gate: bool, suffix: str = "") -> str:
+    """The kernels' C in one of the :data:`_KERNEL_STYLES` (``suffix``: the dynamic ones only)."""
     return "\n".join(
-        kernel_c(fns[key], c_name, outs or list(fns[key].name_out()), f=f, **opts)
+        kernel_c(fns[key], c_name + suffix, outs or list(fns[key].name_out()), f=f, **opts)
         for c_name, key, outs, opts in _KERNEL_STYLES[style]
         # the gated window's newest state comes with its covariance (mhe_pred)
-        if not (gate and c_name == "mhe_model")
+        if not (gate and c_name == "mhe_model") and (not suffix or c_name in _DYNAMIC)
     )
 
 
-def _kernels_c(fns: dict, f: str, *, gate: bool) -> str:
-    """The kernels' C for ``<prefix>.c``: :data:`_KERNEL_STYLES`, chosen by the preprocessor."""
-    x86, other = (_kernel_style_c(fns, f, k, gate=gate) for k in ("x86", "other"))
-    return f"#if {_X86}\n{x86}#else\n{other}#endif\n"
+def _kernels_c(fns: dict, f: str, *, gate: bool, startup: dict | None = None) -> str:
+    """The kernels' C for ``<prefix>.c``: :data:`_KERNEL_STYLES`, chosen by the preprocessor.
+
+    ``startup``: the start-up model's Functions, whose dynamic kernels follow (``_su``).
+    """
+    parts = []
+    for k in ("x86", "other"):
+        text = _kernel_style_c(fns, f, k, gate=gate)
+        if startup is not None:
+            text += "\n" + _kernel_style_c(startup, f, k, gate=gate, suffix="_su")
+        parts.append(text)
+    return f"#if {_X86}\n{parts[0]}#else\n{parts[1]}#endif\n"
 
 
 #: mhe_gate passes 3 inputs and 2 outputs.
@@ -216,6 +229,9 @@ def _command(meta: dict) -> str:
     opts["mirror_start_s"] = repr(meta.get("mirror_start", 0) * meta["ts"])
     if meta.get("mirror_start"):
         opts["mirror_margin"] = repr(meta.get("mirror_margin", 0.0))
+    opts["startup_s"] = repr(meta.get("startup", 0) * meta["ts"])
+    if meta.get("startup"):
+        opts["startup_q_omega"] = repr(meta["startup_q_omega"])
     parts += [f"--set {shlex.quote(f'nonlinear.{k}={v}')}" for k, v in opts.items()]
     if meta["float32"]:
         parts.append("--float")
@@ -381,14 +397,21 @@ def generate_speed_c(
     out = Path(out_dir)
     check_output_dir(out, overwrite=overwrite)
     fns = kernel_functions(model, prefix, joseph=float32)  # see kernel_functions
+    opt = SpeedOptions() if options is None else options
+    su_model = opt.startup_model(model)
+    fns_su = None if su_model is None else kernel_functions(su_model, prefix, joseph=float32)
     real = "float" if float32 else "double"
     key = options_key(meta)
     nx, N = model.nx, model.horizon
     kern = [fns[k] for k in _CASADI_KERNELS]
     gate_v = meta["gate"]
-    kernels_c = _kernels_c(fns, "f" if float32 else "", gate=meta["gate"] is not None)
-    fwd_w = sum(
-        fns["fwd_c"].nnz_out(i) for i, n in enumerate(fns["fwd_c"].name_out()) if n.startswith("w_")
+    kernels_c = _kernels_c(
+        fns, "f" if float32 else "", gate=meta["gate"] is not None, startup=fns_su
+    )
+    sets = [fns] if fns_su is None else [fns, fns_su]
+    fwd_w = max(
+        sum(fn.nnz_out(i) for i, n in enumerate(fn.name_out()) if n.startswith("w_"))
+        for fn in (k["fwd_c"] for k in sets)
     )
     m = model.motor
     m4_own, m4_rows = cortex_m.m4f_readme_values("nonlinear", N)
@@ -404,7 +427,7 @@ def generate_speed_c(
         "N": str(N),
         "nx": nx,
         "np": n_packed(nx),
-        "na": int(fns["bwd"].numel_in(1)),
+        "na": max(int(k["bwd"].numel_in(1)) for k in sets),
         "iterations": meta["iterations"],
         "discretisation": model.discretisation,
         "q_text": ", ".join(repr(q) for q in meta["q_diag"]),
@@ -412,6 +435,18 @@ def generate_speed_c(
         "r_var": repr(meta["r_var"]),
         "p0": [(packed_index(j, j, nx), _lit(p)) for j, p in enumerate(meta["p0_diag"])],
         "q_lit": [(packed_index(j, j, nx), _lit(q)) for j, q in enumerate(meta["q_diag"])],
+        "q_lit_su": [
+            (packed_index(j, j, nx), _lit(q))
+            for j, q in enumerate(su_model.q_diag if su_model is not None else ())
+        ],
+        "startup": meta["startup"],
+        "startup_q_omega": repr(meta["startup_q_omega"]),
+        "startup_text": (
+            f"the first {meta['startup']} valid samples after init on the speed random walk, "
+            f"q_omega = {meta['startup_q_omega']!r} (rad/s)^2 per step, no torque coupling"
+            if meta["startup"]
+            else "none"
+        ),
         "gate": gate_v is not None,
         "gate2_lit": _lit(gate_v * gate_v) if gate_v is not None else "",
         "gate_max_skips": meta["gate_max_skips"],
@@ -448,6 +483,7 @@ def generate_speed_c(
                 ("it has no load-torque state", not meta["load_state"]),
                 ("it has no psi_f hold", meta["flux_state"] and not meta["psi_hold"]),
                 ("it has no mirror start", gate_v is not None and not meta["mirror_start"]),
+                ("it has no start-up model", not meta["startup"]),
             )
             if on
         ),
@@ -495,6 +531,16 @@ def generate_speed_c(
             "solver": "kalman-rts",
             "key": key,
             "kernel_instructions": {k: int(fns[k].n_instructions()) for k in _KERNELS},
+            **(
+                {}
+                if fns_su is None
+                else {
+                    "startup_kernel_instructions": {
+                        k: int(fns_su[k].n_instructions())
+                        for k in ("model", "predict", "fwd", "bwd")
+                    }
+                }
+            ),
         },
     )
     return GeneratedCode(
