@@ -61,7 +61,7 @@ import copy
 import math
 import numbers
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -177,6 +177,9 @@ class SpeedOptions:
     def startup_model(self, model: NonlinearModel) -> NonlinearModel | None:
         """The model of the first ``startup`` samples (None without a start-up).
 
+        None too where the variant is the model itself (a random-walk speed of variance
+        ``startup_q_omega`` already, as the EKF's model): nothing would change.
+
         Raises
         ------
         InvalidParameterError
@@ -190,7 +193,24 @@ class SpeedOptions:
                 "startup needs a model with startup_variant (formulations.nonlinear), "
                 f"got {model!r}"
             )
-        return variant(self.startup_q_omega)
+        su = variant(self.startup_q_omega)
+        same = not getattr(model, "mechanical", False) and tuple(su.q_diag) == tuple(model.q_diag)
+        return None if same else su
+
+    def for_model(self, model: NonlinearModel) -> SpeedOptions:
+        """These options for ``model``: without a start-up where it changes nothing.
+
+        One meaning, one generated package (and cache key): a start-up on a model that is
+        already its start-up variant is none.
+
+        Raises
+        ------
+        InvalidParameterError
+            As :meth:`startup_model`.
+        """
+        if self.startup and self.startup_model(model) is None:
+            return replace(self, startup=0)  # normalised to 0 by __post_init__
+        return self
 
     def as_dict(self) -> dict:
         """The options as keyword arguments of :class:`SpeedStateMhe` (JSON-ready)."""
@@ -478,6 +498,7 @@ class SpeedStateMhe:
         self.horizon = int(mod.horizon)
         self.ts = float(mod.ts)
         options.check_model(bool(getattr(mod, "flux_state", False)) and mod.theta_index is not None)
+        options = options.for_model(mod)
         self.iterations = options.iterations
         self.backend = get_backend(solver)
         self.settings = settings or SolverSettings()

@@ -196,9 +196,9 @@ def run_170_speed_mhe():
 @pytest.mark.xfail(
     strict=True,
     reason="paper Fig. 8 claim not reproduced: with the default MHE (speed-state, N = 2, ψ_f "
-    "and load-torque states, gate 4, ψ_f hold, mirror start) closing the loop, the battery-tuned "
-    "EKF is still "
-    "slightly better at 170 rpm (θ rms 0.0377° against the MHE's 0.0378°)",
+    "and load-torque states, gate 4, ψ_f hold, mirror start, start-up model) closing the loop, "
+    "the battery-tuned EKF is still "
+    "slightly better at 170 rpm (θ rms 0.03747° against the MHE's 0.03754°)",
 )
 def test_mhe_beats_ekf_at_170_rpm(run_170_speed_mhe):
     """The paper's Fig. 8 claim (MHE better than the EKF at 170 rpm, the MHE closing the loop),
@@ -207,7 +207,7 @@ def test_mhe_beats_ekf_at_170_rpm(run_170_speed_mhe):
     assert not r.lost_control
     mh = estimator_metrics(r, "mhe", (0.4, 0.8))["theta_err_deg"]["rms"]
     ek = estimator_metrics(r, "ekf", (0.4, 0.8))["theta_err_deg"]["rms"]
-    print(f"θ rms 0.4–0.8 s: default MHE {mh:.4f}°, tuned EKF {ek:.4f}°")
+    print(f"θ rms 0.4–0.8 s: default MHE {mh:.5f}°, tuned EKF {ek:.5f}°")
     assert mh < ek
 
 

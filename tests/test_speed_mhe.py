@@ -412,6 +412,18 @@ def test_the_startup_variant_is_the_ekf_speed_model() -> None:
     np.testing.assert_array_equal(np.delete(As, 3, axis=1), np.delete(A, 3, axis=1))
     with pytest.raises(InvalidParameterError, match="startup_q_omega must be positive"):
         m.startup_variant(-1.0)
+    # on the EKF's model (a random walk of q_ω = 5 already) the start-up changes nothing and
+    # is none, in Python and in the generated package's options
+    from mhe_qp.codegen.speed_mhe import speed_generation_meta
+    from mhe_qp.speed_mhe import SpeedOptions
+
+    ekf = nonlinear.build(2, flux_state=False, load_state=False, q_diag=(3e-4, 3e-4, 1e-8, 5.0))
+    opts = SpeedOptions(gate=4.0, startup=200, startup_q_omega=5.0)
+    assert SpeedStateMhe(ekf, **opts.as_dict()).startup == 0
+    assert speed_generation_meta(ekf, options=opts) == speed_generation_meta(
+        ekf, options=SpeedOptions(gate=4.0)
+    )
+    assert SpeedStateMhe(ekf, **{**opts.as_dict(), "startup_q_omega": 50.0}).startup == 200
 
 
 def test_the_startup_runs_on_the_variant_then_on_the_model() -> None:

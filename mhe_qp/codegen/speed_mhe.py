@@ -174,6 +174,7 @@ def speed_generation_meta(
     if not isinstance(opt, SpeedOptions):
         raise InvalidParameterError(f"options must be a SpeedOptions, got {options!r}")
     opt.check_model(bool(model.flux_state))
+    opt = opt.for_model(model)
     src = b"".join(
         Path(__file__).with_name(n).read_bytes() for n in ("speed_mhe.py", "speed_kernels.py")
     )
@@ -397,7 +398,7 @@ def generate_speed_c(
     out = Path(out_dir)
     check_output_dir(out, overwrite=overwrite)
     fns = kernel_functions(model, prefix, joseph=float32)  # see kernel_functions
-    opt = SpeedOptions() if options is None else options
+    opt = (SpeedOptions() if options is None else options).for_model(model)
     su_model = opt.startup_model(model)
     fns_su = None if su_model is None else kernel_functions(su_model, prefix, joseph=float32)
     real = "float" if float32 else "double"
