@@ -338,7 +338,7 @@ class NonlinearConfig(_Section):
         (Wald's sequential test: the sums are −2 log-likelihoods, so a lead of 2 ln(1/α)
         leaves about α chance that the other start fits better; 23 ≈ 2 ln 10⁵). One clipped
         outlier adds at most gate² = 16 to a sum, less than the margin. On the
-        battery the pick comes 4–6 ms after a reset at 500–1000 rpm, 32–34 ms at 70 rpm and
+        battery the pick comes 3–6 ms after a reset at 500–1000 rpm, 32–34 ms at 70 rpm and
         40–42 ms through the ±60 rpm reversal instead of at 50 ms, with the same θ rms. 0 = only
         at the end of ``mirror_start_s``.
     startup_s : float

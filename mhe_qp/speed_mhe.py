@@ -585,7 +585,9 @@ class SpeedStateMhe:
             self._pick()
         x = self.x_k.copy()
         head = self.gate is not None and self._P_head is not None
-        P = (self._P_head if head else self._P_filt) + self._Q
+        # the process noise of the next sample's model (the start-up's while it goes on)
+        Q = (self._su if self._startup_left > 0 else self._base)[1]
+        P = (self._P_head if head else self._P_filt) + Q
         hold, startup = self._hold_left, self._startup_left
         self._reset_one(theta0, omega0)
         self._x_filt[4:] = x[4:]

@@ -263,7 +263,7 @@ def test_readme_states_its_own_cortex_m4f_count(tmp_path):
     text = (gen.out_dir / "README.md").read_text()
     phase = MEASURED_M4F_PHASE["nonlinear"]
     assert f"up to **{phase[5]:,} instructions**" in text
-    assert f"| 20 | {MEASURED_M4F['nonlinear'][20]:,} | 140.7 | {phase[20]:,} | 234.4 |" in text
+    assert f"| 20 | {MEASURED_M4F['nonlinear'][20]:,} | 141.1 | {phase[20]:,} | 239.8 |" in text
     assert "mhe_step` executes" in text and "pick a few samples apart" in text
 
 
@@ -425,7 +425,9 @@ def test_mirror_start_keeps_the_start_that_fits_in_c_as_in_python(
 
 @pytest.mark.parametrize("mirror", [0, 200], ids=["one-start", "mirror-start"])
 @pytest.mark.parametrize(
-    "restart_at", [None, 40, 300], ids=["through", "restart-in-it", "restart-after"]
+    "restart_at",
+    [None, 40, 151, 300],
+    ids=["through", "restart-in-it", "restart-at-its-end", "restart-after"],
 )
 def test_the_startup_model_in_c_as_in_python(mirror, restart_at, stream, tmp_path):
     """``startup``: the first 150 valid samples on the start-up model's kernels (``_su``),

@@ -682,8 +682,9 @@ def run_target_bench(
         "instructions_max", "text_bytes", "linked_text_bytes", "state_bytes",
         "max_abs_diff_deg", "second_half_max_abs_diff_deg", "steps"}], "method": ...}``;
         ``instructions_per_step`` is the mean over the steps with a full window (status 0)
-        after the speed-state MHE's two-start phase (``mirror_start``; its steps, twice as
-        dear, are in ``instructions_max``, the largest over the stream);
+        after the speed-state MHE's start-up phases (``mirror_start``, twice as dear, and
+        ``startup``, on the start-up model's kernels; their steps are in
+        ``instructions_max``, the largest over the stream);
         ``max_abs_diff_deg`` the largest |θ_float − θ_double| (electrical °) over the stream,
         ``second_half_…`` the same over its second half (after the start-up transient).
 
@@ -713,12 +714,14 @@ def run_target_bench(
             for N in horizons:
                 form = build(fname, N)
                 opts = speed_options_of(form)
-                phase = opts.mirror_start if opts is not None else 0
+                opts = None if opts is None else opts.for_model(form)
+                phase = max(opts.mirror_start, opts.startup) if opts is not None else 0
                 if phase and steps <= phase + N + 1:
                     raise InvalidParameterError(
-                        f"steps = {steps} ends inside the speed-state MHE's two-start phase "
-                        f"({phase} samples, nonlinear.mirror_start_s) and window fill: give "
-                        f"more than {phase + N + 1} steps, or --set nonlinear.mirror_start_s=0"
+                        f"steps = {steps} ends inside the speed-state MHE's start-up phases "
+                        f"({phase} samples, nonlinear.mirror_start_s and startup_s) and window "
+                        f"fill: give more than {phase + N + 1} steps, or --set "
+                        "nonlinear.mirror_start_s=0 --set nonlinear.startup_s=0"
                     )
                 i_ab, u_prev, _ = model_stream(form.motor, rpm, steps, ts=form.ts, seed=1)
                 say(f"{target}: cross-compiling and emulating {fname} N = {N}")

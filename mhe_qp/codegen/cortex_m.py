@@ -243,15 +243,15 @@ MEASURED_M4F: dict[str, dict[int, int]] = {
     "condensed-kf": {1: 658, 2: 756, 5: 1060, 10: 1604, 20: 2708},
     "noise": {1: 826, 2: 1862, 5: 3775, 10: 6958, 20: 13341},
     # the default speed-state MHE (codegen.speed_mhe): ψ_f and load-torque states, gate 4, ψ_f
-    # hold, mirror start, as codegen writes it and bench-c builds it (the mean after the
-    # two-start phase); `mhe-qp bench-c --target cortex-m4f --formulations nonlinear
+    # hold, mirror start, start-up model, as codegen writes it and bench-c builds it (the mean
+    # after the two-start phase); `mhe-qp bench-c --target cortex-m4f --formulations nonlinear
     # --horizons 1,2,5,10,20 --steps 2000`, same tools
-    "nonlinear": {1: 3233, 2: 4329, 5: 7562, 10: 12948, 20: 23641},
+    "nonlinear": {1: 3244, 2: 4339, 5: 7574, 10: 12956, 20: 23713},
 }
 #: The largest step of the speed-state MHE's two-start phase (the mirror start, both estimators
 #: until the pick; bench-c's ``max instr``), same measurement.
 MEASURED_M4F_PHASE: dict[str, dict[int, int]] = {
-    "nonlinear": {1: 8177, 2: 10525, 5: 17454, 10: 27075, 20: 39384},
+    "nonlinear": {1: 6867, 2: 8844, 5: 14212, 10: 22737, 20: 40292},
 }
 
 
