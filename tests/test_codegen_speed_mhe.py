@@ -263,7 +263,7 @@ def test_readme_states_its_own_cortex_m4f_count(tmp_path):
     text = (gen.out_dir / "README.md").read_text()
     phase = MEASURED_M4F_PHASE["nonlinear"]
     assert f"up to **{phase[5]:,} instructions**" in text
-    assert f"| 20 | {MEASURED_M4F['nonlinear'][20]:,} | 141.1 | {phase[20]:,} | 239.8 |" in text
+    assert f"| 20 | {MEASURED_M4F['nonlinear'][20]:,} | 141.1 | {phase[20]:,} | 291.9 |" in text
     assert "mhe_step` executes" in text and "pick a few samples apart" in text
 
 
@@ -277,9 +277,9 @@ def test_bench_c_includes_nonlinear(tmp_path, capsys):
     pytest.importorskip("unicorn")
     from mhe_qp.cli import main
 
-    # a short stream: without the two-start phase (its 500 samples are refused below)
+    # a short stream: without the start-up phases (their 500 samples are refused below)
     for extra in (["--target", "cortex-m4f", "--steps", "150",
-                   "--set", "nonlinear.mirror_start_s=0"],
+                   "--set", "nonlinear.mirror_start_s=0", "--set", "nonlinear.startup_s=0"],
                   ["--calls", "2000", "--callgrind-steps", "200", "--osqp-calls", "0",
                    "--float-steps", "0", "--reals", "double"]):  # fmt: skip
         out = tmp_path / "b.json"
@@ -297,7 +297,7 @@ def test_bench_c_includes_nonlinear(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code not in (0, None)
-    assert "two-start phase (500 samples" in capsys.readouterr().err
+    assert "start-up phases (500 samples" in capsys.readouterr().err
 
 
 def test_c_matches_python_through_a_flux_sign_flip(tmp_path):

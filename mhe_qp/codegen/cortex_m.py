@@ -249,9 +249,11 @@ MEASURED_M4F: dict[str, dict[int, int]] = {
     "nonlinear": {1: 3244, 2: 4339, 5: 7574, 10: 12956, 20: 23713},
 }
 #: The largest step of the speed-state MHE's two-start phase (the mirror start, both estimators
-#: until the pick; bench-c's ``max instr``), same measurement.
+#: until the pick; bench-c's ``max instr``) when the pick comes at its latest, 50 ms after the
+#: reset (as at standstill): the same command with ``--set nonlinear.mirror_margin=0``. Both
+#: starts then run the start-up model's 20 ms and 30 ms of the model's own steps.
 MEASURED_M4F_PHASE: dict[str, dict[int, int]] = {
-    "nonlinear": {1: 6867, 2: 8844, 5: 14212, 10: 22737, 20: 40292},
+    "nonlinear": {1: 7742, 2: 9950, 5: 16476, 10: 27334, 20: 49043},
 }
 
 
