@@ -347,8 +347,9 @@ class NonlinearConfig(_Section):
         variance ``startup_q_omega``, no torque coupling (the load-torque state kept but
         unused), then on the model above. From a wrong θ0 the mechanical model computes the
         torque with the wrong angle, and a start is drawn into the mirror branch more often;
-        on the battery's slow reversal through zero speed the default converged 40 ms after
-        the reset (at the pick) against the EKF's 17 ms without it. 0 = off.
+        on the battery's slow reversal through zero speed the default's worst seed converged
+        40.5 ms after the reset (at the pick) without it, the EKF's worst 16.7 ms; with it,
+        16.7 ms. 0 = off.
     startup_q_omega : float
         The start-up's speed process noise per step ((rad/s)²), the tuned EKF's.
     """

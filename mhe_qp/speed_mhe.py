@@ -130,7 +130,7 @@ class SpeedOptions:
         Samples after a reset that run on the model's :meth:`startup_variant` (the speed a
         random walk, no torque coupling), 0 = none.
     startup_q_omega : float
-        The start-up model's q_ω ((rad/s)² per step), > 0 (0 without a start-up).
+        The start-up model's q_ω ((rad/s)² per step), > 0 with a start-up (0 without one).
 
     Raises
     ------
@@ -145,7 +145,7 @@ class SpeedOptions:
     mirror_start: int = 0
     mirror_margin: float = 0.0
     startup: int = 0
-    startup_q_omega: float = 0.0
+    startup_q_omega: float = _NL.startup_q_omega
 
     def __post_init__(self) -> None:
         if self.gate is not None:
@@ -159,10 +159,11 @@ class SpeedOptions:
         # no mirror start, no margin: one meaning, one cache key
         object.__setattr__(self, "mirror_margin", float(m) if self.mirror_start else 0.0)
         q = self.startup_q_omega
+        if isinstance(q, bool) or not (isinstance(q, numbers.Real) and math.isfinite(q) and q >= 0):
+            raise InvalidParameterError(f"startup_q_omega must be a finite number >= 0, got {q!r}")
         if self.startup:
-            if isinstance(q, bool) or not isinstance(q, numbers.Real):
-                raise InvalidParameterError(f"startup_q_omega must be a number > 0, got {q!r}")
             q = check_positive("startup_q_omega", q)
+        # no start-up, no q_ω: one meaning, one cache key
         object.__setattr__(self, "startup_q_omega", float(q) if self.startup else 0.0)
         if self.mirror_start and self.gate is None:
             raise InvalidParameterError(
@@ -438,8 +439,8 @@ class SpeedStateMhe:
         speed dynamics (0 = none). From a wrong θ0 the mechanical model ties the speed to a
         torque computed with the wrong angle, and a start settles into the mirror branch
         more often and more slowly than the random walk (on the battery's slow reversal the
-        pick then came 40 ms after the reset against the EKF's 17 ms convergence). From
-        the next sample on, the window is linearised on the model itself. A :meth:`restart`
+        worst seed then converged at the pick, 40.5 ms after the reset, the EKF's at 16.7 ms).
+        After those samples the window is linearised on the model itself. A :meth:`restart`
         lets a start-up in progress go on and does not begin one.
     startup_q_omega : float
         The start-up model's q_ω ((rad/s)² per step; with ``startup``).
@@ -472,7 +473,7 @@ class SpeedStateMhe:
         mirror_start: int = 0,
         mirror_margin: float = 0.0,
         startup: int = 0,
-        startup_q_omega: float = 0.0,
+        startup_q_omega: float = _NL.startup_q_omega,
     ) -> None:
         options = SpeedOptions(
             gate, gate_max_skips, iterations, psi_hold, mirror_start, mirror_margin, startup,

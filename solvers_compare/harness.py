@@ -336,9 +336,10 @@ def nonlinear_qps(config: CompareConfig, horizon: int, name: str = "nonlinear") 
 
     given = config.weights.get(name, {})
     options = _nonlinear_options(name, given)
-    # a tracking run from the true start: no start-up transient to hold ψ_f through or to
-    # start from the mirror too, and each recorded x_k is then its QP's solution as solved
-    off = {k: 0.0 for k in ("psi_hold_s", "mirror_start_s") if k not in given}
+    # a tracking run from the true start: no start-up transient to hold ψ_f through, to start
+    # from the mirror too or to run on the start-up model (its QPs are not the formulation's),
+    # and each recorded x_k is then its QP's solution as solved
+    off = {k: 0.0 for k in ("psi_hold_s", "mirror_start_s", "startup_s") if k not in given}
     if off:
         options = options.model_copy(update=off)
     est_config = EstimatorConfig(

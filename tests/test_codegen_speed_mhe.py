@@ -426,14 +426,16 @@ def test_mirror_start_keeps_the_start_that_fits_in_c_as_in_python(
 @pytest.mark.parametrize("mirror", [0, 200], ids=["one-start", "mirror-start"])
 @pytest.mark.parametrize(
     "restart_at",
-    [None, 40, 151, 300],
+    [None, 40, 150, 300],
     ids=["through", "restart-in-it", "restart-at-its-end", "restart-after"],
 )
 def test_the_startup_model_in_c_as_in_python(mirror, restart_at, stream, tmp_path):
     """``startup``: the first 150 valid samples on the start-up model's kernels (``_su``),
     then on the model's; C = Python to 1e-9 rad with and without the mirror start (the early
-    pick comes inside the start-up here), through a restart in the start-up (it goes on) and
-    after it, from the mirror of the true state and from θ0 = 0, a refused sample inside."""
+    pick comes inside the start-up here), through a restart in the start-up (it goes on), one
+    before its last sample (149 valid samples: the next is a start-up one, and so is the
+    restart's process noise) and one after it, from the mirror of the true state and from
+    θ0 = 0, a refused sample inside."""
     _, u_prev, spiked = stream
     spiked = spiked.copy()
     spiked[70, 1] = np.nan
@@ -461,7 +463,6 @@ def test_the_startup_model_in_c_as_in_python(mirror, restart_at, stream, tmp_pat
         assert np.max(np.abs(_wrapped(th_c[:, 0] - th_p[:, 0]))) < THETA_TOL["double"]
         assert np.max(np.abs(th_c[:, 1] - th_p[:, 1])) < OMEGA_TOL
         np.testing.assert_array_equal(th_c[:, 2], th_p[:, 2])
-        assert py._startup_left == 0
         if mirror and restart_at is None:
             assert 0 < py.picked_after < 150
     plain = SpeedStateMhe(get_builder("nonlinear"), 3, weights=PSI_LOAD,

@@ -108,6 +108,19 @@ def test_recording_is_deterministic():
     assert not np.array_equal(a.qps[0].q, other.qps[0].q)
 
 
+def test_recorded_qps_are_the_formulations_not_the_startup_models():
+    """The tracking run starts at the truth: no start-up model (its QPs are another model's),
+    as no ψ_f hold and no mirror start; the recorded windows are those of the run without."""
+    cfg = CompareConfig(horizons=[2], windows=5, formulations=["nonlinear"])
+    without = CompareConfig(
+        horizons=[2], windows=5, formulations=["nonlinear"],
+        weights={"nonlinear": {"startup_s": 0.0}},
+    )  # fmt: skip
+    for qa, qb in zip(nonlinear_qps(cfg, 2).qps, nonlinear_qps(without, 2).qps, strict=True):
+        for x, y in zip(_arrays(qa), _arrays(qb), strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
 @pytest.mark.skipif("qpsolvers:daqp" not in SOLVERS, reason="qpsolvers' DAQP not installed")
 def test_osqp_does_not_change_what_the_next_backend_solves():
     """OSQP's update rebinds the data of the A it was set up with; a later backend is unaffected."""

@@ -332,7 +332,9 @@ def test_bad_arguments_are_refused() -> None:
         ({"mirror_margin": math.inf}, "mirror_margin must be a finite number >= 0"),
         ({"startup": -1}, "startup must be an integer >= 0"),
         ({"startup": 10, "startup_q_omega": 0.0}, "startup_q_omega must be positive"),
-        ({"startup": 10, "startup_q_omega": True}, "startup_q_omega must be a number > 0"),
+        ({"startup": 10, "startup_q_omega": True}, "startup_q_omega must be a finite number"),
+        ({"startup_q_omega": -1.0}, "startup_q_omega must be a finite number >= 0"),
+        ({"startup_q_omega": "5"}, "startup_q_omega must be a finite number >= 0"),
     ],
 )
 def test_speed_options_are_checked_once_for_python_and_c(kw, match) -> None:
@@ -457,9 +459,12 @@ def test_the_startup_runs_on_the_variant_then_on_the_model() -> None:
     left = both._startup_left
     both.restart(both.theta_e, both.omega_e)
     assert both._startup_left == left == K - 19
-    both._startup_left = 0
+    for k in range(21, K + 21):  # the start-up ends (its K − 19 samples left, then 20 more)
+        both.step(i[k], log.u[k - 1])
+    assert both._startup_left == 0 and both._dyn is m
     both.restart(both.theta_e, both.omega_e)
-    assert both._startup_left == 0
+    both.step(i[K + 21], log.u[K + 20])
+    assert both._startup_left == 0 and both._dyn is m  # none begins
 
 
 # ---------------------------------------------------------------- innovation gate

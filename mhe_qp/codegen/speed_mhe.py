@@ -175,6 +175,8 @@ def speed_generation_meta(
         raise InvalidParameterError(f"options must be a SpeedOptions, got {options!r}")
     opt.check_model(bool(model.flux_state))
     opt = opt.for_model(model)
+    su = opt.startup_model(model)  # its step is in the key too
+    steps = model.step_function.serialize() + ("" if su is None else su.step_function.serialize())
     src = b"".join(
         Path(__file__).with_name(n).read_bytes() for n in ("speed_mhe.py", "speed_kernels.py")
     )
@@ -196,9 +198,7 @@ def speed_generation_meta(
         "u_max": limits["u_max"],
         **opt.as_dict(),
         "mhe_qp_version": __version__,
-        "functions_sha256": hashlib.sha256(
-            model.step_function.serialize().encode() + src
-        ).hexdigest(),
+        "functions_sha256": hashlib.sha256(steps.encode() + src).hexdigest(),
     }
 
 
@@ -369,10 +369,10 @@ def generate_speed_c(
         Largest plausible |i_α|, |i_β| (A) and |u_α|, |u_β| (V) (status −1 beyond them);
         default :func:`mhe_qp.bounds.plausible_limits` of the model's motor.
     options : SpeedOptions, optional
-        Gate, ψ_f hold, mirror start and its margin, iterations, as
+        Gate, ψ_f hold, mirror start and its margin, start-up model, iterations, as
         :class:`~mhe_qp.speed_mhe.SpeedStateMhe`'s (:class:`~mhe_qp.speed_mhe.SpeedOptions`;
-        the state holds both starts with a mirror start); default: none, the bare real-time
-        iteration.
+        the state holds both starts with a mirror start, and the start-up model's kernels
+        are generated beside the model's); default: none, the bare real-time iteration.
 
     Returns
     -------
