@@ -198,20 +198,22 @@ class SpeedOptions:
         same = not getattr(model, "mechanical", False) and tuple(su.q_diag) == tuple(model.q_diag)
         return None if same else su
 
-    def for_model(self, model: NonlinearModel) -> SpeedOptions:
-        """These options for ``model``: without a start-up where it changes nothing.
+    def for_model(self, model: NonlinearModel) -> tuple[SpeedOptions, NonlinearModel | None]:
+        """These options for ``model`` and its start-up model (:meth:`startup_model`).
 
-        One meaning, one generated package (and cache key): a start-up on a model that is
-        already its start-up variant is none.
+        The options lose a start-up that changes nothing (a model that is already its own
+        start-up variant): one meaning, one generated package and cache key. The start-up
+        model is built once.
 
         Raises
         ------
         InvalidParameterError
             As :meth:`startup_model`.
         """
-        if self.startup and self.startup_model(model) is None:
-            return replace(self, startup=0)  # normalised to 0 by __post_init__
-        return self
+        su = self.startup_model(model)
+        if self.startup and su is None:
+            return replace(self, startup=0), None  # normalised to 0 by __post_init__
+        return self, su
 
     def as_dict(self) -> dict:
         """The options as keyword arguments of :class:`SpeedStateMhe` (JSON-ready)."""
@@ -499,7 +501,7 @@ class SpeedStateMhe:
         self.horizon = int(mod.horizon)
         self.ts = float(mod.ts)
         options.check_model(bool(getattr(mod, "flux_state", False)) and mod.theta_index is not None)
-        options = options.for_model(mod)
+        options, su = options.for_model(mod)
         self.iterations = options.iterations
         self.backend = get_backend(solver)
         self.settings = settings or SolverSettings()
@@ -515,7 +517,6 @@ class SpeedStateMhe:
         #: the dynamics of a sample: (model, Q, noisy states, their variances), the model's
         #: own and the start-up's (``startup``)
         self._base = _dynamics(mod)
-        su = options.startup_model(mod)
         self._su = None if su is None else _dynamics(su)
         self._dyn, self._Q, self._noisy, self._q_noisy = self._base
         self._r = float(mod.r_var)

@@ -71,6 +71,19 @@ def _wrapped(a):
     return np.angle(np.exp(1j * np.asarray(a)))
 
 
+def _run_restarting(est, i_ab, u_prev, th0, om0, n, restart_at):
+    """(θ̂, ω̂, status) rows of ``n`` samples from (th0, om0); sample ``restart_at`` (if any) is
+    lost and replaced by a restart at the angle the last estimate predicts."""
+    est.reset(th0, om0)
+    out = []
+    for k in range(n):
+        if k == restart_at:
+            est.restart(out[-1][0] + out[-1][1] * 2e-4, out[-1][1])
+            continue
+        out.append(est.step(i_ab[k], u_prev[k]))
+    return np.array(out)
+
+
 def _compile_and_run(work, sources=("t.c",), kernels: bool = False) -> str:
     """Compile ``sources`` in ``work`` with the strict flags, run it, what it prints.
 
@@ -385,15 +398,8 @@ def test_mirror_start_keeps_the_start_that_fits_in_c_as_in_python(
     )
     py = SpeedStateMhe(get_builder("nonlinear"), 3, weights=weights, **kw)
 
-    def run(est, th0, om0, n=1200):
-        est.reset(th0, om0)
-        out = []
-        for k in range(n):
-            if k == restart_at:
-                est.restart(out[-1][0] + out[-1][1] * 2e-4, out[-1][1])
-                continue
-            out.append(est.step(spiked[k], u_prev[k]))
-        return np.array(out)
+    def run(est, th0, om0):
+        return _run_restarting(est, spiked, u_prev, th0, om0, 1200, restart_at)
 
     mirror = (0.3 + math.pi, -w0)
     th_c, th_p = (run(est, *mirror) for est in (c, py))
@@ -448,15 +454,8 @@ def test_the_startup_model_in_c_as_in_python(mirror, restart_at, stream, tmp_pat
     )
     py = SpeedStateMhe(get_builder("nonlinear"), 3, weights=PSI_LOAD, **kw)
 
-    def run(est, th0, om0, n=1000):
-        est.reset(th0, om0)
-        out = []
-        for k in range(n):
-            if k == restart_at:
-                est.restart(out[-1][0] + out[-1][1] * 2e-4, out[-1][1])
-                continue
-            out.append(est.step(spiked[k], u_prev[k]))
-        return np.array(out)
+    def run(est, th0, om0):
+        return _run_restarting(est, spiked, u_prev, th0, om0, 1000, restart_at)
 
     for start in ((0.3 + math.pi, -w0), (0.0, 0.0)):
         th_c, th_p = (run(est, *start) for est in (c, py))

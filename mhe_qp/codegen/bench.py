@@ -714,7 +714,7 @@ def run_target_bench(
             for N in horizons:
                 form = build(fname, N)
                 opts = speed_options_of(form)
-                opts = None if opts is None else opts.for_model(form)
+                opts = None if opts is None else opts.for_model(form)[0]
                 phase = max(opts.mirror_start, opts.startup) if opts is not None else 0
                 if phase and steps <= phase + N + 1:
                     raise InvalidParameterError(

@@ -174,8 +174,7 @@ def speed_generation_meta(
     if not isinstance(opt, SpeedOptions):
         raise InvalidParameterError(f"options must be a SpeedOptions, got {options!r}")
     opt.check_model(bool(model.flux_state))
-    opt = opt.for_model(model)
-    su = opt.startup_model(model)  # its step is in the key too
+    opt, su = opt.for_model(model)  # the start-up model's step is in the key too
     steps = model.step_function.serialize() + ("" if su is None else su.step_function.serialize())
     src = b"".join(
         Path(__file__).with_name(n).read_bytes() for n in ("speed_mhe.py", "speed_kernels.py")
@@ -398,8 +397,7 @@ def generate_speed_c(
     out = Path(out_dir)
     check_output_dir(out, overwrite=overwrite)
     fns = kernel_functions(model, prefix, joseph=float32)  # see kernel_functions
-    opt = (SpeedOptions() if options is None else options).for_model(model)
-    su_model = opt.startup_model(model)
+    _, su_model = (SpeedOptions() if options is None else options).for_model(model)
     fns_su = None if su_model is None else kernel_functions(su_model, prefix, joseph=float32)
     real = "float" if float32 else "double"
     key = options_key(meta)
