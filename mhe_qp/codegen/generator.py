@@ -53,6 +53,7 @@ from mhe_qp import __version__
 from mhe_qp.bounds import plausible_limits
 from mhe_qp.codegen import abi, cortex_m, riccati
 from mhe_qp.codegen.errors import CodegenError
+from mhe_qp.codegen.fastmath import atan2_subs, small_angle_trig
 from mhe_qp.config import DEFAULT_TS, EstimatorConfig, PllConfig
 from mhe_qp.errors import InvalidParameterError, MheQpError
 from mhe_qp.formulation import QpFormulation
@@ -793,6 +794,7 @@ def write_package(
     subs: dict,
     meta: dict,
     raw_functions: list[ca.Function] | None = None,
+    small_trig: bool = False,
 ) -> dict:
     """Write one generated package into ``out`` atomically; return its full meta.
 
@@ -812,6 +814,8 @@ def write_package(
         cg.generate(str(tmp) + os.sep)
         src = tmp / f"{prefix}_casadi.c"
         text = strip_null_tests(_silence_unused(src.read_text()))
+        if small_trig:  # sin, cos of ωT_s: polynomials, not libm (fastmath.small_angle_trig)
+            text = small_angle_trig(text, float32)
         src.write_text(float_math(text) if float32 else text)
         env = _environment()
         for name, template in templates.items():
@@ -992,6 +996,7 @@ def generate_c(
         "omega_e": _lit(rpm_to_omega_e(rpm, m.pole_pairs)),
         "pll": meta["pll"],
         **_type3_subs(meta["pll"], float(form.ts)),
+        **atan2_subs(bool(float32)),
         "m4": m4_own,
         "m4_table": m4_rows,
         "state_note": "window, PLL and solver work arrays",
@@ -1023,6 +1028,7 @@ def generate_c(
             **{k.lower(): v for k, v in model.defines.items()},
         },
         raw_functions=[form.qp_function, form.state_function] if raw else None,
+        small_trig=True,
     )
     names = tuple(full_meta["files"])
     return GeneratedCode(

@@ -34,6 +34,7 @@ import casadi as ca
 from mhe_qp import __version__
 from mhe_qp.bounds import plausible_limits
 from mhe_qp.codegen import abi, cortex_m
+from mhe_qp.codegen.fastmath import SMALL_ANGLE, horner, small_sin_cos
 from mhe_qp.codegen.generator import (
     GeneratedCode,
     UnsupportedFormulationError,
@@ -245,7 +246,7 @@ def _trig_subs(on: bool, float32: bool) -> dict:
     Cephes' three-part split in float), so that k·part is exact for |a| < ``trig_max``; on
     [−π/4, π/4] the minimax polynomials of :data:`_MINIMAX` (degree 13 and 14 in double, 7 and
     8 in float; their errors below a tenth of an ulp); for |ωT_s| < :data:`SMALL_ANGLE` the
-    Taylor polynomials without the reduction (:func:`_small_angle_degrees`).
+    Taylor polynomials without the reduction (:func:`mhe_qp.codegen.fastmath.small_sin_cos`).
     """
     if not on:
         return {"c_trig": False}
@@ -256,21 +257,7 @@ def _trig_subs(on: bool, float32: bool) -> dict:
         pio2 = (1.57079632673412561417, 6.07710050650619224932e-11)
         trig_max = 65536.0
     minimax_sin, minimax_cos = _MINIMAX["float" if float32 else "double"]
-
-    def horner(coef: list[float]) -> str:
-        text = f"(real_t){_lit(coef[-1])}"
-        for c in reversed(coef[:-1]):
-            text = f"(real_t){_lit(c)} + z * ({text})"
-        return text
-
-    def sin_c(n: int) -> list[float]:
-        return [(-1) ** j / math.factorial(2 * j + 1) for j in range(1, n + 1)]
-
-    def cos_c(n: int) -> list[float]:
-        # cos = 1 − z (1/2 − z (1/24 − z/720 + …)): the coefficients of the inner bracket
-        return [(-1) ** j / math.factorial(2 * j) for j in range(2, n + 1)]
-
-    n_sin_small, n_cos_small = _small_angle_degrees(SMALL_ANGLE, float32)
+    small_sin, small_cos = small_sin_cos(float32)
     return {
         "c_trig": True,
         "pio2": [_lit(c) for c in pio2],
@@ -279,8 +266,8 @@ def _trig_subs(on: bool, float32: bool) -> dict:
         "sin_poly": horner(minimax_sin),
         "cos_poly": horner(minimax_cos),
         "small_max": _lit(SMALL_ANGLE),
-        "small_sin_poly": horner(sin_c(n_sin_small)),
-        "small_cos_poly": horner(cos_c(n_cos_small)),
+        "small_sin_poly": small_sin,
+        "small_cos_poly": small_cos,
     }
 
 
@@ -313,27 +300,6 @@ _MINIMAX = {
         (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5),
     ),
 }
-
-#: |ωT_s| below which the template's ``mhe_trig`` takes sin, cos of ωT_s from short Taylor
-#: polynomials without the range reduction (|ωT_s| ≲ 0.1 rad at the rated speed and 10 kHz).
-SMALL_ANGLE = 0.125
-
-
-def _small_angle_degrees(bound: float, float32: bool) -> tuple[int, int]:
-    """Taylor terms after a (sin) and after 1 − z/2 (cos) for |a| ≤ ``bound``.
-
-    The fewest whose remainder is below a tenth of an ulp of sin a (relative to |a| ≥ |sin a|;
-    ulp(v) > |v| 2^−p) and of cos a (≥ cos ``bound``, in [1/2, 1): ulp 2^−p); p = 24 or 53.
-    """
-    tenth = 0.1 * 2.0 ** -(24 if float32 else 53)
-    z = bound * bound
-    n_sin = 1
-    while z ** (n_sin + 1) / math.factorial(2 * n_sin + 3) / (math.sin(bound) / bound) >= tenth:
-        n_sin += 1
-    n_cos = 2
-    while z ** (n_cos + 1) / math.factorial(2 * n_cos + 2) >= tenth * math.cos(bound):
-        n_cos += 1
-    return n_sin, n_cos
 
 
 def generate_speed_c(
