@@ -34,8 +34,9 @@ def measurement_rollout(s: Symbols, z: ca.SX) -> tuple[ca.SX, ca.SX]:
 def _build(s: Symbols) -> Built:
     z = ca.SX.sym("x0", 4)
     J_meas, x_last = measurement_rollout(s, z)
+    J_arr = arrival_cost(s, z)
     empty = ca.SX(0, 1)
-    return Built(z, arrival_cost(s, z) + J_meas, empty, empty, empty, z, x_last)
+    return Built(z, J_arr + J_meas, empty, empty, empty, z, x_last, J_arrival=J_arr)
 
 
 @register_formulation("condensed", default_solver="condensed-chol")

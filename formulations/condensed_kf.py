@@ -125,8 +125,9 @@ def _build(s: Symbols) -> Built:
     z = ca.SX.sym("x0", 4)
     d = z - s.x_prior
     J_meas, x_last = measurement_rollout(s, z)
+    J_arr = ca.dot(d, W @ d)
     empty = ca.SX(0, 1)
-    return Built(z, ca.dot(d, W @ d) + J_meas, empty, empty, empty, z, x_last)
+    return Built(z, J_arr + J_meas, empty, empty, empty, z, x_last, J_arrival=J_arr)
 
 
 @register_formulation("condensed-kf", default_solver="kkt-ldl")

@@ -241,7 +241,11 @@ class Built:
     ----------
     z : decision vector; J : scalar cost, quadratic in z; g : linear constraint
     expressions (possibly empty); lbg, ubg : their bounds (may depend on parameters,
-    ±inf allowed); x_first, x_last : x_{k−N} and x_k as affine functions of z.
+    ±inf allowed); x_first, x_last : x_{k−N} and x_k as affine functions of z;
+    J_arrival : optional, the part of J beyond the measurement rollout when z = x_{k−N} and
+    J = J_arrival + Σ_i ‖y_i − C x_i‖² (``formulations.condensed.measurement_rollout``), a
+    function of z, the prior and the weights only: it lets the C generator write the window's
+    QP by the block recursion of :mod:`mhe_qp.codegen.condensed` instead of differentiating J.
     """
 
     z: ca.SX
@@ -251,6 +255,7 @@ class Built:
     ubg: ca.SX
     x_first: ca.SX
     x_last: ca.SX
+    J_arrival: ca.SX | None = None
 
 
 def _ccs_pattern(
@@ -336,6 +341,17 @@ class CasadiQpFormulation:
             ["z", *pnames],
             ["x_first", "x_last"],
         )
+        #: (x_prior, w) → (Hessian, gradient at z = 0) of ``Built.J_arrival``, or None
+        self.arrival_function: ca.Function | None = None
+        if b.J_arrival is not None:
+            q_arr = ca.substitute(ca.gradient(b.J_arrival, z), z, zero)
+            self.arrival_function = ca.Function(
+                f"{name}_arrival",
+                [x_prior, w],
+                [ca.hessian(b.J_arrival, z)[0], q_arr],
+                ["x_prior", "w"],
+                ["P", "q"],
+            )
         self._P_pattern = _ccs_pattern(P.sparsity())
         self._A_pattern = _ccs_pattern(Ag.sparsity())
 

@@ -237,11 +237,11 @@ class CortexM4:
 #: (mhe-qp 0.1.0, arm-none-eabi-gcc 12.2, newlib 4.3, unicorn 2.1.4); the generated
 #: README quotes them. Re-measure after a change of the templates or the kernels.
 MEASURED_M4F: dict[str, dict[int, int]] = {
-    "paper": {1: 571, 2: 767, 5: 1241, 10: 1992, 20: 3495},
-    "fullspace": {1: 701, 2: 953, 5: 1549, 10: 2513, 20: 4433},
-    "condensed": {1: 658, 2: 755, 5: 1058, 10: 1602, 20: 2712},
-    "condensed-kf": {1: 658, 2: 756, 5: 1060, 10: 1604, 20: 2708},
-    "noise": {1: 826, 2: 1862, 5: 3775, 10: 6958, 20: 13341},
+    "paper": {1: 538, 2: 734, 5: 1207, 10: 1958, 20: 3463},
+    "fullspace": {1: 622, 2: 875, 5: 1470, 10: 2435, 20: 4336},
+    "condensed": {1: 562, 2: 656, 5: 959, 10: 1501, 20: 2609},
+    "condensed-kf": {1: 562, 2: 657, 5: 960, 10: 1502, 20: 2611},
+    "noise": {1: 747, 2: 1785, 5: 3697, 10: 6880, 20: 13265},
     # the default speed-state MHE (codegen.speed_mhe): ψ_f and load-torque states, gate 4, ψ_f
     # hold, mirror start, start-up model, as codegen writes it and bench-c builds it (the mean
     # after the two-start phase); `mhe-qp bench-c --target cortex-m4f --formulations nonlinear

@@ -52,6 +52,7 @@ import numpy as np
 from mhe_qp import __version__
 from mhe_qp.bounds import plausible_limits
 from mhe_qp.codegen import abi, cortex_m, riccati
+from mhe_qp.codegen.condensed import structured_window
 from mhe_qp.codegen.errors import CodegenError
 from mhe_qp.codegen.fastmath import atan2_subs, small_angle_trig
 from mhe_qp.config import DEFAULT_TS, EstimatorConfig, PllConfig
@@ -406,6 +407,12 @@ def _build_model(form: QpFormulation, prefix: str, kkt: str | None, float32: boo
     P, q, A, lba, uba = form.qp_function(Y, U[:, 1:], omega, prior, w)
     z = ca.SX.sym("z", n_z)
     x_first, x_last = form.state_function(z, Y, U[:, 1:], omega, prior, w)
+    # a condensed window: P, q and x_k by the block recursion (codegen.condensed), checked
+    # against the two Functions above; None keeps CasADi's derivatives of the rolled-out cost
+    structured = structured_window(form, Y, U, omega, prior, w) if A.size1() == 0 else None
+    if structured is not None:
+        P, q, x_s, z_s = structured
+        x_last = ca.substitute(x_s, z_s, z)
 
     outs: list = [prior]
     names = ["prior"]
