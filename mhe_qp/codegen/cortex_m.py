@@ -239,8 +239,8 @@ class CortexM4:
 MEASURED_M4F: dict[str, dict[int, int]] = {
     "paper": {1: 538, 2: 734, 5: 1207, 10: 1958, 20: 3463},
     "fullspace": {1: 622, 2: 875, 5: 1470, 10: 2435, 20: 4336},
-    "condensed": {1: 562, 2: 656, 5: 959, 10: 1501, 20: 2609},
-    "condensed-kf": {1: 562, 2: 657, 5: 960, 10: 1502, 20: 2611},
+    "condensed": {1: 550, 2: 603, 5: 771, 10: 1086, 20: 1749},
+    "condensed-kf": {1: 553, 2: 605, 5: 773, 10: 1086, 20: 1742},
     "noise": {1: 747, 2: 1785, 5: 3697, 10: 6880, 20: 13265},
     # the default speed-state MHE (codegen.speed_mhe): ψ_f and load-torque states, gate 4, ψ_f
     # hold, mirror start, start-up model, as codegen writes it and bench-c builds it (the mean
