@@ -13,7 +13,7 @@ from mhe_qp.codegen.generator import _build_model
 
 
 def _window_qp(form):
-    """P (dense), q, x_last's (M, v) of the generated window Function on a random window."""
+    """P (dense) and q of the generated window Function on a random window (x_k checked)."""
     N = form.horizon
     model = _build_model(form, "b", None, False)
     rng = np.random.default_rng(5)
@@ -30,6 +30,12 @@ def _window_qp(form):
     w = np.asarray(form.weights.to_vector(), dtype=float)
     prior = np.asarray(out["prior"], dtype=float).ravel()
     Pf, qf, *_ = form.qp_function(y, u[:, 1:], omega, prior, w)
+    # x_k = M z + v as the C writes it (model.last_rows) against the formulation's x_last
+    z = rng.normal(size=4) * [2.0, 2.0, 15.0, 15.0]
+    env = {k: np.asarray(out[k], dtype=float).ravel() for k in ("M_last", "v_last")} | {"z": z}
+    x_c = np.array([eval(" + ".join(r).replace("s->", "") or "0", env) for r in model.last_rows])
+    _, x_ref = form.state_function(z, y, u[:, 1:], omega, prior, w)
+    assert np.allclose(x_c, np.asarray(x_ref).ravel(), rtol=1e-12, atol=1e-12)
     return model, Pd, np.asarray(out["q"]).ravel(), np.asarray(ca.DM(Pf)), np.asarray(qf).ravel()
 
 

@@ -1,8 +1,9 @@
 """The polynomial atan2, sin and cos of the generated estimators (mhe_qp.codegen.fastmath).
 
-Each is cut out of a generated package, compiled with the strict flags and compared with libm
-on a million arguments: within two ulps (atan2; sin, cos within one), and libm's own result,
-bit for bit, for the special cases and beyond the small-angle range.
+Each is cut out of a generated package, compiled with the strict flags and compared on a
+million arguments with the exact value (long double): atan2 within 2 ulps in double and 2.5 in
+float (1.87 and 2.11 measured), sin and cos within one; and with libm's own result, bit for bit,
+where they fall back to it (special cases, near overflow, beyond the small-angle range).
 """
 
 from __future__ import annotations
@@ -43,43 +44,59 @@ def _run(tmp_path, body: str) -> str:
 
 
 def test_atan2_within_two_ulps_and_libm_on_special_cases(package, tmp_path):
+    """Against the exact value (long double) on 10⁶ pairs, subnormal and near-overflow ones
+    included; libm's own result, bit for bit, where it falls back (zeros, NaN, infinities,
+    |x| or |y| above half the largest finite value, where num + den would overflow)."""
     f32, c_text, _ = package
     real = "float" if f32 else "double"
     f = "f" if f32 else ""
+    big = "FLT_MAX" if f32 else "DBL_MAX"
+    tiny = "(FLT_MIN * FLT_EPSILON)" if f32 else "(DBL_MIN * DBL_EPSILON)"  # the least subnormal
     fn = _cut(c_text, "static const real_t mhe_atan_hi")
-    body = f"""#include <math.h>
+    body = f"""#include <float.h>
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #define KEEP(w, e) ((w) = (e) > (w) ? (e) : (w))
 typedef {real} real_t;
 {fn}
+static double worst = 0;
+static long bad = 0;
+static double frac(void) {{ return rand() / (double)RAND_MAX; }}
+static void check(real_t y, real_t x)
+{{
+    const real_t g = mhe_atan2(y, x), l = atan2{f}(y, x);
+    const int fallback = y == 0 || x == 0 || y != y || x != x || isinf(y) || isinf(x) ||
+                         fabs{f}(y) > {big} / 2 || fabs{f}(x) > {big} / 2;
+    if (fallback) {{
+        bad += !((g == l && signbit(g) == signbit(l)) || (g != g && l != l));
+    }} else {{
+        const long double exact = atan2l((long double)y, (long double)x);
+        const real_t ref = (real_t)exact;
+        const real_t ulp = nextafter{f}(fabs{f}(ref), (real_t)INFINITY) - fabs{f}(ref);
+        KEEP(worst, (double)(fabsl((long double)g - exact) / ulp));
+    }}
+}}
 int main(void)
 {{
-    double worst = 0;
-    long i, bad = 0;
-    const real_t sp[] = {{0, -0.0, 1, -1, 1e-30f, -2.5f, INFINITY, -INFINITY, NAN}};
+    long i;
+    const real_t sp[] = {{0, -0.0, 1, -1, 1e-30f, -2.5f, {tiny}, -{big}, {big} / 2,
+                         INFINITY, -INFINITY, NAN}};
+    const int n_sp = (int)(sizeof sp / sizeof sp[0]);
     srand(7);
     for (i = 0; i < 1000000; ++i) {{
-        double a = rand() / (double)RAND_MAX * 2 - 1, b = rand() / (double)RAND_MAX * 2 - 1;
-        double sc = pow(10, rand() / (double)RAND_MAX * 8 - 4);
-        real_t y, x, got, ref, ulp;
-        long double exact;
+        double a = frac() * 2 - 1, b = frac() * 2 - 1;
+        const double sc = pow(10, frac() * 8 - 4);
         if (i % 4 == 1) b *= 1e-3;
         if (i % 4 == 2) a *= 1e-3;
-        y = (real_t)(a * sc);
-        x = (real_t)(b * sc);
-        got = mhe_atan2(y, x);
-        exact = atan2l((long double)y, (long double)x);
-        ref = (real_t)exact;
-        ulp = nextafter{f}(fabs{f}(ref), (real_t)INFINITY) - fabs{f}(ref);
-        KEEP(worst, (double)(fabsl((long double)got - exact) / ulp));
+        check((real_t)(a * sc), (real_t)(b * sc));
     }}
-    for (i = 0; i < 81; ++i) {{
-        const real_t y = sp[i / 9], x = sp[i % 9];
-        const real_t g = mhe_atan2(y, x), l = atan2{f}(y, x);
-        const int special = y == 0 || x == 0 || y != y || x != x || isinf(y) || isinf(x);
-        if (special && !((g == l && signbit(g) == signbit(l)) || (g != g && l != l))) ++bad;
+    for (i = 0; i < 20000; ++i) {{ /* near overflow and subnormal: either path */
+        const real_t s1 = frac() < 0.5 ? -1 : 1, s2 = frac() < 0.5 ? -1 : 1;
+        check(s1 * (real_t)(frac() * {big}), s2 * (real_t)(frac() * {big}));
+        check(s1 * (real_t)(frac() * 1e4 * {tiny}), s2 * (real_t)(frac() * 1e4 * {tiny}));
     }}
+    for (i = 0; i < n_sp * n_sp; ++i) check(sp[i / n_sp], sp[i % n_sp]);
     printf("%.4f %ld\\n", worst, bad);
     return 0;
 }}

@@ -172,5 +172,6 @@ def atan2_subs(float32: bool) -> dict:
         "atan_hi": [f"(real_t){_lit(h)}" for h, _ in rows],
         "atan_lo": [f"(real_t){_lit(lo)}" for _, lo in rows],
         "atan_red": _lit(float(Decimal(2).sqrt() - 1)),
-        "real_max": _lit(float(np.finfo(np.float32 if float32 else np.float64).max)),
+        # half the largest finite value (exact): below it num + den cannot overflow
+        "half_max": _lit(float(np.finfo(np.float32 if float32 else np.float64).max) / 2),
     }
