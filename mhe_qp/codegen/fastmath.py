@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import re
-from decimal import Decimal, getcontext
+from decimal import Decimal, localcontext
 
 import numpy as np
 
@@ -152,14 +152,16 @@ def atan2_subs(float32: bool) -> dict:
     ratio above tan π/8, reduced by π/4): atan2 = ± (C + s (t − t S(t²))) with C = base + s k,
     (base, s) = (0, +), (π, −), (π/2, −), (π/2, +) and k = red · π/4, C in a high and a low part.
     """
-    getcontext().prec = 60
-    half = _PI / 2
     rows = []
-    for swap in (0, 1):
-        for neg in (0, 1):
-            base, s = [(Decimal(0), 1), (_PI, -1), (half, -1), (half, 1)][swap * 2 + neg]
-            for red in (0, 1):
-                rows.append(_hi_lo(base + s * red * _PI / 4, float32))
+    with localcontext() as ctx:  # 60 digits here, the caller's decimal context untouched
+        ctx.prec = 60
+        half = _PI / 2
+        for swap in (0, 1):
+            for neg in (0, 1):
+                base, s = [(Decimal(0), 1), (_PI, -1), (half, -1), (half, 1)][swap * 2 + neg]
+                for red in (0, 1):
+                    rows.append(_hi_lo(base + s * red * _PI / 4, float32))
+        red_limit = float(Decimal(2).sqrt() - 1)
     T = ATAN_POLY["float" if float32 else "double"]
     if len(T) > 4:  # two interleaved Horner chains in w = z² (fdlibm's, shorter dependency)
         even, odd = horner(T[0::2], "w"), horner(T[1::2], "w")
@@ -171,7 +173,7 @@ def atan2_subs(float32: bool) -> dict:
         "atan_pair": len(T) > 4,
         "atan_hi": [f"(real_t){_lit(h)}" for h, _ in rows],
         "atan_lo": [f"(real_t){_lit(lo)}" for _, lo in rows],
-        "atan_red": _lit(float(Decimal(2).sqrt() - 1)),
+        "atan_red": _lit(red_limit),
         # half the largest finite value (exact): below it num + den cannot overflow
         "half_max": _lit(float(np.finfo(np.float32 if float32 else np.float64).max) / 2),
     }

@@ -47,7 +47,7 @@ from mhe_qp.codegen.generator import (
 from mhe_qp.codegen.speed_kernels import kernel_c, kernel_functions, n_packed, packed_index
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.motor import rpm_to_omega_e
-from mhe_qp.speed_mhe import PSI_HOLD_SCALE, SpeedOptions
+from mhe_qp.speed_mhe import PSI_HOLD_SCALE, NonlinearModel, SpeedOptions
 
 __all__ = ["generate_speed_c", "is_speed_model", "speed_generation_meta"]
 
@@ -162,6 +162,21 @@ def speed_generation_meta(
     UnsupportedFormulationError
         On a model the generator does not handle (a state without process noise).
     """
+    return _generation_meta(
+        model, prefix=prefix, float32=float32, i_max=i_max, u_max=u_max, options=options
+    )[0]
+
+
+def _generation_meta(
+    model,
+    *,
+    prefix: str = "mhe",
+    float32: bool = False,
+    i_max: float | None = None,
+    u_max: float | None = None,
+    options: SpeedOptions | None = None,
+) -> tuple[dict, NonlinearModel | None]:
+    """:func:`speed_generation_meta` and the start-up model (built once, for the key too)."""
     _check_model(model)
     m = model.motor
     i_def, u_def = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
@@ -199,7 +214,7 @@ def speed_generation_meta(
         **opt.as_dict(),
         "mhe_qp_version": __version__,
         "functions_sha256": hashlib.sha256(steps.encode() + src).hexdigest(),
-    }
+    }, su
 
 
 def _command(meta: dict) -> str:
@@ -352,7 +367,7 @@ def generate_speed_c(
     InvalidParameterError
         On a bad prefix or option.
     """
-    meta = speed_generation_meta(
+    meta, su_model = _generation_meta(
         model,
         prefix=prefix,
         float32=float32,
@@ -363,7 +378,6 @@ def generate_speed_c(
     out = Path(out_dir)
     check_output_dir(out, overwrite=overwrite)
     fns = kernel_functions(model, prefix, joseph=float32)  # see kernel_functions
-    _, su_model = (SpeedOptions() if options is None else options).for_model(model)
     fns_su = None if su_model is None else kernel_functions(su_model, prefix, joseph=float32)
     real = "float" if float32 else "double"
     key = options_key(meta)
