@@ -17,8 +17,10 @@ from mhe_qp.estimators.formulation import CasadiQpFormulation, QpFormulation, Wi
 from mhe_qp.model.discrete import discretise, discretise_sx
 from mhe_qp.model.motor import MotorParams, omega_e_to_rpm, rpm_to_omega_e
 from mhe_qp.qp import Ccs, Qp, QpKind, Solution, Status
+from mhe_qp.version import VERSION
 
-__version__ = "0.1.0"
+#: The same string as :data:`mhe_qp.version.VERSION` (import that one inside the project).
+__version__ = VERSION
 
 __all__ = [
     "CasadiQpFormulation",

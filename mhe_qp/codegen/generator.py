@@ -40,7 +40,6 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from mhe_qp import __version__
 from mhe_qp.codegen import abi, cortex_m, riccati
 from mhe_qp.codegen.affine import affine_map, affine_rows, ccs, ccs_index
 from mhe_qp.codegen.arguments import omega_max
@@ -63,6 +62,7 @@ from mhe_qp.estimators.config import DEFAULT_TS, EstimatorConfig, PllConfig
 from mhe_qp.estimators.formulation import QpFormulation
 from mhe_qp.model.discrete import discretise_sx
 from mhe_qp.model.motor import rpm_to_omega_e
+from mhe_qp.version import VERSION
 
 __all__ = [
     "KKT_KERNELS",
@@ -406,7 +406,7 @@ def _template_subs(
     return {
         "prefix": prefix,
         "PREFIX": PREFIX,
-        "version": __version__,
+        "version": VERSION,
         "casadi_version": ca.__version__,
         "key": key,
         "command": command or options_command(meta),

@@ -18,7 +18,6 @@ import casadi as ca
 import jinja2
 import numpy as np
 
-from mhe_qp import __version__
 from mhe_qp.codegen.c_names import check_prefix, comment_text
 from mhe_qp.codegen.c_text import float_math, silence_unused, strip_null_tests
 from mhe_qp.codegen.errors import CodegenError
@@ -28,6 +27,7 @@ from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimators.config import PllConfig
 from mhe_qp.estimators.formulation import QpFormulation
 from mhe_qp.model.bounds import plausible_limits
+from mhe_qp.version import VERSION
 
 __all__ = [
     "KKT_KERNELS",
@@ -245,7 +245,7 @@ def generation_meta(
         "i_max": limits["i_max"],
         "u_max": limits["u_max"],
         "kkt": kkt,
-        "mhe_qp_version": __version__,
+        "mhe_qp_version": VERSION,
         # the formulation's mathematics itself, so that an edited formulation or model never
         # gets a stale library from the cache (the options alone do not change)
         "functions_sha256": hashlib.sha256(
