@@ -16,7 +16,9 @@ Discretisation: the voltage held over T_s, the speed frozen, RK4 with ``substeps
 on (i_α, i_β, θ); the Jacobian F of that step by forward differences. Timing (DESIGN §5):
 :meth:`EkfSalient.step` at t_k takes i_k and u_{k−1}. Status: 1 on the first call after
 :meth:`EkfSalient.reset` (the currents are taken from the measurement), 0 valid, −1 a
-non-finite input (the state is untouched and the last estimate returned).
+non-finite or implausible input (a current component beyond ``i_max`` or a voltage beyond
+``u_max``, by default :func:`mhe_qp.model.bounds.plausible_limits` of the motor, as the surface
+EKF): the state is untouched and the last estimate returned.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import numpy as np
 
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.model.angles import wrap_angle
+from mhe_qp.model.bounds import plausible_limits
 from mhe_qp.model.motor import MotorParams
 
 __all__ = ["SALIENT_Q_DIAG", "EkfSalient"]
@@ -57,11 +60,15 @@ class EkfSalient:
         Initial covariance.
     substeps : int
         RK4 sub-steps per period (>= 1).
+    i_max, u_max : float, optional
+        Largest plausible |i_α|, |i_β| (A) and |u_α|, |u_β| (V); a sample beyond them is
+        refused like a NaN. Default :func:`mhe_qp.model.bounds.plausible_limits` of ``motor``.
 
     Raises
     ------
     InvalidParameterError
-        On a covariance that is not four positive numbers, r_var <= 0 or substeps < 1.
+        On a covariance that is not four positive numbers, r_var <= 0, substeps < 1, or an
+        ``i_max``/``u_max`` that is not a positive number.
     """
 
     def __init__(
@@ -73,6 +80,8 @@ class EkfSalient:
         r_var: float = 0.01,
         p0_diag: Sequence[float] = (0.1, 0.1, 200.0, 10.0),
         substeps: int = 2,
+        i_max: float | None = None,
+        u_max: float | None = None,
     ) -> None:
         for name, v in (("q_diag", q_diag), ("p0_diag", p0_diag)):
             if len(v) != 4 or not all(math.isfinite(x) and x > 0 for x in v):
@@ -80,6 +89,13 @@ class EkfSalient:
         if not (r_var > 0 and int(substeps) >= 1):
             raise InvalidParameterError(
                 f"r_var must be > 0 (A²) and substeps >= 1, got {r_var}, {substeps}"
+            )
+        i_lim, u_lim = plausible_limits(motor.R, motor.psi_f, motor.pole_pairs, motor.rated_rpm)
+        self.i_max = float(i_lim if i_max is None else i_max)
+        self.u_max = float(u_lim if u_max is None else u_max)
+        if not (self.i_max > 0 and self.u_max > 0):
+            raise InvalidParameterError(
+                f"i_max (A) and u_max (V) must be positive, got {i_max!r}, {u_max!r}"
             )
         self.motor, self.ts, self.substeps = motor, float(ts), int(substeps)
         self.R, self.Ld, self.Lq, self.psi = motor.R, motor.Ld, motor.Lq, motor.psi_f
@@ -155,7 +171,9 @@ class EkfSalient:
         """Take i_k (A) and u_{k−1} (V); return (θ̂_e rad, ω̂_e rad/s, status)."""
         ia, ib = float(i_ab[0]), float(i_ab[1])
         ua, ub = float(u_ab_prev[0]), float(u_ab_prev[1])
-        if not all(math.isfinite(v) for v in (ia, ib, ua, ub)):
+        if not all(math.isfinite(v) for v in (ia, ib, ua, ub)) or (
+            max(abs(ia), abs(ib)) > self.i_max or max(abs(ua), abs(ub)) > self.u_max
+        ):
             return self.theta_e, self.omega_e, -1
         if not self.started:
             self.x[0], self.x[1] = ia, ib

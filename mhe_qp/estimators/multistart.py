@@ -4,7 +4,8 @@ A back-EMF estimator started more than about 90° from the true angle can lock o
 mirror solution and stay there (measured for the active-flux EKF: 155° rms when started 2 rad
 off). :class:`MultiStart` runs ``n`` copies started at θ0 + 2πj/n for ``samples`` samples, sums
 each copy's squared Mahalanobis innovation (``nu2``) over that time, and from then on runs
-only the copy with the smallest sum. Meanwhile it returns the copy that is best so far.
+only the copy with the smallest sum. Meanwhile it returns the copy that is best so far, with
+status 1 (converging), or −1 for a sample every copy refused (not counted towards the choice).
 """
 
 from __future__ import annotations
@@ -75,6 +76,9 @@ class MultiStart:
         if self.chosen is not None:
             return self.chosen.step(i_ab, u_ab_prev)
         out = [c.step(i_ab, u_ab_prev) for c in self.copies]
+        if all(o[2] < 0 for o in out):  # a refused sample: nothing counted, the best so far
+            th, w, _ = out[min(range(len(out)), key=self.score.__getitem__)]
+            return th, w, -1
         self.k += 1
         if self.k > self.skip:
             for j, c in enumerate(self.copies):
