@@ -263,6 +263,131 @@ def ldl_lines(
     return _ldl(S, rhs, out, "c", const)
 
 
+def _sym_entries(M: ca.SX, ent: _Entries) -> list[str | None]:
+    """The packed upper triangle of the symmetric NX × NX block ``M`` as C entries."""
+    return [ent.entry(M[a, b]) for a in range(NX) for b in range(a, NX)]
+
+
+def _one(c: str, lit) -> str:
+    """A C entry as a value: the literal 1 for ``'one'``."""
+    return lit(1.0) if c == "one" else c
+
+
+def _adds(M: ca.SX, ent: _Entries, target: str, lit) -> list[str]:
+    """``target[k] += M_k;`` for each nonzero packed entry of ``M``."""
+    return [
+        f"{target}[{k}] += {_one(c, lit)};"
+        for k, c in enumerate(_sym_entries(M, ent))
+        if c is not None
+    ]
+
+
+def _cost_lines(st: Stages, lit, q_ref, qm: _Entries) -> dict[str, list[str]]:
+    """The stage-cost additions, the terminal cost and the linear cost of stage ``i``.
+
+    Returns ``ric_add`` (Q_1..Q_{N−1}, one set of literals: they must agree), ``ric_add0``
+    (Q_0), ``ric_term`` (P = Q_N, p = q_N) and ``q_lines`` (p += q_i in the stage loop).
+    """
+    N = st.horizon
+    mid = [st.Q[i] for i in range(1, N)]
+    same = all(_equal_const(M, mid[0]) for M in mid) if mid else True
+    if not same:
+        raise RiccatiStructureError("the stage costs Q_1..Q_(N-1) differ; not supported")
+    ric_add = _adds(mid[0], qm, "P", lit) if mid else []
+    ric_add0 = _adds(st.Q[0], qm, "P", lit)
+    ric_term = [
+        f"P[{k}] = {'0' if c is None else _one(c, lit)};"
+        for k, c in enumerate(_sym_entries(st.Q[N], qm))
+    ]
+    ric_term += [f"p[{j}] = {q_ref(st.x_index[N][j]) or '0'};" for j in range(NX)]
+    # linear cost of stage i: q_z at z = 4 i + j (the loop's i)
+    q_lines = []
+    for j in range(NX):
+        refs = [q_ref(st.x_index[i][j]) for i in range(N)]
+        if any(r is not None for r in refs):
+            q_lines.append(f"p[{j}] += s->q[{NX} * i + {j}];")
+    return {"ric_add": ric_add, "ric_add0": ric_add0, "ric_term": ric_term, "q_lines": q_lines}
+
+
+def _xi_lines(st: Stages, lit, q_ref) -> list[str]:
+    """The elimination of ξ_i in the stage update: K_i, k_i, P ← P − P K_i, p ← p − P k_i."""
+    N = st.horizon
+    rm = _Entries(lit, "Rm")
+    R_e = _sym_entries(st.R[0], rm)
+    if not all(_equal_const(M, st.R[0]) for M in st.R):
+        raise RiccatiStructureError("the noise costs R_i differ between stages")
+    if rm.exprs:
+        raise RiccatiStructureError("the noise cost R depends on the window data")
+    r_any = any(q_ref(st.xi_index[i][j]) is not None for i in range(N) for j in range(NX))
+    S = [f"P[{k}]" if c is None else f"(P[{k}] + {_one(c, lit)})" for k, c in enumerate(R_e)]
+    rr = [
+        f"p[{j}] + s->q[{NX * (N + 1)} + {NX} * i + {j}]" if r_any else f"p[{j}]" for j in range(NX)
+    ]
+    Pcol = [[f"P[{_u(r, c)}]" for r in range(NX)] for c in range(NX)]
+    Kc = [[f"K[{NX * r + c}]" for r in range(NX)] for c in range(NX)]  # K row-major
+    kk = [f"k[{r}]" for r in range(NX)]
+    lines = [f"real_t *K = s->ric_K[i], *k = s->ric_k[i], Pt[{NX * (NX + 1) // 2}];"]
+    lines += _ldl(S, [*Pcol, rr], [*Kc, kk], "x")
+    # P ← P − P K, p ← p − P k (P K is symmetric: P S⁻¹ P)
+    for a in range(NX):
+        for b in range(a, NX):
+            acc = " + ".join(f"P[{_u(a, c)}] * K[{NX * c + b}]" for c in range(NX))
+            lines.append(f"Pt[{_u(a, b)}] = P[{_u(a, b)}] - ({acc});")
+    for a in range(NX):
+        acc = " + ".join(f"P[{_u(a, c)}] * k[{c}]" for c in range(NX))
+        lines.append(f"p[{a}] -= {acc};")
+    for t in range(NX * (NX + 1) // 2):
+        lines.append(f"P[{t}] = Pt[{t}];")
+    return lines
+
+
+def _push_lines(A: list[list[str | None]], b_nz: list[int]) -> list[str]:
+    """The cost-to-go pushed through the dynamics: P ← A_dᵀ P A_d, p ← A_dᵀ(P b_i + p)."""
+    lines = []
+    # t = P b + p
+    for r in range(NX):
+        terms = [f"P[{_u(r, j)}] * s->l[{NX} * i + {j}]" for j in b_nz]
+        lines.append(f"real_t t{r} = " + _sum([f"p[{r}]", *terms]) + ";")
+    # T = P A (columns with a nonzero of A)
+    for r in range(NX):
+        for c in range(NX):
+            terms = [_mul(_coef(A[k][c]), f"P[{_u(r, k)}]") for k in range(NX) if A[k][c]]
+            # read below for P[a, c], a ≤ c, when A[r][a] ≠ 0
+            if terms and any(A[r][a] for a in range(c + 1)):
+                lines.append(f"real_t T{r}{c} = {_sum(terms)};")
+    # P = Aᵀ T (upper), p = Aᵀ t
+    for a in range(NX):
+        for b in range(a, NX):
+            col_b = any(A[k][b] for k in range(NX))
+            terms = [_mul(_coef(A[k][a]), f"T{k}{b}") for k in range(NX) if A[k][a] and col_b]
+            lines.append(f"P[{_u(a, b)}] = {_sum(terms)};")
+    for a in range(NX):
+        terms = [_mul(_coef(A[k][a]), f"t{k}") for k in range(NX) if A[k][a]]
+        lines.append(f"p[{a}] = {_sum(terms)};")
+    return lines
+
+
+def _forward_lines(st: Stages, A: list[list[str | None]], b_nz: list[int]) -> list[str]:
+    """The forward pass of stage ``i``: v = A_d x + b_i (+ ξ_i), z's x_{i+1} (and ξ_i)."""
+    N = st.horizon
+    fwd = []
+    for j in range(NX):
+        terms = [_mul(_coef(A[j][c]), f"x[{c}]") for c in range(NX) if A[j][c]]
+        if j in b_nz:
+            terms.append(f"s->l[{NX} * i + {j}]")
+        fwd.append(f"v[{j}] = {_sum(terms)};")
+    if st.with_xi:
+        for j in range(NX):
+            acc = " + ".join(f"s->ric_K[i][{NX * j + c}] * v[{c}]" for c in range(NX))
+            fwd.append(f"xi[{j}] = -({acc} + s->ric_k[i][{j}]);")
+            fwd.append(f"z[{NX * (N + 1)} + {NX} * i + {j}] = xi[{j}];")
+        for j in range(NX):  # after every ξ row has read v
+            fwd.append(f"v[{j}] += xi[{j}];")
+    for j in range(NX):
+        fwd.append(f"z[{NX} * (i + 1) + {j}] = v[{j}];")
+    return fwd
+
+
 def riccati_code(st: Stages, lit, q_ref, l_ref) -> tuple[dict, list]:
     """C of the Riccati solve of :class:`Stages`.
 
@@ -288,119 +413,24 @@ def riccati_code(st: Stages, lit, q_ref, l_ref) -> tuple[dict, list]:
     ad = _Entries(lit, "Ad")
     A = [[ad.entry(st.A_d[r, c]) for c in range(NX)] for r in range(NX)]
     qm = _Entries(lit, "Qm")
-
-    def sym_entries(M: ca.SX, ent: _Entries) -> list[str | None]:
-        return [ent.entry(M[a, b]) for a in range(NX) for b in range(a, NX)]
-
-    def adds(M: ca.SX, ent: _Entries, target: str) -> list[str]:
-        out = []
-        for k, c in enumerate(sym_entries(M, ent)):
-            if c is None:
-                continue
-            out.append(f"{target}[{k}] += {lit(1.0) if c == 'one' else c};")
-        return out
-
-    # the stage cost Q_i: one set of literals when stages 1..N−1 agree, else per stage
-    mid = [st.Q[i] for i in range(1, N)]
-    same = all(_equal_const(M, mid[0]) for M in mid) if mid else True
-    if not same:
-        raise RiccatiStructureError("the stage costs Q_1..Q_(N-1) differ; not supported")
-    ric_add = adds(mid[0], qm, "P") if mid else []
-    ric_add0 = adds(st.Q[0], qm, "P")
-    ric_term = []
-    for k, c in enumerate(sym_entries(st.Q[N], qm)):
-        ric_term.append(f"P[{k}] = {'0' if c is None else (lit(1.0) if c == 'one' else c)};")
-    ric_term += [f"p[{j}] = {q_ref(st.x_index[N][j]) or '0'};" for j in range(NX)]
-    # linear cost of stage i: q_z at z = 4 i + j (the loop's i)
-    q_lines = []
-    for j in range(NX):
-        refs = [q_ref(st.x_index[i][j]) for i in range(N)]
-        if any(r is not None for r in refs):
-            q_lines.append(f"p[{j}] += s->q[{NX} * i + {j}];")
+    cost = _cost_lines(st, lit, q_ref, qm)
     # b_i: the constraint rows 4 i + j; a row that is zero in every stage is skipped
     b_nz = [j for j in range(NX) if any(l_ref(NX * i + j) is not None for i in range(N))]
-
-    lines: list[str] = []
-    if st.with_xi:
-        rm = _Entries(lit, "Rm")
-        R_e = sym_entries(st.R[0], rm)
-        if not all(_equal_const(M, st.R[0]) for M in st.R):
-            raise RiccatiStructureError("the noise costs R_i differ between stages")
-        if rm.exprs:
-            raise RiccatiStructureError("the noise cost R depends on the window data")
-        r_any = any(q_ref(st.xi_index[i][j]) is not None for i in range(N) for j in range(NX))
-        S = []
-        for k, c in enumerate(R_e):
-            S.append(f"P[{k}]" if c is None else f"(P[{k}] + {lit(1.0) if c == 'one' else c})")
-        rr = [
-            f"p[{j}] + s->q[{NX * (N + 1)} + {NX} * i + {j}]" if r_any else f"p[{j}]"
-            for j in range(NX)
-        ]
-        Pcol = [[f"P[{_u(r, c)}]" for r in range(NX)] for c in range(NX)]
-        Kc = [[f"K[{NX * r + c}]" for r in range(NX)] for c in range(NX)]  # K row-major
-        kk = [f"k[{r}]" for r in range(NX)]
-        lines.append(f"real_t *K = s->ric_K[i], *k = s->ric_k[i], Pt[{NX * (NX + 1) // 2}];")
-        lines += _ldl(S, [*Pcol, rr], [*Kc, kk], "x")
-        # P ← P − P K, p ← p − P k (P K is symmetric: P S⁻¹ P)
-        for a in range(NX):
-            for b in range(a, NX):
-                acc = " + ".join(f"P[{_u(a, c)}] * K[{NX * c + b}]" for c in range(NX))
-                lines.append(f"Pt[{_u(a, b)}] = P[{_u(a, b)}] - ({acc});")
-        for a in range(NX):
-            acc = " + ".join(f"P[{_u(a, c)}] * k[{c}]" for c in range(NX))
-            lines.append(f"p[{a}] -= {acc};")
-        for t in range(NX * (NX + 1) // 2):
-            lines.append(f"P[{t}] = Pt[{t}];")
-    # t = P b + p
-    for r in range(NX):
-        terms = [f"P[{_u(r, j)}] * s->l[{NX} * i + {j}]" for j in b_nz]
-        lines.append(f"real_t t{r} = " + _sum([f"p[{r}]", *terms]) + ";")
-    # T = P A (columns with a nonzero of A)
-    for r in range(NX):
-        for c in range(NX):
-            terms = [_mul(_coef(A[k][c]), f"P[{_u(r, k)}]") for k in range(NX) if A[k][c]]
-            # read below for P[a, c], a ≤ c, when A[r][a] ≠ 0
-            if terms and any(A[r][a] for a in range(c + 1)):
-                lines.append(f"real_t T{r}{c} = {_sum(terms)};")
-    # P = Aᵀ T (upper), p = Aᵀ t
-    for a in range(NX):
-        for b in range(a, NX):
-            col_b = any(A[k][b] for k in range(NX))
-            terms = [_mul(_coef(A[k][a]), f"T{k}{b}") for k in range(NX) if A[k][a] and col_b]
-            lines.append(f"P[{_u(a, b)}] = {_sum(terms)};")
-    for a in range(NX):
-        terms = [_mul(_coef(A[k][a]), f"t{k}") for k in range(NX) if A[k][a]]
-        lines.append(f"p[{a}] = {_sum(terms)};")
-    lines += q_lines
-
+    lines = _xi_lines(st, lit, q_ref) if st.with_xi else []
+    lines += _push_lines(A, b_nz)
+    lines += cost["q_lines"]
     # x_0 = −P⁻¹ p
     x0 = [f"z[{st.x_index[0][j]}]" for j in range(NX)]
     final = _ldl(
         [f"P[{k}]" for k in range(NX * (NX + 1) // 2)], [[f"-p[{j}]" for j in range(NX)]], [x0], "f"
     )
-    # forward pass
-    fwd = []
-    for j in range(NX):
-        terms = [_mul(_coef(A[j][c]), f"x[{c}]") for c in range(NX) if A[j][c]]
-        if j in b_nz:
-            terms.append(f"s->l[{NX} * i + {j}]")
-        fwd.append(f"v[{j}] = {_sum(terms)};")
-    if st.with_xi:
-        for j in range(NX):
-            acc = " + ".join(f"s->ric_K[i][{NX * j + c}] * v[{c}]" for c in range(NX))
-            fwd.append(f"xi[{j}] = -({acc} + s->ric_k[i][{j}]);")
-            fwd.append(f"z[{NX * (N + 1)} + {NX} * i + {j}] = xi[{j}];")
-        for j in range(NX):  # after every ξ row has read v
-            fwd.append(f"v[{j}] += xi[{j}];")
-    for j in range(NX):
-        fwd.append(f"z[{NX} * (i + 1) + {j}] = v[{j}];")
     solve = {
         "ric_stage": lines,
-        "ric_term": ric_term,
-        "ric_add": ric_add,
-        "ric_add0": ric_add0,
+        "ric_term": cost["ric_term"],
+        "ric_add": cost["ric_add"],
+        "ric_add0": cost["ric_add0"],
         "ric_final": final,
-        "ric_fwd": fwd,
+        "ric_fwd": _forward_lines(st, A, b_nz),
         "ric_xi": st.with_xi,
     }
     exprs = [(name, ent.exprs) for name, ent in (("Ad", ad), ("Qm", qm)) if ent.exprs]
