@@ -7,15 +7,9 @@ package's prefix); :data:`OSQP_HARNESS` times OSQP's generated ``osqp_update_dat
 
 __all__ = ["HOST_HARNESS", "OSQP_HARNESS"]
 
-#: Harness of the generated estimator (``time CALLS STREAM`` or ``count STEPS STREAM``).
-HOST_HARNESS = r"""
-#define _POSIX_C_SOURCE 199309L
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-#include <time.h>
-#include "PFX.h"
-
+#: The helpers both harnesses share: ``cmp`` orders doubles for ``qsort``, ``now_ns`` reads
+#: the monotonic clock (ns).
+_TIMING = r"""
 static int cmp(const void *a, const void *b)
 {
     double x = *(const double *)a, y = *(const double *)b;
@@ -28,7 +22,20 @@ static double now_ns(void)
     clock_gettime(CLOCK_MONOTONIC, &t);
     return (double)t.tv_sec * 1e9 + (double)t.tv_nsec;
 }
+"""
 
+#: Harness of the generated estimator (``time CALLS STREAM`` or ``count STEPS STREAM``).
+HOST_HARNESS = (
+    r"""
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include "PFX.h"
+"""
+    + _TIMING
+    + r"""
 int main(int argc, char **argv)
 {
     long n, m, k, bad = 0;
@@ -92,29 +99,20 @@ int main(int argc, char **argv)
     return 0;
 }
 """
+)
 
 #: Harness of OSQP's generated C (``CALLS WINDOWS N_Z M``).
-OSQP_HARNESS = r"""
+OSQP_HARNESS = (
+    r"""
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
 #include <stdlib.h>
 #include <time.h>
 #include "osqp.h"
 #include "bq_workspace.h"
-
-static int cmp(const void *a, const void *b)
-{
-    double x = *(const double *)a, y = *(const double *)b;
-    return (x > y) - (x < y);
-}
-
-static double now_ns(void)
-{
-    struct timespec t;
-    clock_gettime(CLOCK_MONOTONIC, &t);
-    return (double)t.tv_sec * 1e9 + (double)t.tv_nsec;
-}
-
+"""
+    + _TIMING
+    + r"""
 int main(int argc, char **argv)
 {
     long n = atol(argv[1]), nz = atol(argv[3]), m = atol(argv[4]), w, k, iters = 0, bad = 0;
@@ -149,3 +147,4 @@ int main(int argc, char **argv)
     return 0;
 }
 """
+)
