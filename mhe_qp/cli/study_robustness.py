@@ -7,6 +7,14 @@ from pathlib import Path
 
 import typer
 
+from mhe_qp.cli._folders import (
+    PLOTS_OPTION,
+    PROGRESS_OPTION,
+    SCHEDULER_OPTION,
+    SHOW_SPEC_OPTION,
+    run_with_progress,
+)
+
 __all__ = ["register"]
 
 _HELP = """Monte Carlo robustness study: randomised drive logs, every estimator on each.
@@ -24,96 +32,74 @@ run is one Parquet file in OUT/runs, a rerun resumes. Then a table per estimator
 three PNG plots. --quick: 40 runs (CI)."""
 
 
+_SPEC = typer.Argument(None, metavar="[SPEC.toml]", help="Study spec.")
+_OUT = typer.Option(Path("robustness_study"), "--out", "-o", help="Results folder.")
+_QUICK = typer.Option(False, "--quick", help="40 short runs of one build (CI).")
+_WORKERS = typer.Option(
+    min(os.cpu_count() or 1, 2), "--workers", help="Local Dask workers (0: no Dask)."
+)
+_FORCE = typer.Option(
+    False, "--force", help="Move a foreign OUT's contents aside instead of refusing."
+)
+_FINISHED_ONLY = typer.Option(
+    False,
+    "--finished-only",
+    help="Run nothing: the summary, plots and tables of the runs OUT holds (of the spec "
+    "its spec.json records, SPEC and --quick ignored), with how many of that spec's "
+    "runs they are.",
+)
+
+
+def robustness(
+    spec_path: Path | None = _SPEC,
+    out: Path = _OUT,
+    quick: bool = _QUICK,
+    workers: int = _WORKERS,
+    scheduler: str | None = SCHEDULER_OPTION,
+    plots: bool = PLOTS_OPTION,
+    show_spec: bool = SHOW_SPEC_OPTION,
+    force: bool = _FORCE,
+    progress: bool = PROGRESS_OPTION,
+    finished_only: bool = _FINISHED_ONLY,
+) -> None:
+    import time
+
+    from mhe_qp.studies.robustness import DEFAULT_SPEC, load_spec, run_study, spec_document
+    from mhe_qp.studies.robustness_summary import plot_files, write_summary
+    from mhe_qp.studies.robustness_table import print_tables
+    from mhe_qp.studies.sweep import check_workers
+
+    if show_spec:
+        typer.echo(DEFAULT_SPEC, nl=False)
+        return
+    check_workers(workers)
+    spec, ests = load_spec(spec_path, quick=quick)
+    if finished_only:
+        _finished_only(out, plots)
+        return
+    t0 = time.perf_counter()
+    kwargs = {"workers": workers, "scheduler": scheduler, "force": force}
+    res = run_with_progress(
+        "robustness", lambda **kw: run_study(spec, ests, out, **kwargs, **kw), show=progress
+    )
+    wall = time.perf_counter() - t0
+    rows = res.rows
+    paths = [write_summary(rows, out, spec_document(spec, ests))]
+    if plots:
+        paths += plot_files(rows, out)
+    print_tables(rows, title=f"mhe-qp study robustness: {res.tasks} runs (seed {spec.seed})")
+    rate = f"{60 * res.ran / wall:.0f} runs/min" if res.ran and wall > 0 else "nothing to run"
+    where = scheduler or (f"{workers} local workers" if workers else "in process")
+    typer.echo(
+        f"{res.ran} runs done now, {res.done_before} already finished; {wall:.1f} s "
+        f"({rate}, {where}, compiling included)"
+    )
+    typer.echo(f"wrote {out / 'runs'}/ ({res.tasks} files), " + ", ".join(map(str, paths)))
+
+
 def register(study: typer.Typer) -> None:
     """Add ``robustness`` to the ``study`` command group."""
-
-    @study.command("robustness", help=_HELP)
-    def robustness(
-        spec_path: Path | None = typer.Argument(None, metavar="[SPEC.toml]", help="Study spec."),
-        out: Path = typer.Option(Path("robustness_study"), "--out", "-o", help="Results folder."),
-        quick: bool = typer.Option(False, "--quick", help="40 short runs of one build (CI)."),
-        workers: int = typer.Option(
-            min(os.cpu_count() or 1, 2), "--workers", help="Local Dask workers (0: no Dask)."
-        ),
-        scheduler: str | None = typer.Option(
-            None, "--scheduler", help="A running Dask scheduler, tcp://HOST:PORT."
-        ),
-        plots: bool = typer.Option(True, "--plots/--no-plots", help="Write the PNG plots."),
-        show_spec: bool = typer.Option(False, "--show-spec", help="Print the built-in spec."),
-        force: bool = typer.Option(
-            False, "--force", help="Move a foreign OUT's contents aside instead of refusing."
-        ),
-        progress: bool = typer.Option(
-            True, "--progress/--no-progress", help="Progress bar on stderr."
-        ),
-        finished_only: bool = typer.Option(
-            False,
-            "--finished-only",
-            help="Run nothing: the summary, plots and tables of the runs OUT holds (of the spec "
-            "its spec.json records, SPEC and --quick ignored), with how many of that spec's "
-            "runs they are.",
-        ),
-    ) -> None:
-        import time
-
-        from rich.console import Console
-
-        from mhe_qp.studies.robustness import DEFAULT_SPEC, load_spec, run_study, spec_document
-        from mhe_qp.studies.robustness_summary import plot_files, write_summary
-        from mhe_qp.studies.sweep import check_workers
-
-        if show_spec:
-            typer.echo(DEFAULT_SPEC, nl=False)
-            return
-        check_workers(workers)
-        spec, ests = load_spec(spec_path, quick=quick)
-        if finished_only:
-            _finished_only(out, plots)
-            return
-        err = Console(stderr=True)
-        t0 = time.perf_counter()
-        kwargs = {"workers": workers, "scheduler": scheduler, "force": force}
-        if progress and err.is_terminal:
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            with Progress(
-                TextColumn("[bold]robustness"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TimeElapsedColumn(),
-                TimeRemainingColumn(),
-                console=err,
-                transient=True,
-            ) as bar:
-                task = bar.add_task("runs", total=None)
-                res = run_study(
-                    spec, ests, out, **kwargs,
-                    on_done=lambda d, n: bar.update(task, completed=d, total=n),
-                )  # fmt: skip
-        else:
-            res = run_study(spec, ests, out, **kwargs)
-        wall = time.perf_counter() - t0
-        rows = res.rows
-        paths = [write_summary(rows, out, spec_document(spec, ests))]
-        if plots:
-            paths += plot_files(rows, out)
-        from mhe_qp.studies.robustness_table import print_tables
-
-        print_tables(rows, title=f"mhe-qp study robustness: {res.tasks} runs (seed {spec.seed})")
-        rate = f"{60 * res.ran / wall:.0f} runs/min" if res.ran and wall > 0 else "nothing to run"
-        where = scheduler or (f"{workers} local workers" if workers else "in process")
-        typer.echo(
-            f"{res.ran} runs done now, {res.done_before} already finished; {wall:.1f} s "
-            f"({rate}, {where}, compiling included)"
-        )
-        typer.echo(f"wrote {out / 'runs'}/ ({res.tasks} files), " + ", ".join(map(str, paths)))
+    study.command("robustness", help=_HELP)(robustness)
 
 
 def _finished_only(out: Path, plots: bool) -> None:
