@@ -73,25 +73,24 @@ from __future__ import annotations
 
 import copy
 import math
-import numbers
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, replace
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimators.config import DEFAULT_DISCRETISATION, DEFAULT_TS, MheConfig, NonlinearConfig
 from mhe_qp.estimators.formulation import check_positive
-from mhe_qp.estimators.inverter_model import excitation
+from mhe_qp.estimators.speed_arrival import PSI_HOLD_SCALE, ArrivalUpdates
+from mhe_qp.estimators.speed_options import SpeedOptions
+from mhe_qp.estimators.speed_qp import NonlinearModel, QpLayout, model_dynamics, window_qp
 from mhe_qp.estimators.trust import TrustMonitor, speed_trust_settings
 from mhe_qp.model.angles import wrap_angle
 from mhe_qp.model.bounds import plausible_limits
 from mhe_qp.model.motor import MotorParams
-from mhe_qp.qp import Ccs, Qp
 from mhe_qp.solvers import SolverSettings, get_backend, solve
 
 __all__ = [
+    "PSI_HOLD_SCALE",
     "STATUS_INVALID_INPUT",
     "STATUS_SOLVER_FAILED",
     "NonlinearModel",
@@ -103,292 +102,11 @@ __all__ = [
 STATUS_INVALID_INPUT = -1
 STATUS_SOLVER_FAILED = -2
 _TWO_PI = 2.0 * math.pi
-#: Variance of ψ_f while it is held, relative to its prior's (``psi_hold``): small enough that
-#: the window cannot move ψ_f either (with the prior's own variance, an ungated N = 10 window
-#: diverged on bench-c's start-up), large enough for the window QP's prior weight.
-PSI_HOLD_SCALE = 1e-6
 
 _MHE, _NL = MheConfig(), NonlinearConfig()  # the defaults live in mhe_qp.estimators.config
 
 
-def _count(name: str, value: object, least: int) -> int:
-    """``value`` as int if it is an integer (NumPy's too; not a bool) >= ``least``, else raise."""
-    if isinstance(value, bool) or not (isinstance(value, numbers.Integral) and value >= least):
-        raise InvalidParameterError(f"{name} must be an integer >= {least}, got {value!r}")
-    return int(value)
-
-
-@dataclass(frozen=True)
-class SpeedOptions:
-    """The speed-state MHE's options beyond its model, shared by Python and the generated C.
-
-    :class:`SpeedStateMhe` takes them as keyword arguments and the C generator
-    (:func:`mhe_qp.codegen.speed_mhe.generate_speed_c`, :func:`mhe_qp.codegen.make_c_estimator`)
-    as this object; :func:`mhe_qp.estimators.factory.speed_options` makes it from ``[nonlinear]``.
-    They
-    are checked here, once.
-
-    Parameters
-    ----------
-    gate : float or None
-        Innovation gate (Mahalanobis distance), None = none (see :class:`SpeedStateMhe`).
-    gate_max_skips : int
-        Consecutive rejections after which the next sample is used anyway.
-    iterations : int
-        Gauss–Newton iterations per sample (1: the real-time iteration).
-    psi_hold : int
-        Samples ψ_f is held after a reset (needs the ψ_f state).
-    mirror_start : int
-        Samples the mirror start (θ0 + π, −ω0) runs at most beside the first (needs the gate).
-    mirror_margin : float
-        Lead of one start's score (Σ min(d², gate²)) over the other's at which the pick is
-        made before ``mirror_start`` samples (0: only at the end; 0 without a mirror start).
-    startup : int
-        Samples after a reset that run on the model's :meth:`startup_variant` (the speed a
-        random walk, no torque coupling), 0 = none.
-    startup_q_omega : float
-        The start-up model's q_ω ((rad/s)² per step), > 0 with a start-up (0 without one).
-
-    Raises
-    ------
-    InvalidParameterError
-        On a value out of range, or a mirror start without the gate.
-    """
-
-    gate: float | None = None
-    gate_max_skips: int = _NL.gate_max_skips
-    iterations: int = _NL.iterations
-    psi_hold: int = 0
-    mirror_start: int = 0
-    mirror_margin: float = 0.0
-    startup: int = 0
-    startup_q_omega: float = _NL.startup_q_omega
-
-    def __post_init__(self) -> None:
-        if self.gate is not None:
-            object.__setattr__(self, "gate", check_positive("gate", self.gate))
-        for name, least in (("gate_max_skips", 1), ("iterations", 1), ("psi_hold", 0),
-                            ("mirror_start", 0), ("startup", 0)):  # fmt: skip
-            object.__setattr__(self, name, _count(name, getattr(self, name), least))
-        m = self.mirror_margin
-        if isinstance(m, bool) or not (isinstance(m, numbers.Real) and math.isfinite(m) and m >= 0):
-            raise InvalidParameterError(f"mirror_margin must be a finite number >= 0, got {m!r}")
-        # no mirror start, no margin: one meaning, one cache key
-        object.__setattr__(self, "mirror_margin", float(m) if self.mirror_start else 0.0)
-        q = self.startup_q_omega
-        if isinstance(q, bool) or not (isinstance(q, numbers.Real) and math.isfinite(q) and q >= 0):
-            raise InvalidParameterError(f"startup_q_omega must be a finite number >= 0, got {q!r}")
-        if self.startup:
-            q = check_positive("startup_q_omega", q)
-        # no start-up, no q_ω: one meaning, one cache key
-        object.__setattr__(self, "startup_q_omega", float(q) if self.startup else 0.0)
-        if self.mirror_start and self.gate is None:
-            raise InvalidParameterError(
-                "mirror_start scores the starts by the gate's d²: give gate"
-            )
-
-    def check_model(self, flux_state: bool) -> None:
-        """Refuse ``psi_hold`` on a model without the ψ_f state."""
-        if self.psi_hold and not flux_state:
-            raise InvalidParameterError("psi_hold needs the ψ_f state (flux_state = true)")
-
-    def startup_model(self, model: NonlinearModel) -> NonlinearModel | None:
-        """The model of the first ``startup`` samples (None without a start-up).
-
-        None too where the variant is the model itself (a random-walk speed of variance
-        ``startup_q_omega`` already, as the EKF's model): nothing would change.
-
-        Raises
-        ------
-        InvalidParameterError
-            If the model has no ``startup_variant``.
-        """
-        if not self.startup:
-            return None
-        variant = getattr(model, "startup_variant", None)
-        if variant is None:
-            raise InvalidParameterError(
-                "startup needs a model with startup_variant (formulations.nonlinear), "
-                f"got {model!r}"
-            )
-        su = variant(self.startup_q_omega)
-        same = not getattr(model, "mechanical", False) and tuple(su.q_diag) == tuple(model.q_diag)
-        return None if same else su
-
-    def for_model(self, model: NonlinearModel) -> tuple[SpeedOptions, NonlinearModel | None]:
-        """These options for ``model`` and its start-up model (:meth:`startup_model`).
-
-        The options lose a start-up that changes nothing (a model that is already its own
-        start-up variant): one meaning, one generated package and cache key. The start-up
-        model is built once.
-
-        Raises
-        ------
-        InvalidParameterError
-            As :meth:`startup_model`.
-        """
-        su = self.startup_model(model)
-        if self.startup and su is None:
-            return replace(self, startup=0), None  # normalised to 0 by __post_init__
-        return self, su
-
-    def as_dict(self) -> dict:
-        """The options as keyword arguments of :class:`SpeedStateMhe` (JSON-ready)."""
-        return asdict(self)
-
-
-@runtime_checkable
-class NonlinearModel(Protocol):
-    """What :class:`SpeedStateMhe` needs of a model (``formulations.nonlinear`` makes one).
-
-    The first two states are the measured currents; ``theta_index`` and ``omega_index`` name
-    the angle (rad, f 2π-periodic in it) and speed states; ``theta_index = None`` marks a model
-    with no periodic state (nothing is wrapped; θ̂ is then reported as NaN).
-    """
-
-    horizon: int
-    nx: int
-    ts: float
-    q_diag: tuple[float, ...]
-    r_var: float
-    p0_diag: tuple[float, ...]
-    theta_index: int | None
-    omega_index: int
-
-    def initial_state(self, theta0: float, omega0: float) -> np.ndarray:
-        """State a reset starts from (nx,)."""
-        ...
-
-    def step(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(f(x_i, u_i) (n, nx), ∂f/∂x (n, nx, nx)) for X (n, nx), U (n, 2)."""
-        ...
-
-
-def _dynamics(model: NonlinearModel) -> tuple:
-    """(model, Q, the noisy states' indices, their variances) of a model."""
-    q = np.asarray(model.q_diag, dtype=float)
-    noisy = np.flatnonzero(q > 0.0)
-    return model, np.diag(q), noisy, q[noisy]
-
-
-class _QpLayout:
-    """Fixed sparsity of the window QP for n dynamics steps (values filled per solve).
-
-    z = [x_0 … x_n (nx each); w_0 … w_{n−1} (nw each)]. P is diagonal except the prior block;
-    A rows i·nx … (i+1)·nx − 1 hold [−A_i, I, −S] (S selects the noisy states).
-    """
-
-    def __init__(self, n: int, nx: int, noisy: np.ndarray) -> None:
-        nw = noisy.size
-        self.n, self.nx, self.nw = n, nx, nw
-        self.n_z = nz = (n + 1) * nx + n * nw
-        self.m = n * nx
-        # P: dense nx×nx block at the top left, then the diagonal
-        rows, cols = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
-        pr = np.concatenate([rows.ravel(), np.arange(nx, nz)])
-        pc = np.concatenate([cols.ravel(), np.arange(nx, nz)])
-        self.P_csc, self.P_perm = _pattern(pr, pc, (nz, nz))
-        # A: −A_i (nx×nx) at (i·nx, i·nx), I at (i·nx, (i+1)·nx), −S at (i·nx, wcol)
-        ar, ac = [], []
-        for i in range(n):
-            r0, c0 = i * nx, i * nx
-            ar.append((r0 + rows).ravel())
-            ac.append((c0 + cols).ravel())
-        for i in range(n):
-            ar.append(i * nx + np.arange(nx))
-            ac.append((i + 1) * nx + np.arange(nx))
-        w0 = (n + 1) * nx
-        for i in range(n):
-            ar.append(i * nx + noisy)
-            ac.append(w0 + i * nw + np.arange(nw))
-        ar_c = np.concatenate(ar) if ar else np.zeros(0, dtype=np.int64)
-        ac_c = np.concatenate(ac) if ac else np.zeros(0, dtype=np.int64)
-        self.A_csc, self.A_perm = _pattern(ar_c, ac_c, (self.m, nz))
-        self._n_jac = n * nx * nx
-
-    def qp(
-        self,
-        P_block: np.ndarray,
-        diag: np.ndarray,
-        q: np.ndarray,
-        jac: np.ndarray,
-        b: np.ndarray,
-    ) -> Qp:
-        """The Qp of these values.
-
-        ``P_block`` is the prior block (nx × nx), ``diag`` the diagonal of P after it (z[nx:]),
-        ``q`` the linear cost, ``jac`` the Jacobians (n, nx, nx), ``b`` the right-hand side.
-        """
-        pdata = np.concatenate([P_block.ravel(), diag])[self.P_perm]
-        n, nx, nw = self.n, self.nx, self.nw
-        adata = np.concatenate([-jac.ravel(), np.ones(n * nx), -np.ones(n * nw)])[self.A_perm]
-        P = Ccs((self.n_z, self.n_z), self.P_csc[0], self.P_csc[1], pdata)
-        A = Ccs((self.m, self.n_z), self.A_csc[0], self.A_csc[1], adata)
-        return Qp(P, q, A, b, b, {"formulation": "speed-state", "horizon": n})
-
-
-def _pattern(
-    rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
-) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
-    """CSC (indptr, indices) of entries (rows, cols) and the permutation into CSC order."""
-    order = np.lexsort((rows, cols))
-    indptr = np.zeros(shape[1] + 1, dtype=np.int64)
-    np.add.at(indptr, cols + 1, 1)
-    return (np.cumsum(indptr), rows[order].astype(np.int64)), order
-
-
-def window_qp(
-    layout: _QpLayout,
-    x_prior: np.ndarray,
-    P_prior: np.ndarray,
-    Y: np.ndarray,
-    X_lin: np.ndarray,
-    F: np.ndarray,
-    A: np.ndarray,
-    r_var: float,
-    q_noisy: np.ndarray,
-    used: np.ndarray | None = None,
-) -> Qp:
-    """Gauss–Newton QP of one window, cost multiplied by r (same minimiser).
-
-    Parameters
-    ----------
-    layout : _QpLayout
-        Sparsity for n = len(Y) − 1 steps.
-    x_prior, P_prior : ndarray (nx,), (nx, nx)
-        Arrival prior and its covariance.
-    Y : ndarray (n+1, 2)
-        Measured currents (A).
-    X_lin : ndarray (n+1, nx)
-        Linearisation trajectory (only its first n states are used).
-    F, A : ndarray (n, nx), (n, nx, nx)
-        f and ∂f/∂x at X_lin[:n].
-    r_var : float
-        Measurement variance (A²).
-    q_noisy : ndarray (nw,)
-        Process-noise variances of the noisy states.
-    used : ndarray of bool (n+1,), optional
-        Which measurements enter the cost (False: rejected by the gate); default all.
-    """
-    n, nx = layout.n, layout.nx
-    m = np.ones(n + 1) if used is None else np.asarray(used, dtype=float)
-    W0 = r_var * np.linalg.inv(P_prior)
-    W0 = 0.5 * (W0 + W0.T)
-    Wp = W0.copy()
-    W0[0, 0] += m[0]
-    W0[1, 1] += m[0]
-    cx = np.zeros((n, nx))
-    cx[:, :2] = m[1:, None]
-    diag = np.concatenate([cx.ravel(), np.tile(r_var / q_noisy, n)])
-    q = np.zeros(layout.n_z)
-    q[:nx] = -Wp @ x_prior
-    qx = q[: (n + 1) * nx].reshape(n + 1, nx)
-    qx[:, :2] -= Y * m[:, None]
-    b = (F - np.einsum("ijk,ik->ij", A, X_lin[:n])).ravel()
-    return layout.qp(W0, diag, q, A, b)
-
-
-class SpeedStateMhe:
+class SpeedStateMhe(ArrivalUpdates):
     """Speed-state MHE with the filtering arrival prior and real-time iteration.
 
     Parameters
@@ -537,8 +255,8 @@ class SpeedStateMhe:
         self.startup_q_omega = options.startup_q_omega
         #: the dynamics of a sample: (model, Q, noisy states, their variances), the model's
         #: own and the start-up's (``startup``)
-        self._base = _dynamics(mod)
-        self._su = None if su is None else _dynamics(su)
+        self._base = model_dynamics(mod)
+        self._su = None if su is None else model_dynamics(su)
         self._dyn, self._Q, self._noisy, self._q_noisy = self._base
         self._r = float(mod.r_var)
         self._ith = None if mod.theta_index is None else int(mod.theta_index)
@@ -553,7 +271,7 @@ class SpeedStateMhe:
         self.trust = TrustMonitor(speed_trust_settings(mod, self.gate))
         self.mirror_start = options.mirror_start
         self.mirror_margin = options.mirror_margin
-        self._layouts: dict[int, _QpLayout] = {}
+        self._layouts: dict[int, QpLayout] = {}
         self._eye = np.eye(nx)
         self.reset()
 
@@ -632,36 +350,6 @@ class SpeedStateMhe:
         if not all(map(math.isfinite, (ia, ib, ua, ub))):
             return False
         return max(abs(ia), abs(ib)) <= self.i_max and max(abs(ua), abs(ub)) <= self.u_max
-
-    def _predict_arrival(self, u: np.ndarray) -> None:
-        """Time update of the arrival EKF: filtered at s − 1 → prediction at s."""
-        F, A = self._dyn.step(self._x_filt[None, :], u[None, :])
-        self._x_bar = F[0]
-        P = A[0] @ self._P_filt @ A[0].T + self._Q
-        self._P_bar = 0.5 * (P + P.T)
-
-    def _excite_arrival(self, y_s: np.ndarray, y_next: np.ndarray) -> None:
-        """V_err's random walk over the arrival's step s → s + 1 runs on the sign changes.
-
-        Its variance grows by q_v_err · max(e, floor) (:mod:`~.inverter_model`), the model's
-        Q holding the floor's part.
-        """
-        inv, i = self._inv, self._iv
-        P = self._P_bar.copy()
-        P[i, i] += inv.q_excess(excitation(y_s, y_next, inv.i_smooth))
-        self._P_bar = P
-
-    def _update_arrival(self, y: np.ndarray, used: bool) -> None:
-        """Measurement update of the arrival EKF with y_s: prediction at s → filtered at s."""
-        P, x = self._P_bar, self._x_bar
-        if not used:  # the gate rejected y_s: the prediction stands
-            self._x_filt, self._P_filt = x.copy(), P
-            return
-        S = P[:2, :2] + self._r * np.eye(2)
-        K = np.linalg.solve(S, P[:2, :]).T
-        x = x + K @ (y - x[:2])  # θ unwrapped: on the window's track (see step)
-        P = P - K @ P[:2, :]
-        self._x_filt, self._P_filt = x, 0.5 * (P + P.T)
 
     def _pick(self) -> None:
         """Keep the start with the smaller score (this one on a tie); drop the other."""
@@ -792,88 +480,13 @@ class SpeedStateMhe:
             return self.theta_e, self.omega_e, STATUS_SOLVER_FAILED
         return self.theta_e, self.omega_e, missing
 
-    def _hold_psi(self) -> None:
-        """One sample of the start-up hold of ψ_f (``psi_hold``); the last one releases it."""
-        i = self._ipsi
-        if self._hold_left == 1 and not self.trust.release_ok(self.psi_hold):
-            self._hold_left = 2  # released once the start-up transient is over
-        self._hold_left -= 1
-        mats = ("_P_filt", "_P_bar", "_P_head")
-        if self._hold_left == 0:  # released: the prior's variance, ψ_f learned from here
-            for name in mats:
-                P = getattr(self, name)
-                if P is not None:
-                    P = P.copy()
-                    P[i, i] = self.model.p0_diag[i]
-                    setattr(self, name, P)
-            return
-        psi = self.model.motor.psi_f
-        self._X = self._X.copy()
-        for x in (self._X, self._x_filt, self._x_bar):
-            if x is not None:
-                x[..., i] = psi
-        for name in mats:
-            P = getattr(self, name)
-            if P is not None:
-                P = P.copy()
-                P[i, :] = 0.0
-                P[:, i] = 0.0
-                P[i, i] = PSI_HOLD_SCALE * self.model.p0_diag[i]
-                setattr(self, name, P)
-
-    def _flip(self) -> None:
-        """(θ, ψ_f) → (θ + π, −ψ_f) in the window, the arrival EKF and the gate's covariance.
-
-        The two explain the same currents (and, with the load-torque state, the same torque),
-        so the window's cost is unchanged; a negative flux is the branch θ + π of the rotor.
-        """
-        ith, ipsi = self._ith, self._ipsi
-        sign = np.ones(self.nx)
-        sign[ipsi] = -1.0
-        self._X = self._X.copy()
-        for x in (self._X, self._x_filt, self._x_bar):
-            if x is None:
-                continue
-            x[..., ith] += math.pi
-            x[..., ipsi] = -x[..., ipsi]
-        S = np.outer(sign, sign)
-        self._P_filt = self._P_filt * S
-        if self._P_bar is not None:
-            self._P_bar = self._P_bar * S
-        if self._P_head is not None:
-            self._P_head = self._P_head * S
-        self.n_flips += 1
-
-    def _gate(self, y: np.ndarray, x_pred: np.ndarray, P_pred: np.ndarray) -> bool:
-        """Innovation gate on y_k (as :class:`~.ekf.Ekf`'s); advances the head covariance.
-
-        The head covariance is an EKF covariance recursion at the window's newest state,
-        linearised along the MHE's own prediction; ν = y_k − C x_{k|k−1}, S = C P Cᵀ + r I₂.
-        """
-        S = P_pred[:2, :2] + self._r * np.eye(2)
-        nu = y - x_pred[:2]
-        d2 = float(nu @ np.linalg.solve(S, nu))
-        self._d2 = d2
-        g2 = self.gate * self.gate
-        self._score += d2 if d2 < g2 else g2  # as the C's (a NaN d² counts g²)
-        if d2 > self.gate * self.gate and self._skips < self.gate_max_skips:
-            self._skips += 1
-            self.n_gated += 1
-            self._P_head = P_pred
-            return False
-        self._skips = 0
-        K = np.linalg.solve(S, P_pred[:2, :]).T
-        P = P_pred - K @ P_pred[:2, :]
-        self._P_head = 0.5 * (P + P.T)
-        return True
-
     def _gauss_newton(self, x_bar: np.ndarray, X_lin: np.ndarray) -> tuple[np.ndarray, bool]:
         """``iterations`` Gauss–Newton QPs from X_lin; (solution, solved)."""
         n = X_lin.shape[0] - 1
         key = (n, self._noisy.tobytes())
         layout = self._layouts.get(key)
         if layout is None:
-            layout = self._layouts[key] = _QpLayout(n, self.nx, self._noisy)
+            layout = self._layouts[key] = QpLayout(n, self.nx, self._noisy)
         nx = self.nx
         X = X_lin
         for _ in range(self.iterations):
