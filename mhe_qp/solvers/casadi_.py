@@ -33,7 +33,7 @@ import numpy as np
 from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import ALL_KINDS, Backend, SolverSettings
 from mhe_qp.solvers._quiet import quiet_stdout
-from mhe_qp.solvers.lru import LruCache
+from mhe_qp.solvers.lru import LruCache, pattern_key
 
 __all__ = ["CANDIDATE_PLUGINS", "backends", "casadi_solve_problem", "plugin_options"]
 
@@ -136,16 +136,7 @@ def _sparsity(M) -> ca.Sparsity:
 
 def _conic(plugin: str, qp: Qp, settings: SolverSettings) -> ca.Function:
     P, A = qp.P, qp.A
-    key = (
-        plugin,
-        P.shape,
-        P.indptr.tobytes(),
-        P.indices.tobytes(),
-        A.shape,
-        A.indptr.tobytes(),
-        A.indices.tobytes(),
-        settings,
-    )
+    key = (plugin, *pattern_key(qp), settings)
     f = _cache.get(key)
     if f is None:
         # qpOASES prints its licence banner on every construction, whatever printLevel says

@@ -28,7 +28,7 @@ from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import CLOSED_FORM_KINDS, Backend, SolverSettings
-from mhe_qp.solvers.lru import LruCache
+from mhe_qp.solvers.lru import LruCache, pattern_key
 
 __all__ = ["backends", "kkt_banded_solve_problem", "kkt_pattern"]
 
@@ -127,15 +127,7 @@ def band_layout(qp: Qp) -> BandLayout:
     BandLayout
         Shared by every QP with the same pattern; at most ``_CACHE_SIZE`` are kept (LRU).
     """
-    P, A = qp.P, qp.A
-    key = (
-        P.shape,
-        P.indptr.tobytes(),
-        P.indices.tobytes(),
-        A.shape,
-        A.indptr.tobytes(),
-        A.indices.tobytes(),
-    )
+    key = pattern_key(qp)
     lay = _cache.get(key)
     if lay is None:
         lay = _layout(qp)

@@ -3,6 +3,7 @@
 A plain mapping with a size limit: :meth:`LruCache.get` marks an entry as recently used,
 :meth:`LruCache.put` inserts (or replaces) one and drops the least recently used entry
 beyond ``maxsize``. Not thread-safe (neither were the copies it replaces).
+:func:`pattern_key` is the key of a set-up that depends only on a QP's sparsity pattern.
 """
 
 from __future__ import annotations
@@ -12,8 +13,9 @@ from collections.abc import Hashable, Iterator
 from typing import Generic, TypeVar
 
 from mhe_qp.errors import InvalidParameterError
+from mhe_qp.qp import Qp
 
-__all__ = ["LruCache"]
+__all__ = ["LruCache", "pattern_key"]
 
 K = TypeVar("K", bound=Hashable)
 V = TypeVar("V")
@@ -75,3 +77,29 @@ class LruCache(Generic[K, V]):
     def __iter__(self) -> Iterator[K]:
         """Keys from the least to the most recently used."""
         return iter(self._data)
+
+
+def pattern_key(qp: Qp) -> tuple:
+    """The sparsity pattern of ``qp``'s P and A as a hashable key.
+
+    Parameters
+    ----------
+    qp : Qp
+        Any QP; only the shapes and the CSC index arrays of P and A are read (stored zeros
+        count as entries).
+
+    Returns
+    -------
+    tuple
+        ``(P.shape, P.indptr, P.indices, A.shape, A.indptr, A.indices)``, the arrays as bytes:
+        equal for two QPs exactly when a set-up made for one serves the other's values.
+    """
+    P, A = qp.P, qp.A
+    return (
+        P.shape,
+        P.indptr.tobytes(),
+        P.indices.tobytes(),
+        A.shape,
+        A.indptr.tobytes(),
+        A.indices.tobytes(),
+    )

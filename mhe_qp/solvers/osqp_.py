@@ -32,7 +32,7 @@ import scipy.sparse as sp
 
 from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import ALL_KINDS, Backend, SolverSettings
-from mhe_qp.solvers.lru import LruCache
+from mhe_qp.solvers.lru import LruCache, pattern_key
 
 __all__ = ["backends", "clear_cache", "osqp_solve_problem"]
 
@@ -83,16 +83,7 @@ def _options(qp: Qp, settings: SolverSettings) -> dict:
 
 
 def _key(qp: Qp, settings: SolverSettings) -> tuple:
-    P, A = qp.P, qp.A
-    return (
-        P.shape,
-        P.indptr.tobytes(),
-        P.indices.tobytes(),
-        A.shape,
-        A.indptr.tobytes(),
-        A.indices.tobytes(),
-        settings,
-    )
+    return (*pattern_key(qp), settings)
 
 
 def _triu(qp: Qp) -> tuple[np.ndarray, sp.csc_matrix]:

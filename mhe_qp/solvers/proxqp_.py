@@ -31,7 +31,7 @@ from proxsuite import proxqp
 
 from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import ALL_KINDS, Backend, SolverSettings
-from mhe_qp.solvers.lru import LruCache
+from mhe_qp.solvers.lru import LruCache, pattern_key
 
 __all__ = [
     "backends",
@@ -147,18 +147,7 @@ def clear_cache() -> None:
 
 def _solve(qp: Qp, settings: SolverSettings, module, name: str) -> Solution:
     dense = module is proxqp.dense
-    P, A = qp.P, qp.A
-    key = (
-        name,
-        P.shape,
-        P.indptr.tobytes(),
-        P.indices.tobytes(),
-        A.shape,
-        A.indptr.tobytes(),
-        A.indices.tobytes(),
-        qp.eq_rows.tobytes(),
-        settings,
-    )
+    key = (name, *pattern_key(qp), qp.eq_rows.tobytes(), settings)
     hit = _cache.get(key)
     cached = False
     if hit is not None:
