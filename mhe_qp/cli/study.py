@@ -18,6 +18,7 @@ from mhe_qp.cli._config import (
     estimator_options,
     resolve_config_sourced,
 )
+from mhe_qp.cli._folders import check_folder_outputs, claim_folder
 from mhe_qp.errors import InvalidParameterError
 
 __all__ = ["register"]
@@ -41,6 +42,163 @@ def _floats(text: str) -> list[float]:
         ) from None
 
 
+_HORIZON_HORIZONS = typer.Option("1,2,3,5,10,20", "--horizons", help="Horizons N.")
+_HORIZON_RPM = typer.Option("70,170,500,1000", "--rpm", help="Mechanical speeds (rpm).")
+_HORIZON_DURATION = typer.Option(0.6, "--duration", help="Simulated time per speed (s).")
+_HORIZON_LOAD = typer.Option(0.2, "--load", help="Load torque (N·m).")
+_HORIZON_CONTROLLER = typer.Option("pi", "--controller", help="pi or mpc.")
+_HORIZON_OUT = typer.Option(Path("horizon_study"), "--out", "-o", help="Output directory.")
+_FORCE = typer.Option(
+    False,
+    "--force",
+    help="--out holds files it did not write (or another study's): move them aside "
+    "into OUT.moved-<date> (nothing is deleted) instead of refusing.",
+)
+
+
+def horizon(
+    ctx: typer.Context,
+    horizons: str = _HORIZON_HORIZONS,
+    rpm: str = _HORIZON_RPM,
+    config: Path | None = CONFIG_OPTION,
+    sets: list[str] = SET_OPTION,
+    duration: float = _HORIZON_DURATION,
+    load: float = _HORIZON_LOAD,
+    controller: str = _HORIZON_CONTROLLER,
+    out: Path = _HORIZON_OUT,
+    force: bool = _FORCE,
+    *,
+    flags: EstimatorFlags,
+) -> None:
+    """θ/ω error and step time against N at each speed: table, JSON and one PNG."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn
+
+    from mhe_qp.scenarios.study import horizon_study, write_study
+
+    # the outputs are checked before the study runs (as ``estimate`` does)
+    check_folder_outputs(out, ("horizon_study.json", "horizon_study.png"))
+    cfg, motor_from = resolve_config_sourced(config, sets, flags=flags)
+    cfg = cfg.resolved()
+    formulation, solver, backend = cfg.mhe.formulation, cfg.mhe.solver, cfg.backend
+    spec = {
+        "horizons": _ints(horizons),
+        "rpm": _floats(rpm),
+        "estimator": cfg.to_dict(),
+        "duration": duration,
+        "load": load,
+        "controller": controller,
+    }
+    claim_folder(ctx, out, command="study horizon", spec=spec, force=force)
+    console = Console(stderr=True)
+    with Progress(TextColumn("horizon study"), BarColumn(), console=console) as bar:
+        task = bar.add_task("study", total=1.0)
+        res = horizon_study(
+            _ints(horizons),
+            _floats(rpm),
+            estimator=cfg,
+            duration=duration,
+            load=load,
+            current_controller=controller,
+            progress=lambda f: bar.update(task, completed=f),
+        )
+    table = _horizon_table(res["rows"], f"horizon study ({formulation}/{solver}, {backend})")
+    stdout = Console()
+    if not stdout.is_terminal:  # files and pipes get the whole table, not 80 columns
+        stdout = Console(width=160)
+    stdout.print(table)
+    write_study(res, out / "horizon_study.json", out / "horizon_study.png")
+    console.print(f"wrote {out / 'horizon_study.json'} and {out / 'horizon_study.png'}")
+    from mhe_qp.cli._assumed import warn_default_motor
+
+    how = "no motor given: set [motor] in --config FILE or --set 'motor={R=…, L=…}'"
+    warn_default_motor(motor_from, cfg.motor, how=how)
+
+
+def _horizon_table(rows: list[dict], title: str):
+    """``study horizon``'s table: per speed and N, θ mean and rms (°e), speed rms, step time."""
+    from rich.table import Table
+
+    table = Table(title=title)
+    for col in ("rpm", "N", "θ mean (°e)", "θ rms (°e)", "speed rms (rpm)", "step (µs)"):
+        table.add_column(col, justify="right")
+
+    def f(v: float | None, fmt: str) -> str:
+        return "—" if v is None else format(v, fmt)
+
+    for r in rows:
+        th = r["theta_err_deg"]
+        table.add_row(
+            f"{r['rpm']:g}",
+            "EKF" if r["horizon"] is None else str(r["horizon"]),
+            f(th["mean"], ".3f"),
+            f(th["rms"], ".3f"),
+            f(r["speed_err_rpm"]["rms"], ".2f"),
+            f(r["step_us"]["median"], ".1f"),
+        )
+    return table
+
+
+_BATTERY_QUICK = typer.Option(
+    False, "--quick", help="Shorter logs (0.3 s; reversals 0.5 s), 2-point EKF grid."
+)
+_BATTERY_OUT = typer.Option(Path("estimator_battery"), "--out", "-o", help="Output directory.")
+_BATTERY_CONFIG = typer.Option(
+    None, "--config", help="An estimator file to add to the battery (repeatable)."
+)
+_BATTERY_WORKERS = typer.Option(2, "--workers", help="Processes (results do not depend).")
+_BATTERY_SEEDS = typer.Option(
+    "1-8",
+    "--seeds",
+    help="Noise seeds of every case, pooled: a range 1-8 or a list 1,5,8; the EKF is "
+    "tuned on the first.",
+)
+
+
+def estimators(
+    ctx: typer.Context,
+    quick: bool = _BATTERY_QUICK,
+    out: Path = _BATTERY_OUT,
+    force: bool = _FORCE,
+    config: list[Path] = _BATTERY_CONFIG,
+    workers: int = _BATTERY_WORKERS,
+    seeds: str = _BATTERY_SEEDS,
+) -> None:
+    """Every estimator on the battery's logs: table (best per case bold), JSON and PNG."""
+    from rich.console import Console
+
+    from mhe_qp.errors import MheQpError
+    from mhe_qp.estimators.config import EstimatorConfig
+    from mhe_qp.estimators.factory import build_estimator
+    from mhe_qp.scenarios.battery import battery, report_lines, write_results
+
+    check_folder_outputs(out, ("battery.json", "battery.md", "battery.png"))
+    if workers < 1:
+        raise InvalidParameterError(f"--workers must be >= 1, got {workers}")
+    seed_list = _seeds(seeds)
+    extra = {}
+    for p in config or []:
+        name = p.stem
+        if name in extra:
+            raise InvalidParameterError(f"--config: two estimator files named {name!r}")
+        extra[name] = cfg = EstimatorConfig.from_toml(p)
+        try:  # refuse a file the battery cannot build now, not after the logs are made
+            build_estimator(cfg, ts=cfg.resolved_ts())
+        except MheQpError as exc:
+            raise InvalidParameterError(f"{p}: {exc}") from None
+    spec = {
+        "quick": quick,
+        "seeds": list(seed_list),
+        "extra": {name: c.to_dict() for name, c in extra.items()},
+    }
+    claim_folder(ctx, out, command="study estimators", spec=spec, force=force)
+    console = Console(stderr=True)
+    res = battery(quick, extra=extra, workers=workers, progress=console.print, seeds=seed_list)
+    typer.echo("\n".join(report_lines(res)))
+    paths = write_results(res, out)
+    console.print(f"wrote {', '.join(str(p) for p in paths)} ({res['wall_s']:.0f} s)")
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``study`` command group (``study horizon``, ``study estimators``) to ``app``."""
     study = typer.Typer(help="Studies on the closed-loop drive.", no_args_is_help=True)
@@ -49,159 +207,9 @@ def register(app: typer.Typer) -> None:
 
     register_robustness(study)  # ``study robustness`` (mhe_qp/cli/study_robustness.py)
 
-    @study.command("horizon")
-    @estimator_options("--formulation", "--solver", "--backend")
-    def horizon(
-        ctx: typer.Context,
-        horizons: str = typer.Option("1,2,3,5,10,20", "--horizons", help="Horizons N."),
-        rpm: str = typer.Option("70,170,500,1000", "--rpm", help="Mechanical speeds (rpm)."),
-        config: Path | None = CONFIG_OPTION,
-        sets: list[str] = SET_OPTION,
-        duration: float = typer.Option(0.6, "--duration", help="Simulated time per speed (s)."),
-        load: float = typer.Option(0.2, "--load", help="Load torque (N·m)."),
-        controller: str = typer.Option("pi", "--controller", help="pi or mpc."),
-        out: Path = typer.Option(Path("horizon_study"), "--out", "-o", help="Output directory."),
-        force: bool = typer.Option(
-            False,
-            "--force",
-            help="--out holds files it did not write (or another study's): move them aside "
-            "into OUT.moved-<date> (nothing is deleted) instead of refusing.",
-        ),
-        *,
-        flags: EstimatorFlags,
-    ) -> None:
-        """θ/ω error and step time against N at each speed: table, JSON and one PNG."""
-        from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn
-        from rich.table import Table
+    study.command("horizon")(estimator_options("--formulation", "--solver", "--backend")(horizon))
 
-        from mhe_qp.logio.atomic import check_output, check_output_dir
-        from mhe_qp.scenarios.study import horizon_study, write_study
-
-        # the outputs are checked before the study runs (as ``estimate`` does)
-        check_output_dir(out, option="--out")
-        if out.is_dir():
-            for name in ("horizon_study.json", "horizon_study.png"):
-                check_output(out / name, option="--out")
-        cfg, motor_from = resolve_config_sourced(config, sets, flags=flags)
-        cfg = cfg.resolved()
-        formulation, solver, backend = cfg.mhe.formulation, cfg.mhe.solver, cfg.backend
-        from mhe_qp.cli._folders import claim_folder
-
-        spec = {
-            "horizons": _ints(horizons),
-            "rpm": _floats(rpm),
-            "estimator": cfg.to_dict(),
-            "duration": duration,
-            "load": load,
-            "controller": controller,
-        }
-        claim_folder(ctx, out, command="study horizon", spec=spec, force=force)
-        console = Console(stderr=True)
-        with Progress(TextColumn("horizon study"), BarColumn(), console=console) as bar:
-            task = bar.add_task("study", total=1.0)
-            res = horizon_study(
-                _ints(horizons),
-                _floats(rpm),
-                estimator=cfg,
-                duration=duration,
-                load=load,
-                current_controller=controller,
-                progress=lambda f: bar.update(task, completed=f),
-            )
-        table = Table(title=f"horizon study ({formulation}/{solver}, {backend})")
-        for col in ("rpm", "N", "θ mean (°e)", "θ rms (°e)", "speed rms (rpm)", "step (µs)"):
-            table.add_column(col, justify="right")
-
-        def f(v: float | None, fmt: str) -> str:
-            return "—" if v is None else format(v, fmt)
-
-        for r in res["rows"]:
-            th = r["theta_err_deg"]
-            table.add_row(
-                f"{r['rpm']:g}",
-                "EKF" if r["horizon"] is None else str(r["horizon"]),
-                f(th["mean"], ".3f"),
-                f(th["rms"], ".3f"),
-                f(r["speed_err_rpm"]["rms"], ".2f"),
-                f(r["step_us"]["median"], ".1f"),
-            )
-        stdout = Console()
-        if not stdout.is_terminal:  # files and pipes get the whole table, not 80 columns
-            stdout = Console(width=160)
-        stdout.print(table)
-        write_study(res, out / "horizon_study.json", out / "horizon_study.png")
-        console.print(f"wrote {out / 'horizon_study.json'} and {out / 'horizon_study.png'}")
-        from mhe_qp.cli._assumed import warn_default_motor
-
-        how = "no motor given: set [motor] in --config FILE or --set 'motor={R=…, L=…}'"
-        warn_default_motor(motor_from, cfg.motor, how=how)
-
-    @study.command("estimators")
-    def estimators(
-        ctx: typer.Context,
-        quick: bool = typer.Option(
-            False, "--quick", help="Shorter logs (0.3 s; reversals 0.5 s), 2-point EKF grid."
-        ),
-        out: Path = typer.Option(
-            Path("estimator_battery"), "--out", "-o", help="Output directory."
-        ),
-        force: bool = typer.Option(
-            False,
-            "--force",
-            help="--out holds files it did not write (or another study's): move them aside "
-            "into OUT.moved-<date> (nothing is deleted) instead of refusing.",
-        ),
-        config: list[Path] = typer.Option(
-            None, "--config", help="An estimator file to add to the battery (repeatable)."
-        ),
-        workers: int = typer.Option(2, "--workers", help="Processes (results do not depend)."),
-        seeds: str = typer.Option(
-            "1-8",
-            "--seeds",
-            help="Noise seeds of every case, pooled: a range 1-8 or a list 1,5,8; the EKF is "
-            "tuned on the first.",
-        ),
-    ) -> None:
-        """Every estimator on the battery's logs: table (best per case bold), JSON and PNG."""
-        from rich.console import Console
-
-        from mhe_qp.errors import MheQpError
-        from mhe_qp.estimators.config import EstimatorConfig
-        from mhe_qp.estimators.factory import build_estimator
-        from mhe_qp.logio.atomic import check_output, check_output_dir
-        from mhe_qp.scenarios.battery import battery, report_lines, write_results
-
-        check_output_dir(out, option="--out")
-        if out.is_dir():
-            for name in ("battery.json", "battery.md", "battery.png"):
-                check_output(out / name, option="--out")
-        if workers < 1:
-            raise InvalidParameterError(f"--workers must be >= 1, got {workers}")
-        seed_list = _seeds(seeds)
-        extra = {}
-        for p in config or []:
-            name = p.stem
-            if name in extra:
-                raise InvalidParameterError(f"--config: two estimator files named {name!r}")
-            extra[name] = cfg = EstimatorConfig.from_toml(p)
-            try:  # refuse a file the battery cannot build now, not after the logs are made
-                build_estimator(cfg, ts=cfg.resolved_ts())
-            except MheQpError as exc:
-                raise InvalidParameterError(f"{p}: {exc}") from None
-        from mhe_qp.cli._folders import claim_folder
-
-        spec = {
-            "quick": quick,
-            "seeds": list(seed_list),
-            "extra": {name: c.to_dict() for name, c in extra.items()},
-        }
-        claim_folder(ctx, out, command="study estimators", spec=spec, force=force)
-        console = Console(stderr=True)
-        res = battery(quick, extra=extra, workers=workers, progress=console.print, seeds=seed_list)
-        typer.echo("\n".join(report_lines(res)))
-        paths = write_results(res, out)
-        console.print(f"wrote {', '.join(str(p) for p in paths)} ({res['wall_s']:.0f} s)")
+    study.command("estimators")(estimators)
 
 
 def _seeds(text: str) -> tuple[int, ...]:
