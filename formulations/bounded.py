@@ -7,13 +7,12 @@ an absurd estimate. The bounds are parameters (last two entries of ``w``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import casadi as ca
-import numpy as np
-from mhe_qp.formulations.noise import noise_problem
+from mhe_qp.formulations.noise import NoiseWeights, noise_problem
 
-from mhe_qp.estimators.formulation import Built, Symbols, check_positive
+from mhe_qp.estimators.formulation import Built, Symbols
 from mhe_qp.estimators.qp_builder import qp_builder
 from mhe_qp.estimators.registry import register_formulation
 
@@ -21,8 +20,8 @@ __all__ = ["BoundedWeights", "build"]
 
 
 @dataclass(frozen=True)
-class BoundedWeights:
-    """Covariances of ``noise`` plus the state bounds.
+class BoundedWeights(NoiseWeights):
+    """Covariances of ``noise`` plus the state bounds (every field > 0, checked as there).
 
     Parameters
     ----------
@@ -34,21 +33,8 @@ class BoundedWeights:
         Bound on |i_α|, |i_β| (A).
     """
 
-    r: float = 1e-4
-    q_i: float = 1e-4
-    q_phi: float = 1e-2
-    p_i: float = 1e-4
-    p_phi: float = 1.0
     omega_max: float = 1500.0
     i_max: float = 20.0
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            check_positive(f.name, getattr(self, f.name))
-
-    def to_vector(self) -> np.ndarray:
-        """[r, q_i, q_φ, p_i, p_φ, ω_max, i_max]."""
-        return np.array([getattr(self, f.name) for f in fields(self)], dtype=float)
 
 
 def _build(s: Symbols) -> Built:

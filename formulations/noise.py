@@ -56,7 +56,7 @@ class NoiseWeights:
             check_positive(f.name, getattr(self, f.name))
 
     def to_vector(self) -> np.ndarray:
-        """[r, q_i, q_φ, p_i, p_φ]."""
+        """The fields in order: [r, q_i, q_φ, p_i, p_φ] (then a subclass's own)."""
         return np.array([getattr(self, f.name) for f in fields(self)], dtype=float)
 
 
