@@ -97,17 +97,22 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import tomli_w
-from pydantic import (
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
-    Field,
-    ValidationError,
-    field_validator,
-)
+from pydantic import Field, ValidationError, field_validator
 
-from mhe_qp.errors import MheQpError, MotorFileError
-from mhe_qp.estimators.formulation import MAX_HORIZON
+from mhe_qp.errors import MotorFileError
+from mhe_qp.estimators.config_base import (
+    DEFAULT_DISCRETISATION,
+    DEFAULT_TS,
+    Auto,
+    ConfigError,
+    LimitsConfig,
+    MheConfig,
+    Section,
+    list_to_tuple,
+)
+from mhe_qp.estimators.config_ekf import EkfConfig
+from mhe_qp.estimators.config_phi import ArrivalConfig, PllConfig
+from mhe_qp.estimators.config_speed import NonlinearConfig
 from mhe_qp.estimators.inverter_model import InverterModelConfig
 from mhe_qp.model.bounds import MAX_TS_S, MIN_TS_S, plausible_limits
 from mhe_qp.model.motor import MotorParams
@@ -135,272 +140,8 @@ __all__ = [
     "parse_assignment",
 ]
 
-#: Sample time used where nothing gives one (codegen and compare without --ts) (s).
-DEFAULT_TS = 1e-4
-#: Model discretisation of every estimator unless configured.
-DEFAULT_DISCRETISATION = "exact"
 
-#: Finite numbers up to 1e12 (weights, covariances): beyond it a value is a typo, and products of
-#: two of them must stay finite.
-Positive = Annotated[float, Field(gt=0.0, le=1e12, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0.0, le=1e12, allow_inf_nan=False)]
-#: A frequency of the angle output (Hz): above 100 kHz it is beyond any sample rate.
-Frequency = Annotated[float, Field(gt=0.0, le=1e5, allow_inf_nan=False)]
-
-
-def list_to_tuple(v: Any) -> Any:
-    """A TOML array (list) as a tuple, for tuple-typed fields in strict mode."""
-    return tuple(v) if isinstance(v, list) else v
-
-
-Diag4 = Annotated[
-    tuple[NonNegative, NonNegative, NonNegative, NonNegative], BeforeValidator(list_to_tuple)
-]
-PosDiag4 = Annotated[tuple[Positive, Positive, Positive, Positive], BeforeValidator(list_to_tuple)]
-Auto = Literal["auto"]
-
-
-class ConfigError(MheQpError, ValueError):
-    """An estimator configuration (file or override) has an unknown key or an invalid value."""
-
-
-class _Section(BaseModel):
-    """Frozen, strict, closed: unknown keys and wrong types are errors."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
-
-
-class MheConfig(_Section):
-    """The MHE's window problem and its solver.
-
-    Attributes
-    ----------
-    formulation : str
-        Registered formulation name (``condensed``, ``fullspace``, ``paper``, …).
-    horizon : int
-        N, 1 … 500; 0 for the speed-state MHE (formulation ``nonlinear``) alone, whose window
-        is then x_k: its step is an EKF's, with the gate and the mirror start.
-    solver : str
-        Solver backend name, or ``"auto"`` (the formulation's default backend).
-    float32 : bool
-        Single precision in the generated C (``backend = "c"``).
-    weights : dict
-        The formulation's weights by name; empty: the formulation's defaults.
-    """
-
-    formulation: str = "nonlinear"
-    horizon: int = Field(2, ge=0, le=MAX_HORIZON)
-    solver: str = "auto"
-    float32: bool = False
-    weights: dict[str, Positive] = Field(default_factory=dict)
-
-
-class PllConfig(_Section):
-    """Angle and speed after the MHE: the type-2 PLL and the branch (sign) logic.
-
-    Attributes
-    ----------
-    speed_bandwidth_hz : float
-        Natural frequency of the speed PLL (Hz), damping 1.
-    sign_band : float
-        Speed (electrical rad/s) that |φ̂| and |ω̂| must both exceed for the sign of ω̂ to
-        correct the angle branch θ ∈ {ψ, ψ + π} (15 rad/s = 36 rpm at 4 pole pairs).
-    sign_hold_s : float
-        Time the branch must disagree with the sign of ω̂ before it flips (s).
-    angle_output : {"pll", "mhe", "type3"}
-        θ̂ from the type-2 PLL (filtered), the MHE's newest state (the paper's), or a type-3
-        tracking loop (angle, speed and acceleration; no lag in a constant acceleration,
-        which the type-2 PLL follows α/ω_n² behind); ``type3`` replaces the type-2 PLL for
-        ω̂ too.
-    type3_bandwidth_hz : float
-        ``type3``: natural frequency f of the tracking loop at and above
-        ``type3_full_speed`` (Hz), its three poles at s = −2πf.
-    type3_full_speed : float
-        ``type3``: |φ̂| (electrical rad/s) from which the full bandwidth applies; below it the
-        natural frequency falls in proportion to |φ̂| (the window angle's noise grows as
-        1/|φ̂|), down to ``type3_min_bandwidth_hz``; below ``sign_band`` the loop coasts on
-        its speed and acceleration (no correction: the window angle is noise there).
-    type3_min_bandwidth_hz : float
-        ``type3``: the lowest natural frequency (Hz).
-    """
-
-    speed_bandwidth_hz: Frequency = 40.0
-    sign_band: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)] = 15.0
-    sign_hold_s: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 5e-3
-    angle_output: Literal["pll", "mhe", "type3"] = "pll"
-    type3_bandwidth_hz: Frequency = 80.0
-    type3_full_speed: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)] = 200.0
-    type3_min_bandwidth_hz: Frequency = 25.0
-
-
-class ArrivalConfig(_Section):
-    """Arrival cost of the MHE.
-
-    Attributes
-    ----------
-    mode : {"fixed", "kalman"}
-        The formulation's fixed weights, or W = r·P⁻¹ from the Kalman covariance recursion
-        (Rao, Rawlings & Lee 2001; needs a formulation with a full arrival matrix,
-        ``condensed-kf``).
-    q_diag : 4 floats
-        Process noise per step, diag over [i_α, i_β, φ1, φ2] (A², A², (rad/s)², (rad/s)²):
-        the best of a grid at 170 rpm, FCS-MPC, seed 1 (formulations/README.md).
-    r_var : float
-        Current measurement variance (A²): 0.02 A noise.
-    p0_diag : 4 floats
-        Covariance of the first window's prior, units as ``q_diag``.
-    """
-
-    mode: Literal["fixed", "kalman"] = "fixed"
-    q_diag: Diag4 = (1e-6, 1e-6, 1e-4, 1e-4)
-    r_var: Positive = 4e-4
-    p0_diag: PosDiag4 = (1e-2, 1e-2, 1e4, 1e4)
-
-
-class EkfConfig(_Section):
-    """The EKF baseline (Bolognani et al. 2003), state [i_α, i_β, ω, θ].
-
-    Attributes
-    ----------
-    q_diag : 4 floats
-        Process noise covariance per step (A², A², (rad/s)², rad²): a grid search on the
-        project's logs (``mhe_qp/estimators/ekf.py``); DESIGN §4's starting tuning is
-        (0.3, 0.4, 5, 0.1).
-    r_var : float
-        Current measurement variance (A²).
-    p0_diag : 4 floats
-        Initial covariance, units as ``q_diag``.
-    gate : float
-        Innovation gate: the Mahalanobis distance of the innovation above which the
-        measurement update is skipped (d² is χ²(2): 4.0 rejects 0.03 % of good samples);
-        0 = no gate.
-    gate_max_skips : int
-        Consecutive gated samples after which the next one is used anyway (≥ 1), so that a
-        filter started from a wrong angle still converges.
-    """
-
-    q_diag: Diag4 = (0.3, 0.3, 500.0, 1e-4)
-    r_var: Positive = 0.01
-    p0_diag: PosDiag4 = (0.1, 0.1, 200.0, 10.0)
-    gate: NonNegative = 0.0
-    gate_max_skips: int = Field(5, ge=1, le=1_000_000)
-
-
-class NonlinearConfig(_Section):
-    """The speed-state MHE (``mhe.formulation = "nonlinear"``, :mod:`mhe_qp.estimators.speed_mhe`).
-
-    State [i_α, i_β, θ, ω] (electrical), optionally ψ_f; random-walk speed; one Gauss–Newton
-    QP per sample (RTI) with the filtering arrival prior (an EKF N samples behind the
-    window). ``mhe.horizon`` is its N, ``mhe.solver`` its QP backend (``"auto"``:
-    ``kkt-ldl``); the ``[pll]`` and ``[arrival]`` tables do not apply to it.
-
-    Attributes
-    ----------
-    q_diag : 4 floats
-        Process noise per step, diag over [i_α, i_β, θ, ω] (A², A², rad², (rad/s)²), ≥ 0:
-        picked on the estimator battery (``scenarios/battery.py``) with the load-torque and
-        ψ_f states; with the mechanical model q_ω is a model error, not the acceleration.
-    r_var : float
-        Current measurement variance (A²).
-    p0_diag : 4 floats
-        Covariance after a reset, same order and units, > 0.
-    flux_state : bool
-        ψ_f as a fifth, random-walk state (absorbs a wrong ψ_f and most of a wrong R, L).
-    q_psi : float
-        Process noise of the ψ_f state per step (Wb²). 3e-12 has the smallest worst ratio
-        to the tuned EKF over the battery's cases (1e-11 had the current-sensor gain error at
-        1.050×, as ψ_f follows the error's 2ω ripple; 1e-12 adapts slowest to a wrong ψ_f):
-        ``python -m scenarios.benchmarks.battery_grid nonlinear.q_psi 1e-12 2e-12 3e-12 5e-12
-        1e-11 3e-11``.
-    p0_psi : float
-        Initial variance of the ψ_f state (Wb²).
-    load_state : bool
-        The load torque T_L as the last, random-walk state, and the mechanical model
-        ω⁺ = ω + T_s p (1.5 p ψ_f i_q − T_L)/J for the speed (``motor.J``).
-    q_load : float
-        Process noise of the load-torque state per step ((N·m)²).
-    p0_load : float
-        Initial variance of the load-torque state ((N·m)²).
-    iterations : int
-        Gauss–Newton iterations per sample: 1 is the real-time iteration.
-    gate : float
-        Innovation gate as the EKF's (Mahalanobis distance of the innovation against the
-        prediction), 0 = off.
-    gate_max_skips : int
-        Consecutive gated samples after which the next one is used anyway (≥ 1).
-    psi_hold_s : float
-        After a reset, ψ_f is held at the model's value for this long (s; rounded to samples),
-        then learned: the start-up from a wrong θ0 passes through the θ + π, −ω branch, and
-        a ψ_f learned there is wrong for a long time (on the battery's 8 seeds, without the
-        hold: 24× the EKF on the second motor, 2.9× through the ±300 rpm reversal; 0.1 s
-        holds into the metrics and costs the wrong-model case, 0.05 s is the default). 0 =
-        off; without the ψ_f state it does not apply.
-    mirror_start_s : float
-        After a reset, a second estimator started at the mirror (θ0 + π, −ω0) runs beside
-        the one started at (θ0, ω0) for this long (s; rounded to samples); then the one whose
-        gate distances d² (each clipped at the gate's) sum smaller is kept, the other dropped.
-        From θ0 = 0 at standstill either start can settle into the mirror branch
-        (θ + π, −ω, −T_L), which explains the same currents and torque until the rotor has
-        turned; which one does depends on the noise, and the mirror's innovations grow once
-        it turns. Each step costs twice as much until the pick. 0 = off; scored by the gate,
-        it does not apply without it (``gate = 0``); at one sample (the gate scores from the
-        second) the first start is always kept.
-    mirror_margin : float
-        The pick is made earlier, as soon as one start's sum leads the other's by this much
-        (Wald's sequential test: the sums are −2 log-likelihoods, so a lead of 2 ln(1/α)
-        leaves about α chance that the other start fits better; 23 ≈ 2 ln 10⁵). One clipped
-        outlier adds at most gate² = 16 to a sum, less than the margin. On the
-        battery the pick comes 3–6 ms after a reset at 500–1000 rpm, 32–34 ms at 70 rpm and
-        40–42 ms through the ±60 rpm reversal instead of at 50 ms, with the same θ rms. 0 = only
-        at the end of ``mirror_start_s``.
-    startup_s : float
-        After a reset, the estimator (both starts, with ``mirror_start_s``) runs this long
-        (s; rounded to samples) on the EKF's speed dynamics: the speed a random walk of
-        variance ``startup_q_omega``, no torque coupling (the load-torque state kept but
-        unused), then on the model above. From a wrong θ0 the mechanical model computes the
-        torque with the wrong angle, and a start is drawn into the mirror branch more often;
-        on the battery's slow reversal through zero speed the default's worst seed converged
-        40.5 ms after the reset (at the pick) without it, the EKF's worst 16.7 ms; with it,
-        16.7 ms. 0 = off.
-    startup_q_omega : float
-        The start-up's speed process noise per step ((rad/s)²), the tuned EKF's.
-    """
-
-    q_diag: Diag4 = (3e-4, 3e-4, 1e-8, 0.05)
-    r_var: Positive = 0.01
-    p0_diag: PosDiag4 = (0.1, 0.1, 10.0, 200.0)
-    flux_state: bool = True
-    q_psi: NonNegative = 3e-12
-    p0_psi: Positive = 1e-6
-    load_state: bool = True
-    q_load: NonNegative = 1e-3
-    p0_load: Positive = 0.25
-    iterations: int = Field(1, ge=1, le=100)
-    gate: NonNegative = 4.0
-    gate_max_skips: int = Field(5, ge=1, le=1_000_000)
-    psi_hold_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.05
-    mirror_start_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.05
-    mirror_margin: Annotated[float, Field(ge=0.0, le=1e9, allow_inf_nan=False)] = 23.0
-    startup_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.02
-    startup_q_omega: Annotated[float, Field(gt=0.0, le=1e9, allow_inf_nan=False)] = 5.0
-
-
-class LimitsConfig(_Section):
-    """Plausibility bounds of a measured sample (see :mod:`mhe_qp.model.bounds`).
-
-    Attributes
-    ----------
-    i_max : float or "auto"
-        |i_α|, |i_β| above this (A) is refused like a NaN; ``"auto"``: from the motor.
-    u_max : float or "auto"
-        |u_α|, |u_β| above this (V) likewise.
-    """
-
-    i_max: Positive | Auto = "auto"
-    u_max: Positive | Auto = "auto"
-
-
-class EstimatorConfig(_Section):
+class EstimatorConfig(Section):
     """A whole estimator: kind, backend, model, the MHE, its angle output, the EKF.
 
     See the module docstring for the file layout and :mod:`mhe_qp.estimators.factory` for what each
