@@ -56,6 +56,71 @@ def _given(name: str, value: float | None) -> float | None:
     return float(value)
 
 
+def _one(label: str, options: dict[str, float | None]) -> tuple[str, float]:
+    """The one option of ``options`` that is given (name, value); refuse none or two."""
+    got = {k: _given(k, v) for k, v in options.items() if v is not None}
+    if len(got) != 1:
+        names = " or ".join(f"--{k}" for k in options)
+        raise InvalidParameterError(f"give exactly one of {names} ({label})")
+    return next(iter(got.items()))
+
+
+def _inductances(
+    L_ll: float | None, L_phase: float | None, salient: tuple, how: list[str]
+) -> tuple[float, dict[str, float]]:
+    """Per-phase L (H) and, for a salient motor, L_d and L_q; the derivation appended to ``how``.
+
+    ``salient`` is (Ld_ll, Ld_phase, Lq_ll, Lq_phase), each None when not given.
+    """
+    Ld_ll, Ld_phase, Lq_ll, Lq_phase = salient
+    axes: dict[str, float] = {}
+    if any(x is not None for x in salient):
+        if L_ll is not None or L_phase is not None:
+            raise InvalidParameterError(
+                "give --L-ll/--L-phase (a surface motor) or --Ld-*/--Lq-* (a salient motor), "
+                "not both"
+            )
+        for ax, ll, ph in (("d", Ld_ll, Ld_phase), ("q", Lq_ll, Lq_phase)):
+            k, v = _one(f"{ax}-axis inductance", {f"L{ax}-ll": ll, f"L{ax}-phase": ph})
+            axes[f"L_{ax}"] = v / 2.0 if k.endswith("ll") else v
+            how.append(
+                f"L_{ax} = L_{ax},ll / 2 = {v:g} / 2 = {axes[f'L_{ax}']:g} H"
+                if k.endswith("ll")
+                else f"L_{ax} = {v:g} H per phase"
+            )
+        L = 0.5 * (axes["L_d"] + axes["L_q"])
+        how.append(f"L = (L_d + L_q) / 2 = {L:g} H (the mean; a salient motor)")
+    else:
+        k, v = _one("inductance", {"L-ll": L_ll, "L-phase": L_phase})
+        L = v / 2.0 if k == "L-ll" else v
+        how.append(
+            f"L = L_ll / 2 = {v:g} / 2 = {L:g} H" if k == "L-ll" else f"L = {L:g} H per phase"
+        )
+    return L, axes
+
+
+def _flux(k: str, v: float, p: int, how: list[str]) -> float:
+    """ψ_f (Wb) from the flux option ``k`` given as ``v``; the formula appended to ``how``."""
+    if k == "ke-vkrpm":
+        psi = psi_from_ke_vkrpm(v, p)
+        how.append(
+            f"psi_f = Ke·√2/√3·60/(2π·1000·p) = {v:g}·0.8165·60/(2π·1000·{p}) = {psi:.6g} Wb"
+        )
+    elif k == "ke-vsrad":
+        psi = psi_from_ke_vsrad(v, p)
+        how.append(f"psi_f = Ke/(√3·p) = {v:g}/(√3·{p}) = {psi:.6g} Wb")
+    elif k == "kt":
+        psi = psi_from_kt(v, p)
+        how.append(f"psi_f = Kt/(1.5·p) = {v:g}/(1.5·{p}) = {psi:.6g} Wb")
+    elif k == "kt-rms":
+        psi = psi_from_kt(v, p, rms=True)
+        how.append(f"psi_f = Kt_rms/(1.5·√2·p) = {v:g}/(1.5·√2·{p}) = {psi:.6g} Wb")
+    else:
+        psi = v
+        how.append(f"psi_f = {psi:g} Wb")
+    return psi
+
+
 def motor_from_datasheet(
     *,
     pole_pairs: int,
@@ -113,60 +178,15 @@ def motor_from_datasheet(
     p = pole_pairs
     how: list[str] = []
 
-    def one(label: str, options: dict[str, float | None]) -> tuple[str, float]:
-        got = {k: _given(k, v) for k, v in options.items() if v is not None}
-        if len(got) != 1:
-            names = " or ".join(f"--{k}" for k in options)
-            raise InvalidParameterError(f"give exactly one of {names} ({label})")
-        return next(iter(got.items()))
-
-    k, v = one("resistance", {"R-ll": R_ll, "R-phase": R_phase})
+    k, v = _one("resistance", {"R-ll": R_ll, "R-phase": R_phase})
     R = v / 2.0 if k == "R-ll" else v
     how.append(f"R = R_ll / 2 = {v:g} / 2 = {R:g} Ω" if k == "R-ll" else f"R = {R:g} Ω per phase")
-    axes: dict[str, float] = {}
-    if any(x is not None for x in (Ld_ll, Ld_phase, Lq_ll, Lq_phase)):
-        if L_ll is not None or L_phase is not None:
-            raise InvalidParameterError(
-                "give --L-ll/--L-phase (a surface motor) or --Ld-*/--Lq-* (a salient motor), "
-                "not both"
-            )
-        for ax, ll, ph in (("d", Ld_ll, Ld_phase), ("q", Lq_ll, Lq_phase)):
-            k, v = one(f"{ax}-axis inductance", {f"L{ax}-ll": ll, f"L{ax}-phase": ph})
-            axes[f"L_{ax}"] = v / 2.0 if k.endswith("ll") else v
-            how.append(
-                f"L_{ax} = L_{ax},ll / 2 = {v:g} / 2 = {axes[f'L_{ax}']:g} H"
-                if k.endswith("ll")
-                else f"L_{ax} = {v:g} H per phase"
-            )
-        L = 0.5 * (axes["L_d"] + axes["L_q"])
-        how.append(f"L = (L_d + L_q) / 2 = {L:g} H (the mean; a salient motor)")
-    else:
-        k, v = one("inductance", {"L-ll": L_ll, "L-phase": L_phase})
-        L = v / 2.0 if k == "L-ll" else v
-        how.append(
-            f"L = L_ll / 2 = {v:g} / 2 = {L:g} H" if k == "L-ll" else f"L = {L:g} H per phase"
-        )
-    k, v = one(
+    L, axes = _inductances(L_ll, L_phase, (Ld_ll, Ld_phase, Lq_ll, Lq_phase), how)
+    k, v = _one(
         "flux",
         {"ke-vkrpm": ke_vkrpm, "ke-vsrad": ke_vsrad, "kt": kt, "kt-rms": kt_rms, "psi-f": psi_f},
     )
-    if k == "ke-vkrpm":
-        psi = psi_from_ke_vkrpm(v, p)
-        how.append(
-            f"psi_f = Ke·√2/√3·60/(2π·1000·p) = {v:g}·0.8165·60/(2π·1000·{p}) = {psi:.6g} Wb"
-        )
-    elif k == "ke-vsrad":
-        psi = psi_from_ke_vsrad(v, p)
-        how.append(f"psi_f = Ke/(√3·p) = {v:g}/(√3·{p}) = {psi:.6g} Wb")
-    elif k == "kt":
-        psi = psi_from_kt(v, p)
-        how.append(f"psi_f = Kt/(1.5·p) = {v:g}/(1.5·{p}) = {psi:.6g} Wb")
-    elif k == "kt-rms":
-        psi = psi_from_kt(v, p, rms=True)
-        how.append(f"psi_f = Kt_rms/(1.5·√2·p) = {v:g}/(1.5·√2·{p}) = {psi:.6g} Wb")
-    else:
-        psi = v
-        how.append(f"psi_f = {psi:g} Wb")
+    psi = _flux(k, v, p, how)
     data: dict[str, float | int] = {"R": R, "L": L, "psi_f": psi, "pole_pairs": p, **axes}
     for name, value in (("J", J), ("rated_rpm", rated_rpm)):
         if value is not None:
@@ -207,87 +227,100 @@ def sample_motor_text() -> str:
     return resources.files("mhe_qp").joinpath("data", "motor.toml").read_text(encoding="utf-8")
 
 
+_MOTOR_POLE_PAIRS = typer.Option(None, "--pole-pairs", help="Pole pairs (poles/2).")
+_MOTOR_R_LL = typer.Option(None, "--R-ll", help="Resistance phase-to-phase (Ω).")
+_MOTOR_R_PHASE = typer.Option(None, "--R-phase", help="Resistance per phase (Ω).")
+_MOTOR_L_LL = typer.Option(None, "--L-ll", help="Inductance phase-to-phase (H).")
+_MOTOR_L_PHASE = typer.Option(None, "--L-phase", help="Inductance per phase (H).")
+_MOTOR_LD_LL = typer.Option(
+    None, "--Ld-ll", help="Salient motor: d-axis inductance phase-to-phase (H)."
+)
+_MOTOR_LD_PHASE = typer.Option(
+    None, "--Ld-phase", help="Salient motor: d-axis inductance per phase (H)."
+)
+_MOTOR_LQ_LL = typer.Option(
+    None, "--Lq-ll", help="Salient motor: q-axis inductance phase-to-phase (H)."
+)
+_MOTOR_LQ_PHASE = typer.Option(
+    None, "--Lq-phase", help="Salient motor: q-axis inductance per phase (H)."
+)
+_MOTOR_KE_VKRPM = typer.Option(
+    None, "--ke-vkrpm", help="Back-EMF constant, V/krpm line-to-line rms."
+)
+_MOTOR_KE_VSRAD = typer.Option(
+    None, "--ke-vsrad", help="Back-EMF constant, V·s/rad line-to-line peak (mech. rad/s)."
+)
+_MOTOR_KT = typer.Option(None, "--kt", help="Torque constant, N·m per A peak.")
+_MOTOR_KT_RMS = typer.Option(None, "--kt-rms", help="Torque constant, N·m per A rms.")
+_MOTOR_PSI_F = typer.Option(None, "--psi-f", help="PM flux linkage, peak (Wb).")
+_MOTOR_J = typer.Option(None, "--J", help="Rotor inertia (kg·m²).")
+_MOTOR_RATED_RPM = typer.Option(None, "--rated-rpm", help="Rated mechanical speed (rpm).")
+_MOTOR_OUT = typer.Option(None, "--out", "-o", help="Motor TOML to write (default: stdout).")
+_MOTOR_SAMPLE = typer.Option(False, "--sample", help="Write the shipped sample motor file instead.")
+
+
+def motor(
+    pole_pairs: int | None = _MOTOR_POLE_PAIRS,
+    r_ll: float | None = _MOTOR_R_LL,
+    r_phase: float | None = _MOTOR_R_PHASE,
+    l_ll: float | None = _MOTOR_L_LL,
+    l_phase: float | None = _MOTOR_L_PHASE,
+    ld_ll: float | None = _MOTOR_LD_LL,
+    ld_phase: float | None = _MOTOR_LD_PHASE,
+    lq_ll: float | None = _MOTOR_LQ_LL,
+    lq_phase: float | None = _MOTOR_LQ_PHASE,
+    ke_vkrpm: float | None = _MOTOR_KE_VKRPM,
+    ke_vsrad: float | None = _MOTOR_KE_VSRAD,
+    kt: float | None = _MOTOR_KT,
+    kt_rms: float | None = _MOTOR_KT_RMS,
+    psi_f: float | None = _MOTOR_PSI_F,
+    j: float | None = _MOTOR_J,
+    rated_rpm: float | None = _MOTOR_RATED_RPM,
+    out: Path | None = _MOTOR_OUT,
+    sample: bool = _MOTOR_SAMPLE,
+) -> None:
+    """Write a motor TOML from datasheet values (per-phase R, L and ψ_f are derived)."""
+    from mhe_qp.logio.atomic import check_output, write_text
+
+    if out is not None:
+        check_output(out, allow_stdout=True, option="--out")
+    if sample:
+        given = [pole_pairs, r_ll, r_phase, l_ll, l_phase, ke_vkrpm, ke_vsrad, kt, kt_rms]
+        given += [ld_ll, ld_phase, lq_ll, lq_phase]
+        if any(v is not None for v in [*given, psi_f, j, rated_rpm]):
+            raise InvalidParameterError("--sample takes no datasheet values")
+        text = sample_motor_text()
+    else:
+        if pole_pairs is None:
+            raise InvalidParameterError(
+                "--pole-pairs is required (or --sample for the shipped motor file)"
+            )
+        m, how = motor_from_datasheet(
+            pole_pairs=pole_pairs,
+            R_ll=r_ll,
+            R_phase=r_phase,
+            L_ll=l_ll,
+            L_phase=l_phase,
+            Ld_ll=ld_ll,
+            Ld_phase=ld_phase,
+            Lq_ll=lq_ll,
+            Lq_phase=lq_phase,
+            ke_vkrpm=ke_vkrpm,
+            ke_vsrad=ke_vsrad,
+            kt=kt,
+            kt_rms=kt_rms,
+            psi_f=psi_f,
+            J=j,
+            rated_rpm=rated_rpm,
+        )
+        text = motor_toml(m, how)
+    if out is None or str(out) == "-":
+        sys.stdout.write(text)
+    else:
+        write_text(out, text)
+        typer.echo(f"wrote {out}", err=True)
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``motor`` command to ``app``."""
-
-    @app.command("motor")
-    def motor(
-        pole_pairs: int | None = typer.Option(None, "--pole-pairs", help="Pole pairs (poles/2)."),
-        r_ll: float | None = typer.Option(None, "--R-ll", help="Resistance phase-to-phase (Ω)."),
-        r_phase: float | None = typer.Option(None, "--R-phase", help="Resistance per phase (Ω)."),
-        l_ll: float | None = typer.Option(None, "--L-ll", help="Inductance phase-to-phase (H)."),
-        l_phase: float | None = typer.Option(None, "--L-phase", help="Inductance per phase (H)."),
-        ld_ll: float | None = typer.Option(
-            None, "--Ld-ll", help="Salient motor: d-axis inductance phase-to-phase (H)."
-        ),
-        ld_phase: float | None = typer.Option(
-            None, "--Ld-phase", help="Salient motor: d-axis inductance per phase (H)."
-        ),
-        lq_ll: float | None = typer.Option(
-            None, "--Lq-ll", help="Salient motor: q-axis inductance phase-to-phase (H)."
-        ),
-        lq_phase: float | None = typer.Option(
-            None, "--Lq-phase", help="Salient motor: q-axis inductance per phase (H)."
-        ),
-        ke_vkrpm: float | None = typer.Option(
-            None, "--ke-vkrpm", help="Back-EMF constant, V/krpm line-to-line rms."
-        ),
-        ke_vsrad: float | None = typer.Option(
-            None, "--ke-vsrad", help="Back-EMF constant, V·s/rad line-to-line peak (mech. rad/s)."
-        ),
-        kt: float | None = typer.Option(None, "--kt", help="Torque constant, N·m per A peak."),
-        kt_rms: float | None = typer.Option(
-            None, "--kt-rms", help="Torque constant, N·m per A rms."
-        ),
-        psi_f: float | None = typer.Option(None, "--psi-f", help="PM flux linkage, peak (Wb)."),
-        j: float | None = typer.Option(None, "--J", help="Rotor inertia (kg·m²)."),
-        rated_rpm: float | None = typer.Option(
-            None, "--rated-rpm", help="Rated mechanical speed (rpm)."
-        ),
-        out: Path | None = typer.Option(
-            None, "--out", "-o", help="Motor TOML to write (default: stdout)."
-        ),
-        sample: bool = typer.Option(
-            False, "--sample", help="Write the shipped sample motor file instead."
-        ),
-    ) -> None:
-        """Write a motor TOML from datasheet values (per-phase R, L and ψ_f are derived)."""
-        from mhe_qp.logio.atomic import check_output, write_text
-
-        if out is not None:
-            check_output(out, allow_stdout=True, option="--out")
-        if sample:
-            given = [pole_pairs, r_ll, r_phase, l_ll, l_phase, ke_vkrpm, ke_vsrad, kt, kt_rms]
-            given += [ld_ll, ld_phase, lq_ll, lq_phase]
-            if any(v is not None for v in [*given, psi_f, j, rated_rpm]):
-                raise InvalidParameterError("--sample takes no datasheet values")
-            text = sample_motor_text()
-        else:
-            if pole_pairs is None:
-                raise InvalidParameterError(
-                    "--pole-pairs is required (or --sample for the shipped motor file)"
-                )
-            m, how = motor_from_datasheet(
-                pole_pairs=pole_pairs,
-                R_ll=r_ll,
-                R_phase=r_phase,
-                L_ll=l_ll,
-                L_phase=l_phase,
-                Ld_ll=ld_ll,
-                Ld_phase=ld_phase,
-                Lq_ll=lq_ll,
-                Lq_phase=lq_phase,
-                ke_vkrpm=ke_vkrpm,
-                ke_vsrad=ke_vsrad,
-                kt=kt,
-                kt_rms=kt_rms,
-                psi_f=psi_f,
-                J=j,
-                rated_rpm=rated_rpm,
-            )
-            text = motor_toml(m, how)
-        if out is None or str(out) == "-":
-            sys.stdout.write(text)
-        else:
-            write_text(out, text)
-            typer.echo(f"wrote {out}", err=True)
+    app.command("motor")(motor)
