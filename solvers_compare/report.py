@@ -93,30 +93,36 @@ def _fmt(v: float, digits: int = 1) -> str:
     return f"{v:.{digits}f}"
 
 
+def _table(title: str, columns: tuple[tuple[str, str], ...]) -> Table:
+    """An empty rich table with a bold header: ``columns`` are (heading, justification)."""
+    t = Table(title=title, header_style="bold")
+    for col, just in columns:
+        t.add_column(col, justify=just)
+    return t
+
+
 def make_table(res: CompareResult) -> Table:
     """A rich table, one row per (formulation, solver, horizon); ★ marks the fastest correct."""
-    t = Table(
-        title=(
+    t = _table(
+        (
             f"mhe-qp compare — {res.config.windows} windows at {res.config.rpm:g} rpm, "
             "times in µs (★ fastest correct per horizon, ☆ per formulation)"
         ),
-        header_style="bold",
+        (
+            ("N", "right"),
+            ("formulation", "left"),
+            ("solver", "left"),
+            ("ok %", "right"),
+            ("median", "right"),
+            ("p95", "right"),
+            ("max", "right"),
+            ("build", "right"),
+            ("max dev", "right"),
+            ("tol", "right"),
+            ("max res", "right"),
+            ("", "left"),
+        ),
     )
-    for col, just in (
-        ("N", "right"),
-        ("formulation", "left"),
-        ("solver", "left"),
-        ("ok %", "right"),
-        ("median", "right"),
-        ("p95", "right"),
-        ("max", "right"),
-        ("build", "right"),
-        ("max dev", "right"),
-        ("tol", "right"),
-        ("max res", "right"),
-        ("", "left"),
-    ):
-        t.add_column(col, justify=just)
     rows = sorted(res.results, key=lambda r: (r.horizon, r.formulation, r.time_us["median"]))
     last = None
     for r in rows:
@@ -241,25 +247,23 @@ def never_correct(results) -> list[dict]:
 
 def make_summary_tables(res: CompareResult) -> list[Table]:
     """The study's summary: fastest correct solver per (formulation, N), never-correct solvers."""
-    t = Table(
-        title=(
+    t = _table(
+        (
             f"mhe-qp compare — fastest correct solver per formulation and horizon "
             f"({res.config.windows} windows at {res.config.rpm:g} rpm; times in µs; "
             "★ fastest correct at N over all formulations; --all for every combination)"
         ),
-        header_style="bold",
+        (
+            ("formulation", "left"),
+            ("N", "right"),
+            ("fastest correct", "left"),
+            ("median µs", "right"),
+            ("next", "left"),
+            ("next µs", "right"),
+            ("margin", "right"),
+            ("correct/ran", "right"),
+        ),
     )
-    for col, just in (
-        ("formulation", "left"),
-        ("N", "right"),
-        ("fastest correct", "left"),
-        ("median µs", "right"),
-        ("next", "left"),
-        ("next µs", "right"),
-        ("margin", "right"),
-        ("correct/ran", "right"),
-    ):
-        t.add_column(col, justify=just)
     last = None
     star = {(r.formulation, r.horizon, r.solver) for r in res.results if r.fastest}
     for row in fastest_correct(res.results):
@@ -280,10 +284,10 @@ def make_summary_tables(res: CompareResult) -> list[Table]:
     tables = [t]
     bad = never_correct(res.results)
     if bad:
-        nt = Table(title="solvers never correct anywhere they ran", header_style="bold")
-        nt.add_column("solver")
-        nt.add_column("ran", justify="right")
-        nt.add_column("why")
+        nt = _table(
+            "solvers never correct anywhere they ran",
+            (("solver", "left"), ("ran", "right"), ("why", "left")),
+        )
         for b in bad:
             nt.add_row(b["solver"], str(b["ran"]), b["why"])
         tables.append(nt)
