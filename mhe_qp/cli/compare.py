@@ -37,43 +37,105 @@ def _parse_horizons(spec: str) -> list[int]:
     return values
 
 
+def _list_solvers(console: Console) -> None:
+    """``--list``: one line per solver (name, family, QP kinds, description), the formulations."""
+    from mhe_qp.solvers import SOLVERS
+    from mhe_qp.solvers_compare.harness import compare_formulations
+
+    for name, b in SOLVERS.items():
+        kinds = ",".join(sorted(k.value for k in b.accepts))
+        console.print(f"{name:24s} {b.family:15s} {kinds:35s} {b.description}")
+    console.print("formulations: " + ", ".join(compare_formulations()))
+
+
+def _check_outputs(json_path: Path | None, plot: Path | None) -> None:
+    """Refuse a ``--plot`` that is not a PNG and outputs that cannot be written."""
+    if plot is not None and plot.suffix.lower() != ".png":
+        raise InvalidParameterError(f"--plot must name a .png file, got {str(plot)!r}")
+    for opt, p in (("--json", json_path), ("--plot", plot)):
+        if p is not None and not p.parent.resolve().is_dir():
+            raise InvalidParameterError(f"{opt}: folder {str(p.parent)!r} does not exist")
+        if p is not None:  # writable, not read-only, not a folder: before the sweep
+            check_output(p, option=opt)
+
+
+def _config_weights(est) -> dict[str, dict]:
+    """``--config``: the weights of its formulation, keyed by the formulation's name."""
+    from mhe_qp.estimators.registry import formulation_info
+
+    if est.kind == "mhe" and formulation_info(est.mhe.formulation).kind == "nonlinear":
+        return {est.mhe.formulation: est.nonlinear.model_dump(mode="json", exclude={"iterations"})}
+    if est.mhe.weights:
+        return {est.mhe.formulation: dict(est.mhe.weights)}
+    return {}
+
+
+def _run_with_bar(config):
+    """:func:`~mhe_qp.solvers_compare.harness.run_compare` under a transient progress bar."""
+    from mhe_qp.solvers_compare.harness import run_compare
+
+    total = len(config.horizons) * len(config.formulations) * (len(config.solvers) + 1)
+    with Progress(
+        TextColumn("[progress.description]{task.description:<40}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    ) as bar:
+        task = bar.add_task("compare", total=total)
+        return run_compare(
+            config, progress=lambda d, a: bar.update(task, description=d[:40], advance=a)
+        )
+
+
+_CMP_HORIZONS = typer.Option("1,2,5,10,20", help="Comma-separated horizons N (1 … 500).")
+_CMP_SOLVERS = typer.Option("all", help="'all' or comma-separated solver names.")
+_CMP_FORMULATIONS = typer.Option("all", help="'all' or comma-separated formulations.")
+_CMP_WINDOWS = typer.Option(200, help="Distinct windows per horizon.")
+_CMP_RPM = typer.Option(
+    None, help="Speed of the simulated run (mechanical rpm); default half the rated speed."
+)
+_CMP_MOTOR = typer.Option(
+    None, "--motor", help="Motor TOML: simulated motor and estimator model (default: paper's)."
+)
+_CMP_TS = typer.Option(None, "--ts", help="Sample time (s); default 1e-4.")
+_CMP_CONFIG_PATH = typer.Option(
+    None,
+    "--config",
+    help="Estimator file: its motor, ts and the weights of its formulation are used.",
+)
+_CMP_REPEATS = typer.Option(3, help="Timed solves per window.")
+_CMP_SEED = typer.Option(0, help="Seed of the simulation and the priors.")
+_CMP_BUDGET = typer.Option(0.4, help="Time budget of one (formulation, solver, horizon) sweep (s).")
+_CMP_JSON_PATH = typer.Option(None, "--json", help="Write the results as JSON.")
+_CMP_PLOT = typer.Option(None, help="Write solve time vs N as a PNG.")
+_CMP_LIST_SOLVERS = typer.Option(False, "--list", help="List solvers and formulations.")
+_CMP_SHOW_ALL = typer.Option(
+    False, "--all", help="The full table (every formulation × solver × horizon)."
+)
+
+
 def compare(
-    horizons: str = typer.Option("1,2,5,10,20", help="Comma-separated horizons N (1 … 500)."),
-    solvers: str = typer.Option("all", help="'all' or comma-separated solver names."),
-    formulations: str = typer.Option("all", help="'all' or comma-separated formulations."),
-    windows: int = typer.Option(200, help="Distinct windows per horizon."),
-    rpm: float | None = typer.Option(
-        None, help="Speed of the simulated run (mechanical rpm); default half the rated speed."
-    ),
-    motor: Path | None = typer.Option(
-        None, "--motor", help="Motor TOML: simulated motor and estimator model (default: paper's)."
-    ),
-    ts: float | None = typer.Option(None, "--ts", help="Sample time (s); default 1e-4."),
-    config_path: Path | None = typer.Option(
-        None,
-        "--config",
-        help="Estimator file: its motor, ts and the weights of its formulation are used.",
-    ),
-    repeats: int = typer.Option(3, help="Timed solves per window."),
-    seed: int = typer.Option(0, help="Seed of the simulation and the priors."),
-    budget: float = typer.Option(
-        0.4, help="Time budget of one (formulation, solver, horizon) sweep (s)."
-    ),
-    json_path: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
-    plot: Path | None = typer.Option(None, help="Write solve time vs N as a PNG."),
-    list_solvers: bool = typer.Option(False, "--list", help="List solvers and formulations."),
-    show_all: bool = typer.Option(
-        False, "--all", help="The full table (every formulation × solver × horizon)."
-    ),
+    horizons: str = _CMP_HORIZONS,
+    solvers: str = _CMP_SOLVERS,
+    formulations: str = _CMP_FORMULATIONS,
+    windows: int = _CMP_WINDOWS,
+    rpm: float | None = _CMP_RPM,
+    motor: Path | None = _CMP_MOTOR,
+    ts: float | None = _CMP_TS,
+    config_path: Path | None = _CMP_CONFIG_PATH,
+    repeats: int = _CMP_REPEATS,
+    seed: int = _CMP_SEED,
+    budget: float = _CMP_BUDGET,
+    json_path: Path | None = _CMP_JSON_PATH,
+    plot: Path | None = _CMP_PLOT,
+    list_solvers: bool = _CMP_LIST_SOLVERS,
+    show_all: bool = _CMP_SHOW_ALL,
 ) -> None:
     """Compare QP solvers on every MHE formulation at each horizon: time, success, agreement."""
-    from mhe_qp.solvers import SOLVERS, available_solvers
-    from mhe_qp.solvers_compare.harness import (
-        CompareConfig,
-        compare_formulations,
-        parse_names,
-        run_compare,
-    )
+    from mhe_qp.solvers import available_solvers
+    from mhe_qp.solvers_compare.harness import CompareConfig, compare_formulations, parse_names
     from mhe_qp.solvers_compare.report import (
         make_summary_tables,
         make_table,
@@ -85,18 +147,9 @@ def compare(
     if not console.is_terminal:  # files and pipes get the whole table, not 80 columns
         console = Console(width=170)
     if list_solvers:
-        for name, b in SOLVERS.items():
-            kinds = ",".join(sorted(k.value for k in b.accepts))
-            console.print(f"{name:24s} {b.family:15s} {kinds:35s} {b.description}")
-        console.print("formulations: " + ", ".join(compare_formulations()))
+        _list_solvers(console)
         return
-    if plot is not None and plot.suffix.lower() != ".png":
-        raise InvalidParameterError(f"--plot must name a .png file, got {str(plot)!r}")
-    for opt, p in (("--json", json_path), ("--plot", plot)):
-        if p is not None and not p.parent.resolve().is_dir():
-            raise InvalidParameterError(f"{opt}: folder {str(p.parent)!r} does not exist")
-        if p is not None:  # writable, not read-only, not a folder: before the sweep
-            check_output(p, option=opt)
+    _check_outputs(json_path, plot)
     from mhe_qp.cli._assumed import motor_record, warn_default_motor
     from mhe_qp.cli._config import resolve_config_sourced
     from mhe_qp.estimators.config import DEFAULT_TS
@@ -108,16 +161,7 @@ def compare(
     est, motor_from = resolve_config_sourced(config_path, motor=motor, ts=ts)
     ts_used = est.resolved_ts(DEFAULT_TS)
     ts_source = "given" if ts is not None else ("estimator file" if est.ts != "auto" else "default")
-    weights = {}
-    if config_path is not None:
-        from mhe_qp.estimators.registry import formulation_info
-
-        if est.kind == "mhe" and formulation_info(est.mhe.formulation).kind == "nonlinear":
-            weights = {
-                est.mhe.formulation: est.nonlinear.model_dump(mode="json", exclude={"iterations"})
-            }
-        elif est.mhe.weights:
-            weights = {est.mhe.formulation: dict(est.mhe.weights)}
+    weights = _config_weights(est) if config_path is not None else {}
     rpm_used = 0.5 * est.motor.rated_rpm if rpm is None else rpm
     config = CompareConfig(
         horizons=_parse_horizons(horizons),
@@ -132,19 +176,7 @@ def compare(
         ts=ts_used,
         weights=weights,
     )
-    total = len(config.horizons) * len(config.formulations) * (len(config.solvers) + 1)
-    with Progress(
-        TextColumn("[progress.description]{task.description:<40}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=Console(stderr=True),
-        transient=True,
-    ) as bar:
-        task = bar.add_task("compare", total=total)
-        result = run_compare(
-            config, progress=lambda d, a: bar.update(task, description=d[:40], advance=a)
-        )
+    result = _run_with_bar(config)
     if show_all:
         console.print(make_table(result))
     else:
