@@ -6,7 +6,6 @@ import contextlib
 import functools
 import hashlib
 import json
-import math
 import os
 import secrets
 import shutil
@@ -18,6 +17,7 @@ import casadi as ca
 import jinja2
 import numpy as np
 
+from mhe_qp.codegen.arguments import sample_limits
 from mhe_qp.codegen.c_names import check_prefix, comment_text
 from mhe_qp.codegen.c_text import float_math, silence_unused, strip_null_tests
 from mhe_qp.codegen.errors import CodegenError
@@ -26,7 +26,6 @@ from mhe_qp.codegen.floatlit import float_literals
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimators.config import PllConfig
 from mhe_qp.estimators.formulation import QpFormulation
-from mhe_qp.model.bounds import plausible_limits
 from mhe_qp.version import VERSION
 
 __all__ = [
@@ -220,13 +219,7 @@ def generation_meta(
     if not isinstance(pll, PllConfig):
         raise InvalidParameterError(f"pll must be a PllConfig, got {pll!r}")
     m = form.motor
-    i_def, u_def = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
-    limits = {}
-    for name, value, default in (("i_max", i_max, i_def), ("u_max", u_max, u_def)):
-        v = float(default if value is None else value)
-        if not (math.isfinite(v) and v > 0):
-            raise InvalidParameterError(f"{name} must be a positive finite number, got {value!r}")
-        limits[name] = v
+    limits = sample_limits(m, i_max, u_max)
     return {
         "formulation": form.name,
         "horizon": int(form.horizon),
