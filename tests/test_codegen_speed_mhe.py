@@ -815,7 +815,7 @@ def test_written_out_kernels_are_casadis_bit_for_bit(disc, real, style, tmp_path
 @pytest.mark.parametrize("f32", [False, True], ids=["double", "float"])
 def test_minimax_sincos_polynomials_err_below_a_tenth_of_an_ulp(f32):
     """The coefficients of the template's mhe_sincos on [−π/4, π/4], in long double."""
-    from mhe_qp.codegen.speed_mhe import _MINIMAX
+    from mhe_qp.codegen.speed_subs import _MINIMAX
 
     ld = np.longdouble
     x = np.linspace(ld(-np.pi) / 4, ld(np.pi) / 4, 100001, dtype=ld)

@@ -99,11 +99,54 @@ class CEstimator:
             self._run_trust.argtypes = [ctypes.c_void_p, ctypes.c_long, rp, rp, rp, rp, ip, rp, rp]
             self._run_trust.restype = ctypes.c_long
             self._sth, self._som = real(), real()
+        # the run-time weights build (runtime_weights): Q, r and the low-speed limit set here
+        self._set_weights = None
+        if meta.get("runtime_weights"):
+            self._set_weights = getattr(lib, f"{prefix}_set_weights")
+            self._set_weights.argtypes = [ctypes.c_void_p, ctypes.POINTER(real), real, real]
+            self._set_weights.restype = ctypes.c_int
         self._i = (real * 2)()
         self._u = (real * 2)()
         self._th = real()
         self._om = real()
         self.reset()
+
+    def set_weights(self, q_diag: Sequence[float], r_var: float, omega_low: float) -> None:
+        """Set the weights of a run-time weights build (``<prefix>_set_weights``).
+
+        Parameters
+        ----------
+        q_diag : sequence of float
+            Q's diagonal, one variance per state per step (SI units squared), each > 0.
+        r_var : float
+            Current noise variance (A²), > 0.
+        omega_low : float
+            The trust signal's low-speed limit (rad/s, electrical), ≥ 0
+            (:func:`mhe_qp.estimators.trust.speed_trust_settings`).
+
+        Raises
+        ------
+        InvalidParameterError
+            On a library with the weights compiled in, a q_diag of the wrong length, or a
+            value the C refuses (not finite, not positive).
+        """
+        if self._set_weights is None:
+            raise InvalidParameterError(
+                f"{self.library}: the weights are compiled into this package; build it with "
+                "runtime_weights=True to set them at run time"
+            )
+        nx = int(self.meta["nx"])
+        if len(q_diag) != nx:
+            raise InvalidParameterError(f"q_diag needs {nx} entries, got {len(q_diag)}")
+        q = (self._real * nx)(*(float(v) for v in q_diag))
+        rc = self._set_weights(self._state, q, float(r_var), float(omega_low))
+        if rc < 0:
+            raise InvalidParameterError(
+                f"set_weights: the C refused q_diag = {list(q_diag)!r}, r_var = {r_var!r}, "
+                f"omega_low = {omega_low!r} (q and r must be finite and > 0, omega_low >= 0)"
+            )
+        self.meta = {**self.meta, "q_diag": [float(v) for v in q_diag], "r_var": float(r_var)}
+        self.meta["trust"] = {**self.meta["trust"], "omega_low": float(omega_low)}
 
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Forget the past; θ0 (rad) and ω0 (rad/s) are the electrical state at the next sample.
@@ -328,8 +371,12 @@ def build_speed_library(
     i_max: float | None = None,
     u_max: float | None = None,
     options: SpeedOptions | None = None,
+    runtime_weights: bool = False,
 ) -> tuple[Path, dict]:
     """:func:`build_library` of the speed-state MHE (a built ``formulations.nonlinear`` model).
+
+    ``runtime_weights``: the build whose Q and r are set at run time
+    (:meth:`CEstimator.set_weights`): its key leaves them out, so one build serves every weight.
 
     Returns
     -------
@@ -349,6 +396,7 @@ def build_speed_library(
         "i_max": i_max,
         "u_max": u_max,
         "options": options,
+        "runtime_weights": runtime_weights,
     }
     meta = speed_generation_meta(model, **opts)
 
@@ -375,6 +423,7 @@ def make_c_estimator(
     u_max: float | None = None,
     kkt: str | None = None,
     speed: SpeedOptions | None = None,
+    runtime_weights: bool = False,
 ) -> CEstimator:
     """Compile (or load from the cache) the C estimator and return it.
 
@@ -417,6 +466,10 @@ def make_c_estimator(
         its margin, iterations (:class:`~mhe_qp.estimators.speed_mhe.SpeedOptions`; default: none of
         them, the bare real-time iteration). ``weights`` are then the model builder's keywords
         (``q_diag``, ``r_var``, ``p0_diag``, ``flux_state``, ``q_psi``, ``p0_psi``).
+    runtime_weights : bool
+        The speed-state MHE only: Q and r set at run time from the model's
+        (:meth:`CEstimator.set_weights`), so that models differing only in them share one
+        compiled library (what ``tune`` needs); the same results as the constants' build.
 
     Returns
     -------
@@ -469,8 +522,17 @@ def make_c_estimator(
             i_max=i_max,
             u_max=u_max,
             options=speed,
+            runtime_weights=runtime_weights,
         )
-        return CEstimator(lib, prefix, float32, meta)
+        est = CEstimator(lib, prefix, float32, meta)
+        if runtime_weights:
+            from mhe_qp.estimators.trust import speed_trust_settings
+
+            w_low = speed_trust_settings(form, (speed or SpeedOptions()).gate).omega_low
+            est.set_weights(form.q_diag, form.r_var, w_low)
+        return est
+    if runtime_weights:
+        raise InvalidParameterError("runtime_weights applies to the speed-state MHE only")
     if speed is not None:
         raise InvalidParameterError(
             "speed (gate, ψ_f hold, mirror start, iterations) applies to the speed-state MHE "

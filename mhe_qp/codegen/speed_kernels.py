@@ -39,7 +39,11 @@ import re
 import casadi as ca
 import numpy as np
 
-__all__ = ["kernel_c", "kernel_functions", "n_packed", "packed_index"]
+__all__ = ["RUNTIME_INPUT", "kernel_c", "kernel_functions", "n_packed", "packed_index"]
+
+#: The input of the run-time weights kernels that holds (q_0 … q_{nx−1}, r): last of all
+#: the parameters :func:`kernel_c` writes (after the outputs and ``w``).
+RUNTIME_INPUT = "prm"
 
 
 def n_packed(nx: int) -> int:
@@ -241,7 +245,9 @@ def _check_step(model, step: ca.Function) -> None:
                 )
 
 
-def kernel_functions(model, prefix: str, *, joseph: bool = False) -> dict[str, ca.Function]:
+def kernel_functions(
+    model, prefix: str, *, joseph: bool = False, runtime: bool = False
+) -> dict[str, ca.Function]:
     """The CasADi Functions the generated ``<prefix>.c`` calls (names ``<prefix>_k<kernel>``).
 
     Parameters
@@ -259,6 +265,10 @@ def kernel_functions(model, prefix: str, *, joseph: bool = False) -> dict[str, c
         1000 rpm from θ0 = 0, where the gate lets in samples 14–110 σ off, it left P̄'s
         correlations 17 % wrong, and θ̂ 17° from the double build's (0.21° in the Joseph
         form). The window's forward stages keep the plain form (their P is small by then).
+    runtime : bool
+        Q and r an input, ``prm`` = (q_0 … q_{nx−1}, r), the last of ``predict``, ``update``,
+        ``gate``, ``fwd`` and ``fwd_c`` (the kernels of the run-time weights build,
+        :data:`RUNTIME_INPUT`); default: compiled in as constants.
 
     Returns
     -------
@@ -272,8 +282,13 @@ def kernel_functions(model, prefix: str, *, joseph: bool = False) -> dict[str, c
         ``bwd`` (λ_{i+1}, A_i's entries, P_i|i, x_i|i, K_i, e_i) → (x̂_i, λ_i).
     """
     nx, npk = model.nx, n_packed(model.nx)
-    Q = [float(q) for q in model.q_diag]
-    r = float(model.r_var)
+    prm = ca.SX.sym(RUNTIME_INPUT, nx + 1) if runtime else None
+    if prm is None:
+        Q: list = [float(q) for q in model.q_diag]
+        r = float(model.r_var)
+    else:
+        Q, r = [prm[j] for j in range(nx)], prm[nx]
+    p_in, p_name = ([prm], [RUNTIME_INPUT]) if prm is not None else ([], [])
     x, xl = ca.SX.sym("x", nx), ca.SX.sym("x_lin", nx)
     u, y, m = ca.SX.sym("u", 2), ca.SX.sym("y", 2), ca.SX.sym("m")
     Pp = ca.SX.sym("P", npk)
@@ -314,17 +329,17 @@ def kernel_functions(model, prefix: str, *, joseph: bool = False) -> dict[str, c
     Pn = propagate(Ax, P)
     out["predict"] = ca.Function(
         f"{prefix}_kpredict",
-        [x, Pp, u, *tr_in],
+        [x, Pp, u, *tr_in, *p_in],
         ca.cse([fx, _pack(Pn, nx)]),
-        ["x", "P", "u", *tr_name],
+        ["x", "P", "u", *tr_name, *p_name],
         ["f", "P_next"],
     )
     xu, Pu, Ku, eu, pu = _measurement_update(x, P, y, m, r, nx, joseph=joseph)
     out["update"] = ca.Function(
         f"{prefix}_kupdate",
-        [x, Pp, y, m],
+        [x, Pp, y, m, *p_in],
         ca.cse([xu, _pack(Pu, nx), ca.vec(Ku), eu, pu]),
-        ["x", "P", "y", "m"],
+        ["x", "P", "y", "m", *p_name],
         ["x_upd", "P_upd", "K", "e", "s_piv"],
     )
     # gate: Mahalanobis d² of y − C x against S = C P Cᵀ + r I₂, and P measured
@@ -334,13 +349,17 @@ def kernel_functions(model, prefix: str, *, joseph: bool = False) -> dict[str, c
     d2 = (s11 * nu0 * nu0 - 2 * s01 * nu0 * nu1 + s00 * nu1 * nu1) / det
     _, Pg, _, _, _ = _measurement_update(x, P, y, ca.SX(1), r, nx, joseph=joseph)
     out["gate"] = ca.Function(
-        f"{prefix}_kgate", [y, x, Pp], [d2, _pack(Pg, nx)], ["y", "x", "P"], ["d2", "P_upd"]
+        f"{prefix}_kgate",
+        [y, x, Pp, *p_in],
+        [d2, _pack(Pg, nx)],
+        ["y", "x", "P", *p_name],
+        ["d2", "P_upd"],
     )
     # one forward stage of the window; the entries of A_i that are not constants go out for
     # the backward pass. With ``exact``, cos and sin of θ and ωT_s at X_lin,i are an input.
     fl, Al = _exact_step_and_jacobian(model, xl, u, trig) if exact else f_and_A(xl)
-    fwd_in = [x, Pp, xl, u, y, m, *tr_in]
-    fwd_names = ["x", "P", "x_lin", "u", "y", "m", *tr_name]
+    fwd_in = [x, Pp, xl, u, y, m, *tr_in, *p_in]
+    fwd_names = ["x", "P", "x_lin", "u", "y", "m", *tr_name, *p_name]
     Pm = propagate(Al, P)
     xm = fl + ca.mtimes(Al, x - xl)
     xn, Pn2, Kn, en, pn = _measurement_update(xm, Pm, y, m, r, nx)
@@ -421,7 +440,8 @@ def kernel_c(
     too. ``restrict``: the inputs are ``const real_t *restrict`` (their reads may then be
     merged: fewer loads where there are registers enough). ``work``: the ``w`` parameter even
     without ``w_*`` outputs. ``qualifier``: written before ``void`` (e.g. a macro that keeps
-    the compiler from inlining it). ``f``: the libm suffix ("f" for float).
+    the compiler from inlining it). ``f``: the libm suffix ("f" for float). An input named
+    :data:`RUNTIME_INPUT` is the last parameter of all.
     """
     g = ca.Function("g", fn.sx_in(), fn.call(fn.sx_in()), {"live_variables": False})
     in_names = fn.name_in()
@@ -481,9 +501,12 @@ def kernel_c(
             home[o[0]] = f"t{o[0]}"
         body += [f"    {d} = {home[o[0]]};" for d in dests if d != first]
     qual = "*restrict " if restrict else "*"
-    params = [f"const real_t {qual}{n}" for n in in_names] + [f"real_t *{n}" for n in outputs]
+    head = [n for n in in_names if n != RUNTIME_INPUT]
+    params = [f"const real_t {qual}{n}" for n in head] + [f"real_t *{n}" for n in outputs]
     if offset or work:
         params.append("real_t *w")
+    if RUNTIME_INPUT in in_names:  # the run-time weights last: the calls append them
+        params.append(f"const real_t {qual}{RUNTIME_INPUT}")
     text = "\n".join(body)
     names = [*in_names, *(["w"] if offset or work else [])]
     unused = "".join(f"    (void){n};\n" for n in names if not re.search(rf"\b{n}\[", text))

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-import shlex
 from dataclasses import asdict
 from pathlib import Path
 
@@ -36,7 +35,6 @@ import casadi as ca
 from mhe_qp import __version__
 from mhe_qp.codegen import abi, cortex_m
 from mhe_qp.codegen.arguments import omega_max
-from mhe_qp.codegen.fastmath import SMALL_ANGLE, horner, small_sin_cos
 from mhe_qp.codegen.generator import (
     GeneratedCode,
     UnsupportedFormulationError,
@@ -47,10 +45,17 @@ from mhe_qp.codegen.generator import (
     write_package,
 )
 from mhe_qp.codegen.speed_kernels import kernel_c, kernel_functions, n_packed, packed_index
+from mhe_qp.codegen.speed_subs import (
+    command_of,
+    inverter_meta,
+    inverter_subs,
+    runtime_subs,
+    trig_subs,
+    trust_subs,
+)
 from mhe_qp.errors import InvalidParameterError
-from mhe_qp.estimators.inverter_model import EXCITATION_FLOOR
 from mhe_qp.estimators.speed_mhe import PSI_HOLD_SCALE, NonlinearModel, SpeedOptions
-from mhe_qp.estimators.trust import MISFIT_CLIP, OMEGA_STILL, speed_trust_settings
+from mhe_qp.estimators.trust import speed_trust_settings
 from mhe_qp.model.bounds import plausible_limits
 from mhe_qp.model.motor import rpm_to_omega_e
 
@@ -156,6 +161,7 @@ def speed_generation_meta(
     i_max: float | None = None,
     u_max: float | None = None,
     options: SpeedOptions | None = None,
+    runtime_weights: bool = False,
 ) -> dict:
     """The options that determine the generated code (JSON-serialisable).
 
@@ -170,7 +176,13 @@ def speed_generation_meta(
         On a model the generator does not handle (a state without process noise).
     """
     return _generation_meta(
-        model, prefix=prefix, float32=float32, i_max=i_max, u_max=u_max, options=options
+        model,
+        prefix=prefix,
+        float32=float32,
+        i_max=i_max,
+        u_max=u_max,
+        options=options,
+        runtime_weights=runtime_weights,
     )[0]
 
 
@@ -182,8 +194,13 @@ def _generation_meta(
     i_max: float | None = None,
     u_max: float | None = None,
     options: SpeedOptions | None = None,
+    runtime_weights: bool = False,
 ) -> tuple[dict, NonlinearModel | None]:
-    """:func:`speed_generation_meta` and the start-up model (built once, for the key too)."""
+    """:func:`speed_generation_meta` and the start-up model (built once, for the key too).
+
+    With ``runtime_weights`` the weights the code takes at run time (Q, r and the trust
+    signal's low-speed limit, which follows from them) are None: they are not in the code.
+    """
     _check_model(model)
     m = model.motor
     i_def, u_def = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
@@ -200,19 +217,24 @@ def _generation_meta(
     opt, su = opt.for_model(model)  # the start-up model's step is in the key too
     steps = model.step_function.serialize() + ("" if su is None else su.step_function.serialize())
     src = b"".join(
-        Path(__file__).with_name(n).read_bytes() for n in ("speed_mhe.py", "speed_kernels.py")
+        Path(__file__).with_name(n).read_bytes()
+        for n in ("speed_mhe.py", "speed_kernels.py", "speed_subs.py")
     )
-    return {
+    trust = asdict(speed_trust_settings(model, opt.gate))
+    rt = bool(runtime_weights)
+    if rt:
+        trust["omega_low"] = None
+    meta = {
         "formulation": "nonlinear",
         "horizon": int(model.horizon),
         "discretisation": model.discretisation,
         "ts": float(model.ts),
         "flux_state": bool(model.flux_state),
         "load_state": bool(getattr(model, "load_state", False)),
-        "inverter": _inverter_meta(model),
+        "inverter": inverter_meta(model),
         "nx": int(model.nx),
-        "q_diag": [float(q) for q in model.q_diag],
-        "r_var": float(model.r_var),
+        "q_diag": None if rt else [float(q) for q in model.q_diag],
+        "r_var": None if rt else float(model.r_var),
         "p0_diag": [float(p) for p in model.p0_diag],
         "motor": {k: getattr(m, k) for k in ("R", "L", "psi_f", "pole_pairs", "J", "rated_rpm")},
         "prefix": check_prefix(prefix),
@@ -221,166 +243,13 @@ def _generation_meta(
         "u_max": limits["u_max"],
         **opt.as_dict(),
         # the trust signal's constants (DESIGN §9), from the model and the gate
-        "trust": asdict(speed_trust_settings(model, opt.gate)),
+        "trust": trust,
         "mhe_qp_version": __version__,
         "functions_sha256": hashlib.sha256(steps.encode() + src).hexdigest(),
-    }, su
-
-
-def _inverter_meta(model) -> dict | None:
-    """The model's inverter model as JSON (None without one)."""
-    inv = getattr(model, "inverter", None)
-    return None if inv is None else inv.as_dict()
-
-
-def _inverter_subs(model, nx: int) -> dict:
-    """The template's values of the inverter model (``v_err_state``: V_err estimated)."""
-    inv = getattr(model, "inverter", None)
-    iv = getattr(model, "v_err_index", None)
-    load = 4 + bool(model.flux_state)
-    subs = {"load_index": load, "v_err_state": iv is not None}
-    if inv is None:
-        return {**subs, "inverter_text": "none: the logged voltage is the applied one"}
-    what = (
-        f"V_err estimated (state {iv}, prior {inv.v_err!r} V, variance {inv.p0_v_err!r} V^2, "
-        f"random walk {inv.q_v_err!r} V^2 per phase zero crossing)"
-        if iv is not None
-        else f"V_err = {inv.v_err!r} V"
-    )
-    subs["inverter_text"] = (
-        f"u - V_err s(i_abc) in alpha-beta, s(i) = i/sqrt(i^2 + {inv.i_smooth!r}^2); {what}; "
-        f"r_inv = {inv.r_inv!r} ohm in R"
-    )
-    if iv is not None:
-        subs.update(
-            v_err_index=iv,
-            v_err0=_lit(inv.v_err),
-            p_vv=packed_index(iv, iv, nx),
-            q_v_err=_lit(inv.q_v_err),
-            e_floor=_lit(EXCITATION_FLOOR),
-            i_smooth2=_lit(inv.i_smooth * inv.i_smooth),
-        )
-    return subs
-
-
-def _trust_subs(trust: dict, nx: int) -> dict:
-    """The template's values of the trust signal (:class:`~.trust.TrustSettings`'s fields)."""
-    return {
-        "trust_window": str(trust["window"]),
-        "trust_threshold": _lit(trust["threshold"]),
-        "trust_clip": _lit(trust["clip"]),
-        "trust_w_low": _lit(trust["omega_low"]),
-        "trust_w_low_hyst": _lit(trust["omega_low"] * trust["hysteresis"]),
-        "trust_misfit_clip": _lit(MISFIT_CLIP),
-        "trust_omega_still": _lit(OMEGA_STILL),
-        "trust_p_theta": packed_index(2, 2, nx),
-        "trust_p_omega": packed_index(3, 3, nx),
     }
-
-
-def _command(meta: dict) -> str:
-    parts = [
-        "mhe-qp codegen --formulation nonlinear",
-        f"--horizon {meta['horizon']}",
-        f"--prefix {meta['prefix']}",
-        f"--discretisation {meta['discretisation']}",
-        f"--ts {meta['ts']!r}",
-    ]
-    # every model option written out: the defaults may change, the package may not
-    q, p0 = meta["q_diag"], meta["p0_diag"]
-    opts = {
-        "flux_state": "true" if meta["flux_state"] else "false",
-        "load_state": "true" if meta["load_state"] else "false",
-        "q_diag": repr(list(q[:4])),
-        "p0_diag": repr(list(p0[:4])),
-        "r_var": repr(meta["r_var"]),
-    }
-    extra = [k for k, flag in (("psi", "flux_state"), ("load", "load_state")) if meta[flag]]
-    for i, k in enumerate(extra, start=4):  # their q and p0 follow the four base entries
-        opts[f"q_{k}"], opts[f"p0_{k}"] = repr(q[i]), repr(p0[i])
-    opts["gate"] = repr(meta["gate"] or 0.0)
-    opts["gate_max_skips"] = str(meta["gate_max_skips"])
-    opts["iterations"] = str(meta["iterations"])
-    if meta["flux_state"]:
-        opts["psi_hold_s"] = repr(meta["psi_hold"] * meta["ts"])
-    opts["mirror_start_s"] = repr(meta.get("mirror_start", 0) * meta["ts"])
-    if meta.get("mirror_start"):
-        opts["mirror_margin"] = repr(meta.get("mirror_margin", 0.0))
-    opts["startup_s"] = repr(meta.get("startup", 0) * meta["ts"])
-    if meta.get("startup"):
-        opts["startup_q_omega"] = repr(meta["startup_q_omega"])
-    parts += [f"--set {shlex.quote(f'nonlinear.{k}={v}')}" for k, v in opts.items()]
-    inv = meta.get("inverter")
-    if inv is not None:
-        mode = "estimate" if inv["estimate"] else "fixed"
-        vals = {"mode": f'"{mode}"', **{k: repr(v) for k, v in inv.items() if k != "estimate"}}
-        parts += [f"--set {shlex.quote(f'inverter_model.{k}={v}')}" for k, v in vals.items()]
-    if meta["float32"]:
-        parts.append("--float")
-    return " ".join(parts)
-
-
-def _trig_subs(on: bool, float32: bool) -> dict:
-    """The constants of the template's ``mhe_sincos`` (``c_trig``: the forward stage's cos, sin).
-
-    π/2 in parts of few significant bits (fdlibm's 33-bit ``pio2_1`` and its tail in double,
-    Cephes' three-part split in float), so that k·part is exact for |a| < ``trig_max``; on
-    [−π/4, π/4] the minimax polynomials of :data:`_MINIMAX` (degree 13 and 14 in double, 7 and
-    8 in float; their errors below a tenth of an ulp); for |ωT_s| < :data:`SMALL_ANGLE` the
-    Taylor polynomials without the reduction (:func:`mhe_qp.codegen.fastmath.small_sin_cos`).
-    """
-    if not on:
-        return {"c_trig": False}
-    if float32:
-        pio2 = (1.5703125, 4.837512969970703125e-4, 7.54978995489188216e-8)
-        trig_max = 8192.0
-    else:
-        pio2 = (1.57079632673412561417, 6.07710050650619224932e-11)
-        trig_max = 65536.0
-    minimax_sin, minimax_cos = _MINIMAX["float" if float32 else "double"]
-    small_sin, small_cos = small_sin_cos(float32)
-    return {
-        "c_trig": True,
-        "pio2": [_lit(c) for c in pio2],
-        "trig_max": _lit(trig_max),
-        "two_over_pi": _lit(2.0 / math.pi),
-        "sin_poly": horner(minimax_sin),
-        "cos_poly": horner(minimax_cos),
-        "small_max": _lit(SMALL_ANGLE),
-        "small_sin_poly": small_sin,
-        "small_cos_poly": small_cos,
-    }
-
-
-#: sin r = r + r z S(z), cos r = 1 − z (1/2 − z C(z)), z = r², on [−π/4, π/4]: the coefficients
-#: of S and C, minimax (fdlibm's __kernel_sin and __kernel_cos in double, Cephes' sinf and
-#: cosf in float). Their errors there, against long double: sin 0.035 ulp (relative), cos
-#: 0.009 ulp in double; 0.064 and 0.002 ulp in float (the Taylor polynomials of the same
-#: error would need two more terms each).
-_MINIMAX = {
-    "double": (
-        (
-            -1.66666666666666324348e-01,
-            8.33333333332248946124e-03,
-            -1.98412698298579493134e-04,
-            2.75573137070700676789e-06,
-            -2.50507602534068634195e-08,
-            1.58969099521155010221e-10,
-        ),
-        (
-            4.16666666666666019037e-02,
-            -1.38888888888741095749e-03,
-            2.48015872894767294178e-05,
-            -2.75573143513906633035e-07,
-            2.08757232129817482790e-09,
-            -1.13596475577881948265e-11,
-        ),
-    ),
-    "float": (
-        (-1.6666654611e-1, 8.3321608736e-3, -1.9515295891e-4),
-        (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5),
-    ),
-}
+    if rt:  # only then: the constant build's key and metadata are as they were
+        meta["runtime_weights"] = True
+    return meta, su
 
 
 def generate_speed_c(
@@ -394,6 +263,7 @@ def generate_speed_c(
     i_max: float | None = None,
     u_max: float | None = None,
     options: SpeedOptions | None = None,
+    runtime_weights: bool = False,
 ) -> GeneratedCode:
     """Write the C speed-state MHE of a built model into ``out_dir``.
 
@@ -420,6 +290,11 @@ def generate_speed_c(
         (:class:`~mhe_qp.estimators.speed_mhe.SpeedOptions`;
         the state holds both starts with a mirror start, and the start-up model's kernels
         are generated beside the model's); default: none, the bare real-time iteration.
+    runtime_weights : bool
+        Q (``q_diag``) and r (``r_var``) set at run time by ``<prefix>_set_weights`` (before
+        the first step), not compiled in: one build serves every weight (what ``tune`` varies);
+        the model's own weights are not in the code. Default: compiled in as constants (the
+        deployed package).
 
     Returns
     -------
@@ -441,11 +316,15 @@ def generate_speed_c(
         i_max=i_max,
         u_max=u_max,
         options=options,
+        runtime_weights=runtime_weights,
     )
     out = Path(out_dir)
     check_output_dir(out, overwrite=overwrite)
-    fns = kernel_functions(model, prefix, joseph=float32)  # see kernel_functions
-    fns_su = None if su_model is None else kernel_functions(su_model, prefix, joseph=float32)
+    rt = bool(runtime_weights)
+    fns = kernel_functions(model, prefix, joseph=float32, runtime=rt)  # see kernel_functions
+    fns_su = (
+        None if su_model is None else kernel_functions(su_model, prefix, joseph=float32, runtime=rt)
+    )
     real = "float" if float32 else "double"
     key = options_key(meta)
     nx, N = model.nx, model.horizon
@@ -468,7 +347,7 @@ def generate_speed_c(
         "version": __version__,
         "casadi_version": ca.__version__,
         "key": key,
-        "command": command or _command(meta),
+        "command": command or command_of(meta),
         "formulation": "nonlinear",
         "N": str(N),
         "nx": nx,
@@ -476,14 +355,15 @@ def generate_speed_c(
         "na": max(int(k["bwd"].numel_in(1)) for k in sets),
         "iterations": meta["iterations"],
         "discretisation": model.discretisation,
-        "q_text": ", ".join(repr(q) for q in meta["q_diag"]),
+        "rt": False,
+        "q_text": "" if rt else ", ".join(repr(q) for q in meta["q_diag"]),
         "p0_text": ", ".join(repr(p) for p in meta["p0_diag"]),
         "r_var": repr(meta["r_var"]),
         "p0": [(packed_index(j, j, nx), _lit(p)) for j, p in enumerate(meta["p0_diag"])],
-        "q_lit": [(packed_index(j, j, nx), _lit(q)) for j, q in enumerate(meta["q_diag"])],
+        "q_lit": [(packed_index(j, j, nx), _lit(q)) for j, q in enumerate(meta["q_diag"] or ())],
         "q_lit_su": [
             (packed_index(j, j, nx), _lit(q))
-            for j, q in enumerate(su_model.q_diag if su_model is not None else ())
+            for j, q in enumerate(su_model.q_diag if su_model is not None and not rt else ())
         ],
         "startup": meta["startup"],
         "startup_q_omega": repr(meta["startup_q_omega"]),
@@ -501,7 +381,7 @@ def generate_speed_c(
         "mirror_margin_lit": _lit(meta["mirror_margin"]),
         "mirror_margin": meta["mirror_margin"],
         "psi_hold_scale": _lit(PSI_HOLD_SCALE),
-        **_trust_subs(meta["trust"], nx),
+        **trust_subs(meta["trust"], nx, runtime=rt),
         "trust_hold": str(max(int(meta["psi_hold"]), 2 * int(meta["trust"]["window"]))),
         "gate_text": (
             "none"
@@ -515,7 +395,7 @@ def generate_speed_c(
         "J": repr(float(m.J)),
         "flux_state": meta["flux_state"],
         "load_state": meta["load_state"],
-        **_inverter_subs(model, nx),
+        **inverter_subs(model, nx),
         "psi_cross": [str(packed_index(min(4, b), max(4, b), nx)) for b in range(nx) if b != 4],
         "state_text": "["
         + ", ".join(
@@ -559,8 +439,10 @@ def generate_speed_c(
         "m4": m4_own,
         "m4_table": m4_rows,
         "solver": "kalman-rts",
-        **_trig_subs(model.discretisation == "exact", float32),
+        **trig_subs(model.discretisation == "exact", float32),
     }
+    if rt:
+        subs.update(runtime_subs(meta, nx))
 
     full_meta = write_package(
         out,

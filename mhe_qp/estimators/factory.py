@@ -44,6 +44,7 @@ def build_estimator(
     *,
     ts: float | None = None,
     voltage: str | None = None,
+    runtime_weights: bool = False,
 ) -> Estimator:
     """Build the estimator ``config`` describes.
 
@@ -60,6 +61,9 @@ def build_estimator(
         What the log's voltage is, as the log declares it: ``inverter_model.mode = "auto"``
         turns the inverter model on for a commanded voltage
         (:func:`~mhe_qp.estimators.inverter_model.resolve_mode`).
+    runtime_weights : bool
+        The speed-state MHE on the C backend: Q and r set at run time, one compiled library
+        for every weight (``tune``; :func:`mhe_qp.codegen.binding.make_c_estimator`).
 
     Returns
     -------
@@ -109,7 +113,9 @@ def build_estimator(
     m = config.mhe
     info = formulation_info(m.formulation)
     if info.kind == "nonlinear":
-        return _build_speed_state(config, info, backend, T, i_max, u_max, inverter)
+        return _build_speed_state(
+            config, info, backend, T, i_max, u_max, inverter, runtime_weights=runtime_weights
+        )
     weights = info.resolve_weights(m.weights)
     if inverter is not None:  # the φ-form: a fixed Δu applied to its input
         est = build_estimator(
@@ -159,7 +165,15 @@ def nonlinear_model_options(nl: NonlinearConfig) -> dict:
 
 
 def _build_speed_state(
-    config, info, backend: str, T: float, i_max: float, u_max: float, inverter=None
+    config,
+    info,
+    backend: str,
+    T: float,
+    i_max: float,
+    u_max: float,
+    inverter=None,
+    *,
+    runtime_weights: bool = False,
 ):
     """The speed-state MHE of ``[nonlinear]`` (``mhe.formulation`` of kind nonlinear)."""
     from mhe_qp.estimators.speed_mhe import SpeedStateMhe
@@ -180,6 +194,7 @@ def _build_speed_state(
             i_max=i_max,
             u_max=u_max,
             speed=speed_options(nl, T),
+            runtime_weights=runtime_weights,
         )
     solver = info.default_solver if m.solver == "auto" else m.solver
     return SpeedStateMhe(

@@ -192,7 +192,8 @@ def evaluate(config: EstimatorConfig, log: LogData, *, skip_s: float = CONVERGEN
 
     if not log.has_truth:
         raise InvalidDataError(f"{log.path}: no truth columns (theta_e, omega_e) to score")
-    est = build_estimator(config, ts=log.ts)
+    # the C speed-state MHE: one build for every weight (the constants' results, bit for bit)
+    est = build_estimator(config, ts=log.ts, runtime_weights=True)
     with np.errstate(all="ignore"):
         th, om, _ = run_estimator(est, log)
     return run_metrics(th, om, log.theta_e, log.omega_e, log.ts, config.motor.pole_pairs, skip_s)

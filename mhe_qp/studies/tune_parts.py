@@ -266,7 +266,9 @@ def evaluate_part(config: EstimatorConfig, part: Part, skip_s: float) -> dict:
             update={"motor": replace(m, R=m.R * a, L=m.L * b, psi_f=m.psi_f * c)}
         )
     try:
-        est = build_estimator(config, ts=lg.ts)
+        # the C speed-state MHE: one build for every weight (the constants' results, bit
+        # for bit; tests/test_codegen_speed_runtime.py)
+        est = build_estimator(config, ts=lg.ts, runtime_weights=True)
         with np.errstate(all="ignore"):
             th, om, _ = run_estimator(est, lg)
     except (MheQpError, np.linalg.LinAlgError, ArithmeticError):
