@@ -134,7 +134,7 @@ def test_phi_form_refuses_salient_motor() -> None:
     [
         ({}, "formulation 'nonlinear'"),
         ({"mhe": {"formulation": "paper"}}, "formulation 'paper'"),
-        ({"kind": "ekf", "backend": "c"}, "python backend"),
+        ({"kind": "ekf", "inverter_model": {"mode": "fixed"}}, "inverter_model.mode"),
         ({"kind": "ekf", "ekf": {"gate": 4.0}}, "ekf.gate"),
     ],
 )

@@ -122,6 +122,30 @@ def _float32(reals: str | None, float32: bool) -> bool | None:
     return False if reals == "double" else None
 
 
+_CG_PREFIX = typer.Option("mhe", help="C prefix of files and symbols.")
+_CG_OUT = typer.Option(..., "--out", "-o", help="Output directory (created).")
+_CG_REALS = typer.Option(
+    None,
+    "--reals",
+    help="The C real type: double or float (default: mhe.float32 in the estimator file, "
+    "else double).",
+)
+_CG_FLOAT32 = typer.Option(False, "--float", hidden=True, help="Old name of --reals float.")
+_CG_DISCRETISATION = typer.Option(None, help="euler or exact (default: the estimator's, exact).")
+_CG_MOTOR = typer.Option(None, help="Motor TOML (default: the paper's motor).")
+_CG_TS = typer.Option(
+    None, help="Sample time T_s (s); default the estimator file's, else 1e-4 (printed)."
+)
+_CG_ETA = typer.Option(None, help="Arrival weight η (paper).")
+_CG_ETA_I = typer.Option(None, help="Arrival weight on the currents.")
+_CG_ETA_PHI = typer.Option(None, help="Arrival weight on φ.")
+_CG_WEIGHT = typer.Option(None, help="Any other builder weight, NAME=VALUE.")
+_CG_RAW = typer.Option(False, help="Also emit the bare QP Functions (<prefix>_raw.c).")
+_CG_FORCE = typer.Option(
+    False, help="Replace a package an earlier codegen wrote in --out (and nothing else)."
+)
+
+
 @estimator_options(
     "--formulation", "--horizon", "--speed-bandwidth", "--angle-output", "--i-max", "--u-max"
 )
@@ -129,37 +153,25 @@ def codegen(
     ctx: typer.Context,
     config: Path | None = CONFIG_OPTION,
     sets: list[str] = SET_OPTION,
-    prefix: str = typer.Option("mhe", help="C prefix of files and symbols."),
-    out: Path = typer.Option(..., "--out", "-o", help="Output directory (created)."),
-    reals: str | None = typer.Option(
-        None,
-        "--reals",
-        help="The C real type: double or float (default: mhe.float32 in the estimator file, "
-        "else double).",
-    ),
-    float32: bool = typer.Option(False, "--float", hidden=True, help="Old name of --reals float."),
-    discretisation: str | None = typer.Option(
-        None, help="euler or exact (default: the estimator's, exact)."
-    ),
-    motor: Path | None = typer.Option(None, help="Motor TOML (default: the paper's motor)."),
-    ts: float | None = typer.Option(
-        None, help="Sample time T_s (s); default the estimator file's, else 1e-4 (printed)."
-    ),
-    eta: float | None = typer.Option(None, help="Arrival weight η (paper)."),
-    eta_i: float | None = typer.Option(None, help="Arrival weight on the currents."),
-    eta_phi: float | None = typer.Option(None, help="Arrival weight on φ."),
-    weight: list[str] = typer.Option(None, help="Any other builder weight, NAME=VALUE."),
-    raw: bool = typer.Option(False, help="Also emit the bare QP Functions (<prefix>_raw.c)."),
-    force: bool = typer.Option(
-        False, help="Replace a package an earlier codegen wrote in --out (and nothing else)."
-    ),
+    prefix: str = _CG_PREFIX,
+    out: Path = _CG_OUT,
+    reals: str | None = _CG_REALS,
+    float32: bool = _CG_FLOAT32,
+    discretisation: str | None = _CG_DISCRETISATION,
+    motor: Path | None = _CG_MOTOR,
+    ts: float | None = _CG_TS,
+    eta: float | None = _CG_ETA,
+    eta_i: float | None = _CG_ETA_I,
+    eta_phi: float | None = _CG_ETA_PHI,
+    weight: list[str] = _CG_WEIGHT,
+    raw: bool = _CG_RAW,
+    force: bool = _CG_FORCE,
     *,
     flags: EstimatorFlags,
 ) -> None:
     """Generate the C99 estimator: <prefix>.h/.c, CasADi source, Makefile, CMake, example."""
     from mhe_qp.cli._assumed import warn_default_motor
     from mhe_qp.cli._config import resolve_config_sourced
-    from mhe_qp.codegen import generate_c
     from mhe_qp.logio.outputs import check_distinct, sibling_lock
 
     check_distinct({"--out": out}, {"--config": config, "--motor": motor})
@@ -176,39 +188,54 @@ def codegen(
         weights=_parse_weights(eta, eta_i, eta_phi, weight),
         flags=flags,
     )
+    if cfg.motor.salient:  # the active-flux EKF's package, or a one-line refusal
+        from mhe_qp.codegen.salient_codegen import codegen_salient
+
+        return typer.echo(codegen_salient(cfg, out, prefix, force, raw, _command_line(ctx)))
     form = build_cli_formulation(cfg)
-    lim_i, lim_u = cfg.resolved_limits()
     from mhe_qp.estimators.registry import formulation_info
 
-    if formulation_info(cfg.mhe.formulation).kind == "nonlinear":
-        from mhe_qp.codegen.speed_mhe import generate_speed_c
-        from mhe_qp.estimators.factory import speed_options
+    speed = formulation_info(cfg.mhe.formulation).kind == "nonlinear"
+    generate = _generate_speed if speed else _generate_qp
+    typer.echo(generate(cfg, form, out, prefix, force, raw, _command_line(ctx)))
+    warn_default_motor(motor_from, cfg.motor)
 
-        if raw:
-            raise InvalidParameterError(
-                "--raw applies to the QP formulations (the speed-state MHE has no single QP "
-                "Function to emit)"
-            )
-        nl = cfg.nonlinear
-        gen = generate_speed_c(
-            form,
-            out,
-            prefix=prefix,
-            float32=cfg.mhe.float32,
-            overwrite=force,
-            i_max=lim_i,
-            u_max=lim_u,
-            options=speed_options(nl, form.ts),
-            command=_command_line(ctx),
+
+def _generate_speed(cfg, form, out: Path, prefix: str, force: bool, raw: bool, command: str) -> str:
+    """The speed-state MHE's C package in ``out``; the line that says what was written."""
+    from mhe_qp.codegen.speed_mhe import generate_speed_c
+    from mhe_qp.estimators.factory import speed_options
+
+    if raw:
+        raise InvalidParameterError(
+            "--raw applies to the QP formulations (the speed-state MHE has no single QP "
+            "Function to emit)"
         )
-        typer.echo(
-            f"wrote {len(gen.files)} files to {gen.out_dir} (nonlinear, N = {form.horizon}, "
-            f"{form.nx} states, T_s = {form.ts:g} s, "
-            f"{'float' if cfg.mhe.float32 else 'double'}, {gen.solver}); build with: "
-            f"make -C {gen.out_dir}"
-        )
-        warn_default_motor(motor_from, cfg.motor)
-        return
+    lim_i, lim_u = cfg.resolved_limits()
+    gen = generate_speed_c(
+        form,
+        out,
+        prefix=prefix,
+        float32=cfg.mhe.float32,
+        overwrite=force,
+        i_max=lim_i,
+        u_max=lim_u,
+        options=speed_options(cfg.nonlinear, form.ts),
+        command=command,
+    )
+    return (
+        f"wrote {len(gen.files)} files to {gen.out_dir} (nonlinear, N = {form.horizon}, "
+        f"{form.nx} states, T_s = {form.ts:g} s, "
+        f"{'float' if cfg.mhe.float32 else 'double'}, {gen.solver}); build with: "
+        f"make -C {gen.out_dir}"
+    )
+
+
+def _generate_qp(cfg, form, out: Path, prefix: str, force: bool, raw: bool, command: str) -> str:
+    """A QP formulation's C package in ``out``; the line that says what was written."""
+    from mhe_qp.codegen import generate_c
+
+    lim_i, lim_u = cfg.resolved_limits()
     gen = generate_c(
         form,
         out,
@@ -219,15 +246,14 @@ def codegen(
         overwrite=force,
         i_max=lim_i,
         u_max=lim_u,
-        command=_command_line(ctx),
+        command=command,
     )
     ts_note = "" if cfg.ts != "auto" else " (the default: set ts in the estimator file or --ts)"
-    typer.echo(
+    return (
         f"wrote {len(gen.files)} files to {gen.out_dir} ({form.name}, N = {form.horizon}, "
         f"T_s = {form.ts:g} s{ts_note}, {'float' if cfg.mhe.float32 else 'double'}, "
         f"{gen.solver}); build with: make -C {gen.out_dir}"
     )
-    warn_default_motor(motor_from, cfg.motor)
 
 
 def register(app: typer.Typer) -> None:

@@ -33,7 +33,7 @@ from mhe_qp.model.angles import wrap_angle
 from mhe_qp.model.bounds import plausible_limits
 from mhe_qp.model.motor import MotorParams
 
-__all__ = ["SALIENT_Q_DIAG", "EkfSalient"]
+__all__ = ["SALIENT_Q_DIAG", "EkfSalient", "kalman_step"]
 
 #: Process noise of the active-flux EKF, [i_α, i_β, ω, θ] per step: the surface EKF's
 #: (0.3, 0.3, 500, 1e-4) with q_ω 10× larger and q_θ smaller, from the grid
@@ -182,14 +182,44 @@ class EkfSalient:
         x = self.x
         fx = self._f(x, ua, ub)
         F = self._jacobian(x, np.asarray(fx), ua, ub)
-        P = F @ self.P @ F.T + self.Q
-        # update with H = [I₂ 0]: S = P[:2, :2] + r I₂
-        S = P[:2, :2] + self.r_var * np.eye(2)
-        K = np.linalg.solve(S, P[:2, :]).T  # 4×2 (S symmetric)
-        nu = np.array([ia - fx[0], ib - fx[1]])
-        self.nu2 = float(nu @ np.linalg.solve(S, nu))  # squared Mahalanobis innovation
-        xn = np.asarray(fx) + K @ nu
-        self.P = P - K @ P[:2, :]
-        self.P = 0.5 * (self.P + self.P.T)
-        self.x = [float(xn[0]), float(xn[1]), float(xn[2]), wrap_angle(float(xn[3]))]
+        xn, P, self.nu2 = kalman_step(self.P.tolist(), F.tolist(), self.Q, self.r_var, fx, ia, ib)
+        self.P = np.array(P)
+        self.x = [xn[0], xn[1], xn[2], wrap_angle(xn[3])]
         return self.theta_e, self.omega_e, 0
+
+
+def kalman_step(
+    P0: list[list[float]],
+    F: list[list[float]],
+    Q: np.ndarray,
+    r_var: float,
+    fx: Sequence[float],
+    ia: float,
+    ib: float,
+) -> tuple[list[float], list[list[float]], float]:
+    """The EKF's time and measurement update (H = [I₂ 0]) in scalar arithmetic.
+
+    P⁻ = F P Fᵀ + Q, S = P⁻[:2, :2] + r I₂, K = P⁻[:, :2] S⁻¹ (S⁻¹ by its adjugate),
+    x = f(x) + K ν, P = sym(P⁻ − K P⁻[:2, :]); every sum in index order, so that the generated
+    C (:mod:`mhe_qp.codegen.salient_ekf`), which writes the same operations, gives the same
+    numbers. Returns (x with θ unwrapped, P, νᵀ S⁻¹ ν).
+    """
+    r4 = range(4)
+    FP = [[sum_4(F[i][k] * P0[k][j] for k in r4) for j in r4] for i in r4]
+    P = [[sum_4(FP[i][k] * F[j][k] for k in r4) for j in r4] for i in r4]
+    for i in r4:
+        P[i][i] += float(Q[i, i])
+    s00, s01, s10, s11 = P[0][0] + r_var, P[0][1], P[1][0], P[1][1] + r_var
+    det = s00 * s11 - s01 * s10
+    K = [((s11 * P[0][i] - s01 * P[1][i]) / det, (s00 * P[1][i] - s10 * P[0][i]) / det) for i in r4]
+    n0, n1 = ia - fx[0], ib - fx[1]
+    nu2 = (n0 * (s11 * n0 - s01 * n1) + n1 * (s00 * n1 - s10 * n0)) / det
+    x = [fx[i] + (K[i][0] * n0 + K[i][1] * n1) for i in r4]
+    A = [[P[i][j] - (K[i][0] * P[0][j] + K[i][1] * P[1][j]) for j in r4] for i in r4]
+    return x, [[0.5 * (A[i][j] + A[j][i]) for j in r4] for i in r4], nu2
+
+
+def sum_4(terms) -> float:
+    """t0 + t1 + t2 + t3 added left to right (the C's order; ``sum`` starts from 0)."""
+    a, b, c, d = terms
+    return a + b + c + d

@@ -1,9 +1,10 @@
 """What the factory builds for a salient motor (L_d ≠ L_q), and what it refuses.
 
-Only the active-flux EKF (:class:`~mhe_qp.estimators.ekf_salient.EkfSalient`, Python) holds
-for a salient motor. The φ-form MHE formulations, the speed-state MHE, the generated C and
-the inverter-model variants use the surface model (L_d = L_q): given a salient motor they
-refuse with one line rather than return a surface-machine estimate.
+Only the active-flux EKF (:class:`~mhe_qp.estimators.ekf_salient.EkfSalient`, Python, and its
+generated C, :mod:`mhe_qp.codegen.salient_ekf`) holds for a salient motor. The φ-form MHE
+formulations, the speed-state MHE and the inverter-model variants use the surface model
+(L_d = L_q): given a salient motor they refuse with one line rather than return a
+surface-machine estimate.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from mhe_qp.estimators.config import EstimatorConfig
 from mhe_qp.estimators.ekf_salient import SALIENT_Q_DIAG, EkfSalient
 from mhe_qp.estimators.multistart import MultiStart
 
-__all__ = ["build_salient", "check_salient"]
+__all__ = ["build_salient", "check_salient", "salient_c"]
 
 
 def check_salient(config: EstimatorConfig, backend: str) -> None:
@@ -31,9 +32,9 @@ def check_salient(config: EstimatorConfig, backend: str) -> None:
             f"formulation {config.mhe.formulation!r} is for surface motors (L_d = L_q) and "
             f"{where}; use kind = 'ekf' (the active-flux EKF)"
         )
-    if backend != "python":
+    if backend not in ("python", "c"):
         raise SalientMotorError(
-            f"the active-flux EKF has only the python backend and {where}; use backend = 'python'"
+            f"the active-flux EKF has the python and c backends, not {backend!r}, and {where}"
         )
     if config.inverter_model.mode in ("fixed", "estimate"):
         raise SalientMotorError(
@@ -48,7 +49,7 @@ def check_salient(config: EstimatorConfig, backend: str) -> None:
 
 def build_salient(
     config: EstimatorConfig, backend: str, ts: float, *, inverter_on: bool = False
-) -> MultiStart:
+) -> object:
     """The active-flux EKF for ``config`` (after :func:`check_salient`), from four start angles.
 
     Parameters
@@ -57,7 +58,9 @@ def build_salient(
         ``kind = "ekf"`` with a salient ``[motor]``; ``[ekf]`` gives Q, R, P₀ (Q
         :data:`~mhe_qp.estimators.ekf_salient.SALIENT_Q_DIAG` unless ``ekf.q_diag`` is given).
     backend : str
-        Must be ``"python"``.
+        ``"python"`` (a :class:`~mhe_qp.estimators.multistart.MultiStart`) or ``"c"`` (the
+        generated C of the same estimator, :func:`mhe_qp.codegen.salient_binding.
+        make_salient_c_estimator`, in ``mhe.float32``'s arithmetic).
     ts : float
         Sample time (s).
     inverter_on : bool
@@ -67,6 +70,8 @@ def build_salient(
     ------
     SalientMotorError
         As :func:`check_salient`, or with the inverter model on.
+    CompileError
+        For the C backend without a working C compiler.
     """
     check_salient(config, backend)
     if inverter_on:
@@ -77,10 +82,39 @@ def build_salient(
     e = config.ekf
     # the [ekf] default q_diag is the surface EKF's; unless given, the active-flux one's
     q = e.q_diag if "q_diag" in e.model_fields_set else SALIENT_Q_DIAG
+    if backend == "c":
+        return salient_c(config, ts, q)
     # four starts 90° apart, the most consistent after 50 ms (a single start more than 90° off
     # locks onto the mirror solution)
+    i_max, u_max = config.resolved_limits()
     return MultiStart(
-        lambda: EkfSalient(config.motor, ts, q_diag=q, r_var=e.r_var, p0_diag=e.p0_diag),
+        lambda: EkfSalient(
+            config.motor, ts, q_diag=q, r_var=e.r_var, p0_diag=e.p0_diag, i_max=i_max, u_max=u_max
+        ),
         samples=max(2, round(0.05 / ts)),
         skip=max(1, round(0.01 / ts)),
+    )
+
+
+def salient_c(config: EstimatorConfig, ts: float, q_diag) -> object:
+    """The generated C of :func:`build_salient`'s estimator (compiled, cached, loaded).
+
+    Raises
+    ------
+    CompileError
+        Without a working C compiler.
+    """
+    from mhe_qp.codegen.salient_binding import make_salient_c_estimator
+    from mhe_qp.codegen.salient_ekf import SalientEkfOptions
+
+    e = config.ekf
+    i_max, u_max = config.resolved_limits()
+    options = SalientEkfOptions(q_diag=q_diag, r_var=e.r_var, p0_diag=e.p0_diag)
+    return make_salient_c_estimator(
+        config.motor,
+        ts,
+        options=options,
+        float32=config.mhe.float32,
+        i_max=i_max,
+        u_max=u_max,
     )

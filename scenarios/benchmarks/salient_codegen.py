@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import shutil
 import tempfile
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -78,7 +77,7 @@ def python_estimate(i_ab: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
 
 
 def agreement(cache: Path) -> dict[str, tuple[float, float]]:
-    """real → (max |θ̂_C − θ̂_py| rad over the log, the same after 0.06 s)."""
+    """Per arithmetic: (max |θ̂_C − θ̂_py| rad over the log, the same after 0.06 s)."""
     i_ab, u_prev, _ = salient_log()
     th_py = python_estimate(i_ab, u_prev)
     out = {}
@@ -148,7 +147,10 @@ def main(argv: list[str] | None = None) -> None:
         for name, ins in rows.items():
             print(f"{name:38s} {'n/a (no valgrind)' if ins is None else f'{ins:,.0f}'} instr/step")
         for real in ("double", "float"):
-            sal, ekf = rows[f"active-flux EKF (salient) {real}"], rows[f"EKF (surface, N = 0) {real}"]
+            sal, ekf = (
+                rows[f"active-flux EKF (salient) {real}"],
+                rows[f"EKF (surface, N = 0) {real}"],
+            )
             mhe = rows[f"MHE (surface, N = 2) {real}"]
             if sal and ekf and mhe:
                 print(
