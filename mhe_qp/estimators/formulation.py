@@ -17,9 +17,9 @@ x_prior is x̃_{k−N} = A_d x̂_{k−N−1|k−1} + B_d u_{k−N−1} (paper eq
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -37,6 +37,7 @@ __all__ = [
     "Symbols",
     "Weights",
     "Window",
+    "built_or_build",
     "check_horizon",
 ]
 
@@ -68,6 +69,45 @@ def check_positive(name: str, value: float) -> float:
     if not (math.isfinite(v) and v > 0.0):
         raise InvalidParameterError(f"{name} must be positive and finite, got {value!r}")
     return v
+
+
+def built_or_build(
+    obj: Any,
+    built_type: type,
+    what: str,
+    horizon: int,
+    motor: MotorParams | None,
+    ts: float,
+    discretisation: str,
+    weights: Mapping[str, object] | None,
+    check: Callable[[int], int] | None = None,
+) -> Any:
+    """``obj`` itself if it is already a ``built_type``, else ``obj(horizon, …)`` built.
+
+    The estimators take either a built formulation (model) or its builder
+    ``build(horizon, motor=, ts=, discretisation=, **weights)``; ``what`` names it in errors,
+    ``check`` (optional) validates the horizon handed to a builder.
+
+    Raises
+    ------
+    InvalidParameterError
+        On weights given with a built object, or an ``obj`` that is neither.
+    """
+    if isinstance(obj, built_type):
+        if weights:
+            raise InvalidParameterError(
+                f"weights apply to a {what} builder; this {what} is already built"
+            )
+        return obj
+    if callable(obj):
+        return obj(
+            horizon if check is None else check(horizon),
+            motor=motor or MotorParams(),
+            ts=ts,
+            discretisation=discretisation,
+            **dict(weights or {}),
+        )
+    raise InvalidParameterError(f"{what} must be a built {what} or a builder, got {obj!r}")
 
 
 @dataclass(frozen=True)

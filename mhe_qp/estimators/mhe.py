@@ -51,7 +51,12 @@ from mhe_qp.estimators.config import (
     MheConfig,
     PllConfig,
 )
-from mhe_qp.estimators.formulation import QpFormulation, check_horizon, check_positive
+from mhe_qp.estimators.formulation import (
+    QpFormulation,
+    built_or_build,
+    check_horizon,
+    check_positive,
+)
 from mhe_qp.model.angles import wrap_angle
 from mhe_qp.model.bounds import plausible_limits
 from mhe_qp.model.discrete import discretise
@@ -199,30 +204,39 @@ class MheEstimator:
         i_max: float | None = None,
         u_max: float | None = None,
     ) -> None:
-        if isinstance(formulation, QpFormulation):
-            if weights:
-                raise InvalidParameterError(
-                    "weights apply to a formulation builder; this formulation is already built"
-                )
-            form = formulation
-        elif callable(formulation):
-            form = formulation(
-                check_horizon(horizon),
-                motor=motor or MotorParams(),
-                ts=ts,
-                discretisation=discretisation,
-                **dict(weights or {}),
-            )
-        else:
-            raise InvalidParameterError(
-                f"formulation must be a built formulation or a builder, got {formulation!r}"
-            )
+        form = built_or_build(
+            formulation, QpFormulation, "formulation", horizon, motor, ts, discretisation,
+            weights, check_horizon,
+        )  # fmt: skip
         self.formulation = form
         self.motor = form.motor
         self.ts = form.ts
-        self.horizon = N = form.horizon
+        self.horizon = form.horizon
         self.backend = get_backend(solver)
         self.settings = settings or SolverSettings()
+        self._init_angle_output(
+            speed_bandwidth_hz, sign_band, sign_hold_s, angle_output,
+            (type3_bandwidth_hz, type3_full_speed, type3_min_bandwidth_hz),
+        )  # fmt: skip
+        self._check_layout()
+        m = self.motor
+        auto_i, auto_u = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
+        self.i_max = check_positive("i_max", auto_i if i_max is None else i_max)
+        self.u_max = check_positive("u_max", auto_u if u_max is None else u_max)
+        w = np.asarray(form.weights.to_vector(), dtype=float)
+        self._p = np.concatenate([np.zeros(self._ix + 4), w])
+        self._init_arrival(arrival, q_diag, r_var, p0_diag, w)
+        self.reset()
+
+    def _init_angle_output(
+        self,
+        speed_bandwidth_hz: float,
+        sign_band: float,
+        sign_hold_s: float,
+        angle_output: str,
+        type3: tuple[float, float, float],
+    ) -> None:
+        """Check and keep the PLL, branch and type-3 loop settings (see the class)."""
         self.speed_bandwidth_hz = check_positive("speed_bandwidth_hz", speed_bandwidth_hz)
         wn = _TWO_PI * self.speed_bandwidth_hz
         self._kp, self._ki = 2.0 * wn, wn * wn
@@ -234,6 +248,7 @@ class MheEstimator:
                 f"angle_output must be one of {', '.join(ANGLE_OUTPUTS)}, got {angle_output!r}"
             )
         self.angle_output = angle_output
+        type3_bandwidth_hz, type3_full_speed, type3_min_bandwidth_hz = type3
         self.type3_bandwidth_hz = check_positive("type3_bandwidth_hz", type3_bandwidth_hz)
         self.type3_full_speed = check_positive("type3_full_speed", type3_full_speed)
         self.type3_min_bandwidth_hz = check_positive(
@@ -242,8 +257,11 @@ class MheEstimator:
         self._w3_max = _TWO_PI * self.type3_bandwidth_hz
         self._w3_min = min(_TWO_PI * self.type3_min_bandwidth_hz, self._w3_max)
         self._type3 = angle_output == "type3"
-        # layout of the formulation's flat parameter vector (QpFormulation.layout)
-        lay = form.layout
+
+    def _check_layout(self) -> None:
+        """Keep the offsets of the formulation's flat parameter vector; refuse another order."""
+        form, N = self.formulation, self.horizon
+        lay = form.layout  # QpFormulation.layout
         self._iy, self._iu, self._iw, self._ix = lay.y, lay.u, lay.omega, lay.x_prior
         if (lay.u - lay.y, lay.omega - lay.u, lay.x_prior - lay.omega, lay.w - lay.x_prior) != (
             2 * (N + 1),
@@ -254,12 +272,17 @@ class MheEstimator:
             raise InvalidParameterError(
                 f"formulation {form.name!r}: parameter layout {lay} is not [y, u, ω, x_prior, w]"
             )
-        m = self.motor
-        auto_i, auto_u = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
-        self.i_max = check_positive("i_max", auto_i if i_max is None else i_max)
-        self.u_max = check_positive("u_max", auto_u if u_max is None else u_max)
-        w = np.asarray(form.weights.to_vector(), dtype=float)
-        self._p = np.concatenate([np.zeros(self._ix + 4), w])
+
+    def _init_arrival(
+        self,
+        arrival: str,
+        q_diag: Sequence[float],
+        r_var: float,
+        p0_diag: Sequence[float],
+        w: np.ndarray,
+    ) -> None:
+        """Check and keep the arrival-cost mode and its covariances (see the class)."""
+        form = self.formulation
         if arrival not in ARRIVALS:
             raise InvalidParameterError(
                 f"arrival must be one of {', '.join(ARRIVALS)}, got {arrival!r}"
@@ -280,7 +303,6 @@ class MheEstimator:
         # rotation-invariant covariances keep P in the algebra of 2×2 blocks aI + bJ (J the
         # quarter turn): then P is a Hermitian 2×2 complex matrix and the recursion is scalar
         self._isotropic = q[0] == q[1] and q[2] == q[3] and p0[0] == p0[1] and p0[2] == p0[3]
-        self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:

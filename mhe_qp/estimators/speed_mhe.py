@@ -79,7 +79,7 @@ import numpy as np
 
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimators.config import DEFAULT_DISCRETISATION, DEFAULT_TS, MheConfig, NonlinearConfig
-from mhe_qp.estimators.formulation import check_positive
+from mhe_qp.estimators.formulation import built_or_build, check_positive
 from mhe_qp.estimators.speed_arrival import PSI_HOLD_SCALE, ArrivalUpdates
 from mhe_qp.estimators.speed_options import SpeedOptions
 from mhe_qp.estimators.speed_qp import NonlinearModel, QpLayout, model_dynamics, window_qp
@@ -124,8 +124,6 @@ class SpeedStateMhe(ArrivalUpdates):
         Keyword arguments of the builder (``q_diag``, ``r_var``, ``p0_diag``, ``flux_state``, …).
     discretisation : {"exact", "euler"}
         With a builder.
-    iterations : int
-        Gauss–Newton iterations per sample: 1 is the RTI, more is a reference mode.
     solver : str
         Registry name of a backend for equality-constrained QPs (``"kkt-ldl"``, ``"kkt"``,
         ``"osqp"``, …).
@@ -135,6 +133,12 @@ class SpeedStateMhe(ArrivalUpdates):
         Largest plausible |current| (A) and |voltage| (V) of one component; a sample beyond
         is refused (status −1). Default: :func:`mhe_qp.model.bounds.plausible_limits` of the motor
         (``motor`` here, or the model's ``motor`` attribute, or the paper's motor).
+    options : SpeedOptions, optional
+        The options below as one object (``[nonlinear]`` makes one:
+        :func:`mhe_qp.estimators.factory.speed_options`); or give them as keywords
+        (``**option_values``, checked by :class:`SpeedOptions`), not both.
+    iterations : int
+        Gauss–Newton iterations per sample: 1 is the RTI, more is a reference mode.
     gate : float or None
         Innovation gate, as :class:`mhe_qp.estimators.ekf.Ekf`'s: y_k is left out of every window
         (and
@@ -203,56 +207,46 @@ class SpeedStateMhe(ArrivalUpdates):
         weights: Mapping[str, object] | None = None,
         discretisation: str = DEFAULT_DISCRETISATION,
         *,
-        iterations: int = _NL.iterations,
         solver: str = "kkt-ldl",
         settings: SolverSettings | None = None,
         i_max: float | None = None,
         u_max: float | None = None,
-        gate: float | None = None,
-        gate_max_skips: int = _NL.gate_max_skips,
-        psi_hold: int = 0,
-        mirror_start: int = 0,
-        mirror_margin: float = 0.0,
-        startup: int = 0,
-        startup_q_omega: float = _NL.startup_q_omega,
+        options: SpeedOptions | None = None,
+        **option_values: object,
     ) -> None:
-        options = SpeedOptions(
-            gate, gate_max_skips, iterations, psi_hold, mirror_start, mirror_margin, startup,
-            startup_q_omega,
-        )  # fmt: skip
-        if isinstance(model, NonlinearModel):
-            if weights:
-                raise InvalidParameterError(
-                    "weights apply to a model builder; this model is already built"
-                )
-            mod = model
-        elif callable(model):
-            mod = model(
-                horizon,
-                motor=motor or MotorParams(),
-                ts=ts,
-                discretisation=discretisation,
-                **dict(weights or {}),
+        if options is None:
+            options = SpeedOptions(**option_values)  # type: ignore[arg-type]
+        elif option_values:
+            raise InvalidParameterError(
+                f"give options or {', '.join(option_values)}, not both (SpeedOptions holds all)"
             )
-        else:
-            raise InvalidParameterError(f"model must be a built model or a builder, got {model!r}")
+        mod = built_or_build(
+            model, NonlinearModel, "model", horizon, motor, ts, discretisation, weights
+        )
         self.model = mod
         self.horizon = int(mod.horizon)
         self.ts = float(mod.ts)
         options.check_model(bool(getattr(mod, "flux_state", False)) and mod.theta_index is not None)
         options, su = options.for_model(mod)
-        self.iterations = options.iterations
+        #: the options after :meth:`SpeedOptions.for_model`; each also an attribute (``gate``, …)
+        self.options = options
+        for name, value in options.as_dict().items():
+            setattr(self, name, value)
         self.backend = get_backend(solver)
         self.settings = settings or SolverSettings()
         m = motor or getattr(mod, "motor", None) or MotorParams()
         i_lim, u_lim = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
         self.i_max = check_positive("i_max", i_lim if i_max is None else i_max)
         self.u_max = check_positive("u_max", u_lim if u_max is None else u_max)
-        self.gate = options.gate
-        self.gate_max_skips = options.gate_max_skips
+        self._init_model(mod, su)
+        #: the trust signal (DESIGN §9), shared with the mirror start's twin
+        self.trust = TrustMonitor(speed_trust_settings(mod, self.gate))
+        self._layouts: dict[int, QpLayout] = {}
+        self.reset()
+
+    def _init_model(self, mod: NonlinearModel, su: NonlinearModel | None) -> None:
+        """The model's dynamics, the start-up model's and the indices of the named states."""
         nx = self.nx = int(mod.nx)
-        self.startup = options.startup
-        self.startup_q_omega = options.startup_q_omega
         #: the dynamics of a sample: (model, Q, noisy states, their variances), the model's
         #: own and the start-up's (``startup``)
         self._base = model_dynamics(mod)
@@ -266,14 +260,7 @@ class SpeedStateMhe(ArrivalUpdates):
         #: the inverter model and the index of its V_err state (None: not estimated)
         self._inv = getattr(mod, "inverter", None)
         self._iv = getattr(mod, "v_err_index", None)
-        self.psi_hold = options.psi_hold
-        #: the trust signal (DESIGN §9), shared with the mirror start's twin
-        self.trust = TrustMonitor(speed_trust_settings(mod, self.gate))
-        self.mirror_start = options.mirror_start
-        self.mirror_margin = options.mirror_margin
-        self._layouts: dict[int, QpLayout] = {}
         self._eye = np.eye(nx)
-        self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
