@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +36,7 @@ from mhe_qp.codegen.bench_tools import (
     model_stream,
     run_json,
     speed_options_of,
+    work_directory,
 )
 from mhe_qp.codegen.binding import find_compiler, make_c_estimator
 from mhe_qp.errors import InvalidParameterError
@@ -230,11 +230,7 @@ def run_bench(
     if cfg.calls < 1000:
         raise InvalidParameterError(f"calls must be >= 1000, got {cfg.calls}")
     say = progress or (lambda _msg: None)
-    own = work_dir is None
-    # absolute: the builds and runs below change into sub-folders of it
-    work = Path(tempfile.mkdtemp(prefix="mhe-bench-")) if own else Path(work_dir).absolute()
-    work.mkdir(parents=True, exist_ok=True)
-    try:
+    with work_directory(work_dir, "mhe-bench-") as work:
         motor = MotorParams()
         forms = {(f, N): build(f, N) for f in cfg.formulations for N in cfg.horizons}
         any_form = next(iter(forms.values()))
@@ -269,9 +265,6 @@ def run_bench(
             "timing": "per-call clock_gettime(CLOCK_MONOTONIC), median timer pair subtracted",
             "os": os.uname().sysname,
         }
-    finally:
-        if own:
-            shutil.rmtree(work, ignore_errors=True)
 
 
 def growth_per_stage(rows: list[dict], key: str) -> dict[str, dict[str, float | None]]:

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
-import shutil
-import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from mhe_qp.codegen.bench_tools import generate_any, model_stream, speed_options_of
+from mhe_qp.codegen.bench_tools import (
+    generate_any,
+    model_stream,
+    speed_options_of,
+    work_directory,
+)
 from mhe_qp.codegen.binding import make_c_estimator
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimators.formulation import QpFormulation
@@ -120,10 +123,7 @@ def run_target_bench(
     if missing:
         raise cortex_m.TargetUnavailableError(missing)
     say = progress or (lambda _msg: None)
-    own = work_dir is None
-    work = Path(tempfile.mkdtemp(prefix="mhe-m4-")) if own else Path(work_dir).absolute()
-    work.mkdir(parents=True, exist_ok=True)
-    try:
+    with work_directory(work_dir, "mhe-m4-") as work:
         rows = []
         for fname in formulations:
             for N in horizons:
@@ -137,6 +137,3 @@ def run_target_bench(
             "call, libm (newlib) included; mean over the steps with a full window",
             "stream": {"rpm": rpm, "samples": steps, "model": "exact ZOH + noise"},
         }
-    finally:
-        if own:
-            shutil.rmtree(work, ignore_errors=True)

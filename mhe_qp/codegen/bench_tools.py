@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import shutil
 import subprocess
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +28,7 @@ __all__ = [
     "model_stream",
     "run_json",
     "speed_options_of",
+    "work_directory",
 ]
 
 
@@ -145,3 +149,30 @@ def model_stream(
     i_ab = cur + rng.normal(0.0, 0.01, size=cur.shape)
     u_prev = np.vstack([np.zeros((1, 2)), u[:-1]])
     return i_ab, u_prev, np.angle(np.exp(1j * theta))
+
+
+@contextlib.contextmanager
+def work_directory(work_dir: Path | None, prefix: str) -> Iterator[Path]:
+    """The folder a benchmark builds and runs in.
+
+    Parameters
+    ----------
+    work_dir : Path, optional
+        The caller's folder (made absolute and created; kept afterwards). None: a new
+        temporary folder named ``<prefix>…``, removed on leaving the ``with`` block.
+    prefix : str
+        Name prefix of the temporary folder.
+
+    Yields
+    ------
+    Path
+        Absolute: the builds and runs change into sub-folders of it.
+    """
+    own = work_dir is None
+    work = Path(tempfile.mkdtemp(prefix=prefix)) if own else Path(work_dir).absolute()
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        yield work
+    finally:
+        if own:
+            shutil.rmtree(work, ignore_errors=True)
