@@ -150,31 +150,81 @@ def _codegen_formulations() -> list[str]:
     return out
 
 
+def _bench_target(builder, names, horizons, target, steps, rpm, keep, log):
+    """``--target cortex-m4f``: the builds cross-compiled and run on the emulator."""
+    from mhe_qp.codegen.bench import run_target_bench
+    from mhe_qp.formulations import get_builder
+
+    for f in names:
+        get_builder(f)
+    return run_target_bench(
+        builder,
+        names,
+        _ints(horizons, "--horizons"),
+        target=target,
+        steps=steps,
+        rpm=rpm,
+        work_dir=keep,
+        progress=lambda msg: log(msg),
+    )
+
+
+def _growth_lines(result: dict) -> list[str]:
+    """Per formulation, the instructions (and ns) each added stage costs (least squares over N)."""
+    lines = []
+    for name, g in result["growth_per_stage"]["instructions"].items():
+        ns = result["growth_per_stage"]["median_ns"][name]["per_stage"]
+        if g["per_stage"] is not None:
+            lines.append(
+                f"{name}: {g['per_stage']:,.0f} instructions"
+                + (f" and {ns:.1f} ns" if ns is not None else "")
+                + " per added stage (least squares over N)"
+            )
+    return lines
+
+
+_BC_HORIZONS = typer.Option("1,2,5,10,20", help="Comma-separated horizons N.")
+_BC_FORMULATIONS = typer.Option(
+    "all", help="Formulations to time ('all': every one codegen accepts)."
+)
+_BC_REALS = typer.Option("double,float", help="double, float or both.")
+_BC_CALLS = typer.Option(1_000_000, help="Timed mhe_step calls per build.")
+_BC_CALLGRIND_STEPS = typer.Option(20_000, help="Steps under callgrind (0: skip).")
+_BC_OSQP_CALLS = typer.Option(20_000, help="Timed OSQP solves per horizon (0: skip).")
+_BC_OSQP_EPS = typer.Option(1e-6, help="OSQP eps_abs = eps_rel.")
+_BC_FLOAT_STEPS = typer.Option(1_000_000, help="Float-vs-double stream length (0: skip).")
+_BC_RPM = typer.Option(1000.0, help="Stream speed (mechanical rpm).")
+_BC_JSON_PATH = typer.Option(None, "--json", help="Write the results as JSON.")
+_BC_KEEP = typer.Option(None, help="Build here and keep it (default: temp dir).")
+_BC_PLOT = typer.Option(None, help="PNG of ns and instructions against N.")
+_BC_TARGET = typer.Option(
+    "host", help="host (time + callgrind) or cortex-m4f (cross-compiled, emulated)."
+)
+_BC_STEPS = typer.Option(2000, help="cortex-m4f: samples of the emulated stream.")
+_BC_SETS = typer.Option(
+    [],
+    "--set",
+    help="nonlinear.KEY=VALUE for the speed-state MHE's model (repeatable), e.g. "
+    "nonlinear.load_state=false.",
+)
+
+
 def bench_c(
-    horizons: str = typer.Option("1,2,5,10,20", help="Comma-separated horizons N."),
-    formulations: str = typer.Option(
-        "all", help="Formulations to time ('all': every one codegen accepts)."
-    ),
-    reals: str = typer.Option("double,float", help="double, float or both."),
-    calls: int = typer.Option(1_000_000, help="Timed mhe_step calls per build."),
-    callgrind_steps: int = typer.Option(20_000, help="Steps under callgrind (0: skip)."),
-    osqp_calls: int = typer.Option(20_000, help="Timed OSQP solves per horizon (0: skip)."),
-    osqp_eps: float = typer.Option(1e-6, help="OSQP eps_abs = eps_rel."),
-    float_steps: int = typer.Option(1_000_000, help="Float-vs-double stream length (0: skip)."),
-    rpm: float = typer.Option(1000.0, help="Stream speed (mechanical rpm)."),
-    json_path: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
-    keep: Path | None = typer.Option(None, help="Build here and keep it (default: temp dir)."),
-    plot: Path | None = typer.Option(None, help="PNG of ns and instructions against N."),
-    target: str = typer.Option(
-        "host", help="host (time + callgrind) or cortex-m4f (cross-compiled, emulated)."
-    ),
-    steps: int = typer.Option(2000, help="cortex-m4f: samples of the emulated stream."),
-    sets: list[str] = typer.Option(
-        [],
-        "--set",
-        help="nonlinear.KEY=VALUE for the speed-state MHE's model (repeatable), e.g. "
-        "nonlinear.load_state=false.",
-    ),
+    horizons: str = _BC_HORIZONS,
+    formulations: str = _BC_FORMULATIONS,
+    reals: str = _BC_REALS,
+    calls: int = _BC_CALLS,
+    callgrind_steps: int = _BC_CALLGRIND_STEPS,
+    osqp_calls: int = _BC_OSQP_CALLS,
+    osqp_eps: float = _BC_OSQP_EPS,
+    float_steps: int = _BC_FLOAT_STEPS,
+    rpm: float = _BC_RPM,
+    json_path: Path | None = _BC_JSON_PATH,
+    keep: Path | None = _BC_KEEP,
+    plot: Path | None = _BC_PLOT,
+    target: str = _BC_TARGET,
+    steps: int = _BC_STEPS,
+    sets: list[str] = _BC_SETS,
 ) -> None:
     """Time mhe_step (median, p99 ns), count instructions, compare with OSQP's generated C."""
     from mhe_qp.codegen.bench import (
@@ -182,7 +232,6 @@ def bench_c(
         growth_per_stage,
         plot_bench,
         run_bench,
-        run_target_bench,
     )
     from mhe_qp.formulations import get_builder
 
@@ -197,18 +246,7 @@ def bench_c(
     console = Console(stderr=True)
     out = Console() if Console().is_terminal else Console(width=200)
     if target != "host":
-        for f in names:
-            get_builder(f)
-        res = run_target_bench(
-            builder,
-            names,
-            _ints(horizons, "--horizons"),
-            target=target,
-            steps=steps,
-            rpm=rpm,
-            work_dir=keep,
-            progress=lambda msg: console.log(msg),
-        )
+        res = _bench_target(builder, names, horizons, target, steps, rpm, keep, console.log)
         out.print(make_target_table(res))
         if json_path is not None:
             write_json_atomic(json_path, res)
@@ -239,14 +277,8 @@ def bench_c(
         "median_ns": growth_per_stage(result["rows"], "median_ns"),
     }
     out.print(make_table(result))
-    for name, g in result["growth_per_stage"]["instructions"].items():
-        ns = result["growth_per_stage"]["median_ns"][name]["per_stage"]
-        if g["per_stage"] is not None:
-            out.print(
-                f"{name}: {g['per_stage']:,.0f} instructions"
-                + (f" and {ns:.1f} ns" if ns is not None else "")
-                + " per added stage (least squares over N)"
-            )
+    for line in _growth_lines(result):
+        out.print(line)
     if plot is not None:
         out.print(f"wrote {plot_bench(result, plot)}")
     if json_path is not None:
