@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
 from mhe_qp.qp import Qp, QpKind, Solution
 
-__all__ = ["ALL_KINDS", "CLOSED_FORM_KINDS", "Backend", "SolveFn", "SolverSettings"]
+__all__ = ["ALL_KINDS", "CLOSED_FORM_KINDS", "Backend", "SolveFn", "SolverSettings", "bind_solver"]
 
 ALL_KINDS = frozenset(QpKind)
 CLOSED_FORM_KINDS = frozenset({QpKind.UNCONSTRAINED, QpKind.EQUALITY})
@@ -65,3 +66,25 @@ class Backend:
     accepts: frozenset
     family: str
     description: str = ""
+
+
+def bind_solver(
+    solve_problem: Callable[[Qp, SolverSettings, str], Solution], which: str, name: str
+) -> SolveFn:
+    """The :class:`SolveFn` of one solver of a multi-solver backend module.
+
+    Parameters
+    ----------
+    solve_problem : callable
+        ``solve_problem(qp, settings, which)``, e.g. CasADi's conic or qpsolvers' front end.
+    which : str
+        The solver (plugin) name handed to it.
+    name : str
+        ``__name__`` of the returned function (it shows in tracebacks and listings).
+    """
+
+    def solve(qp: Qp, settings: SolverSettings) -> Solution:
+        return solve_problem(qp, settings, which)
+
+    solve.__name__ = name
+    return solve

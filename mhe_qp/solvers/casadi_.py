@@ -25,13 +25,12 @@ included): iteration caps only, so a solve's outcome does not depend on the mach
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
 
 from mhe_qp.qp import Qp, Solution, Status
-from mhe_qp.solvers._base import ALL_KINDS, Backend, SolverSettings
+from mhe_qp.solvers._base import ALL_KINDS, Backend, SolverSettings, bind_solver
 from mhe_qp.solvers._quiet import quiet_stdout
 from mhe_qp.solvers.lru import LruCache, pattern_key
 
@@ -228,20 +227,12 @@ def _probe(plugin: str) -> bool:
     return False
 
 
-def _bind(plugin: str) -> Callable[[Qp, SolverSettings], Solution]:
-    def solve(qp: Qp, settings: SolverSettings) -> Solution:
-        return casadi_solve_problem(qp, settings, plugin)
-
-    solve.__name__ = f"casadi_{plugin}_solve_problem"
-    return solve
-
-
 def backends() -> list[Backend]:
     """One ``casadi:<plugin>`` backend per candidate plugin that passes the probe."""
     return [
         Backend(
             f"casadi:{p}",
-            _bind(p),
+            bind_solver(casadi_solve_problem, p, f"casadi_{p}_solve_problem"),
             ALL_KINDS,
             family,
             f"CasADi {ca.__version__} conic plugin {p!r}",

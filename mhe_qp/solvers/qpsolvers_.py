@@ -20,13 +20,12 @@ from __future__ import annotations
 
 import contextlib
 import warnings
-from collections.abc import Callable
 
 import numpy as np
 import qpsolvers
 
 from mhe_qp.qp import Qp, QpKind, Solution, Status
-from mhe_qp.solvers._base import ALL_KINDS, Backend, SolverSettings
+from mhe_qp.solvers._base import ALL_KINDS, Backend, SolverSettings, bind_solver
 from mhe_qp.solvers._quiet import quiet_stdout
 
 __all__ = ["SOLVER_FAMILIES", "backends", "high_accuracy_kwargs", "qpsolvers_solve_problem"]
@@ -191,14 +190,6 @@ def qpsolvers_solve_problem(qp: Qp, settings: SolverSettings, solver: str) -> So
     )
 
 
-def _bind(solver: str) -> Callable[[Qp, SolverSettings], Solution]:
-    def solve(qp: Qp, settings: SolverSettings) -> Solution:
-        return qpsolvers_solve_problem(qp, settings, solver)
-
-    solve.__name__ = f"qpsolvers_{solver}_solve_problem"
-    return solve
-
-
 def _silence_highs_banner() -> None:
     """HiGHS prints its banner when the first ``Highs`` object of a process is made."""
     if "highs" in qpsolvers.available_solvers:
@@ -220,7 +211,7 @@ def backends() -> list[Backend]:
     return [
         Backend(
             f"qpsolvers:{s}",
-            _bind(s),
+            bind_solver(qpsolvers_solve_problem, s, f"qpsolvers_{s}_solve_problem"),
             ALL_KINDS - {QpKind.UNCONSTRAINED} if s in _UNCONSTRAINED_VIA_LSQR else ALL_KINDS,
             SOLVER_FAMILIES.get(s, "other"),
             f"{s} through qpsolvers {qpsolvers.__version__}, qpbenchmark high-accuracy settings",
