@@ -350,26 +350,41 @@ class SwitchingInverter:
                 t = t_ev
             if not events or events[0][0] > ts:
                 break
-            _, kind, _, x, value, g = heapq.heappop(events)
-            if kind != _CMD and g != gen[x]:
-                continue  # superseded by a later command edge of the same leg
-            if kind == _NODE:
-                self.node[x] = value
-            elif kind == _GATE:
-                self.gate[x] = value
-            else:
-                seq = self._command(events, seq, t, x, value, (cur, eth, w))
+            seq = self._next_event(events, seq, t, (cur, eth, w))
         # events beyond the period carry over into the next one
         self.carry = [(e[0] - ts, *e[1:]) for e in events if e[1] != _CMD and e[5] == gen[e[3]]]
         p.i_a, p.i_b = cur.real, cur.imag
-        # the mechanics on the period's mean torque (the ripple inside the period included),
-        # viscous friction by the trapezoid rule
+        self._mechanics(th0, w0, w, iq_int, t_load)
+        inv_ts = 1.0 / ts
+        return acc[0] * inv_ts, acc[1] * inv_ts, acc[2] * inv_ts
+
+    def _next_event(self, events: list, seq: int, t: float, state: tuple) -> int:
+        """Apply the earliest event at time t (s); ``state`` (i_αβ, e^{jθ}, ω) for a command.
+
+        Returns the next sequence number (a command edge schedules new events).
+        """
+        _, kind, _, x, value, g = heapq.heappop(events)
+        if kind != _CMD and g != self.gen[x]:
+            return seq  # superseded by a later command edge of the same leg
+        if kind == _NODE:
+            self.node[x] = value
+        elif kind == _GATE:
+            self.gate[x] = value
+        else:
+            seq = self._command(events, seq, t, x, value, state)
+        return seq
+
+    def _mechanics(self, th0: float, w0: float, w: float, iq_int: float, t_load: float) -> None:
+        """The plant's speed and angle after the period, from ∫ i_q dt (A·s) over it.
+
+        The mechanics on the period's mean torque (the ripple inside the period included),
+        viscous friction by the trapezoid rule; θ advances at the period's frozen speed w.
+        """
+        p, ts = self.plant, self.ts
         kt = 1.5 * p.p * p.psi
         fr = 0.5 * ts * p.B / p.J
         p.omega = (w0 * (1.0 - fr) + p.p * ts * (kt * iq_int / ts - t_load) / p.J) / (1.0 + fr)
         p.theta = wrap_angle(th0 + w * ts)
-        inv_ts = 1.0 / ts
-        return acc[0] * inv_ts, acc[1] * inv_ts, acc[2] * inv_ts
 
     def _crossing(
         self, h: float, signs: tuple[float, float, float], end: complex

@@ -356,6 +356,12 @@ class CasadiQpFormulation:
         w = ca.SX.sym("w", self.n_w)
         A_d, B_d = discretise_sx(motor, self.ts, omega, self.discretisation)
         b = build(Symbols(Y, U, omega, x_prior, w, A_d, B_d, N))
+        self._functions(b, [Y, U, omega, x_prior, w], x_prior, w)
+        self._w_default = w0
+
+    def _functions(self, b: Built, params: list, x_prior: ca.SX, w: ca.SX) -> None:
+        """The CasADi functions of the window QP (``b`` at the symbols ``params``)."""
+        name = self.name
         z = b.z
         self.n_z = z.numel()
         zero = ca.DM.zeros(self.n_z)
@@ -369,7 +375,6 @@ class CasadiQpFormulation:
             Ag, lo, up = ca.SX(0, self.n_z), ca.SX(0, 1), ca.SX(0, 1)
         self.n_con = Ag.size1()
 
-        params = [Y, U, omega, x_prior, w]
         pnames = ["y", "u", "omega", "x_prior", "w"]
         self.qp_function = ca.Function(
             f"{name}_qp", params, [P, q, Ag, lo, up], pnames, ["P", "q", "A", "lba", "uba"]
@@ -409,7 +414,6 @@ class CasadiQpFormulation:
         self._state_buf = _Buffer(
             ca.Function(f"{name}_states_flat", [pst], [ca.densify(x) for x in xs])
         )
-        self._w_default = w0
 
     # ------------------------------------------------------------------ numeric use
     def pack(self, window: Window, weights: Weights | None = None) -> np.ndarray:
