@@ -89,25 +89,7 @@ def build_estimator(
     if config.motor.salient:  # only the active-flux EKF holds for L_d ≠ L_q
         return build_salient(config, backend, T, inverter_on=inverter is not None)
     if config.kind == "ekf":
-        if backend != "python":
-            raise InvalidParameterError("kind = 'ekf' has only the python backend")
-        if inverter is not None:
-            return ekf_with_inverter(config, inverter, T, i_max, u_max)
-        from mhe_qp.estimators.ekf import Ekf
-
-        e = config.ekf
-        return Ekf(
-            config.motor,
-            T,
-            q_diag=e.q_diag,
-            r_var=e.r_var,
-            p0_diag=e.p0_diag,
-            discretisation=config.discretisation,
-            gate=e.gate or None,
-            gate_max_skips=e.gate_max_skips,
-            i_max=i_max,
-            u_max=u_max,
-        )
+        return _build_ekf(config, backend, T, i_max, u_max, inverter)
 
     check_config(config, backend)
     m = config.mhe
@@ -155,6 +137,36 @@ def build_estimator(
     )
     _check_solver_accepts(est, solver)
     return est
+
+
+def _build_ekf(
+    config: EstimatorConfig,
+    backend: str,
+    T: float,
+    i_max: float,
+    u_max: float,
+    inverter: InverterModel | None,
+) -> Estimator:
+    """The EKF of ``[ekf]`` (Python only), with the inverter model if it is on."""
+    if backend != "python":
+        raise InvalidParameterError("kind = 'ekf' has only the python backend")
+    if inverter is not None:
+        return ekf_with_inverter(config, inverter, T, i_max, u_max)
+    from mhe_qp.estimators.ekf import Ekf
+
+    e = config.ekf
+    return Ekf(
+        config.motor,
+        T,
+        q_diag=e.q_diag,
+        r_var=e.r_var,
+        p0_diag=e.p0_diag,
+        discretisation=config.discretisation,
+        gate=e.gate or None,
+        gate_max_skips=e.gate_max_skips,
+        i_max=i_max,
+        u_max=u_max,
+    )
 
 
 def nonlinear_model_options(nl: NonlinearConfig) -> dict:
