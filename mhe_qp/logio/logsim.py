@@ -115,6 +115,92 @@ def _svpwm_segments(u_a: float, u_b: float, vdc: float, ts: float) -> list[tuple
     return segs
 
 
+def _steady_start(
+    motor: MotorParams, w_m: float, torque: float, th: float, u_lim: float, ts: float
+) -> tuple[complex, float, float, float, complex]:
+    """The drive's steady state at mechanical speed ``w_m`` (rad/s) against ``torque`` (N·m).
+
+    Returns the αβ current (A, complex), the speed and the d, q current integrators, and the
+    αβ voltage applied over the first period (V, complex, within ``u_lim``).
+    """
+    R, L, psi, p = motor.R, motor.L, motor.psi_f, motor.pole_pairs
+    kt = 1.5 * p * psi  # N·m/A
+    w = p * w_m
+    iq0 = torque / kt
+    i_s = complex(0.0, iq0) * cmath.exp(1j * th)  # αβ current (complex)
+    u_dq0 = complex(R * 0.0 - w * L * iq0, R * iq0 + w * psi)
+    if abs(u_dq0) > u_lim:  # a speed the DC link cannot hold: the first rows at the limit too
+        u_dq0 *= u_lim / abs(u_dq0)
+    return i_s, iq0, 0.0, R * iq0, u_dq0 * cmath.exp(1j * (th + 0.5 * w * ts))
+
+
+def _speed_pi(
+    e_w: float, int_w: float, kp_w: float, ki_ts: float, i_max: float
+) -> tuple[float, float]:
+    """The speed PI's i_q reference (A) and its integrator, which stops at the i_q limit."""
+    iq_ref = kp_w * e_w + int_w
+    if abs(iq_ref) > i_max:
+        return math.copysign(i_max, iq_ref), int_w
+    return iq_ref, int_w + ki_ts * e_w
+
+
+def _current_pi(
+    y: complex,
+    iq_ref: float,
+    ints: tuple,
+    th: float,
+    w: float,
+    lead: float,
+    gains: tuple,
+    motor: MotorParams,
+    ts: float,
+) -> tuple[complex, float, float]:
+    """The dq current PI at the angle ``th``: the αβ voltage (V, complex) and the integrators.
+
+    ``gains`` is (k_p, k_i, |u| limit); the voltage turns ``lead`` periods ahead and stops the
+    integrators at the limit.
+    """
+    kp_i, ki_i, u_lim = gains
+    int_d, int_q = ints
+    L, psi = motor.L, motor.psi_f
+    i_dq = y * cmath.exp(-1j * th)
+    e_d, e_q = -i_dq.real, iq_ref - i_dq.imag
+    v_d = kp_i * e_d + int_d - w * L * i_dq.imag
+    v_q = kp_i * e_q + int_q + w * (L * i_dq.real + psi)
+    v = complex(v_d, v_q) * cmath.exp(1j * (th + lead * w * ts))
+    if abs(v) > u_lim:
+        v *= u_lim / abs(v)
+    else:
+        int_d += ki_i * ts * e_d
+        int_q += ki_i * ts * e_q
+    return v, int_d, int_q
+
+
+def _current_over_period(
+    i_s: complex, segs, th: float, w_mid: float, a: float, R: float, L: float, psi: float
+) -> complex:
+    """The αβ current (A) after the voltage segments ``segs`` ((duration s, V), exact per segment).
+
+    The back-EMF turns at ``w_mid`` (electrical rad/s) from the angle ``th`` (rad).
+    """
+    th_seg = th
+    for h, v_seg in segs:
+        e_ah = math.exp(-a * h)
+        i_s = (
+            e_ah * i_s
+            + v_seg * (1.0 - e_ah) / R
+            - 1j
+            * psi
+            * w_mid
+            / L
+            * cmath.exp(1j * th_seg)
+            * (cmath.exp(1j * w_mid * h) - e_ah)
+            / complex(a, w_mid)
+        )
+        th_seg += w_mid * h
+    return i_s
+
+
 def simulate_drive_log(
     motor: MotorParams,
     speed_rpm: float | Sequence[tuple[float, float]],
@@ -197,7 +283,7 @@ def simulate_drive_log(
     R, L, psi, p, J = motor.R, motor.L, motor.psi_f, motor.pole_pairs, motor.J
     kt = 1.5 * p * psi  # N·m/A
     a = R / L
-    kp_i, ki_i = L * wc, R * wc  # PI zero cancels the electrical pole
+    gains = (L * wc, R * wc, vdc / _SQRT3)  # PI zero cancels the electrical pole; |u| limit
     kp_w = J * ws / kt
     ki_w = kp_w * ws / 4.0
     u_lim = vdc / _SQRT3  # linear range of SVPWM
@@ -205,15 +291,10 @@ def simulate_drive_log(
     # steady state of the initial reference
     w_m = float(w_ref_m[0])
     w = p * w_m
-    iq0 = (load_nm + friction * w_m) / kt
     th = float(theta0)
-    i_s = complex(0.0, iq0) * cmath.exp(1j * th)  # αβ current (complex)
-    int_w = iq0
-    int_d, int_q = 0.0, R * iq0
-    u_dq0 = complex(R * 0.0 - w * L * iq0, R * iq0 + w * psi)
-    if abs(u_dq0) > u_lim:  # a speed the DC link cannot hold: the first rows at the limit too
-        u_dq0 *= u_lim / abs(u_dq0)
-    u_now = u_dq0 * cmath.exp(1j * (th + 0.5 * w * ts))
+    i_s, int_w, int_d, int_q, u_now = _steady_start(
+        motor, w_m, load_nm + friction * w_m, th, u_lim, ts
+    )
     u_next = u_now
 
     out_u = np.empty((n, 2))
@@ -226,22 +307,9 @@ def simulate_drive_log(
         out_i[k] = y.real, y.imag
         # --- control at t_k with the sampled current and the true angle
         e_w = w_ref_m[k] - w_m
-        iq_ref = kp_w * e_w + int_w
-        if abs(iq_ref) > i_max:
-            iq_ref = math.copysign(i_max, iq_ref)
-        else:
-            int_w += ki_w * ts * e_w
-        i_dq = y * cmath.exp(-1j * th)
-        e_d, e_q = -i_dq.real, iq_ref - i_dq.imag
-        v_d = kp_i * e_d + int_d - w * L * i_dq.imag
-        v_q = kp_i * e_q + int_q + w * (L * i_dq.real + psi)
+        iq_ref, int_w = _speed_pi(e_w, int_w, kp_w, ki_w * ts, i_max)
         lead = 1.5 if delay else 0.5
-        v = complex(v_d, v_q) * cmath.exp(1j * (th + lead * w * ts))
-        if abs(v) > u_lim:
-            v *= u_lim / abs(v)
-        else:
-            int_d += ki_i * ts * e_d
-            int_q += ki_i * ts * e_q
+        v, int_d, int_q = _current_pi(y, iq_ref, (int_d, int_q), th, w, lead, gains, motor, ts)
         if delay:
             u_apply, u_next = u_next, v
         else:
@@ -254,21 +322,7 @@ def simulate_drive_log(
         w_m_next = w_m + ts * (te - tl) / J
         w_mid = 0.5 * p * (w_m + w_m_next)
         segs = _svpwm_segments(u_now.real, u_now.imag, vdc, ts) if pwm else [(ts, u_now)]
-        th_seg = th
-        for h, v_seg in segs:
-            e_ah = math.exp(-a * h)
-            i_s = (
-                e_ah * i_s
-                + v_seg * (1.0 - e_ah) / R
-                - 1j
-                * psi
-                * w_mid
-                / L
-                * cmath.exp(1j * th_seg)
-                * (cmath.exp(1j * w_mid * h) - e_ah)
-                / complex(a, w_mid)
-            )
-            th_seg += w_mid * h
+        i_s = _current_over_period(i_s, segs, th, w_mid, a, R, L, psi)
         th = wrap_angle(th + w_mid * ts)
         w_m = w_m_next
         w = p * w_m
