@@ -21,7 +21,7 @@ from mhe_qp.estimators.formulation import Built, Symbols, check_positive
 from mhe_qp.estimators.qp_builder import qp_builder
 from mhe_qp.estimators.registry import register_formulation
 
-__all__ = ["ArrivalWeights", "arrival_cost", "build"]
+__all__ = ["ArrivalWeights", "arrival_cost", "build", "dynamics", "measurement_cost"]
 
 
 @dataclass(frozen=True)
@@ -54,15 +54,30 @@ def arrival_cost(s: Symbols, x0: ca.SX) -> ca.SX:
     return s.w[0] * ca.dot(d[0:2], d[0:2]) + s.w[1] * ca.dot(d[2:4], d[2:4])
 
 
+def measurement_cost(s: Symbols, X: ca.SX, J: ca.SX) -> ca.SX:
+    """``J`` + Σ_i ‖y_i − C x_i‖² over the window's N + 1 samples (X: 4 × (N + 1))."""
+    for i in range(s.horizon + 1):
+        e = s.Y[:, i] - X[0:2, i]
+        J += ca.dot(e, e)
+    return J
+
+
+def dynamics(s: Symbols, X: ca.SX, Xi: ca.SX | None = None) -> tuple[ca.SX, ca.SX]:
+    """(g, rhs) of the window's dynamics rows x_{i+1} − A_d x_i (− ξ_i) = B_d u_i."""
+    N = s.horizon
+    if Xi is None:
+        g = ca.vertcat(*(X[:, i + 1] - s.A_d @ X[:, i] for i in range(N)))
+    else:
+        g = ca.vertcat(*(X[:, i + 1] - s.A_d @ X[:, i] - Xi[:, i] for i in range(N)))
+    rhs = ca.vertcat(*(s.B_d @ s.U[:, i] for i in range(N)))
+    return g, rhs
+
+
 def _build(s: Symbols) -> Built:
     N = s.horizon
     X = ca.SX.sym("X", 4, N + 1)
-    J = arrival_cost(s, X[:, 0])
-    for i in range(N + 1):
-        e = s.Y[:, i] - X[0:2, i]
-        J += ca.dot(e, e)
-    g = ca.vertcat(*(X[:, i + 1] - s.A_d @ X[:, i] for i in range(N)))
-    rhs = ca.vertcat(*(s.B_d @ s.U[:, i] for i in range(N)))
+    J = measurement_cost(s, X, arrival_cost(s, X[:, 0]))
+    g, rhs = dynamics(s, X)
     return Built(ca.vec(X), J, g, rhs, rhs, X[:, 0], X[:, N])
 
 

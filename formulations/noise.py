@@ -19,6 +19,7 @@ from dataclasses import dataclass, fields
 
 import casadi as ca
 import numpy as np
+from mhe_qp.formulations.fullspace import dynamics, measurement_cost
 
 from mhe_qp.estimators.formulation import Built, Symbols, check_positive
 from mhe_qp.estimators.qp_builder import qp_builder
@@ -69,14 +70,11 @@ def noise_problem(s: Symbols) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX]:
     d0 = X[:, 0] - s.x_prior
     # r·J: unit weight on the current residuals (see the module docstring)
     J = (r / p_i) * ca.dot(d0[0:2], d0[0:2]) + (r / p_phi) * ca.dot(d0[2:4], d0[2:4])
-    for i in range(N + 1):
-        e = s.Y[:, i] - X[0:2, i]
-        J += ca.dot(e, e)
+    J = measurement_cost(s, X, J)
     for i in range(N):
         J += (r / q_i) * ca.dot(Xi[0:2, i], Xi[0:2, i])
         J += (r / q_phi) * ca.dot(Xi[2:4, i], Xi[2:4, i])
-    g = ca.vertcat(*(X[:, i + 1] - s.A_d @ X[:, i] - Xi[:, i] for i in range(N)))
-    rhs = ca.vertcat(*(s.B_d @ s.U[:, i] for i in range(N)))
+    g, rhs = dynamics(s, X, Xi)
     return ca.vertcat(ca.vec(X), ca.vec(Xi)), J, g, rhs, X
 
 

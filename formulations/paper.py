@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from mhe_qp.formulations.fullspace import dynamics
 
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimators.formulation import Built, Symbols, check_positive
@@ -62,8 +63,7 @@ def _build(s: Symbols) -> Built:
         J += ca.dot(e, e)
         if i > 0:
             J += eps * ca.dot(X[2:4, i], X[2:4, i])
-    g = ca.vertcat(*(X[:, i + 1] - s.A_d @ X[:, i] for i in range(N)))
-    rhs = ca.vertcat(*(s.B_d @ s.U[:, i] for i in range(N)))
+    g, rhs = dynamics(s, X)
     return Built(ca.vec(X), J, g, rhs, rhs, X[:, 0], X[:, N])
 
 
