@@ -205,6 +205,64 @@ def _profile(rng: np.random.Generator, kind: str, n_r: float, t_r: float, d: flo
     return ((0.0, n),), ((0.0, lo), (half, lo), (half, hi))
 
 
+def _true_motor(
+    rng: np.random.Generator, m: MotorParams, mismatch: float
+) -> tuple[dict[str, float], MotorParams]:
+    """The simulated motor: ``m`` with R, L, ψ_f and J divided by factors drawn in ±``mismatch``.
+
+    Returns the factors (keys ``r``, ``l``, ``psi``, ``j``) and the motor.
+    """
+    f = {k: float(rng.uniform(1.0 - mismatch, 1.0 + mismatch)) for k in ("r", "l", "psi", "j")}
+    true = MotorParams(
+        R=m.R / f["r"],
+        L=m.L / f["l"],
+        psi_f=m.psi_f / f["psi"],
+        pole_pairs=m.pole_pairs,
+        J=m.J / f["j"],
+        rated_rpm=m.rated_rpm,
+    )
+    return f, true
+
+
+def _drive_and_sensor(
+    rng: np.random.Generator, build: Build, common: dict, switching: bool, adc: tuple, inv: tuple
+) -> tuple[DriveConfig, dict]:
+    """The run's drive and the sensor errors the estimator's log sees.
+
+    ``adc`` is (bits, range A, LSB A, offsets A, gains) of the three phases; ``inv`` is (dead
+    time s, the firmware's nominal dead time s, the average inverter's uncompensated share,
+    noise std A). On the switching inverter the firmware's ADC carries the offsets and gains;
+    on the average one they are applied to the log's two currents.
+    """
+    bits, adc_range, lsb, offsets, gains = adc
+    dead, nominal, residual, noise = inv
+    if switching:
+        fw = FirmwareParams(
+            adc_bits=bits,
+            adc_range_a=adc_range,
+            adc_offset_a=tuple(float(x) for x in offsets),
+            adc_gain=tuple(float(x) for x in gains),
+            dead_time_nominal=min(nominal, 0.099 * build.ts),
+            comp_threshold_a=0.02 * build.i_rated,
+        )
+        sw = _switching_params(rng, build)
+        drive = DriveConfig(
+            **common,
+            dead_time=dead,
+            noise_std=noise,
+            inverter="switching",
+            switching=sw,
+            firmware=fw,
+        )
+        sensor = {"offset_a": (0.0, 0.0), "gain": (1.0, 1.0)}
+    else:
+        drive = DriveConfig(
+            **common, dead_time=dead * residual, noise_std=noise, adc_lsb=lsb, inverter="average"
+        )
+        sensor = {"offset_a": tuple(offsets[:2]), "gain": tuple(gains[:2])}
+    return drive, sensor
+
+
 def draw_run(
     seed: int,
     run: int,
@@ -218,15 +276,7 @@ def draw_run(
     """Run ``run``'s drive configuration (``redraw`` > 0: the redraws' derived streams)."""
     rng = np.random.default_rng([seed, run, 1, redraw])
     m = build.motor
-    f = {k: float(rng.uniform(1.0 - mismatch, 1.0 + mismatch)) for k in ("r", "l", "psi", "j")}
-    true = MotorParams(
-        R=m.R / f["r"],
-        L=m.L / f["l"],
-        psi_f=m.psi_f / f["psi"],
-        pole_pairs=m.pole_pairs,
-        J=m.J / f["j"],
-        rated_rpm=m.rated_rpm,
-    )
+    f, true = _true_motor(rng, m, mismatch)
     d = float(rng.uniform(*duration))
     kind = PROFILES[int(rng.integers(len(PROFILES)))]
     t_r = 1.5 * m.pole_pairs * m.psi_f * build.i_rated
@@ -256,28 +306,10 @@ def draw_run(
         "theta0": theta0,
         "seed": int(rng.integers(0, 2**31 - 1)),
     }
-    if switching:
-        drive = DriveConfig(
-            **common,
-            dead_time=dead,
-            noise_std=noise,
-            inverter="switching",
-            switching=_switching_params(rng, build),
-            firmware=FirmwareParams(
-                adc_bits=bits,
-                adc_range_a=adc_range,
-                adc_offset_a=tuple(float(x) for x in offsets),
-                adc_gain=tuple(float(x) for x in gains),
-                dead_time_nominal=min(nominal, 0.099 * build.ts),
-                comp_threshold_a=0.02 * build.i_rated,
-            ),
-        )
-        sensor = {"offset_a": (0.0, 0.0), "gain": (1.0, 1.0)}
-    else:
-        drive = DriveConfig(
-            **common, dead_time=dead * residual, noise_std=noise, adc_lsb=lsb, inverter="average"
-        )
-        sensor = {"offset_a": tuple(offsets[:2]), "gain": tuple(gains[:2])}
+    adc = (bits, adc_range, lsb, offsets, gains)
+    drive, sensor = _drive_and_sensor(
+        rng, build, common, switching, adc, (dead, nominal, residual, noise)
+    )
     info = {
         "duration_s": d,
         "theta0": theta0,
