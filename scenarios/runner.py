@@ -46,8 +46,8 @@ import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
 from mhe_qp.drive.metrics import estimator_metrics, theta_error_deg
+from mhe_qp.drive.salient_drive import simulate_any_drive as _simulate
 from mhe_qp.drive.sim import TRUE_ANGLE, DriveConfig, DriveResult, model_with_mismatch
-from mhe_qp.drive.sim import simulate_drive as _simulate
 from mhe_qp.errors import MheQpError, MotorFileError, ScenarioError
 from mhe_qp.estimators.config import (
     EstimatorConfig,

@@ -278,8 +278,9 @@ def config_fields() -> list[str]:
 
 
 def model_with_mismatch(motor: MotorParams, r: float = 1.0, l: float = 1.0, psi_f: float = 1.0):
-    """The motor with R, L, ψ_f multiplied by the given factors (an estimator's model error)."""
-    return replace(motor, R=motor.R * r, L=motor.L * l, psi_f=motor.psi_f * psi_f)
+    """The motor with R, L (L_d, L_q), ψ_f multiplied by the given factors (a model error)."""
+    axes = {} if motor.L_d is None else {"L_d": motor.Ld * l, "L_q": motor.Lq * l}
+    return replace(motor, R=motor.R * r, L=motor.L * l, psi_f=motor.psi_f * psi_f, **axes)
 
 
 def profile_samples(points: Sequence[tuple[float, float]], t: np.ndarray) -> np.ndarray:

@@ -16,8 +16,8 @@ square-wave injection: Yoon et al. 2011, Kim et al. 2012).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -25,10 +25,17 @@ from mhe_qp.drive.control import SpeedPi
 from mhe_qp.drive.plant import Adc, Inverter
 from mhe_qp.drive.plant_salient import SalientPmsm
 from mhe_qp.drive.salient_control import MtpaReference, SalientCurrentPi
+from mhe_qp.drive.sim import TRUE_ANGLE, Drive, DriveConfig, DriveResult, simulate_drive
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.model.motor import MotorParams
 
-__all__ = ["SalientCase", "simulate_salient"]
+__all__ = [
+    "MtpaCurrentLoop",
+    "SalientCase",
+    "SalientDrive",
+    "simulate_any_drive",
+    "simulate_salient",
+]
 
 
 @dataclass(frozen=True)
@@ -151,3 +158,120 @@ def simulate_salient(case: SalientCase) -> dict[str, np.ndarray]:
         plant.step(ua, ub, float(load[k]))
         u_next = u_cmd
     return {"t": t, **cols, **extra}
+
+
+# ---------------------------------------------------------------- the scenario runner's drive
+def _surface(m: MotorParams) -> MotorParams:
+    """``m`` as a surface machine of the mean inductance (what the surface parts take)."""
+    return replace(m, L=0.5 * (m.Ld + m.Lq), L_d=None, L_q=None)
+
+
+class MtpaCurrentLoop:
+    """The drive's current controller for a salient motor: MTPA references and the dq PI.
+
+    :class:`~mhe_qp.drive.sim.Drive` calls ``step(id_ref, iq_ref, …)`` with i_q from the
+    speed PI and i_d of its bumpless start (a ramp to 0); here i_d is the MTPA / field-weakening
+    current of :class:`~mhe_qp.drive.salient_control.MtpaReference` plus that ramp, and the
+    limited i_q, into :class:`~mhe_qp.drive.salient_control.SalientCurrentPi`.
+
+    Parameters
+    ----------
+    model : MotorParams
+        Controller's motor model.
+    ts : float
+        Sample time (s).
+    bandwidth_hz : float
+        Current-loop bandwidth (Hz).
+    u_max, i_max : float
+        Voltage (V) and current (A, peak) limits.
+    delay : bool
+        One period of computational delay (the voltage is rotated to θ̂ + 1.5 ω̂ T_s; without
+        it θ̂ + 0.5 ω̂ T_s).
+    """
+
+    def __init__(
+        self, model: MotorParams, ts: float, bandwidth_hz: float, u_max: float, i_max: float,
+        delay: bool = True,
+    ) -> None:  # fmt: skip
+        self.refs = MtpaReference(model, i_max, u_max)
+        self.pi = SalientCurrentPi(model, ts, bandwidth_hz, u_max)
+        self.pi.advance = (1.5 if delay else 0.5) * ts
+
+    def step(
+        self, id_ref: float, iq_ref: float, i_a: float, i_b: float, theta: float, omega: float
+    ) -> tuple[float, float]:
+        """αβ voltage command (V) from the speed PI's i_q demand and the start's i_d ramp (A)."""
+        id_m, iq_m = self.refs(iq_ref, omega)
+        return self.pi.step(id_m + id_ref, iq_m, i_a, i_b, theta, omega)
+
+    def preset(
+        self, u_a: float, u_b: float, i_a: float, i_b: float, theta: float, omega: float
+    ) -> None:
+        """Bumpless start: integrators such that the present output equals (u_α, u_β) (V)."""
+        pi = self.pi
+        th = theta + omega * pi.advance
+        c, s = math.cos(th), math.sin(th)
+        ud, uq = c * u_a + s * u_b, -s * u_a + c * u_b
+        c, s = math.cos(theta), math.sin(theta)
+        i_d, i_q = c * i_a + s * i_b, -s * i_a + c * i_b
+        pi.int_d = ud + omega * pi.Lq * i_q
+        pi.int_q = uq - omega * (pi.Ld * i_d + pi.psi)
+
+
+class SalientDrive(Drive):
+    """:class:`~mhe_qp.drive.sim.Drive` of a salient motor (the scenario runner's).
+
+    The same drive (start-up, speed PI, delay, average inverter, ADC, estimators, loss
+    monitor, recorder) with the plant :class:`~mhe_qp.drive.plant_salient.SalientPmsm`
+    (RK4, 4 sub-steps; ``[drive] integrator`` and ``substeps`` are the surface plant's) and
+    the current controller :class:`MtpaCurrentLoop`. The V/f start-up and the speed PI are
+    tuned on the mean inductance.
+
+    Raises
+    ------
+    InvalidParameterError
+        For the FCS-MPC or the switching inverter (both use the surface model), or a
+        ``closing`` that names no estimator.
+    """
+
+    def __init__(self, config: DriveConfig, estimators: Mapping[str, object], closing: str) -> None:
+        where = f"a salient motor (L_q/L_d = {config.motor.saliency:.3g})"
+        if config.current_controller != "pi":
+            raise InvalidParameterError(
+                f"current_controller = {config.current_controller!r} uses the surface model and "
+                f"this is {where}; use current_controller = 'pi' (MTPA)"
+            )
+        if config.inverter != "average":
+            raise InvalidParameterError(
+                f"inverter = {config.inverter!r} is not implemented for {where}; use "
+                "inverter = 'average'"
+            )
+        model = config.controller_model
+        surface = replace(config, motor=_surface(config.motor), model=_surface(model))
+        super().__init__(surface, estimators, closing)
+        self.config = config
+        self.plant = SalientPmsm(config.motor, config.ts, friction=config.friction)
+        self.plant.reset(theta=config.theta0)
+        self.current_pi = MtpaCurrentLoop(
+            model, config.ts, config.current_pi_bandwidth_hz, self.inverter.u_max,
+            config.i_max, config.delay,
+        )  # fmt: skip
+
+
+def simulate_any_drive(
+    config: DriveConfig,
+    estimators: Mapping[str, object] | None = None,
+    closing: str = TRUE_ANGLE,
+    *,
+    progress: Callable[[float], None] | None = None,
+) -> DriveResult:
+    """:func:`~mhe_qp.drive.sim.simulate_drive`, or :class:`SalientDrive` for a salient motor.
+
+    Raises
+    ------
+    InvalidParameterError
+        As :class:`SalientDrive` and :func:`~mhe_qp.drive.sim.simulate_drive`.
+    """
+    if not config.motor.salient:
+        return simulate_drive(config, estimators, closing, progress=progress)
+    return SalientDrive(config, estimators or {}, closing).run(progress)

@@ -101,7 +101,7 @@ def _count(gen, stream: Path, steps: int) -> float | None:
 
 def _surface_model(horizon: int, **update):
     """The speed-state model bench-c builds with ``--set nonlinear.KEY=VALUE`` of ``update``."""
-    from formulations import get_builder
+    from mhe_qp.formulations import get_builder
 
     nl = EstimatorConfig().nonlinear.model_copy(update=update)
     model = get_builder("nonlinear")(horizon, **nonlinear_model_options(nl))
