@@ -108,6 +108,44 @@ def _joint(e0w, ibw, om_w, R: float, psi: float):
     return R, psi, r, _Z95 * np.sqrt(s2 * np.diag(np.linalg.inv(J.T @ J)))
 
 
+def _psi_alone(
+    e0w: np.ndarray, ibw: np.ndarray, om_w: np.ndarray, R0: float, joint: tuple, max_rel_ci: float
+) -> tuple[ParamEstimate, ParamEstimate, np.ndarray]:
+    """ψ_f fitted with R fixed at the motor file's ``R0`` (Ω), when the joint fit cannot give R.
+
+    ``joint`` is the joint fit's (R Ω, R's 95 % half-width Ω, the |i|/ω spread), which say why R
+    is not identifiable. Returns R's and ψ_f's estimates and the residual per window (V).
+    """
+    R, ci_r, spread = joint
+    E = (np.abs(e0w - R0 * ibw)).mean(axis=1)  # ψ_f alone, R fixed at the motor file's
+    psi = float(E @ om_w / (om_w @ om_w))
+    r = E - psi * om_w
+    ci_psi = _Z95 * math.sqrt(float(r @ r) / max(r.size - 1, 1) / float(om_w @ om_w))
+    why = (
+        f"|i|/ω spread {spread:.0%} < {MIN_SPREAD:.0%}"
+        if spread < MIN_SPREAD
+        else "a singular problem"
+        if not math.isfinite(ci_r)
+        else f"95 % CI ±{ci_r / abs(R):.0%}"
+    )
+    r_est = ParamEstimate(
+        "R",
+        None,
+        float(ci_r),
+        False,
+        f"not identifiable from this log ({why}): the current does not change against the "
+        "speed; record a load or speed change, or identify R at standstill",
+    )
+    psi_est = ParamEstimate(
+        "psi_f",
+        psi,
+        ci_psi,
+        bool(ci_psi <= max_rel_ci * abs(psi)),
+        f"fitted with R fixed at {R0:g} Ω",
+    )
+    return r_est, psi_est, r
+
+
 def fit_running(
     i: np.ndarray,
     u: np.ndarray,
@@ -180,32 +218,8 @@ def fit_running(
         )
         r_est = ParamEstimate("R", R, float(ci[0]), True, "fitted jointly with psi_f")
     else:
-        E = (np.abs(e0w - R0 * ibw)).mean(axis=1)  # ψ_f alone, R fixed at the motor file's
-        psi = float(E @ om_w / (om_w @ om_w))
-        r = E - psi * om_w
-        ci_psi = _Z95 * math.sqrt(float(r @ r) / max(r.size - 1, 1) / float(om_w @ om_w))
-        why = (
-            f"|i|/ω spread {spread:.0%} < {MIN_SPREAD:.0%}"
-            if spread < MIN_SPREAD
-            else "a singular problem"
-            if not math.isfinite(ci[0])
-            else f"95 % CI ±{ci[0] / abs(R):.0%}"
-        )
-        r_est = ParamEstimate(
-            "R",
-            None,
-            float(ci[0]),
-            False,
-            f"not identifiable from this log ({why}): the current does not change against the "
-            "speed; record a load or speed change, or identify R at standstill",
-        )
-        psi_est = ParamEstimate(
-            "psi_f",
-            psi,
-            ci_psi,
-            bool(ci_psi <= max_rel_ci * abs(psi)),
-            f"fitted with R fixed at {R0:g} Ω",
-        )
+        r_est, psi_est, r = _psi_alone(e0w, ibw, om_w, float(R0), (R, ci[0], spread), max_rel_ci)
+        psi = psi_est.value
     if not psi_est.identifiable:
         psi_est = ParamEstimate(
             "psi_f",
