@@ -79,6 +79,19 @@ def osqp_bench(
     data = np.hstack([np.array(qs), np.array(ls)]).astype(np.float64)
     (d / "windows.bin").write_bytes(data.tobytes())
     (d / "bench_osqp.c").write_text(OSQP_HARNESS)
+    _compile_harness(d)
+    n_z, m = first.n, first.m
+    res = run_json(["./bench_osqp", str(cfg.osqp_calls), "windows.bin", str(n_z), str(m)], d)
+    res["instructions"] = None
+    if cfg.callgrind_steps > 0 and shutil.which("valgrind"):
+        res["instructions"] = _instructions_per_solve(d, n_z, m)
+    res["eps"] = cfg.osqp_eps
+    res["windows"] = len(qs)
+    return res
+
+
+def _compile_harness(d: Path) -> None:
+    """Build ``bench_osqp`` in ``d`` from the harness and OSQP's generated sources (-O3)."""
     srcs = sorted(str(p) for p in (d / "src").glob("*.c"))
     cc = find_compiler()
     compile_or_raise(
@@ -97,31 +110,32 @@ def osqp_bench(
         ],
         d,
     )
-    n_z, m = first.n, first.m
-    res = run_json(["./bench_osqp", str(cfg.osqp_calls), "windows.bin", str(n_z), str(m)], d)
-    res["instructions"] = None
-    if cfg.callgrind_steps > 0 and shutil.which("valgrind"):
-        out = d / "cg.out"
-        subprocess.run(
-            [
-                "valgrind",
-                "--tool=callgrind",
-                "--toggle-collect=osqp_solve",
-                "--toggle-collect=osqp_update_data_vec",
-                f"--callgrind-out-file={out}",
-                "./bench_osqp",
-                "2000",
-                "windows.bin",
-                str(n_z),
-                str(m),
-            ],
-            cwd=d,
-            capture_output=True,
-            check=False,
-        )
-        if out.exists():
-            mm = re.search(r"^(?:summary|totals):\s*(\d+)", out.read_text(), re.M)
-            res["instructions"] = int(mm.group(1)) / 2000 if mm else None
-    res["eps"] = cfg.osqp_eps
-    res["windows"] = len(qs)
-    return res
+
+
+def _instructions_per_solve(d: Path, n_z: int, m: int) -> float | None:
+    """Instructions per call of ``osqp_update_data_vec`` + ``osqp_solve`` (callgrind, 2000 calls).
+
+    None when callgrind writes no profile.
+    """
+    out = d / "cg.out"
+    subprocess.run(
+        [
+            "valgrind",
+            "--tool=callgrind",
+            "--toggle-collect=osqp_solve",
+            "--toggle-collect=osqp_update_data_vec",
+            f"--callgrind-out-file={out}",
+            "./bench_osqp",
+            "2000",
+            "windows.bin",
+            str(n_z),
+            str(m),
+        ],
+        cwd=d,
+        capture_output=True,
+        check=False,
+    )
+    if not out.exists():
+        return None
+    mm = re.search(r"^(?:summary|totals):\s*(\d+)", out.read_text(), re.M)
+    return int(mm.group(1)) / 2000 if mm else None

@@ -453,6 +453,21 @@ def _template_subs(
     }
 
 
+def _model_or_refusal(form: QpFormulation, prefix: str, kkt: str | None, float32: bool) -> _Model:
+    """:func:`_build_model`, a CasADi or shape error as :class:`UnsupportedFormulationError`."""
+    try:
+        return _build_model(form, prefix, kkt, float32)
+    except MheQpError:
+        raise
+    except (RuntimeError, ValueError, TypeError, NotImplementedError) as exc:
+        # CasADi and shape errors of a formulation the generator does not know how to write
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[-1]
+        raise UnsupportedFormulationError(
+            f"formulation {form.name!r} cannot be generated as C ({type(exc).__name__}: "
+            f"{first[:200]})"
+        ) from exc
+
+
 def _package_templates(prefix: str) -> dict[str, str]:
     """Generated file name → its template (:data:`TEMPLATE_DIR`)."""
     return {
@@ -544,17 +559,7 @@ def generate_c(
     )
     out = Path(out_dir)
     check_output_dir(out, overwrite=overwrite)
-    try:
-        model = _build_model(form, prefix, kkt, bool(float32))
-    except MheQpError:
-        raise
-    except (RuntimeError, ValueError, TypeError, NotImplementedError) as exc:
-        # CasADi and shape errors of a formulation the generator does not know how to write
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[-1]
-        raise UnsupportedFormulationError(
-            f"formulation {form.name!r} cannot be generated as C ({type(exc).__name__}: "
-            f"{first[:200]})"
-        ) from exc
+    model = _model_or_refusal(form, prefix, kkt, bool(float32))
     real = "float" if float32 else "double"
     key = options_key(meta)
     subs = _template_subs(form, model, meta, prefix, float32, raw, command or "", key)
