@@ -55,6 +55,7 @@ from mhe_qp.codegen.package_out import (
     generation_meta,
     options_command,
     options_key,
+    package_subs,
     write_package,
 )
 from mhe_qp.errors import InvalidParameterError, MheQpError
@@ -62,7 +63,6 @@ from mhe_qp.estimators.config import DEFAULT_TS, EstimatorConfig, PllConfig
 from mhe_qp.estimators.formulation import QpFormulation
 from mhe_qp.model.discrete import discretise_sx
 from mhe_qp.model.motor import rpm_to_omega_e
-from mhe_qp.version import VERSION
 
 __all__ = [
     "KKT_KERNELS",
@@ -398,18 +398,12 @@ def _template_subs(
     real = "float" if float32 else "double"
     wn = 2.0 * math.pi * meta["speed_bandwidth_hz"]  # as MheEstimator: ζ = 1
     kp, ki = 2.0 * wn, wn * wn
-    PREFIX = prefix.upper()
     m = form.motor
     wtxt = ", ".join(f"{k} = {v!r}" for k, v in meta["weights"].items())
     rpm = 1000.0
     m4_own, m4_rows = cortex_m.m4f_readme_values(form.name, form.horizon)
     return {
-        "prefix": prefix,
-        "PREFIX": PREFIX,
-        "version": VERSION,
-        "casadi_version": ca.__version__,
-        "key": key,
-        "command": command or options_command(meta),
+        **package_subs(prefix, key, command or options_command(meta)),
         "formulation": form.name,
         "N": str(form.horizon),
         "n_z": str(form.n_z),

@@ -36,6 +36,7 @@ __all__ = [
     "generation_meta",
     "options_command",
     "options_key",
+    "package_subs",
     "template_environment",
     "write_package",
 ]
@@ -307,6 +308,34 @@ def write_package(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return full_meta
+
+
+def package_subs(prefix: str, key: str, command: str) -> dict[str, str]:
+    """The values every package's templates read in their header comment and guards.
+
+    Parameters
+    ----------
+    prefix : str
+        C prefix (checked by the caller).
+    key : str
+        :func:`options_key` of the package's options.
+    command : str
+        The command line that generates the package.
+
+    Returns
+    -------
+    dict
+        ``prefix``, ``PREFIX`` (upper case), ``version`` (mhe-qp), ``casadi_version``,
+        ``key`` and ``command``.
+    """
+    return {
+        "prefix": prefix,
+        "PREFIX": prefix.upper(),
+        "version": VERSION,
+        "casadi_version": ca.__version__,
+        "key": key,
+        "command": command,
+    }
 
 
 def options_command(meta: dict) -> str:
