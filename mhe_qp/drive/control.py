@@ -17,12 +17,53 @@ from mhe_qp.errors import InvalidParameterError
 from mhe_qp.model.angles import wrap_angle
 from mhe_qp.model.motor import MotorParams
 
-__all__ = ["MPC_MODES", "CurrentPi", "FcsMpc", "SpeedPi", "VfStartup", "limit_circle"]
+__all__ = [
+    "MPC_MODES",
+    "CurrentPi",
+    "FcsMpc",
+    "SpeedPi",
+    "VfStartup",
+    "dq_pi_step",
+    "limit_circle",
+]
 
 #: FCS-MPC variants.
 MPC_MODES: tuple[str, ...] = ("one", "two")
 
 _SQRT3 = math.sqrt(3.0)
+
+
+def dq_pi_step(
+    pi: object,
+    gains: tuple[float, float, float, float],
+    id_ref: float,
+    iq_ref: float,
+    i_a: float,
+    i_b: float,
+    theta: float,
+    omega: float,
+) -> tuple[float, float]:
+    """One step of a dq current PI with decoupling and anti-windup; αβ voltage out (V).
+
+    ``pi`` holds the integrals ``int_d``, ``int_q`` (V, updated here), ``ki`` (Ω/s), ``ts``
+    (s), ``u_max`` (V), ``psi`` (Wb) and ``advance`` (s, the angle's look-ahead);
+    ``gains`` = (k_d, k_q (Ω), L_d, L_q (H)). References and currents in A, θ̂ in rad, ω̂ in
+    rad/s (electrical). The integrals hold while the voltage is limited.
+    """
+    kd, kq, l_d, l_q = gains
+    c, s = math.cos(theta), math.sin(theta)
+    i_d = c * i_a + s * i_b
+    i_q = -s * i_a + c * i_b
+    ed, eq = id_ref - i_d, iq_ref - i_q
+    ud = kd * ed + pi.int_d - omega * l_q * i_q
+    uq = kq * eq + pi.int_q + omega * (l_d * i_d + pi.psi)
+    ud, uq, sat = limit_circle(ud, uq, pi.u_max)
+    if not sat:
+        pi.int_d += pi.ki * pi.ts * ed
+        pi.int_q += pi.ki * pi.ts * eq
+    th = theta + omega * pi.advance
+    c, s = math.cos(th), math.sin(th)
+    return c * ud - s * uq, s * ud + c * uq
 
 
 def limit_circle(u_a: float, u_b: float, u_max: float) -> tuple[float, float, bool]:
@@ -148,19 +189,8 @@ class CurrentPi:
         omega: float,
     ) -> tuple[float, float]:
         """αβ voltage command (V) from dq references (A), measured αβ currents (A), θ̂, ω̂."""
-        c, s = math.cos(theta), math.sin(theta)
-        i_d = c * i_a + s * i_b
-        i_q = -s * i_a + c * i_b
-        ed, eq = id_ref - i_d, iq_ref - i_q
-        ud = self.kp * ed + self.int_d - omega * self.L * i_q
-        uq = self.kp * eq + self.int_q + omega * (self.L * i_d + self.psi)
-        ud, uq, sat = limit_circle(ud, uq, self.u_max)
-        if not sat:
-            self.int_d += self.ki * self.ts * ed
-            self.int_q += self.ki * self.ts * eq
-        th = theta + omega * self.advance
-        c, s = math.cos(th), math.sin(th)
-        return c * ud - s * uq, s * ud + c * uq
+        L, kp = self.L, self.kp
+        return dq_pi_step(self, (kp, kp, L, L), id_ref, iq_ref, i_a, i_b, theta, omega)
 
     def preset(
         self, u_a: float, u_b: float, i_a: float, i_b: float, theta: float, omega: float

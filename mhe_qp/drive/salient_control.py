@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 
-from mhe_qp.drive.control import limit_circle
+from mhe_qp.drive.control import dq_pi_step
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.model.motor import MotorParams
 
@@ -108,15 +108,5 @@ class SalientCurrentPi:
         self, id_ref: float, iq_ref: float, i_a: float, i_b: float, theta: float, omega: float
     ) -> tuple[float, float]:
         """αβ voltage command (V) from dq references (A), measured αβ currents (A), θ̂, ω̂."""
-        c, s = math.cos(theta), math.sin(theta)
-        i_d, i_q = c * i_a + s * i_b, -s * i_a + c * i_b
-        ed, eq = id_ref - i_d, iq_ref - i_q
-        ud = self.kd * ed + self.int_d - omega * self.Lq * i_q
-        uq = self.kq * eq + self.int_q + omega * (self.Ld * i_d + self.psi)
-        ud, uq, sat = limit_circle(ud, uq, self.u_max)
-        if not sat:
-            self.int_d += self.ki * self.ts * ed
-            self.int_q += self.ki * self.ts * eq
-        th = theta + omega * self.advance
-        c, s = math.cos(th), math.sin(th)
-        return c * ud - s * uq, s * ud + c * uq
+        gains = (self.kd, self.kq, self.Ld, self.Lq)
+        return dq_pi_step(self, gains, id_ref, iq_ref, i_a, i_b, theta, omega)

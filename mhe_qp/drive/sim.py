@@ -230,6 +230,28 @@ class Drive:
             ua, ub = self.current_pi.step(id_ref, iq_ref, ia, ib, th_c, w_c)
         return ua, ub, self._w_ref
 
+    def _control(
+        self,
+        k: int,
+        ia: float,
+        ib: float,
+        est: tuple[float, float, int],
+        truth: tuple[float, float],
+    ) -> tuple[float, float, float]:
+        """The controllers at sample k: start-up, or the closed loop and its loss check.
+
+        ``est`` is the (θ̂ rad, ω̂ rad/s, status) the controllers use, ``truth`` the plant's
+        (θ rad, ω rad/s); returns the αβ voltage command (V) and the speed used (rad/s).
+        """
+        th_c, w_c, st_c = est
+        if not self.closed:
+            return self._start_up(k, ia, ib, th_c, w_c, st_c)
+        out = self._closed_loop(k, ia, ib, th_c, w_c)
+        # loss of control: speed far off the reference, or the closing angle far off
+        in_grace = k * self.config.ts < self.switch_time + 0.1
+        self._loss.update(in_grace, truth[1] / self.p, self._w_ref, th_c, truth[0])
+        return out
+
     def step(self, k: int) -> bool:
         """Control period k (t_k = k T_s): measure, estimate, control, apply, record.
 
@@ -245,13 +267,7 @@ class Drive:
         th_c, w_c, st_c = self._estimate(k, (ia, ib), self._u_last)
         if self._ci < 0:
             th_c, w_c, st_c = th_true, w_true, 0
-        if not self.closed:
-            ua, ub, w_used = self._start_up(k, ia, ib, th_c, w_c, st_c)
-        else:
-            ua, ub, w_used = self._closed_loop(k, ia, ib, th_c, w_c)
-            # loss of control: speed far off the reference, or the closing angle far off
-            in_grace = k * self.config.ts < self.switch_time + 0.1
-            self._loss.update(in_grace, w_true / self.p, self._w_ref, th_c, th_true)
+        ua, ub, w_used = self._control(k, ia, ib, (th_c, w_c, st_c), (th_true, w_true))
         if self.config.delay:
             u_apply, self._u_pend = self._u_pend, (ua, ub)
         else:

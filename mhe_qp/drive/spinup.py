@@ -24,7 +24,7 @@ from dataclasses import replace
 import numpy as np
 
 from mhe_qp.drive.plant import Pmsm
-from mhe_qp.drive.standstill import StandstillInverter, simulate_standstill
+from mhe_qp.drive.standstill import StandstillInverter, limited_pi, simulate_standstill
 from mhe_qp.model.motor import MotorParams
 
 __all__ = ["simulate_motor_plan"]
@@ -144,12 +144,7 @@ def simulate_motor_plan(
             th_ref += 2.0 * math.pi * f * ts
             i_meas = complex((2 * meas[0] - meas[1] - meas[2]) / 3.0, (meas[1] - meas[2]) / _SQRT3)
             err = r.i_ref * complex(math.cos(th_ref), math.sin(th_ref)) - i_meas
-            integ += ki * err
-            if abs(integ) > u_lim:
-                integ *= u_lim / abs(integ)
-            v = kp * err + integ
-            if abs(v) > u_lim:
-                v *= u_lim / abs(v)
+            v, integ = limited_pi(err, integ, kp, ki, u_lim)
             d_next = _duties(v, inverter.v_dc)
     out = {k: np.concatenate([first[k], cols[k]]) for k in cols}
     return {"t": np.concatenate([first["t"], t]), **out, "v_dc": np.full(n, inverter.v_dc)}

@@ -34,7 +34,7 @@ import numpy as np
 
 from mhe_qp.model.motor import MotorParams
 
-__all__ = ["StandstillInverter", "SwitchingStage", "simulate_standstill"]
+__all__ = ["StandstillInverter", "SwitchingStage", "limited_pi", "simulate_standstill"]
 
 _SQRT3 = math.sqrt(3.0)
 
@@ -143,6 +143,24 @@ class _SwitchingPlant:
         return i
 
 
+def limited_pi(
+    err: complex, integ: complex, kp: float, ki: float, u_lim: float
+) -> tuple[complex, complex]:
+    """One step of the firmware's αβ current PI, its integral and output limited to ``u_lim``.
+
+    ``err`` is the current error (A, αβ as a complex number), ``integ`` the integral before
+    the step (V), ``kp`` (Ω) and ``ki`` (Ω, the per-sample gain); returns the voltage (V)
+    and the new integral, each scaled down to |·| ≤ ``u_lim`` (V).
+    """
+    integ += ki * err
+    if abs(integ) > u_lim:
+        integ *= u_lim / abs(integ)
+    v = kp * err + integ
+    if abs(v) > u_lim:
+        v *= u_lim / abs(v)
+    return v, integ
+
+
 def simulate_standstill(
     plan,
     motor: MotorParams,
@@ -210,13 +228,7 @@ def simulate_standstill(
         # the firmware: PI on the measured αβ current, duties for the next period
         i_meas = complex((2 * meas[0] - meas[1] - meas[2]) / 3.0, (meas[1] - meas[2]) / _SQRT3)
         if on[k] and (k + 1 < n and on[k + 1]):
-            err = ref[k + 1] - i_meas
-            integ += ki * err
-            if abs(integ) > u_lim:
-                integ *= u_lim / abs(integ)
-            v = kp * err + integ
-            if abs(v) > u_lim:
-                v *= u_lim / abs(v)
+            v, integ = limited_pi(ref[k + 1] - i_meas, integ, kp, ki, u_lim)
             va = v.real
             vb = -0.5 * v.real + 0.5 * _SQRT3 * v.imag
             vc = -0.5 * v.real - 0.5 * _SQRT3 * v.imag

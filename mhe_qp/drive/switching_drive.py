@@ -133,12 +133,7 @@ class SwitchingDrive(Drive):
         # the controllers exactly as Drive.step runs them (FCS-MPC predicts with the
         # voltage pending for [t_k, t_{k+1}))
         self._u_pend = self._pend[1]
-        if not self.closed:
-            ua, ub, w_used = self._start_up(k, ia, ib, th_c, w_c, st_c)
-        else:
-            ua, ub, w_used = self._closed_loop(k, ia, ib, th_c, w_c)
-            in_grace = k * self.config.ts < self.switch_time + 0.1
-            self._loss.update(in_grace, w_true / self.p, self._w_ref, th_c, th_true)
+        ua, ub, w_used = self._control(k, ia, ib, (th_c, w_c, st_c), (th_true, w_true))
         new = self.modulator.duties(ua, ub, self._sign_current(i_abc))
         if self.config.delay:
             (duty, u_cmd), self._pend = self._pend, new

@@ -225,25 +225,11 @@ class Ekf:
     def step(
         self, i_ab: Sequence[float] | np.ndarray, u_ab_prev: Sequence[float] | np.ndarray
     ) -> tuple[float, float, int]:
-        """Process one sample.
+        """Process one sample, as :meth:`mhe_qp.estimators.mhe.Estimator.step`.
 
-        Parameters
-        ----------
-        i_ab : sequence of 2 floats
-            Currents i_α, i_β sampled at t_k (A).
-        u_ab_prev : sequence of 2 floats
-            Average voltages u_α, u_β over [t_{k−1}, t_k) (V); ignored on the first call
-            after :meth:`reset`.
-
-        Returns
-        -------
-        theta_e : float
-            Electrical angle estimate θ̂_k, wrapped to (−π, π] (rad).
-        omega_e : float
-            Electrical speed estimate ω̂_k (rad/s).
-        status : int
-            0 valid (also when the gate rejected the sample), 1 first sample after reset,
-            −1 non-finite or implausible input.
+        i_k (A), u_{k−1} (V) in; θ̂_e (rad), ω̂_e (rad/s) and the status out: 0 valid (also
+        when the gate rejected the sample), 1 first sample after reset, −1 non-finite or
+        implausible input.
         """
         ya, yb = float(i_ab[0]), float(i_ab[1])
         ua, ub = float(u_ab_prev[0]), float(u_ab_prev[1])

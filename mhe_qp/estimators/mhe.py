@@ -116,7 +116,26 @@ class Estimator(Protocol):
         ...
 
     def step(self, i_ab: Sequence[float], u_ab_prev: Sequence[float]) -> tuple[float, float, int]:
-        """Take i_k (A) and u_{k−1} (V); return (θ̂_e rad, ω̂_e rad/s, status)."""
+        """Process one sample (every estimator's ``step`` takes and returns these).
+
+        Parameters
+        ----------
+        i_ab : sequence of 2 floats
+            Currents i_α, i_β sampled at t_k (A).
+        u_ab_prev : sequence of 2 floats
+            Average voltages u_α, u_β over [t_{k−1}, t_k) (V); ignored on the first call
+            after :meth:`reset`.
+
+        Returns
+        -------
+        theta_e : float
+            Electrical angle estimate θ̂_k, wrapped to (−π, π] (rad).
+        omega_e : float
+            Electrical speed estimate ω̂_k (rad/s).
+        status : int
+            0 valid, > 0 while the estimator starts, < 0 a sample not used (each
+            estimator's codes in its module docstring).
+        """
         ...
 
 
@@ -325,24 +344,9 @@ class MheEstimator:
         self._pc = (self.p0_diag[0], 0j, self.p0_diag[2])
 
     def step(self, i_ab: Sequence[float], u_ab_prev: Sequence[float]) -> tuple[float, float, int]:
-        """Process one sample.
+        """Process one sample: i_k (A), u_{k−1} (V) in; θ̂_e (rad), ω̂_e (rad/s), status out.
 
-        Parameters
-        ----------
-        i_ab : sequence of 2 floats
-            Currents i_α, i_β sampled at t_k (A).
-        u_ab_prev : sequence of 2 floats
-            Average voltages u_α, u_β over [t_{k−1}, t_k) (V); ignored on the first call
-            after :meth:`reset`.
-
-        Returns
-        -------
-        theta_e : float
-            Electrical angle estimate, wrapped to (−π, π] (rad).
-        omega_e : float
-            Electrical speed estimate (rad/s).
-        status : int
-            See the module docstring.
+        As :meth:`Estimator.step`; the status codes are in the module docstring.
         """
         ia, ib = float(i_ab[0]), float(i_ab[1])
         ua, ub = float(u_ab_prev[0]), float(u_ab_prev[1])

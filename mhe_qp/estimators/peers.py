@@ -195,24 +195,11 @@ class FluxObserver:
         self.theta_e, self.omega_e = self._theta, self._omega
 
     def step(self, i_ab: Sequence[float], u_ab_prev: Sequence[float]) -> tuple[float, float, int]:
-        """Process one sample.
+        """Process one sample, as :meth:`mhe_qp.estimators.mhe.Estimator.step`.
 
-        Parameters
-        ----------
-        i_ab : sequence of 2 floats
-            Currents i_α, i_β sampled at t_k (A).
-        u_ab_prev : sequence of 2 floats
-            Average voltages u_α, u_β over [t_{k−1}, t_k) (V); unused on the first call after
-            :meth:`reset` except as u_{k−2} of the next call with ``voltage="mean"``.
-
-        Returns
-        -------
-        theta_e : float
-            Electrical angle estimate θ̂_k, wrapped to (−π, π] (rad).
-        omega_e : float
-            Electrical speed estimate ω̂_k (rad/s).
-        status : int
-            0 valid, −1 non-finite or implausible input (state untouched).
+        i_k (A), u_{k−1} (V) in (u_{k−1} unused on the first call after :meth:`reset` except
+        as u_{k−2} of the next call with ``voltage="mean"``); θ̂_e (rad), ω̂_e (rad/s) and the
+        status out: 0 valid, −1 non-finite or implausible input (state untouched).
         """
         ia, ib = float(i_ab[0]), float(i_ab[1])
         ua, ub = float(u_ab_prev[0]), float(u_ab_prev[1])

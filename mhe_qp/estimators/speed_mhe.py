@@ -351,22 +351,8 @@ class SpeedStateMhe(ArrivalUpdates):
     def step(self, i_ab: Sequence[float], u_ab_prev: Sequence[float]) -> tuple[float, float, int]:
         """Process one sample (both starts while ``mirror_start`` runs; see there).
 
-        Parameters
-        ----------
-        i_ab : sequence of 2 floats
-            Currents i_α, i_β sampled at t_k (A).
-        u_ab_prev : sequence of 2 floats
-            Average voltages u_α, u_β over [t_{k−1}, t_k) (V); ignored on the first call
-            after :meth:`reset`.
-
-        Returns
-        -------
-        theta_e : float
-            Electrical angle estimate, wrapped to (−π, π] (rad).
-        omega_e : float
-            Electrical speed estimate (rad/s).
-        status : int
-            See the module docstring.
+        As :meth:`mhe_qp.estimators.mhe.Estimator.step`: i_k (A), u_{k−1} (V) in; θ̂_e (rad),
+        ω̂_e (rad/s), status out; the status codes are in the module docstring.
         """
         out = self._step_one(i_ab, u_ab_prev)
         twin = self._twin
