@@ -82,21 +82,18 @@ def sample_log_bytes() -> bytes:
     return resources.files("mhe_qp").joinpath("data", _SAMPLE_LOG).read_bytes()
 
 
-_CHECK_LOG = typer.Argument(..., help="Drive log CSV (t, u_alpha, u_beta, i_alpha, i_beta).")
-_CHECK_MOTOR = typer.Option(None, "--motor", help="Motor TOML (default: the paper's motor).")
-_CHECK_TS = typer.Option(None, "--ts", help="Sample time (s); default: the median step of t.")
-_CHECK_ROWS = typer.Option(200_000, "--rows", help="Rows checked, from the top.")
-_CHECK_COLUMNS = typer.Option(
-    None, "--columns", help="The log's column names, NAME=FILE_COLUMN,..."
-)
-
-
 def check(
-    log: Path = _CHECK_LOG,
-    motor: Path | None = _CHECK_MOTOR,
-    ts: float | None = _CHECK_TS,
-    rows: int = _CHECK_ROWS,
-    columns: str | None = _CHECK_COLUMNS,
+    log: Path = typer.Argument(..., help="Drive log CSV (t, u_alpha, u_beta, i_alpha, i_beta)."),
+    motor: Path | None = typer.Option(
+        None, "--motor", help="Motor TOML (default: the paper's motor)."
+    ),
+    ts: float | None = typer.Option(
+        None, "--ts", help="Sample time (s); default: the median step of t."
+    ),
+    rows: int = typer.Option(200_000, "--rows", help="Rows checked, from the top."),
+    columns: str | None = typer.Option(
+        None, "--columns", help="The log's column names, NAME=FILE_COLUMN,..."
+    ),
     inverter: Path | None = INVERTER_OPTION,
     dead_time: float | None = DEAD_TIME_OPTION,
     abc: bool = ABC_OPTION,
@@ -333,22 +330,17 @@ def simulate(
     warn_default_motor(motor_source(motor_path=motor), m)
 
 
-_SAMPLE_OUT = typer.Option(..., "--out", "-o", help="CSV to write (- for stdout).")
-_FIRMWARE_OPT = typer.Option(
-    False,
-    "--firmware",
-    help="The sample firmware log instead: duties d_a, d_b, d_c, v_dc and phase "
-    "currents i_a, i_b (2 µs of dead time not compensated).",
-)
-_SAMPLE_INVERTER_OUT = typer.Option(
-    None, "--inverter-out", help="With --firmware: also write its inverter TOML."
-)
-
-
 def sample(
-    out: Path = _SAMPLE_OUT,
-    firmware: bool = _FIRMWARE_OPT,
-    inverter_out: Path | None = _SAMPLE_INVERTER_OUT,
+    out: Path = typer.Option(..., "--out", "-o", help="CSV to write (- for stdout)."),
+    firmware: bool = typer.Option(
+        False,
+        "--firmware",
+        help="The sample firmware log instead: duties d_a, d_b, d_c, v_dc and phase "
+        "currents i_a, i_b (2 µs of dead time not compensated).",
+    ),
+    inverter_out: Path | None = typer.Option(
+        None, "--inverter-out", help="With --firmware: also write its inverter TOML."
+    ),
 ) -> None:
     """Write the sample log shipped with mhe-qp (paper's motor, 0.25 s, with truth).
 

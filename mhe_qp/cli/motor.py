@@ -227,57 +227,43 @@ def sample_motor_text() -> str:
     return resources.files("mhe_qp").joinpath("data", "motor.toml").read_text(encoding="utf-8")
 
 
-_MOTOR_POLE_PAIRS = typer.Option(None, "--pole-pairs", help="Pole pairs (poles/2).")
-_MOTOR_R_LL = typer.Option(None, "--R-ll", help="Resistance phase-to-phase (Ω).")
-_MOTOR_R_PHASE = typer.Option(None, "--R-phase", help="Resistance per phase (Ω).")
-_MOTOR_L_LL = typer.Option(None, "--L-ll", help="Inductance phase-to-phase (H).")
-_MOTOR_L_PHASE = typer.Option(None, "--L-phase", help="Inductance per phase (H).")
-_MOTOR_LD_LL = typer.Option(
-    None, "--Ld-ll", help="Salient motor: d-axis inductance phase-to-phase (H)."
-)
-_MOTOR_LD_PHASE = typer.Option(
-    None, "--Ld-phase", help="Salient motor: d-axis inductance per phase (H)."
-)
-_MOTOR_LQ_LL = typer.Option(
-    None, "--Lq-ll", help="Salient motor: q-axis inductance phase-to-phase (H)."
-)
-_MOTOR_LQ_PHASE = typer.Option(
-    None, "--Lq-phase", help="Salient motor: q-axis inductance per phase (H)."
-)
-_MOTOR_KE_VKRPM = typer.Option(
-    None, "--ke-vkrpm", help="Back-EMF constant, V/krpm line-to-line rms."
-)
-_MOTOR_KE_VSRAD = typer.Option(
-    None, "--ke-vsrad", help="Back-EMF constant, V·s/rad line-to-line peak (mech. rad/s)."
-)
-_MOTOR_KT = typer.Option(None, "--kt", help="Torque constant, N·m per A peak.")
-_MOTOR_KT_RMS = typer.Option(None, "--kt-rms", help="Torque constant, N·m per A rms.")
-_MOTOR_PSI_F = typer.Option(None, "--psi-f", help="PM flux linkage, peak (Wb).")
-_MOTOR_J = typer.Option(None, "--J", help="Rotor inertia (kg·m²).")
-_MOTOR_RATED_RPM = typer.Option(None, "--rated-rpm", help="Rated mechanical speed (rpm).")
-_MOTOR_OUT = typer.Option(None, "--out", "-o", help="Motor TOML to write (default: stdout).")
-_MOTOR_SAMPLE = typer.Option(False, "--sample", help="Write the shipped sample motor file instead.")
-
-
 def motor(
-    pole_pairs: int | None = _MOTOR_POLE_PAIRS,
-    r_ll: float | None = _MOTOR_R_LL,
-    r_phase: float | None = _MOTOR_R_PHASE,
-    l_ll: float | None = _MOTOR_L_LL,
-    l_phase: float | None = _MOTOR_L_PHASE,
-    ld_ll: float | None = _MOTOR_LD_LL,
-    ld_phase: float | None = _MOTOR_LD_PHASE,
-    lq_ll: float | None = _MOTOR_LQ_LL,
-    lq_phase: float | None = _MOTOR_LQ_PHASE,
-    ke_vkrpm: float | None = _MOTOR_KE_VKRPM,
-    ke_vsrad: float | None = _MOTOR_KE_VSRAD,
-    kt: float | None = _MOTOR_KT,
-    kt_rms: float | None = _MOTOR_KT_RMS,
-    psi_f: float | None = _MOTOR_PSI_F,
-    j: float | None = _MOTOR_J,
-    rated_rpm: float | None = _MOTOR_RATED_RPM,
-    out: Path | None = _MOTOR_OUT,
-    sample: bool = _MOTOR_SAMPLE,
+    pole_pairs: int | None = typer.Option(None, "--pole-pairs", help="Pole pairs (poles/2)."),
+    r_ll: float | None = typer.Option(None, "--R-ll", help="Resistance phase-to-phase (Ω)."),
+    r_phase: float | None = typer.Option(None, "--R-phase", help="Resistance per phase (Ω)."),
+    l_ll: float | None = typer.Option(None, "--L-ll", help="Inductance phase-to-phase (H)."),
+    l_phase: float | None = typer.Option(None, "--L-phase", help="Inductance per phase (H)."),
+    ld_ll: float | None = typer.Option(
+        None, "--Ld-ll", help="Salient motor: d-axis inductance phase-to-phase (H)."
+    ),
+    ld_phase: float | None = typer.Option(
+        None, "--Ld-phase", help="Salient motor: d-axis inductance per phase (H)."
+    ),
+    lq_ll: float | None = typer.Option(
+        None, "--Lq-ll", help="Salient motor: q-axis inductance phase-to-phase (H)."
+    ),
+    lq_phase: float | None = typer.Option(
+        None, "--Lq-phase", help="Salient motor: q-axis inductance per phase (H)."
+    ),
+    ke_vkrpm: float | None = typer.Option(
+        None, "--ke-vkrpm", help="Back-EMF constant, V/krpm line-to-line rms."
+    ),
+    ke_vsrad: float | None = typer.Option(
+        None, "--ke-vsrad", help="Back-EMF constant, V·s/rad line-to-line peak (mech. rad/s)."
+    ),
+    kt: float | None = typer.Option(None, "--kt", help="Torque constant, N·m per A peak."),
+    kt_rms: float | None = typer.Option(None, "--kt-rms", help="Torque constant, N·m per A rms."),
+    psi_f: float | None = typer.Option(None, "--psi-f", help="PM flux linkage, peak (Wb)."),
+    j: float | None = typer.Option(None, "--J", help="Rotor inertia (kg·m²)."),
+    rated_rpm: float | None = typer.Option(
+        None, "--rated-rpm", help="Rated mechanical speed (rpm)."
+    ),
+    out: Path | None = typer.Option(
+        None, "--out", "-o", help="Motor TOML to write (default: stdout)."
+    ),
+    sample: bool = typer.Option(
+        False, "--sample", help="Write the shipped sample motor file instead."
+    ),
 ) -> None:
     """Write a motor TOML from datasheet values (per-phase R, L and ψ_f are derived)."""
     from mhe_qp.logio.atomic import check_output, write_text

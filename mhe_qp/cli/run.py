@@ -74,21 +74,15 @@ def _metrics_table(name: str, m: dict):
     return table
 
 
-_RUN_SCENARIO = typer.Argument(
-    ..., help="Scenario TOML file, or a shipped scenario name (fig3 … fig9)."
-)
-_RUN_OUT = typer.Option(
-    None, "--out", "-o", help="Directory for traces (NPZ), plots (PNG) and metrics JSON."
-)
-_RUN_JSON_PATH = typer.Option(None, "--json", help="Write the metrics JSON here.")
-_RUN_QUIET = typer.Option(False, "--quiet", help="No progress bar.")
-
-
 def run(
-    scenario: str = _RUN_SCENARIO,
-    out: Path | None = _RUN_OUT,
-    json_path: Path | None = _RUN_JSON_PATH,
-    quiet: bool = _RUN_QUIET,
+    scenario: str = typer.Argument(
+        ..., help="Scenario TOML file, or a shipped scenario name (fig3 … fig9)."
+    ),
+    out: Path | None = typer.Option(
+        None, "--out", "-o", help="Directory for traces (NPZ), plots (PNG) and metrics JSON."
+    ),
+    json_path: Path | None = typer.Option(None, "--json", help="Write the metrics JSON here."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """Run a closed-loop drive scenario: MHE vs EKF, PI or FCS-MPC, V/f start-up."""
     from rich.console import Console
