@@ -42,12 +42,6 @@ def _floats(text: str) -> list[float]:
         ) from None
 
 
-_HORIZON_HORIZONS = typer.Option("1,2,3,5,10,20", "--horizons", help="Horizons N.")
-_HORIZON_RPM = typer.Option("70,170,500,1000", "--rpm", help="Mechanical speeds (rpm).")
-_HORIZON_DURATION = typer.Option(0.6, "--duration", help="Simulated time per speed (s).")
-_HORIZON_LOAD = typer.Option(0.2, "--load", help="Load torque (N·m).")
-_HORIZON_CONTROLLER = typer.Option("pi", "--controller", help="pi or mpc.")
-_HORIZON_OUT = typer.Option(Path("horizon_study"), "--out", "-o", help="Output directory.")
 _FORCE = typer.Option(
     False,
     "--force",
@@ -58,14 +52,14 @@ _FORCE = typer.Option(
 
 def horizon(
     ctx: typer.Context,
-    horizons: str = _HORIZON_HORIZONS,
-    rpm: str = _HORIZON_RPM,
+    horizons: str = typer.Option("1,2,3,5,10,20", "--horizons", help="Horizons N."),
+    rpm: str = typer.Option("70,170,500,1000", "--rpm", help="Mechanical speeds (rpm)."),
     config: Path | None = CONFIG_OPTION,
     sets: list[str] = SET_OPTION,
-    duration: float = _HORIZON_DURATION,
-    load: float = _HORIZON_LOAD,
-    controller: str = _HORIZON_CONTROLLER,
-    out: Path = _HORIZON_OUT,
+    duration: float = typer.Option(0.6, "--duration", help="Simulated time per speed (s)."),
+    load: float = typer.Option(0.2, "--load", help="Load torque (N·m)."),
+    controller: str = typer.Option("pi", "--controller", help="pi or mpc."),
+    out: Path = typer.Option(Path("horizon_study"), "--out", "-o", help="Output directory."),
     force: bool = _FORCE,
     *,
     flags: EstimatorFlags,
@@ -139,30 +133,23 @@ def _horizon_table(rows: list[dict], title: str):
     return table
 
 
-_BATTERY_QUICK = typer.Option(
-    False, "--quick", help="Shorter logs (0.3 s; reversals 0.5 s), 2-point EKF grid."
-)
-_BATTERY_OUT = typer.Option(Path("estimator_battery"), "--out", "-o", help="Output directory.")
-_BATTERY_CONFIG = typer.Option(
-    None, "--config", help="An estimator file to add to the battery (repeatable)."
-)
-_BATTERY_WORKERS = typer.Option(2, "--workers", help="Processes (results do not depend).")
-_BATTERY_SEEDS = typer.Option(
-    "1-8",
-    "--seeds",
-    help="Noise seeds of every case, pooled: a range 1-8 or a list 1,5,8; the EKF is "
-    "tuned on the first.",
-)
-
-
 def estimators(
     ctx: typer.Context,
-    quick: bool = _BATTERY_QUICK,
-    out: Path = _BATTERY_OUT,
+    quick: bool = typer.Option(
+        False, "--quick", help="Shorter logs (0.3 s; reversals 0.5 s), 2-point EKF grid."
+    ),
+    out: Path = typer.Option(Path("estimator_battery"), "--out", "-o", help="Output directory."),
     force: bool = _FORCE,
-    config: list[Path] = _BATTERY_CONFIG,
-    workers: int = _BATTERY_WORKERS,
-    seeds: str = _BATTERY_SEEDS,
+    config: list[Path] = typer.Option(
+        None, "--config", help="An estimator file to add to the battery (repeatable)."
+    ),
+    workers: int = typer.Option(2, "--workers", help="Processes (results do not depend)."),
+    seeds: str = typer.Option(
+        "1-8",
+        "--seeds",
+        help="Noise seeds of every case, pooled: a range 1-8 or a list 1,5,8; the EKF is "
+        "tuned on the first.",
+    ),
 ) -> None:
     """Every estimator on the battery's logs: table (best per case bold), JSON and PNG."""
     from rich.console import Console
