@@ -4,10 +4,11 @@
 
 The log: :func:`mhe_qp.logio.logsim.simulate_drive_log`, the default motor, 500 → 1000 rpm at
 0.5 s, 1 s at 10 kHz (seed 1), cut into 4 segments (2 tune, 2 validate). The estimator: the
-default speed-state MHE on the C backend (one compiled library per trial: the covariances
-are compiled in). The C cache is cleared before each repeat (a fresh ``MHE_QP_CACHE``
-folder), so every trial compiles. Printed: the wall time of each repeat and their median
-(s), with the trial count and the target (≤ 120 s on 2 cores).
+default speed-state MHE on the C backend, its run-time weights build (``runtime_weights``:
+Q and r set at run time, so the study compiles one library, not one per trial). The C cache
+is cleared before each repeat (a fresh ``MHE_QP_CACHE`` folder), so each repeat pays that
+compile. Printed: the wall time of each repeat and their median (s), with the trial count
+and the target (≤ 120 s on 2 cores), and the machine's load average at the start and end.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ def main(argv: list[str] | None = None) -> None:
     parts = make_parts([log], segments=4)
     start = apply_overrides(EstimatorConfig(), {"backend": "c"})
     times = []
+    print(f"load average at the start: {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs)")
     for r in range(a.repeats):
         with tempfile.TemporaryDirectory() as cache:
             os.environ["MHE_QP_CACHE"] = cache
@@ -51,6 +53,7 @@ def main(argv: list[str] | None = None) -> None:
             f"--jobs {a.jobs}; validation score {res.scores['validation'][1]:.4f}"
         )
     print(f"median {statistics.median(times):.1f} s (target <= 120 s on 2 cores)")
+    print(f"load average at the end: {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":
