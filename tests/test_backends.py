@@ -327,3 +327,42 @@ def test_lru_cache_evicts_the_least_recently_used() -> None:
     for bad in (0, -1, 1.5, True):
         with pytest.raises(InvalidParameterError, match="maxsize"):
             LruCache(bad)
+
+
+def test_updated_or_fresh_drops_an_entry_whose_update_fails() -> None:
+    from mhe_qp.solvers.lru import LruCache, updated_or_fresh
+
+    c: LruCache[str, list] = LruCache(4)
+    made = []
+
+    def fresh() -> list:
+        made.append(1)
+        return [len(made)]
+
+    def ok(e: list) -> None:
+        e.append("updated")
+
+    def broken(e: list) -> None:
+        raise RuntimeError("update failed")
+
+    first, cached = updated_or_fresh(c, "k", ok, fresh)
+    assert first == [1] and not cached and c.get("k") is first
+    again, cached = updated_or_fresh(c, "k", ok, fresh)
+    assert again is first and cached and first == [1, "updated"]
+    # a failed update: the entry is replaced by a fresh one, not reused
+    third, cached = updated_or_fresh(c, "k", broken, fresh)
+    assert third == [2] and not cached and c.get("k") is third
+    # a fresh entry that cannot be made is not cached, and the error reaches the caller
+    with pytest.raises(ValueError, match="no set-up"):
+        updated_or_fresh(c, "other", ok, lambda: (_ for _ in ()).throw(ValueError("no set-up")))
+    assert "other" not in c
+
+
+def test_pattern_key_follows_the_sparsity_not_the_values() -> None:
+    from mhe_qp.solvers.lru import pattern_key
+
+    a, _ = equality(0)
+    b = Qp.from_matrices(2.0 * a.P.dense, a.q, a.A.dense, a.l, a.u)
+    assert pattern_key(a) == pattern_key(b)
+    c, _ = inequality(0)
+    assert pattern_key(a) != pattern_key(c)

@@ -3,19 +3,20 @@
 A plain mapping with a size limit: :meth:`LruCache.get` marks an entry as recently used,
 :meth:`LruCache.put` inserts (or replaces) one and drops the least recently used entry
 beyond ``maxsize``. Not thread-safe (neither were the copies it replaces).
-:func:`pattern_key` is the key of a set-up that depends only on a QP's sparsity pattern.
+:func:`pattern_key` is the key of a set-up that depends only on a QP's sparsity pattern;
+:func:`updated_or_fresh` reuses a cached set-up or makes (and caches) a new one.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Hashable, Iterator
+from collections.abc import Callable, Hashable, Iterator
 from typing import Generic, TypeVar
 
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.qp import Qp
 
-__all__ = ["LruCache", "pattern_key"]
+__all__ = ["LruCache", "pattern_key", "updated_or_fresh"]
 
 K = TypeVar("K", bound=Hashable)
 V = TypeVar("V")
@@ -103,3 +104,37 @@ def pattern_key(qp: Qp) -> tuple:
         A.indptr.tobytes(),
         A.indices.tobytes(),
     )
+
+
+def updated_or_fresh(
+    cache: LruCache[K, V], key: K, update: Callable[[V], None], fresh: Callable[[], V]
+) -> tuple[V, bool]:
+    """The cached entry of ``key`` loaded with new values, else a fresh one (then cached).
+
+    Parameters
+    ----------
+    cache : LruCache
+        The backend's set-ups.
+    key : hashable
+        What the set-up depends on (e.g. :func:`pattern_key` and the settings).
+    update : callable
+        Loads the new values into a cached entry in place; if it raises, the entry is in an
+        unknown state: it is dropped and a fresh one made.
+    fresh : callable
+        Makes a new entry (an exception propagates and nothing is cached).
+
+    Returns
+    -------
+    entry, cached : object, bool
+        The entry and whether it was a cached one.
+    """
+    entry = cache.get(key)
+    if entry is not None:
+        try:
+            update(entry)
+            return entry, True
+        except Exception:  # a failed update leaves the object in an unknown state
+            cache.discard(key)
+    entry = fresh()
+    cache.put(key, entry)
+    return entry, False

@@ -32,7 +32,7 @@ import scipy.sparse as sp
 
 from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import ALL_KINDS, Backend, SolverSettings
-from mhe_qp.solvers.lru import LruCache, pattern_key
+from mhe_qp.solvers.lru import LruCache, pattern_key, updated_or_fresh
 
 __all__ = ["backends", "clear_cache", "osqp_solve_problem"]
 
@@ -135,17 +135,10 @@ def _solver_for(qp: Qp, settings: SolverSettings) -> tuple[osqp.OSQP, bool]:
     )
     if not finite:  # a fresh setup rejects it with OSQP's own error; never cache it
         return _fresh(qp, settings).solver, False
-    key = _key(qp, settings)
-    entry = _cache.get(key)
-    if entry is not None:
-        try:
-            _update(entry, qp)
-            return entry.solver, True
-        except Exception:  # a failed update leaves the object in an unknown state
-            _cache.discard(key)
-    entry = _fresh(qp, settings)
-    _cache.put(key, entry)
-    return entry.solver, False
+    entry, cached = updated_or_fresh(
+        _cache, _key(qp, settings), lambda e: _update(e, qp), lambda: _fresh(qp, settings)
+    )
+    return entry.solver, cached
 
 
 def clear_cache() -> None:

@@ -31,7 +31,7 @@ from proxsuite import proxqp
 
 from mhe_qp.qp import Qp, Solution, Status
 from mhe_qp.solvers._base import ALL_KINDS, Backend, SolverSettings
-from mhe_qp.solvers.lru import LruCache, pattern_key
+from mhe_qp.solvers.lru import LruCache, pattern_key, updated_or_fresh
 
 __all__ = [
     "backends",
@@ -148,21 +148,19 @@ def clear_cache() -> None:
 def _solve(qp: Qp, settings: SolverSettings, module, name: str) -> Solution:
     dense = module is proxqp.dense
     key = (name, *pattern_key(qp), qp.eq_rows.tobytes(), settings)
-    hit = _cache.get(key)
-    cached = False
-    if hit is not None:
+
+    def update(hit: tuple[_Layout, object]) -> None:
         lay, solver = hit
-        try:
-            solver.update(*_split(qp, lay, dense), update_preconditioner=True)
-            cached = True
-        except Exception:  # a failed update leaves the object in an unknown state
-            _cache.discard(key)
-    if not cached:
+        solver.update(*_split(qp, lay, dense), update_preconditioner=True)
+
+    def fresh() -> tuple[_Layout, object]:
         lay = _layout(qp)
         solver = module.QP(qp.n, qp.eq_rows.size, qp.ineq_rows.size)
         _configure(solver, settings)
         solver.init(*_split(qp, lay, dense))
-        _cache.put(key, (lay, solver))
+        return lay, solver
+
+    (_, solver), cached = updated_or_fresh(_cache, key, update, fresh)
     solver.solve()
     r = solver.results
     status = _STATUS.get(r.info.status, Status.FAILED)
