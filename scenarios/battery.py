@@ -327,6 +327,7 @@ def battery(
     progress: Callable[[str], None] | None = None,
     seeds: Sequence[int] = SEEDS,
     inverter: str = "average",
+    salient: bool = False,
 ) -> dict:
     """Run the battery; a JSON-ready result (the θ-error traces kept under ``_traces``).
 
@@ -350,13 +351,18 @@ def battery(
         estimator also runs on the exact voltage (names ending in :data:`EXACT`).
     progress : callable, optional
         Called with a line of text per finished stage.
+    salient : bool
+        The salient set's cases and estimators instead
+        (:mod:`mhe_qp.scenarios.benchmarks.salient_cases`).
     """
     from mhe_qp.estimators.peers import motulator_available, motulator_version
 
     say = progress or (lambda _s: None)
     t_start = time.perf_counter()
     all_cases = [
-        with_inverter(c, inverter) for c in cases(quick) if case_filter is None or case_filter(c)
+        with_inverter(c, inverter)
+        for c in cases(quick, salient)
+        if case_filter is None or case_filter(c)
     ]
     seeds = tuple(int(s) for s in seeds) or SEEDS
     nominal = [with_seed(c, seeds[0]) for c in all_cases if c.nominal]
@@ -367,6 +373,10 @@ def battery(
         say(f"EKF tuned: q_diag = {q_ekf}")
         ests = dict(estimator_configs(q_ekf))
         ests.update(extra or {})
+        if salient:  # the active-flux EKF with its own Q beside the tuned one
+            from mhe_qp.scenarios.benchmarks.salient_cases import salient_estimators
+
+            ests.update(salient_estimators())
         jobs = [_Job(with_seed(c, s), ests, peers) for c in all_cases for s in seeds]
         flat = list(pool.map(_run_case, jobs))
     names = [*ests, FLUX_OBSERVER] + ([MOTULATOR] if peers and motulator_available() else [])
@@ -380,6 +390,7 @@ def battery(
     result = {
         "quick": quick,
         "inverter": inverter,
+        "salient": salient,
         "convergence_s": CONVERGENCE_S,
         "event_s": EVENT_S,
         "seeds": list(seeds),

@@ -13,7 +13,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from mhe_qp.drive import DriveConfig, simulate_drive
+from mhe_qp.drive import DriveConfig
+from mhe_qp.drive.salient_drive import simulate_any_drive
 from mhe_qp.drive.sim import model_with_mismatch
 from mhe_qp.estimators.config import EstimatorConfig
 from mhe_qp.model.angles import wrap_angle_array
@@ -161,8 +162,15 @@ def bench_drive(
     )
 
 
-def cases(quick: bool = False) -> list[Case]:
-    """The battery's cases; ``quick`` shortens the steady and step logs (events move with it)."""
+def cases(quick: bool = False, salient: bool = False) -> list[Case]:
+    """The battery's cases; ``quick`` shortens the steady and step logs (events move with it).
+
+    ``salient``: the salient set instead (:mod:`mhe_qp.scenarios.benchmarks.salient_cases`).
+    """
+    if salient:
+        from mhe_qp.scenarios.benchmarks.salient_cases import salient_cases
+
+        return salient_cases(quick)
     d = 0.3 if quick else 0.5
     t1 = 0.5 * d  # load / speed step time
     load_step = bench_drive(d, ((0.0, 1000.0),), ((0.0, 0.0), (t1, 0.0), (t1, 0.5)))
@@ -247,7 +255,7 @@ def with_seed(case: Case, seed: int) -> Case:
 
 def make_log(case: Case) -> Log:
     """Run the drive closed on the true angle and record what a bench logger sees."""
-    r = simulate_drive(case.config, {}, "true")
+    r = simulate_any_drive(case.config, {}, "true")  # a salient motor: its own drive
     if r.lost_control:
         raise RuntimeError(f"the sensored drive lost control in case {case.name!r}")
     i = r.i_meas
@@ -312,6 +320,8 @@ def theta_bound(case: Case, log: Log) -> dict | None:
 
     cfg = case.config
     if case.faults or cfg.dead_time > 0.0 or log.i_true is None or log.t_load is None:
+        return None
+    if cfg.motor.salient:  # the bound's model is the surface machine
         return None
     if cfg.inverter != "average":  # the bound's plant applies the logged voltage exactly
         return None

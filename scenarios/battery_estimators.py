@@ -13,6 +13,7 @@ from mhe_qp.scenarios.battery_cases import Case, Log, metrics, run_estimator
 
 from mhe_qp.estimators.config import EstimatorConfig, apply_overrides
 from mhe_qp.estimators.factory import build_estimator
+from mhe_qp.estimators.salient_factory import motor_for
 
 __all__ = [
     "DEFAULT_MHE",
@@ -83,7 +84,8 @@ def run_config(cfg: EstimatorConfig, case: Case, log: Log) -> dict:
 def for_case(cfg: EstimatorConfig, case: Case) -> EstimatorConfig:
     """The configuration with the case's estimator model (the true motor or the wrong one)."""
     model = case.model or case.config.motor
-    return cfg.model_copy(update={"motor": model})
+    # a salient case: the mean-inductance surface motor for an estimator with no salient form
+    return cfg.model_copy(update={"motor": motor_for(cfg, model)})
 
 
 def ekf_grid(quick: bool) -> list[tuple[float, float, float, float]]:

@@ -150,6 +150,9 @@ def estimators(
         help="Noise seeds of every case, pooled: a range 1-8 or a list 1,5,8; the EKF is "
         "tuned on the first.",
     ),
+    salient: bool = typer.Option(
+        False, "--salient", help="The salient set: interior PM motor cases (docs/salient.md)."
+    ),
 ) -> None:
     """Every estimator on the battery's logs: table (best per case bold), JSON and PNG."""
     from rich.console import Console
@@ -175,12 +178,16 @@ def estimators(
             raise InvalidParameterError(f"{p}: {exc}") from None
     spec = {
         "quick": quick,
+        "salient": salient,
         "seeds": list(seed_list),
         "extra": {name: c.to_dict() for name, c in extra.items()},
     }
     claim_folder(ctx, out, command="study estimators", spec=spec, force=force)
     console = Console(stderr=True)
-    res = battery(quick, extra=extra, workers=workers, progress=console.print, seeds=seed_list)
+    res = battery(
+        quick, extra=extra, workers=workers, progress=console.print, seeds=seed_list,
+        salient=salient,
+    )  # fmt: skip
     typer.echo("\n".join(report_lines(res)))
     paths = write_results(res, out)
     console.print(f"wrote {', '.join(str(p) for p in paths)} ({res['wall_s']:.0f} s)")

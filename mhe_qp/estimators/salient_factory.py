@@ -9,12 +9,15 @@ surface-machine estimate.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from mhe_qp.errors import SalientMotorError
 from mhe_qp.estimators.config import EstimatorConfig
 from mhe_qp.estimators.ekf_salient import SALIENT_Q_DIAG, EkfSalient
 from mhe_qp.estimators.multistart import MultiStart
+from mhe_qp.model.motor import MotorParams
 
-__all__ = ["build_salient", "check_salient", "salient_c"]
+__all__ = ["build_salient", "check_salient", "motor_for", "salient_c"]
 
 
 def check_salient(config: EstimatorConfig, backend: str) -> None:
@@ -118,3 +121,19 @@ def salient_c(config: EstimatorConfig, ts: float, q_diag) -> object:
         i_max=i_max,
         u_max=u_max,
     )
+
+
+def motor_for(config: EstimatorConfig, motor: MotorParams) -> MotorParams:
+    """The motor ``config`` is run with on a log of ``motor`` in a comparison (the battery).
+
+    ``motor`` itself where ``config`` can use it; for a salient ``motor`` and a configuration
+    that holds only for surface motors (:func:`check_salient` refuses it), the surface motor
+    of the mean inductance (L_d + L_q)/2: the model such an estimator would be given.
+    """
+    if not motor.salient:
+        return motor
+    try:
+        check_salient(config.model_copy(update={"motor": motor}), config.backend)
+    except SalientMotorError:
+        return replace(motor, L=0.5 * (motor.Ld + motor.Lq), L_d=None, L_q=None)
+    return motor
