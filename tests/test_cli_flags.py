@@ -1,4 +1,4 @@
-"""The estimator flags come from one table (cli/_config.ESTIMATOR_FLAGS) and reach their field."""
+"""The estimator flags come from the configuration schema (each field's ``meta``) and reach it."""
 
 from __future__ import annotations
 
@@ -7,10 +7,12 @@ import sys
 
 import pytest
 import tomllib
+from pydantic import BaseModel, Field
 
 from mhe_qp.cli import main
-from mhe_qp.cli._config import ESTIMATOR_FLAGS, EstimatorFlags, field_help
+from mhe_qp.cli._config import ESTIMATOR_FLAGS, EstimatorFlags, field_help, flags_of
 from mhe_qp.estimators.config import EstimatorConfig
+from mhe_qp.estimators.config_base import meta
 
 #: a non-default value per flag and the value its configuration field then holds
 VALUES = {
@@ -43,6 +45,44 @@ def test_every_flag_names_a_configuration_field():
             assert part in node, flag
             node = getattr(node[part].annotation, "model_fields", {})
         assert field_help(flag.path, flag.help)  # every flag has a help text
+
+
+def test_a_field_with_a_flag_in_its_metadata_is_a_flag():
+    class Inner(BaseModel):
+        gain: float = Field(1.0, **meta("A gain (-).", flag=True))
+        hidden: float = Field(2.0, **meta("Only through --set."))
+
+    class Outer(BaseModel):
+        mode: str = Field("a", **meta("The mode.", flag="--the-mode", short="-m", order=1))
+        inner: Inner = Inner()
+        table: dict[str, float] = Field(default_factory=dict, **meta("K=V.", flag="--kv"))
+
+    flags = {f.name: f for f in flags_of(Outer)}
+    assert list(flags) == ["--the-mode", "--gain", "--kv"]  # numbered first, then in order
+    gain = flags["--gain"]
+    assert (gain.param, gain.path, gain.help, gain.annotation) == (
+        "gain",
+        "inner.gain",
+        "A gain (-).",
+        float | None,
+    )
+    mode = flags["--the-mode"]
+    assert (mode.param, mode.path, mode.short, mode.annotation) == (
+        "the_mode",
+        "mode",
+        "-m",
+        str | None,
+    )
+    assert flags["--kv"].annotation == list[str]  # a table: repeatable NAME=VALUE
+
+
+def test_the_flags_help_is_the_fields_description():
+    for flag in ESTIMATOR_FLAGS:
+        node, info = EstimatorConfig, None
+        for part in flag.path.split("."):
+            info = node.model_fields[part]
+            node = info.annotation
+        assert flag.help == info.description and flag.help
 
 
 @pytest.mark.parametrize("flag", list(ESTIMATOR_FLAGS), ids=lambda f: f.name)

@@ -10,11 +10,12 @@ import functools
 import inspect
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field, make_dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar, get_args, get_origin
 
 import typer
+from pydantic import BaseModel
 
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimators.config import EstimatorConfig, apply_overrides, load_config, parse_assignment
@@ -26,6 +27,8 @@ __all__ = [
     "EstimatorFlags",
     "Flag",
     "estimator_options",
+    "field_help",
+    "flags_of",
     "parse_eta",
     "resolve_config",
     "resolve_config_sourced",
@@ -38,14 +41,17 @@ SET_OPTION = typer.Option(
     [], "--set", help="Override any configuration field: TABLE.KEY=VALUE (repeatable)."
 )
 
-#: Named options that only an MHE has (refused with kind = "ekf").
-_MHE_ONLY = ("formulation", "solver", "horizon", "speed_bandwidth", "angle_output", "eta")
 _PRIMARY_ETA = ("eta", "eta_phi")
+#: The field ``--eta`` fills, through :func:`parse_eta` (against the final formulation).
+_ETA_PATH = "mhe.weights"
 
 
 @dataclass(frozen=True)
 class Flag:
     """One estimator option on the command line and the configuration field it sets.
+
+    Made from the field's metadata (:func:`mhe_qp.estimators.config_base.meta`) by
+    :func:`flags_of`; nothing here is written by hand.
 
     Attributes
     ----------
@@ -59,7 +65,7 @@ class Flag:
     annotation : object
         The type typer parses the value as.
     help : str
-        Help text, used where the pydantic field has no ``description``.
+        Help text (the field's ``description``).
     short : str or None
         A one-letter alias.
     """
@@ -72,79 +78,65 @@ class Flag:
     short: str | None = None
 
     def option(self, help_text: str | None = None) -> Any:
-        """The typer option (default: not given) with the field's or the table's help."""
+        """The typer option (default: not given) with the field's or the command's help."""
         names = (self.name, self.short) if self.short else (self.name,)
-        default: Any = [] if self.param == "eta" else None
+        default: Any = [] if self.annotation == list[str] else None
         return typer.Option(default, *names, help=help_text or field_help(self.path, self.help))
 
 
-#: flag → configuration field: the one place the estimator options of the CLI are declared.
-ESTIMATOR_FLAGS: tuple[Flag, ...] = (
-    Flag("--estimator", "estimator", "kind", str | None, "mhe or ekf."),
-    Flag(
-        "--backend",
-        "backend",
-        "backend",
-        str | None,
-        "python or c (compiled); estimate: default c where a C compiler is present and the "
-        "estimator has C code, else python (said on stderr).",
-    ),
-    Flag(
-        "--formulation",
-        "formulation",
-        "mhe.formulation",
-        str | None,
-        "MHE formulation (default nonlinear, the speed-state MHE; condensed: the paper's "
-        "φ-form with a PLL).",
-    ),
-    Flag(
-        "--solver",
-        "solver",
-        "mhe.solver",
-        str | None,
-        "QP backend (python backend; default: kkt-ldl, condensed-chol or osqp as the "
-        "formulation needs).",
-    ),
-    Flag("--horizon", "horizon", "mhe.horizon", int | None, "MHE horizon N (default 2).", "-N"),
-    Flag(
-        "--speed-bandwidth",
-        "speed_bandwidth",
-        "pll.speed_bandwidth_hz",
-        float | None,
-        "Speed PLL natural frequency (Hz), default 40.",
-    ),
-    Flag(
-        "--angle-output",
-        "angle_output",
-        "pll.angle_output",
-        str | None,
-        "θ from the PLL ('pll', default), the MHE ('mhe') or a type-3 loop ('type3').",
-    ),
-    Flag(
-        "--eta",
-        "eta",
-        "mhe.weights",
-        list[str],
-        "Weight NAME=VALUE (repeatable), or a number for the main arrival weight.",
-    ),
-    Flag(
-        "--i-max",
-        "i_max",
-        "limits.i_max",
-        float | None,
-        "Largest plausible |i_alpha|, |i_beta| (A); beyond it a sample is bad "
-        "(default: from the motor, mhe_qp/model/bounds.py).",
-    ),
-    Flag(
-        "--u-max",
-        "u_max",
-        "limits.u_max",
-        float | None,
-        "Largest plausible |u_alpha|, |u_beta| (V); beyond it a sample is bad "
-        "(default: from the motor).",
-    ),
-)
+def _flag_type(annotation: Any) -> Any:
+    """The type typer parses a field's flag as: a table is repeatable ``NAME=VALUE`` text."""
+    args = {annotation}
+    while any(get_origin(a) is not None and get_origin(a) is not Literal for a in args):
+        args = {x for a in args for x in (get_args(a) if get_origin(a) is not Literal else (a,))}
+    if annotation is dict or get_origin(annotation) is dict:
+        return list[str]
+    for kind in (bool, int, float):
+        if kind in args:
+            return kind | None
+    return str | None
+
+
+def flags_of(model: type[BaseModel], prefix: str = "") -> tuple[Flag, ...]:
+    """The flags of every field of ``model`` (and of its tables) whose metadata names one.
+
+    Ordered by their ``order`` (:func:`~mhe_qp.estimators.config_base.meta`), then as the
+    configuration lists them.
+    """
+    found: list[tuple[float, int, Flag]] = []
+
+    def walk(node: type[BaseModel], dotted: str) -> None:
+        for key, info in node.model_fields.items():
+            path = f"{dotted}{key}"
+            if isinstance(info.annotation, type) and issubclass(info.annotation, BaseModel):
+                walk(info.annotation, f"{path}.")
+                continue
+            extra = info.json_schema_extra
+            cli = extra.get("cli") if isinstance(extra, dict) else None
+            if not isinstance(cli, dict):
+                continue
+            name = cli.get("flag") or "--" + key.replace("_", "-")
+            flag = Flag(
+                name, name[2:].replace("-", "_"), path, _flag_type(info.annotation),
+                info.description or "", cli.get("short"),
+            )  # fmt: skip
+            order = cli.get("order")
+            found.append((math.inf if order is None else order, len(found), flag))
+
+    walk(model, prefix)
+    return tuple(f for _, _, f in sorted(found, key=lambda x: x[:2]))
+
+
+#: flag → configuration field, from the configuration's own metadata (``meta(flag=…)``).
+ESTIMATOR_FLAGS: tuple[Flag, ...] = flags_of(EstimatorConfig)
 _FLAG_BY_NAME = {f.name: f for f in ESTIMATOR_FLAGS}
+#: Named options that only an MHE has (refused with kind = "ekf"): their tables are not the
+#: EKF's.
+_MHE_ONLY = tuple(
+    f.param
+    for f in ESTIMATOR_FLAGS
+    if "." in f.path and f.path.split(".")[0] not in EstimatorConfig(kind="ekf").used_sections()
+)
 
 
 def field_help(path: str, fallback: str) -> str:
@@ -159,20 +151,18 @@ def field_help(path: str, fallback: str) -> str:
     return (info.description if info is not None else None) or fallback
 
 
-@dataclass(frozen=True)
-class EstimatorFlags:
-    """The estimator options a command was given (None / empty: not given)."""
-
-    estimator: str | None = None
-    backend: str | None = None
-    formulation: str | None = None
-    solver: str | None = None
-    horizon: int | None = None
-    speed_bandwidth: float | None = None
-    angle_output: str | None = None
-    eta: tuple[str, ...] = ()
-    i_max: float | None = None
-    u_max: float | None = None
+#: The estimator options a command was given (None / empty: not given), one attribute per
+#: flag of :data:`ESTIMATOR_FLAGS`.
+EstimatorFlags = make_dataclass(
+    "EstimatorFlags",
+    [
+        (f.param, f.annotation, field(default=() if f.annotation == list[str] else None))
+        for f in ESTIMATOR_FLAGS
+    ],
+    frozen=True,
+)
+EstimatorFlags.__module__ = __name__
+EstimatorFlags.__doc__ = "The estimator options a command was given (None / empty: not given)."
 
 
 _F = TypeVar("_F", bound=Callable[..., Any])
@@ -210,7 +200,9 @@ def estimator_options(*names: str, helps: Mapping[str, str] | None = None) -> Ca
         @functools.wraps(func)
         def wrapper(*args: Any, **kwargs: Any) -> Any:
             given = {f.param: kwargs.pop(f.param, None) for f in chosen}
-            given["eta"] = tuple(given.get("eta") or ())
+            for f in chosen:  # repeatable flags: a tuple, empty when not given
+                if f.annotation == list[str]:
+                    given[f.param] = tuple(given[f.param] or ())
             return func(*args, flags=EstimatorFlags(**given), **kwargs)
 
         wrapper.__signature__ = sig.replace(parameters=[*kept, *added])  # type: ignore[attr-defined]
@@ -318,7 +310,7 @@ def resolve_config_sourced(
     file_motor = config_path is not None and "motor" in cfg.model_fields_set
     # the table's flags onto their fields (--eta: just below, against the final formulation)
     named: dict[str, Any] = {
-        f.path: getattr(flags, f.param) for f in ESTIMATOR_FLAGS if f.param != "eta"
+        f.path: getattr(flags, f.param) for f in ESTIMATOR_FLAGS if f.path != _ETA_PATH
     }
     named.update({"ts": ts, "discretisation": discretisation, "mhe.float32": float32})
     if motor is not None:

@@ -109,6 +109,7 @@ from mhe_qp.estimators.config_base import (
     MheConfig,
     Section,
     list_to_tuple,
+    meta,
 )
 from mhe_qp.estimators.config_ekf import EkfConfig
 from mhe_qp.estimators.config_phi import ArrivalConfig, PllConfig
@@ -148,8 +149,16 @@ class EstimatorConfig(Section):
     field becomes.
     """
 
-    kind: Literal["mhe", "ekf"] = "mhe"
-    backend: Literal["python", "c"] = "python"
+    kind: Literal["mhe", "ekf"] = Field("mhe", **meta("mhe or ekf.", flag="--estimator", order=1))
+    backend: Literal["python", "c"] = Field(
+        "python",
+        **meta(
+            "python or c (compiled); estimate: default c where a C compiler is present and the "
+            "estimator has C code, else python (said on stderr).",
+            flag=True,
+            order=2,
+        ),
+    )
     ts: Annotated[float, Field(ge=MIN_TS_S, le=MAX_TS_S, allow_inf_nan=False)] | Auto = "auto"
     discretisation: Literal["exact", "euler"] = DEFAULT_DISCRETISATION
     mhe: MheConfig = MheConfig()

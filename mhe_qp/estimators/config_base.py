@@ -27,6 +27,7 @@ __all__ = [
     "Positive",
     "Section",
     "list_to_tuple",
+    "meta",
 ]
 
 #: Sample time used where nothing gives one (codegen and compare without --ts) (s).
@@ -64,6 +65,45 @@ class Section(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
 
 
+def meta(
+    help: str,
+    *,
+    flag: str | bool = False,
+    short: str | None = None,
+    order: int | None = None,
+    python_only: bool = False,
+) -> dict[str, Any]:
+    """Keywords of :func:`pydantic.Field` that describe an option: its help, its flag, its reach.
+
+    The one place an option's command-line face is declared: :mod:`mhe_qp.cli._config` makes
+    a flag of every field whose ``flag`` is set, for every command that takes estimator
+    options.
+
+    Parameters
+    ----------
+    help : str
+        One line on what the option does, with its unit; the field's ``description`` and the
+        flag's help text.
+    flag : str or bool
+        False: no flag (``--set TABLE.KEY=VALUE`` still reaches it); True: the flag is the
+        key with dashes (``i_max`` → ``--i-max``); a string: that flag (``"--estimator"``).
+    short : str, optional
+        A one-letter alias (``"-N"``).
+    order : int, optional
+        Place among the flags in ``--help`` (default: after the numbered ones, in the order
+        of the configuration).
+    python_only : bool
+        The generated C has no such option: the C backend refuses a value other than the
+        default (:func:`mhe_qp.estimators.factory.check_c_backend`).
+    """
+    extra: dict[str, Any] = {}
+    if flag:
+        extra["cli"] = {"flag": None if flag is True else flag, "short": short, "order": order}
+    if python_only:
+        extra["backends"] = ["python"]
+    return {"description": help, "json_schema_extra": extra}
+
+
 class MheConfig(Section):
     """The MHE's window problem and its solver.
 
@@ -82,11 +122,39 @@ class MheConfig(Section):
         The formulation's weights by name; empty: the formulation's defaults.
     """
 
-    formulation: str = "nonlinear"
-    horizon: int = Field(2, ge=0, le=MAX_HORIZON)
-    solver: str = "auto"
+    formulation: str = Field(
+        "nonlinear",
+        **meta(
+            "MHE formulation (default nonlinear, the speed-state MHE; condensed: the paper's "
+            "φ-form with a PLL).",
+            flag=True,
+            order=3,
+        ),
+    )
+    horizon: int = Field(
+        2,
+        ge=0,
+        le=MAX_HORIZON,
+        **meta("MHE horizon N (default 2).", flag=True, short="-N", order=5),
+    )
+    solver: str = Field(
+        "auto",
+        **meta(
+            "QP backend (python backend; default: kkt-ldl, condensed-chol or osqp as the "
+            "formulation needs).",
+            flag=True,
+            order=4,
+        ),
+    )
     float32: bool = False
-    weights: dict[str, Positive] = Field(default_factory=dict)
+    weights: dict[str, Positive] = Field(
+        default_factory=dict,
+        **meta(
+            "Weight NAME=VALUE (repeatable), or a number for the main arrival weight.",
+            flag="--eta",
+            order=8,
+        ),
+    )
 
 
 class LimitsConfig(Section):
@@ -100,5 +168,21 @@ class LimitsConfig(Section):
         |u_α|, |u_β| above this (V) likewise.
     """
 
-    i_max: Positive | Auto = "auto"
-    u_max: Positive | Auto = "auto"
+    i_max: Positive | Auto = Field(
+        "auto",
+        **meta(
+            "Largest plausible |i_alpha|, |i_beta| (A); beyond it a sample is bad "
+            "(default: from the motor, mhe_qp/model/bounds.py).",
+            flag=True,
+            order=9,
+        ),
+    )
+    u_max: Positive | Auto = Field(
+        "auto",
+        **meta(
+            "Largest plausible |u_alpha|, |u_beta| (V); beyond it a sample is bad "
+            "(default: from the motor).",
+            flag=True,
+            order=10,
+        ),
+    )

@@ -6,7 +6,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from mhe_qp.estimators.config_base import Diag4, Frequency, PosDiag4, Positive, Section
+from mhe_qp.estimators.config_base import Diag4, Frequency, PosDiag4, Positive, Section, meta
 
 __all__ = ["ArrivalConfig", "PllConfig"]
 
@@ -40,10 +40,20 @@ class PllConfig(Section):
         ``type3``: the lowest natural frequency (Hz).
     """
 
-    speed_bandwidth_hz: Frequency = 40.0
+    speed_bandwidth_hz: Frequency = Field(
+        40.0,
+        **meta("Speed PLL natural frequency (Hz), default 40.", flag="--speed-bandwidth", order=6),
+    )
     sign_band: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)] = 15.0
     sign_hold_s: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 5e-3
-    angle_output: Literal["pll", "mhe", "type3"] = "pll"
+    angle_output: Literal["pll", "mhe", "type3"] = Field(
+        "pll",
+        **meta(
+            "θ from the PLL ('pll', default), the MHE ('mhe') or a type-3 loop ('type3').",
+            flag=True,
+            order=7,
+        ),
+    )
     type3_bandwidth_hz: Frequency = 80.0
     type3_full_speed: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)] = 200.0
     type3_min_bandwidth_hz: Frequency = 25.0
