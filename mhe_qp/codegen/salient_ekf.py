@@ -32,7 +32,6 @@ from collections.abc import Sequence
 from dataclasses import fields
 from pathlib import Path
 
-from mhe_qp import __version__
 from mhe_qp.codegen import abi
 from mhe_qp.codegen.arguments import omega_max
 from mhe_qp.codegen.c_names import check_prefix
@@ -49,6 +48,7 @@ from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimators.ekf_salient import SALIENT_Q_DIAG
 from mhe_qp.model.bounds import plausible_limits
 from mhe_qp.model.motor import MotorParams
+from mhe_qp.version import VERSION
 
 __all__ = [
     "FLOAT_FD_REL",
@@ -169,7 +169,7 @@ def salient_generation_meta(
         "fd_rel": FLOAT_FD_REL if float32 else _FD_REL,
         **limits,
         "trust": True,
-        "mhe_qp_version": __version__,
+        "mhe_qp_version": VERSION,
     }
 
 
@@ -186,7 +186,7 @@ def _subs(meta: dict, motor: MotorParams, command: str | None) -> dict:
     return {
         "prefix": prefix,
         "PREFIX": prefix.upper(),
-        "version": __version__,
+        "version": VERSION,
         "key": options_key(meta),
         "command": command or f"mhe-qp codegen --motor <motor.toml> --ts {ts!r} --kind ekf",
         "real": "float" if meta["float32"] else "double",
