@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 from mhe_qp.scenarios.battery_cases import (
-    CONVERGENCE_S,
     GLITCHES,
     LOAD_STEP,
     LOW_SPEED,
@@ -202,7 +201,9 @@ def write_results(result: dict, out: Path) -> list[Path]:
     paths = [out / "battery.json", out / "battery.md", out / "battery.png"]
     write_text(paths[0], json.dumps(_jsonable(data), indent=1, allow_nan=True) + "\n")
     write_text(paths[1], "\n".join(report_lines(result)) + "\n")
-    fig = _figure(result)
+    from mhe_qp.scenarios.battery_plot import battery_figure
+
+    fig = battery_figure(result)
     import matplotlib.pyplot as plt
 
     try:
@@ -222,29 +223,3 @@ def _jsonable(v):
     if isinstance(v, np.generic):
         return v.item()
     return v
-
-
-def _figure(result: dict):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    tr = result["_traces"]
-    n = len(tr)
-    cols = 3
-    rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(15, 2.6 * rows), squeeze=False)
-    for ax, (name, d) in zip(axes.ravel(), tr.items(), strict=False):
-        for est, e in d["theta_err"].items():
-            ax.plot(d["t"], e, lw=0.7, label=est)
-        ax.set_title(name, fontsize=9)
-        ax.set_ylim(-5, 5)
-        ax.axvline(CONVERGENCE_S, color="k", lw=0.5, ls=":")
-        ax.grid(True, lw=0.3)
-        ax.set_ylabel("θ err (°e)", fontsize=8)
-    for ax in axes.ravel()[n:]:
-        ax.axis("off")
-    axes[0, 0].legend(fontsize=6, loc="upper right")
-    fig.tight_layout()
-    return fig
