@@ -27,6 +27,7 @@ from mhe_qp.drive.plant_salient import SalientPmsm
 from mhe_qp.drive.salient_control import MtpaReference, SalientCurrentPi
 from mhe_qp.drive.sim import TRUE_ANGLE, Drive, DriveConfig, DriveResult, simulate_drive
 from mhe_qp.errors import InvalidParameterError
+from mhe_qp.estimators.hfi import SquareWaveInjection
 from mhe_qp.model.motor import MotorParams
 
 __all__ = [
@@ -131,7 +132,7 @@ def simulate_salient(case: SalientCase) -> dict[str, np.ndarray]:
     cols = {k: np.zeros(n) for k in ("i_alpha", "i_beta", "u_alpha", "u_beta", "theta", "omega")}
     extra = {k: np.zeros(n) for k in ("i_d", "i_q", "id_ref", "iq_ref", "torque")}
     u_next = (0.0, 0.0)  # computed at k−1, applied over [t_k, t_{k+1})
-    vh, i_prev = case.injection_v, (0.0, 0.0)
+    inj = SquareWaveInjection(case.injection_v, ts) if case.injection_v else None
     for k in range(n):
         th, w = plant.theta, plant.omega
         ia, ib = adc.measure(k, plant.i_a, plant.i_b)
@@ -142,14 +143,10 @@ def simulate_salient(case: SalientCase) -> dict[str, np.ndarray]:
         iq_dem = speed.step(w_ref[k], w / m.pole_pairs)
         id_r, iq_r = refs(iq_dem, w)
         extra["id_ref"][k], extra["iq_ref"][k] = id_r, iq_r
-        if vh:  # the mean of two samples cancels the f_s/2 response
-            fa, fb = 0.5 * (ia + i_prev[0]), 0.5 * (ib + i_prev[1])
-            i_prev = (ia, ib)
-            ua_c, ub_c = cur.step(id_r, iq_r, fa, fb, th, w)
-            # applied over [t_{k+1}, t_{k+2}): the sign alternates with the period
-            sign = vh if k % 2 else -vh
-            th_app = th + 1.5 * w * ts
-            u_cmd = (ua_c + sign * math.cos(th_app), ub_c + sign * math.sin(th_app))
+        if inj is not None:  # the mean of two samples cancels the f_s/2 response
+            ua_c, ub_c = cur.step(id_r, iq_r, *inj.feedback((ia, ib)), th, w)
+            va, vb = inj.voltage(th, w)  # the sign alternates with the period
+            u_cmd = (ua_c + va, ub_c + vb)
         else:
             u_cmd = cur.step(id_r, iq_r, ia, ib, th, w)
         u_apply = u_next

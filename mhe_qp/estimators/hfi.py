@@ -32,7 +32,47 @@ from mhe_qp.errors import InvalidParameterError
 from mhe_qp.model.angles import wrap_angle
 from mhe_qp.model.motor import MotorParams
 
-__all__ = ["HfiTracker"]
+__all__ = ["HfiTracker", "SquareWaveInjection"]
+
+
+class SquareWaveInjection:
+    """The injection generator: ±V_h at f_s/2 on the d axis, and the current loop's feedback.
+
+    Called once per sample k after the measurement: :meth:`feedback` gives the current loop the
+    mean of i_k and i_{k−1} (which cancels the f_s/2 response), :meth:`voltage` the
+    injection to add to the command computed at t_k (applied over [t_{k+1}, t_{k+2}) after the
+    one-period delay, so on the d axis at θ + 1.5 ω T_s): −V_h at even k, +V_h at odd k.
+
+    Parameters
+    ----------
+    v_h : float
+        Amplitude V_h (V).
+    ts : float
+        Sample time T_s (s).
+    """
+
+    def __init__(self, v_h: float, ts: float) -> None:
+        self.v_h, self.ts = float(v_h), float(ts)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start again at sample 0 with no previous current."""
+        self.k = 0
+        self.i_prev = (0.0, 0.0)
+
+    def feedback(self, i_ab: Sequence[float]) -> tuple[float, float]:
+        """The current loop's feedback (A): the mean of i_k and the previous sample."""
+        ia, ib = float(i_ab[0]), float(i_ab[1])
+        out = 0.5 * (ia + self.i_prev[0]), 0.5 * (ib + self.i_prev[1])
+        self.i_prev = (ia, ib)
+        return out
+
+    def voltage(self, theta: float, omega: float) -> tuple[float, float]:
+        """The αβ injection (V) of this sample on the d axis of θ (rad) at ω (rad/s)."""
+        sign = self.v_h if self.k % 2 else -self.v_h
+        self.k += 1
+        th_app = theta + 1.5 * omega * self.ts
+        return sign * math.cos(th_app), sign * math.sin(th_app)
 
 
 class HfiTracker:
