@@ -105,7 +105,9 @@ def test_modes_and_configuration() -> None:
     assert resolve_mode(known, "exact") == "off" and resolve_mode(known) == "off"
     assert resolve_mode(InverterModelConfig(mode="fixed"), "commanded") == "fixed"
     assert InverterModel.from_config(auto) is None
-    with pytest.raises(InvalidParameterError, match="commanded, exact or measured"):
+    # the reader's per-period reconstruction is the applied voltage: no second model
+    assert resolve_mode(known, "reconstructed") == "off"
+    with pytest.raises(InvalidParameterError, match="commanded, exact, measured or reconstructed"):
         resolve_mode(auto, "average")
 
 

@@ -106,8 +106,10 @@ def _fit(
     """The body of ``identify inverter fit``."""
     from mhe_qp.cli.motor import motor_toml
     from mhe_qp.logio.atomic import check_output, write_text
+    from mhe_qp.logio.logs import parse_column_map
     from mhe_qp.model.inverter import InverterParams
     from mhe_qp.studies.commissioning import fit_standstill, read_plan
+    from mhe_qp.studies.commissioning_period import add_period_model
 
     for path, opt in ((out, "--out"), (motor_out, "--motor-out")):
         if path is not None:
@@ -122,6 +124,16 @@ def _fit(
     t, u, i, lines = _read(log, columns, ts, base, abc, voltage, m)
     r = fit_standstill(t, u, i, lines, steps, base, log_path=log)
     fitted = r.inverter(base)
+    fitted, period_note = add_period_model(
+        fitted,
+        log,
+        parse_column_map(columns),
+        steps,
+        r,
+        m,
+        motor_given=motor is not None,
+        motor_written=motor_out is not None,
+    )
     zs = r.zero_slope
     notes = [
         f"commissioned by mhe-qp identify inverter fit from {log.name} (plan {plan_path.name})",
@@ -131,6 +143,7 @@ def _fit(
         + ", ".join(f"{x:.2g}" for x in r.se_v_err)
         + "; zero-current slope (Ω) "
         + ", ".join(f"{x:.4g}" for x in zs),
+        *period_note,
     ]
     texts = [(out, fitted.to_toml(notes))]
     if motor_out is not None:
@@ -148,6 +161,7 @@ def _fit(
             f"{'abc'[x]:<7} {r.v_err[x]:8.4g}  {r.r_inv[x]:8.4g}  {r.i_smooth[x]:10.4g}"
             f"   {zs[x]:10.4g}"
         )
+    lines_out += period_note
     sys.stdout.write("\n".join(lines_out) + "\n")
     for path, _ in texts:
         typer.echo(f"wrote {path}", err=True)

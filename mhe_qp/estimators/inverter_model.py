@@ -122,8 +122,10 @@ def resolve_mode(config: InverterModelConfig, voltage: str | None = None) -> str
     Parameters
     ----------
     config : InverterModelConfig
-    voltage : {"commanded", "exact", "measured"} or None
+    voltage : {"commanded", "exact", "measured", "reconstructed"} or None
         What the log's voltage column holds, as the log declares it; None: not declared.
+        ``reconstructed``: the reader has already turned the duties into the applied
+        voltage with the commissioned per-period model (:mod:`mhe_qp.logio.period_voltage`).
 
     Returns
     -------
@@ -137,9 +139,10 @@ def resolve_mode(config: InverterModelConfig, voltage: str | None = None) -> str
     InvalidParameterError
         On an unknown ``voltage``.
     """
-    if voltage not in (None, "commanded", "exact", "measured"):
+    if voltage not in (None, "commanded", "exact", "measured", "reconstructed"):
         raise InvalidParameterError(
-            f"the log's voltage must be declared commanded, exact or measured, got {voltage!r}"
+            "the log's voltage must be declared commanded, exact, measured or reconstructed, "
+            f"got {voltage!r}"
         )
     if config.mode != "auto":
         return config.mode

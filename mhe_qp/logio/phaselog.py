@@ -20,6 +20,7 @@ the log does not hold, are left out (``dropped_rows``).
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -154,6 +155,12 @@ class PhaseLogStream(LogStream):
         On an unknown ``voltage`` choice.
     """
 
+    #: The voltage source the per-period model reconstructs ("duties", "alpha_beta"), if any,
+    #: and its converter (:class:`~mhe_qp.logio.period_voltage.PeriodVoltage`, made at the
+    #: first block).
+    _period_source: str | None = None
+    _period = None
+
     def __init__(
         self,
         path: str | Path,
@@ -245,6 +252,54 @@ class PhaseLogStream(LogStream):
             self.voltage_kind = (
                 "unspecified" if self.voltage_source == "alpha_beta" else "commanded"
             )
+        self._use_period_model()
+
+    def _use_period_model(self) -> None:
+        """Reconstruct the applied voltage when the inverter file has the per-period model."""
+        inv = self.inverter
+        if inv is None or inv.period_model is None or self.voltage_kind != "commanded":
+            return
+        if self.voltage_source not in ("duties", "alpha_beta"):
+            return
+        if self.voltage_source == "alpha_beta" and inv.v_dc is None:
+            raise self._header_error(
+                "the inverter file's per-period model needs the DC-link voltage to recover the "
+                "duties from u_alpha, u_beta: give v_dc in the inverter file, or log the duties"
+            )
+        self._period_source = self.voltage_source
+        self.voltage_kind = "reconstructed"
+
+    def _period_payload(self, arr: np.ndarray) -> np.ndarray:
+        """(m, 4): the duties (or u_α, u_β, NaN) and V_dc of the rows, as the shift moves them."""
+        nc = len(self._cur)
+        vol = arr[:, 1 + nc : 1 + nc + len(self._vol)]
+        m = arr.shape[0]
+        vdc = vol[:, 3] if vol.shape[1] == 4 else np.full(m, float(self.inverter.v_dc))
+        if self._period_source == "duties":
+            return np.column_stack([vol[:, :3], vdc])
+        return np.column_stack([vol[:, :2], np.full(m, np.nan), vdc])
+
+    def _phase_currents(self, arr: np.ndarray) -> np.ndarray:
+        """(m, 3) phase currents as the firmware sampled them (A), for its compensation."""
+        cur = arr[:, 1 : 1 + len(self._cur)]
+        if self.current_source == "abc":
+            return cur[:, :3].copy()
+        if self.current_source == "alpha_beta":
+            return np.column_stack(phases.inverse_clarke(cur[:, 0], cur[:, 1]))
+        return np.column_stack([cur[:, 0], cur[:, 1], -cur[:, 0] - cur[:, 1]])
+
+    def _period_convert(self, payload: np.ndarray, i: np.ndarray, raw3: np.ndarray, t):
+        """(u (m, 2), i (m, 2)): the applied voltage and the offset-free currents."""
+        if self._period is None:
+            from mhe_qp.logio.period_voltage import PeriodVoltage
+
+            ts = self.ts
+            if not math.isfinite(ts):
+                ts = float(np.median(np.diff(t))) if t.size > 1 else float("nan")
+            commanded = self._period_source == "alpha_beta"
+            self._period = PeriodVoltage(self.inverter, ts, commanded=commanded)
+        volts = payload[:, :2] if self._period.commanded else payload[:, :3]
+        return self._period.convert(volts, payload[:, 3], i, raw3)
 
     def _header_error(self, message: str, **where) -> LogDataError:
         return LogDataError(self.path, message, line=self._header_line, **where)
@@ -435,8 +490,16 @@ class PhaseLogStream(LogStream):
             line_nos if line_nos is not None else np.arange(first, first + arr.shape[0])
         ).astype(np.int64)
         u, i = self._convert(arr, lines)
-        arr, u, first, line_nos = self._shift(arr, u, first, line_nos)
-        i = i[-arr.shape[0] :] if i.shape[0] != arr.shape[0] else i
+        if self._period_source is None:
+            arr, u, first, line_nos = self._shift(arr, u, first, line_nos)
+            i = i[-arr.shape[0] :] if i.shape[0] != arr.shape[0] else i
+        else:  # the duties move with the delay, then meet the currents of their period
+            pay = self._period_payload(arr)
+            raw3 = self._phase_currents(arr)
+            arr, pay, first, line_nos = self._shift(arr, pay, first, line_nos)
+            m = arr.shape[0]
+            i, raw3 = i[i.shape[0] - m :], raw3[raw3.shape[0] - m :]
+            u, i = self._period_convert(pay, i, raw3, arr[:, 0])
         ntail = len(TRUTH_COLUMNS) if self.has_truth else 0
         parts = [arr[:, :1], u, i] + ([arr[:, arr.shape[1] - ntail :]] if ntail else [])
         out = np.column_stack(parts)

@@ -49,6 +49,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from mhe_qp.errors import MheQpError
 from mhe_qp.model.bounds import MAX_CURRENT_A, MAX_TS_S, MAX_VOLTAGE_V
+from mhe_qp.model.inverter_period import PeriodInverter
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -123,8 +124,20 @@ class InverterParams(BaseModel):
         Commissioned V–I curve per phase a, b, c: error voltage (V), resistive slope (Ω),
         half-width of the zero-current ramp (A). None: not commissioned.
     i_offset : 3 floats or None
-        Current-sensor offsets per phase found with the PWM off (A; not applied by the
-        reader: the firmware removes them, this records what commissioning saw).
+        Current-sensor offsets per phase found with the PWM off (A). The reader removes them
+        only with the per-period model (a firmware that removes its own offsets has ~0 here).
+    comp_threshold : float
+        The firmware compensation's sign threshold (A): sgn_th(i) = clamp(i / threshold, −1, 1);
+        0 the plain sign. Used to recover the duties from a commanded voltage.
+    comp_lag : int
+        Rows between the sampled current the compensation took and the row whose duty it set
+        (0 … 3; 1 with the one-period computational delay).
+    period_dead_time, period_c_node, period_v_drop, period_r, period_inductance : float or None
+        The commissioned per-period model (:mod:`mhe_qp.model.inverter_period`): effective dead
+        time (s), node capacitance (F), the devices' constant drop (V), their resistance beyond
+        the motor file's R (Ω), the inductance the ripple is computed with (H). When all are
+        given the reader turns duties (or a commanded voltage, via the compensation above) into
+        the applied voltage period by period and declares it ``reconstructed``.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
@@ -149,12 +162,30 @@ class InverterParams(BaseModel):
     r_inv: _Phase3Ohm | None = None
     i_smooth: _Phase3Amp | None = None
     i_offset: _Phase3Off | None = None
+    comp_threshold: Annotated[float, Field(ge=0.0, le=MAX_CURRENT_A, allow_inf_nan=False)] = 0.0
+    comp_lag: int = Field(1, ge=0, le=3)
+    period_dead_time: (
+        Annotated[float, Field(ge=0.0, le=MAX_DEAD_TIME_S, allow_inf_nan=False)] | None
+    ) = None
+    period_c_node: Annotated[float, Field(ge=0.0, le=1e-3, allow_inf_nan=False)] | None = None
+    period_v_drop: _Volt | None = None
+    period_r: _SignedOhm | None = None
+    period_inductance: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] | None = None
 
     # ------------------------------------------------------------------ model
     @property
     def commissioned(self) -> bool:
         """Whether the file holds a commissioned V–I curve (``v_err``, ``r_inv``, ``i_smooth``)."""
         return self.v_err is not None and self.r_inv is not None and self.i_smooth is not None
+
+    @property
+    def period_model(self) -> PeriodInverter | None:
+        """The commissioned per-period model, or None when the file has none (all ``period_*``)."""
+        vals = (self.period_dead_time, self.period_c_node, self.period_v_drop, self.period_r)
+        if any(v is None for v in vals) or self.period_inductance is None:
+            return None
+        td, c, v0, r = (float(v) for v in vals)
+        return PeriodInverter(td, c, v0, r, v0, r)
 
     def resolved_t_pwm(self, ts: float) -> float:
         """T_pwm (s): the configured one, else the log's sample time ``ts``."""

@@ -1,0 +1,114 @@
+"""The applied voltage of a drive log, period by period, from a commissioned inverter file.
+
+When the inverter file holds the per-period model (``period_*``, written by ``mhe-qp identify
+inverter fit`` from a standstill log with duties), the log reader hands its rows to
+:class:`PeriodVoltage`, which returns what the motor received instead of what the firmware
+loaded or commanded (:func:`mhe_qp.model.inverter_period.applied_voltage`):
+
+- duties ``d_a, d_b, d_c`` (+ ``v_dc``): used as they are;
+- a commanded αβ voltage: the duties are first recovered from it with the firmware's
+  compensation as the file describes it (``dead_time`` nominal, ``compensated``,
+  ``comp_threshold``, ``comp_lag``; :func:`~mhe_qp.model.inverter_period.duties_from_commanded`);
+- the phase currents: the sensors' offsets the commissioning measured with the PWM off
+  (``i_offset``) are removed, from the currents the estimator sees as well as from those that
+  decide the dead time's sign; the common mode is dropped (the three currents sum to zero).
+
+The state carried from one block of rows to the next is the last row's currents (the slope
+of the next period is extrapolated from it) and the last ``comp_lag`` sampled currents.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mhe_qp.logio.phases import clarke, inverse_clarke
+from mhe_qp.model.inverter import InverterParams
+from mhe_qp.model.inverter_period import applied_voltage, duties_from_commanded
+
+__all__ = ["PeriodVoltage"]
+
+
+class PeriodVoltage:
+    """Turns a log's duties or commanded voltage into the applied αβ voltage, block by block.
+
+    Parameters
+    ----------
+    inverter : InverterParams
+        With the per-period model (:attr:`InverterParams.period_model` not None).
+    ts : float
+        Sample time = PWM period (s) when the file's ``t_pwm`` is ``"auto"``.
+    commanded : bool
+        The voltage is a commanded αβ voltage (else duties).
+
+    Raises
+    ------
+    ValueError
+        If the inverter file has no per-period model.
+    """
+
+    def __init__(self, inverter: InverterParams, ts: float, *, commanded: bool) -> None:
+        model = inverter.period_model
+        if model is None:
+            raise ValueError("the inverter file has no per-period model (period_* keys)")
+        self.model = model
+        self.inverter = inverter
+        self.ts = inverter.resolved_t_pwm(ts)
+        self.inductance = float(inverter.period_inductance)
+        self.commanded = commanded
+        off = inverter.i_offset or (0.0, 0.0, 0.0)
+        self._off_ab = np.array(clarke(*(np.full(1, float(x)) for x in off))).reshape(2)
+        self._i_prev: np.ndarray | None = None
+        lag = inverter.comp_lag
+        self._hist = np.zeros((lag, 3))
+
+    def convert(
+        self,
+        volts: np.ndarray,
+        v_dc: np.ndarray | float,
+        i_ab: np.ndarray,
+        i_phase: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(u_ab (m, 2) V, i_ab (m, 2) A) of one block of rows.
+
+        Parameters
+        ----------
+        volts : ndarray (m, 3) or (m, 2)
+            Duties d_a, d_b, d_c, or the commanded u_α, u_β (V).
+        v_dc : float or ndarray (m,)
+            DC-link voltage (V).
+        i_ab : ndarray (m, 2)
+            The sampled αβ currents (A), offsets included.
+        i_phase : ndarray (m, 3), optional
+            The phase currents as the firmware sampled them (A), whose signs its
+            compensation took (three sensors: with their common mode); default from ``i_ab``.
+        """
+        m = i_ab.shape[0]
+        if i_phase is None:
+            raw3 = np.column_stack(inverse_clarke(i_ab[:, 0], i_ab[:, 1]))
+        else:
+            raw3 = np.asarray(i_phase, dtype=float)
+        if self.commanded:
+            inv = self.inverter
+            lag = inv.comp_lag
+            nominal = inv.dead_time if inv.compensated else 0.0
+            d = duties_from_commanded(
+                volts,
+                raw3,
+                v_dc,
+                self.ts,
+                dead_time_nominal=nominal,
+                threshold=inv.comp_threshold,
+                lag=lag,
+                i_before=self._hist,
+            )
+            if lag:
+                self._hist = np.vstack([self._hist, raw3])[-lag:]
+        else:
+            d = volts
+        i_cor = i_ab - self._off_ab
+        i3 = np.column_stack(inverse_clarke(i_cor[:, 0], i_cor[:, 1]))
+        u = applied_voltage(d, i3, v_dc, self.ts, self.inductance, self.model, i_prev=self._i_prev)
+        if m:
+            last = i3[-1]
+            self._i_prev = last.copy() if np.isfinite(last).all() else None
+        return u, i_cor
