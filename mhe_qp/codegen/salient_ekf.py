@@ -55,6 +55,7 @@ __all__ = [
     "SalientEkfOptions",
     "generate_salient_c",
     "salient_generation_meta",
+    "write_salient_package",
 ]
 
 #: Forward-difference step of the float build, relative: √ε of IEEE single.
@@ -285,24 +286,36 @@ def generate_salient_c(
     out = Path(out_dir)
     check_output_dir(out, overwrite=overwrite)
     subs = _subs(meta, motor, command)
-    env = template_environment()
     files = {
         f"{prefix}.h": "salient_ekf.h.j2",
         f"{prefix}.c": "salient_ekf.c.j2",
         "Makefile": "salient_Makefile.j2",
         "README.md": "salient_README.md.j2",
     }
+    full = write_salient_package(out, prefix, files, subs, {**meta, "solver": "ekf"}, float32)
+    return GeneratedCode(out, prefix, tuple(full["files"]), (f"{prefix}.c",), "ekf", full)
+
+
+def write_salient_package(
+    out: Path, prefix: str, templates: dict[str, str], subs: dict, meta: dict, float32: bool
+) -> dict:
+    """Render ``templates`` (file name → template) into ``out`` atomically; return the meta.
+
+    The files and ``<prefix>_meta.json`` (``meta`` with the options hash ``subs["key"]`` and
+    the list of files, the only ones a later ``--force`` may replace) are written in a hidden
+    sibling folder and swapped in whole; in a float build the C files get float literals.
+    """
+    env = template_environment()
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
-        for name, template in files.items():
+        for name, template in templates.items():
             text = env.get_template(template).render(subs)
             if float32 and name.endswith((".c", ".h")):
                 text = float_literals(text)
             (tmp / name).write_text(text)
         meta_name = f"{prefix}_meta.json"
-        full = {**meta, "key": subs["key"], "solver": "ekf", "files": [*sorted(files), meta_name]}
-        full["files"] = sorted(full["files"])
+        full = {**meta, "key": subs["key"], "files": sorted([*templates, meta_name])}
         (tmp / meta_name).write_text(json.dumps(full, indent=2) + "\n")
         umask = os.umask(0)
         os.umask(umask)
@@ -311,4 +324,4 @@ def generate_salient_c(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return GeneratedCode(out, prefix, tuple(full["files"]), (f"{prefix}.c",), "ekf", full)
+    return full

@@ -17,6 +17,8 @@ warm-up steps, so after the choice of the start). The surface rows are the speed
 ``mhe-qp bench-c`` measures on the paper's motor: the EKF (N = 0, no ψ_f or load state,
 Q = diag(3e-4, 3e-4, 1e-8, 5), no gate: the EKF's model and update in the speed-state MHE's
 code) and the default speed-state MHE at N = 2 (ψ_f and load states, gate, mirror start).
+The HFI tracker's row (:mod:`mhe_qp.codegen.salient_hfi`, ``<prefix>_step`` only) is counted on
+a standstill log with 20 V injection under 3 N·m.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from mhe_qp.codegen.bench_tools import (
 from mhe_qp.codegen.binding import find_compiler
 from mhe_qp.codegen.salient_binding import make_salient_c_estimator
 from mhe_qp.codegen.salient_ekf import generate_salient_c
+from mhe_qp.codegen.salient_hfi import generate_hfi_c
 from mhe_qp.drive.salient_drive import SalientCase, simulate_salient
 from mhe_qp.estimators.config import EstimatorConfig
 from mhe_qp.estimators.ekf_salient import EkfSalient
@@ -121,6 +124,17 @@ def instructions(work: Path, steps: int) -> dict[str, float | None]:
     for real in ("double", "float"):
         gen = generate_salient_c(IPM, TS, work / f"salient_{real}", float32=real == "float")
         rows[f"active-flux EKF (salient) {real}"] = _count(gen, sal_stream, steps)
+    r = simulate_salient(
+        SalientCase(IPM, duration=0.3, speed_rpm=((0.0, 0.0),), load_nm=((0.0, 3.0),),
+                    injection_v=20.0, theta0=0.7, seed=2)
+    )  # fmt: skip
+    u = np.column_stack([r["u_alpha"], r["u_beta"]])
+    inj = np.column_stack([r["i_alpha"], r["i_beta"], np.vstack([np.zeros((1, 2)), u[:-1]])])
+    inj_stream = work / "injection.bin"
+    inj_stream.write_bytes(inj.astype(np.float64).tobytes())
+    for real in ("double", "float"):
+        gen = generate_hfi_c(IPM, TS, work / f"hfi_{real}", float32=real == "float")
+        rows[f"HFI tracker (salient) {real}"] = _count(gen, inj_stream, steps)
     ekf = _surface_model(
         0, flux_state=False, load_state=False, q_diag=(3e-4, 3e-4, 1e-8, 5.0), gate=0.0
     )
