@@ -574,3 +574,47 @@ def test_psi_hold_keeps_the_start_up_transient_from_dragging_psi_f():
         SpeedStateMhe(nonlinear.build, 2, weights={"flux_state": False}, psi_hold=5)
     with pytest.raises(InvalidParameterError, match="psi_hold"):
         SpeedStateMhe(nonlinear.build, 2, psi_hold=-1)
+
+
+# ---------------------------------------------------------------- options read from [nonlinear]
+def _statuses(overrides: dict, n: int = 60) -> tuple[object, list[int]]:
+    """Build the configured estimator and run it over the first n samples of the sample log."""
+    from pathlib import Path
+
+    from mhe_qp.estimators.config import EstimatorConfig, apply_overrides
+    from mhe_qp.estimators.factory import build_estimator
+
+    log = Path(__file__).resolve().parents[1] / "mhe_qp" / "data" / "sample_log.csv"
+    d = np.genfromtxt(log, delimiter=",", names=True, max_rows=n)
+    est = build_estimator(apply_overrides(EstimatorConfig(), overrides), ts=1e-4)
+    est.reset()
+    out, u_prev = [], (0.0, 0.0)
+    for r in d:
+        out.append(est.step((r["i_alpha"], r["i_beta"]), u_prev)[2])
+        u_prev = (r["u_alpha"], r["u_beta"])
+    return est, out
+
+
+def test_qp_max_iter_caps_the_iterative_solver_of_each_window():
+    # an interior-point backend solves a window in a handful of iterations, not in one
+    solver = {"mhe.solver": "qpsolvers:clarabel"}
+    est, free = _statuses(solver)
+    assert est.settings.max_iter == 20_000 and free.count(0) >= 50
+    est, capped = _statuses({**solver, "nonlinear.qp_max_iter": 1})
+    assert est.settings.max_iter == 1
+    assert 0 not in capped and capped.count(-2) >= 50  # every window a failed solve
+
+
+def test_a_python_only_option_is_refused_by_the_c_backend():
+    from mhe_qp.estimators.config import EstimatorConfig, apply_overrides
+    from mhe_qp.estimators.factory import check_c_backend, python_only_changes
+
+    cfg = EstimatorConfig(backend="c")
+    assert python_only_changes(cfg) == []
+    check_c_backend(cfg)  # the default: the C has it (no cap, a direct solve)
+    capped = apply_overrides(cfg, {"nonlinear.qp_max_iter": 50})
+    assert python_only_changes(capped) == ["nonlinear.qp_max_iter"]
+    with pytest.raises(
+        InvalidParameterError, match=r"nonlinear\.qp_max_iter applies to backend python"
+    ):
+        check_c_backend(capped)

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from pydantic import Field
 
-from mhe_qp.estimators.config_base import Diag4, NonNegative, PosDiag4, Positive, Section
+from mhe_qp.estimators.config_base import Diag4, NonNegative, PosDiag4, Positive, Section, meta
 
 __all__ = ["NonlinearConfig"]
 
@@ -89,6 +89,12 @@ class NonlinearConfig(Section):
         16.7 ms. 0 = off.
     startup_q_omega : float
         The start-up's speed process noise per step ((rad/s)²), the tuned EKF's.
+    qp_max_iter : int
+        Iteration cap of an iterative QP backend (``mhe.solver`` = ``osqp``, ``proxqp``, …)
+        on each window's QP; a window it stops short of is a failed solve (status −2, the
+        prediction kept). The direct default (``kkt-ldl``) has no iterations; 20000 is
+        :class:`~mhe_qp.solvers.SolverSettings`' cap. Python backend only (the generated C
+        solves each window directly).
     """
 
     q_diag: Diag4 = (3e-4, 3e-4, 1e-8, 0.05)
@@ -108,3 +114,13 @@ class NonlinearConfig(Section):
     mirror_margin: Annotated[float, Field(ge=0.0, le=1e9, allow_inf_nan=False)] = 23.0
     startup_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.02
     startup_q_omega: Annotated[float, Field(gt=0.0, le=1e9, allow_inf_nan=False)] = 5.0
+    qp_max_iter: int = Field(
+        20_000,
+        ge=1,
+        le=10_000_000,
+        **meta(
+            "Iteration cap of an iterative QP backend per window (a window it stops short of "
+            "is a failed solve, status -2); python backend only.",
+            python_only=True,
+        ),
+    )

@@ -219,7 +219,8 @@ def _build_speed_state(
         solver=solver,
         i_max=i_max,
         u_max=u_max,
-        **speed_options(nl, T).as_dict(),
+        options=speed_options(nl, T),
+        nonlinear=nl,
     )
 
 
@@ -390,10 +391,34 @@ def check_c_backend(config: EstimatorConfig) -> None:
         raise InvalidParameterError(
             "arrival.mode = 'kalman' has no C backend yet; use backend = 'python'"
         )
+    python_only = python_only_changes(config)
+    if python_only:
+        raise InvalidParameterError(
+            f"{python_only[0]} applies to backend python only (the generated C has no such "
+            "option); leave it at its default, or use backend = 'python'"
+        )
     if config.mhe.solver not in ("auto", info.default_solver):
         raise InvalidParameterError(
             "mhe.solver does not apply to backend c (the generated code has its own solver)"
         )
+
+
+def python_only_changes(config: EstimatorConfig) -> list[str]:
+    """The fields marked ``meta(python_only=True)`` that ``config`` sets off their default.
+
+    Dotted (``nonlinear.qp_max_iter``), in the configuration's order; the C backend refuses
+    them (:func:`check_c_backend`).
+    """
+    out = []
+    for table, tinfo in type(config).model_fields.items():
+        section = getattr(config, table)
+        for key, info in getattr(tinfo.annotation, "model_fields", {}).items():
+            extra = info.json_schema_extra
+            if not (isinstance(extra, dict) and extra.get("backends") == ["python"]):
+                continue
+            if getattr(section, key) != info.get_default(call_default_factory=True):
+                out.append(f"{table}.{key}")
+    return out
 
 
 def describe(config: EstimatorConfig, backend: str | None = None) -> dict:

@@ -133,6 +133,10 @@ class SpeedStateMhe(ArrivalUpdates):
         Largest plausible |current| (A) and |voltage| (V) of one component; a sample beyond
         is refused (status −1). Default: :func:`mhe_qp.model.bounds.plausible_limits` of the motor
         (``motor`` here, or the model's ``motor`` attribute, or the paper's motor).
+    nonlinear : NonlinearConfig, optional
+        The ``[nonlinear]`` table, whole (the factory passes it): the options read here
+        beyond the model's and :class:`SpeedOptions`; ``qp_max_iter`` sets the solver's
+        iteration cap unless ``settings`` is given. Default: its defaults.
     options : SpeedOptions, optional
         The options below as one object (``[nonlinear]`` makes one:
         :func:`mhe_qp.estimators.factory.speed_options`); or give them as keywords
@@ -212,6 +216,7 @@ class SpeedStateMhe(ArrivalUpdates):
         i_max: float | None = None,
         u_max: float | None = None,
         options: SpeedOptions | None = None,
+        nonlinear: NonlinearConfig | None = None,
         **option_values: object,
     ) -> None:
         if options is None:
@@ -232,8 +237,11 @@ class SpeedStateMhe(ArrivalUpdates):
         self.options = options
         for name, value in options.as_dict().items():
             setattr(self, name, value)
+        #: the ``[nonlinear]`` table, whole: the options read here beyond the model's and
+        #: :class:`SpeedOptions` (``qp_max_iter``)
+        self.nonlinear = _NL if nonlinear is None else nonlinear
         self.backend = get_backend(solver)
-        self.settings = settings or SolverSettings()
+        self.settings = settings or SolverSettings(max_iter=self.nonlinear.qp_max_iter)
         m = motor or getattr(mod, "motor", None) or MotorParams()
         i_lim, u_lim = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
         self.i_max = check_positive("i_max", i_lim if i_max is None else i_max)
