@@ -105,18 +105,7 @@ def build_estimator(
         )
         return InverterCorrected(est, inverter)
     if backend == "c":
-        return _c_estimator(
-            info.build,
-            m.horizon,
-            config.motor,
-            T,
-            weights,
-            config.discretisation,
-            m.float32,
-            pll=config.pll,
-            i_max=i_max,
-            u_max=u_max,
-        )
+        return _c_of(config, info, T, weights, i_max, u_max, pll=config.pll)
     solver = info.default_solver if m.solver == "auto" else m.solver
     a = config.arrival
     est = MheEstimator(
@@ -195,16 +184,13 @@ def _build_speed_state(
     if inverter is not None:
         weights["inverter"] = inverter
     if backend == "c":
-        return _c_estimator(
-            info.build,
-            m.horizon,
-            config.motor,
+        return _c_of(
+            config,
+            info,
             T,
             weights,
-            config.discretisation,
-            m.float32,
-            i_max=i_max,
-            u_max=u_max,
+            i_max,
+            u_max,
             speed=speed_options(nl, T),
             runtime_weights=runtime_weights,
         )
@@ -328,6 +314,31 @@ def _check_no_pll(config: EstimatorConfig, name: str) -> None:
             "its model, there is no PLL); leave [pll] at its defaults, or set "
             "mhe.formulation = 'condensed' (--formulation condensed) for the φ-form with a PLL"
         )
+
+
+def _c_of(
+    config: EstimatorConfig,
+    info,
+    T: float,
+    weights: dict,
+    i_max: float,
+    u_max: float,
+    **extra: object,
+):
+    """The C estimator of ``config``'s formulation ``info`` (:func:`_c_estimator`'s arguments)."""
+    m = config.mhe
+    return _c_estimator(
+        info.build,
+        m.horizon,
+        config.motor,
+        T,
+        weights,
+        config.discretisation,
+        m.float32,
+        i_max=i_max,
+        u_max=u_max,
+        **extra,
+    )
 
 
 def _c_estimator(*args, **kwargs):
