@@ -280,6 +280,23 @@ PAGES: tuple[Page, ...] = (
         ),
         ("mhe-qp tune --identify -i log.csv -o identified.toml",),
     ),
+    Page(
+        "before-after",
+        "Before and after the reorganisation: the same commands on two commits",
+        "The flat layout (commit 8a8f3ce) and this commit, each checked out in a git worktree and "
+        "installed in a virtual environment of its own that reads the same installed "
+        "dependencies, so a difference comes from the code. On both: the estimator battery "
+        "(`study estimators --quick --seeds 1`: every case × estimator × metric), the quality "
+        "targets of `quality_estimate`, `estimate` on the sample log (θ rms and max, speed rms "
+        "against its truth, θ̂ and ω̂ row by row, the rows with status 0, which now means "
+        "'tracking'), `compare` at N = 2 on 50 windows (its time budget is wall-clock: success "
+        "rates can move under load) and `bench-c`'s instructions per step (callgrind). Each "
+        "changed figure is listed before → after; accuracy figures and instruction counts are "
+        "deterministic. The quick form runs three of the estimate runs and one bench-c build.",
+        ("python -m mhe_qp.scenarios.benchmarks.before_after --base 8a8f3ce",),
+        ("python -m mhe_qp.scenarios.benchmarks.before_after --base 8a8f3ce --quick",),
+        needs=("exe:git", "exe:valgrind"),
+    ),
 )
 
 
