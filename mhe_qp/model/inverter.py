@@ -41,7 +41,6 @@ measured and averaged over the period) or ``exact`` (a simulation's applied aver
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -50,11 +49,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 from mhe_qp.errors import MheQpError
 from mhe_qp.model.bounds import MAX_CURRENT_A, MAX_TS_S, MAX_VOLTAGE_V
 from mhe_qp.model.inverter_period import PeriodInverter
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from mhe_qp.model.tomlfile import read_toml_table
 
 __all__ = ["DEVICES", "VOLTAGE_KINDS", "InverterError", "InverterFileError", "InverterParams"]
 
@@ -277,20 +272,8 @@ class InverterParams(BaseModel):
         InverterFileError
             If the file is missing, not UTF-8, not TOML, or has unknown or invalid keys.
         """
-        p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except UnicodeDecodeError:
-            raise InverterFileError(f"{p}: inverter file is not UTF-8 text") from None
-        except OSError as exc:
-            raise InverterFileError(f"{p}: cannot read inverter file ({exc.strerror})") from None
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise InverterFileError(f"{p}: invalid TOML ({exc})") from None
-        if set(data) == {"inverter"} and isinstance(data["inverter"], dict):
-            data = data["inverter"]
-        return cls.from_dict(data, source=str(p))
+        data = read_toml_table(path, InverterFileError, "inverter", "inverter")
+        return cls.from_dict(data, source=str(Path(path)))
 
     def to_dict(self) -> dict:
         """TOML-ready mapping (None values left out, tuples as lists)."""

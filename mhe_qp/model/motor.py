@@ -7,17 +7,12 @@ Conventions: SI units; ``pole_pairs`` converts mechanical to electrical quantiti
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 from mhe_qp.errors import MotorFileError, SalientMotorError
 from mhe_qp.model.bounds import MAX_POLE_PAIRS, MAX_RPM, MOTOR_CONSTANT_RANGE
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from mhe_qp.model.tomlfile import read_toml_table
 
 __all__ = ["MotorParams", "omega_e_to_rpm", "require_surface", "rpm_to_omega_e"]
 
@@ -195,20 +190,8 @@ class MotorParams:
         MotorFileError
             If the file is missing, is not valid TOML, or has unknown or invalid keys.
         """
-        p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except UnicodeDecodeError:
-            raise MotorFileError(f"{p}: motor file is not UTF-8 text") from None
-        except OSError as exc:
-            raise MotorFileError(f"{p}: cannot read motor file ({exc.strerror})") from None
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise MotorFileError(f"{p}: invalid TOML ({exc})") from None
-        if set(data) == {"motor"} and isinstance(data["motor"], dict):
-            data = data["motor"]
-        return cls.from_dict(data, source=str(p), required=required)
+        data = read_toml_table(path, MotorFileError, "motor", "motor")
+        return cls.from_dict(data, source=str(Path(path)), required=required)
 
 
 def require_surface(motor: MotorParams, what: str) -> None:
