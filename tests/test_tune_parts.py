@@ -4,8 +4,8 @@ import json
 import math
 
 import pytest
+from _helpers import run_cli
 
-from mhe_qp.cli import main
 from mhe_qp.estimators.config import EstimatorConfig
 from mhe_qp.logio.logsim import simulate_drive_log, write_log_csv
 from mhe_qp.logio.readers import read_log
@@ -18,13 +18,6 @@ from mhe_qp.studies.tune_parts import (
     score_parts,
     tune_parts,
 )
-
-
-def run_cli(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +49,7 @@ def test_parts_alternate_and_need_both_roles(logs):
 
 
 def test_score_is_the_worst_log_ratio_plus_the_lost_share_and_the_prior_is_quadratic():
-    obj = RobustObjective(prior=0.5)
+    obj = RobustObjective(prior=0.5, percentile=100, worse_weight=0)
     ms = [
         {"theta_rms_deg": 2.0, "theta_max_deg": 1.0, "lost_angle": False},
         {"theta_rms_deg": 0.5, "theta_max_deg": 1.0, "lost_angle": True},
@@ -80,6 +73,8 @@ def test_cli_refuses_a_result_worse_on_the_validation_log(logs, tmp_path, capsys
     out, study = tmp_path / "tuned.toml", tmp_path / "study.json"
     argv = ["tune", "-i", logs[0], "--validate", logs[1], "-o", out, "--estimator", "ekf"]
     argv += ["--trials", "12", "--prior", "0", "--revert-tol", "none", "--study-out", study]
+    # the one-part worst case over the whole ranges (up to 1000x)
+    argv += ["--stress", "none", "--percentile", "100", "--span", "1000"]
     code, stdout, err = run_cli(argv, capsys)
     assert code == 2 and err.count("\n") == 1, err
     assert "worse than the start on the validation parts" in err and not out.exists()

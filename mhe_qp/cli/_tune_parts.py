@@ -40,7 +40,9 @@ class PartsOptions:
     study_name: str | None
     write_anyway: bool
     study_out: Path | None
-    revert_tol: str = "0.02"
+    revert_tol: str = "0.005"
+    stress: str = "all"
+    span: float = 10.0
 
 
 def _f(v: float, d: int = 4) -> str:
@@ -91,11 +93,21 @@ def run_parts(
         lost_weight=opts.lost_weight,
         prior=opts.prior,
         prune_ratio=opts.prune_ratio,
+        span=opts.span,
     )
     for name, v in (("--trials", opts.trials), ("--jobs", opts.jobs), ("--batch", opts.batch)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise InvalidParameterError(f"{name} must be a positive integer, got {v!r}")
-    parts = make_parts(logs, vlogs, segments=opts.segments, skip_s=objective_base.skip_s)
+    from mhe_qp.studies.tune_stress import mechanical_model, parse_stress
+
+    parts = make_parts(
+        logs,
+        vlogs,
+        segments=opts.segments,
+        skip_s=objective_base.skip_s,
+        stress=parse_stress(opts.stress),
+        mechanical=mechanical_model(cfg),
+    )
     res = tune_parts(
         cfg,
         parts,

@@ -36,9 +36,12 @@ and prints the before/after table. --timeout makes the result depend on the mach
 speed (how many trials fit); without it the result depends only on the inputs and --seed.
 
 Default objective (--objective robust): the -i logs (repeatable) and --validate logs, or
---segments of one log, are tuning and validation parts; the score is the worst part's (or
---percentile's) ln(J/J_start) plus the lost-angle share, with a prior --prior x sum (ln w -
-ln w0)^2 and the unpaid weights set back (--revert-tol). A result worse than the start on
+--segments of one log, are tuning and validation parts, each with its stressed copies
+(--stress: the estimator's model off, J off, current glitches, an error voltage, sensor
+offsets); the score is the --percentile (median) of ln(J/J_start) over them plus 10 x how far
+the worst exceeds ln 1.03, plus the lost-angle share, with a prior --prior x sum (ln w -
+ln w0)^2, ranges within 10x of the start and the unpaid weights set back (--revert-tol). A
+result worse than the start on
 validation is not written (exit 2; --write-anyway: written, exit 3). --jobs threads never
 change the result; --study-out writes the study for mhe-qp report. See
 mhe_qp/docs/tuning.md. --objective single: the objective above on one log.
@@ -113,7 +116,16 @@ def register(app: typer.Typer) -> None:
             None, "--segments", help="Parts per log (default 4 for one log, else 1)."
         ),
         percentile: float = typer.Option(
-            100.0, "--percentile", help="Percentile over the parts (100: the worst part)."
+            50.0, "--percentile", help="Percentile over the parts (100: the worst part)."
+        ),
+        stress: str = typer.Option(
+            "all",
+            "--stress",
+            help="Stressed copies of every part: model,inertia,glitches,voltage,offset, all "
+            "or none.",
+        ),
+        span: float = typer.Option(
+            10.0, "--span", help="Draw each weight within this factor of its start (> 1)."
         ),
         prior: float = typer.Option(
             0.005, "--prior", help="λ of the prior λ·Σ(ln w − ln w0)² (0: none)."
@@ -125,7 +137,7 @@ def register(app: typer.Typer) -> None:
             2.0, "--prune-ratio", help="Prune a trial this many times worse on one part."
         ),
         revert_tol: str = typer.Option(
-            "0.02",
+            "0.005",
             "--revert-tol",
             help="Set a tuned weight back to its start unless it pays this much score (none).",
         ),
@@ -270,6 +282,8 @@ def register(app: typer.Typer) -> None:
                 write_anyway,
                 study_out,
                 revert_tol,
+                stress,
+                span,
             )
             logs = [log, *(read(p) for p in inputs[1:])]
             vlogs = [vlog, *(read(p) for p in validates[1:])] if vlog is not None else []

@@ -4,21 +4,27 @@ The parts. Every ``-i`` log is cut into ``segments`` consecutive pieces of equal
 piece is run from θ0 = 0, ω0 = 0 and scored after the skip, as a whole log is). With
 ``--validate`` logs, all pieces of the ``-i`` logs tune and all pieces of the ``--validate``
 logs validate; without, the pieces alternate in log order (piece 0 tunes, piece 1 validates,
-piece 2 tunes, …). At least one part of each role is needed.
+piece 2 tunes, …). At least one part of each role is needed. With ``stress`` (``tune``'s
+default: all), each part is followed by its stressed copies in the same role
+(:mod:`mhe_qp.studies.tune_stress`: the estimator's model and J off, glitches, an error
+voltage, sensor offsets), the conditions a drive meets and a short log lacks.
 
 The score of a configuration on a set of parts (smaller is better), against the start
 configuration (the defaults unless ``--config``)::
 
-    S = P_q( ln(J_j / J0_j) ) + w_lost · (share of parts where the angle is lost)
+    S = P_q( ln(J_j / J0_j) ) + w_worse · max(0, max_j ln(J_j / J0_j) − ln(1 + τ))
+        + w_lost · (share of parts where the angle is lost)
 
 J_j the single-log objective of :class:`~mhe_qp.studies.tune.Objective` on part j, J0_j the
-start's, P_q the q-th percentile over the parts (q = 100, the default: the worst part). The
+start's, P_q the q-th percentile over the parts (q = 50, the default: the median; 100 the
+worst part), the worse-part term w_worse = 10 past τ = 3 % (:class:`RobustObjective`). The
 ratio puts a 70 rpm part, whose θ error is large for every estimator, on the same footing as
 a 1000 rpm part. The start scores S = w_lost · its own lost share. Tuning minimises
-S_tuning + λ Σ_p (ln w_p − ln w_p,0)² over the numeric tuned parameters (the prior: a weight
-moves away from its start only where the data pay for it; λ = ``prior``). The validation
-score is S on the validation parts, without the prior; a result whose validation score is
-above the start's is worse than the start on validation (``tune`` refuses to write it).
+S_tuning + λ Σ_p (ln w_p − ln w_p,0)² over the numeric tuned parameters, each drawn within
+``span`` (10×) of its start (the prior: a weight moves away from its start only where the
+data pay for it; λ = ``prior``). The validation score is S on the validation parts (and their
+stressed copies), without the prior; a result whose validation score is above the start's is
+worse than the start on validation (``tune`` refuses to write it).
 
 Pruning: the parts of a trial are run in a fixed order; after each, the running worst
 ln(J_j / J0_j) is reported and a trial whose running worst exceeds ln(``prune_ratio``)
@@ -81,12 +87,15 @@ class Part:
         What it is used for.
     model_scale : 3 floats
         Factors on the estimator's R, L, ψ_f for this part (1: the given motor).
+    inertia_scale : float
+        Factor on the estimator's J (1: the given motor's).
     """
 
     name: str
     log: LogData
     role: str
     model_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    inertia_scale: float = 1.0
 
 
 def _segment(log: LogData, j: int, k: int) -> LogData:
@@ -109,6 +118,9 @@ def make_parts(
     segments: int | None = None,
     skip_s: float = 0.1,
     model_margin: float = 0.0,
+    stress: Sequence[str] = (),
+    mechanical: bool = True,
+    stress_seed: int = 0,
 ) -> list[Part]:
     """Cut the logs into parts and give each a role (module docstring).
 
@@ -127,6 +139,14 @@ def make_parts(
         m > 0 adds, per tuning piece, two copies scored with the estimator's model off by
         (R, L, ψ_f) × (1 + 2m, 1 − m, 1 + m) and (1 − 2m, 1 + m, 1 − m): weights that only
         fit an exact model score badly there.
+    stress : sequence of str
+        Each part (tuning and validation) followed by its stressed copies in the same role
+        (:func:`mhe_qp.studies.tune_stress.stress_parts`: ``model``, ``inertia``,
+        ``glitches``, ``voltage``, ``offset``); empty: none.
+    mechanical : bool
+        The estimator has a mechanical model (J): the ``inertia`` stress applies.
+    stress_seed : int
+        Seed of the stressed copies' glitches.
 
     Raises
     ------
@@ -162,6 +182,10 @@ def make_parts(
             for sc in ((1 + 2 * m, 1 - m, 1 + m), (1 - 2 * m, 1 + m, 1 - m)):
                 tag = f"{p.name} [model R×{sc[0]:g}, L×{sc[1]:g}, ψ_f×{sc[2]:g}]"
                 parts.append(Part(tag, p.log, "tuning", sc))
+    if stress:
+        from mhe_qp.studies.tune_stress import stress_parts
+
+        parts = stress_parts(parts, stress, seed=stress_seed, mechanical=mechanical)
     if not {"tuning", "validation"} <= {p.role for p in parts}:
         raise InvalidParameterError(
             "tuning needs a validation part: give --validate LOG, a second -i LOG, or "
@@ -179,7 +203,8 @@ class RobustObjective:
     base : Objective
         The single-part objective J (electrical °).
     percentile : float
-        q of the percentile over the parts (100: the worst part).
+        q of the percentile over the parts (100: the worst part; the default 50, the median,
+        with the worse-part term below keeping the worst in check).
     lost_weight : float
         Added per unit share of parts where the angle is lost.
     prior : float
@@ -192,14 +217,25 @@ class RobustObjective:
         included, by at most this much (None: no reverting). A parameter the tuning parts
         do not inform (the load-torque noise on a log without a load step) thus keeps its
         start value, whatever the search drew for it.
+    worse_weight, worse_tol : float
+        The worse-part term: ``worse_weight`` · max(0, max_j ln(J_j/J0_j) − ln(1 +
+        ``worse_tol``)) is added to the score: a part (a stressed copy among them) more than
+        ``worse_tol`` worse than the start costs ``worse_weight`` times the excess, more than
+        the median can win back (0: no term).
+    span : float or None
+        Each numeric range of the search space within [w₀/span, w₀·span] of the start
+        (None: the ranges of :func:`~mhe_qp.studies.tune.search_space`, up to 1000×).
     """
 
     base: Objective = field(default_factory=Objective)
-    percentile: float = 100.0
+    percentile: float = 50.0
     lost_weight: float = 1.0
     prior: float = 0.005
     prune_ratio: float = 2.0
-    revert_tol: float | None = 0.02
+    revert_tol: float | None = 0.005
+    worse_weight: float = 10.0
+    worse_tol: float = 0.03
+    span: float | None = 10.0
 
     def __post_init__(self) -> None:
         checks = (
@@ -207,7 +243,11 @@ class RobustObjective:
             ("--lost-weight", self.lost_weight, self.lost_weight >= 0, ">= 0"),
             ("--prior", self.prior, self.prior >= 0, ">= 0"),
             ("--prune-ratio", self.prune_ratio, self.prune_ratio > 1, "> 1"),
-        )
+            ("worse_weight", self.worse_weight, self.worse_weight >= 0, ">= 0"),
+            ("worse_tol", self.worse_tol, self.worse_tol >= 0, ">= 0"),
+            ("span", 2.0 if self.span is None else self.span, self.span is None or self.span > 1,
+             "> 1 (or None)"),
+        )  # fmt: skip
         for name, v, ok, what in checks:
             if not (math.isfinite(v) and ok):
                 raise InvalidParameterError(f"{name} must be a number {what}, got {v!r}")
@@ -215,10 +255,29 @@ class RobustObjective:
     def describe(self) -> str:
         """One line for tables and the study file."""
         q = "worst part" if self.percentile == 100 else f"P{self.percentile:g} over the parts"
+        worse = (
+            f" + {self.worse_weight:g} x max(0, worst - ln {1 + self.worse_tol:g})"
+            if self.worse_weight
+            else ""
+        )
         return (
-            f"{q} of ln(J/J_start) + {self.lost_weight:g} x lost share; prior "
+            f"{q} of ln(J/J_start){worse} + {self.lost_weight:g} x lost share; prior "
             f"{self.prior:g} x sum (ln w - ln w0)^2; J = {self.base.describe()}"
         )
+
+
+def narrowed(space: Sequence[Param], span: float | None) -> list[Param]:
+    """``space`` with every numeric range within [w₀/span, w₀·span] (None: as it is)."""
+    if span is None:
+        return list(space)
+    out = []
+    for p in space:
+        if p.choices or not (p.start and p.start > 0):
+            out.append(p)
+            continue
+        lo, hi = max(p.low, p.start / span), min(p.high, p.start * span)
+        out.append(replace(p, low=lo, high=hi))
+    return out
 
 
 def prior_penalty(params: dict[str, Any], space: Sequence[Param], lam: float) -> float:
@@ -233,7 +292,11 @@ def prior_penalty(params: dict[str, Any], space: Sequence[Param], lam: float) ->
 
 
 def score_parts(values: Sequence[dict], starts: Sequence[float], obj: RobustObjective) -> float:
-    """S of part metrics ``values`` (:func:`run_metrics` dicts) against start objectives."""
+    """S of part metrics ``values`` (:func:`run_metrics` dicts) against start objectives.
+
+    S = P_q(ln(J_j/J0_j)) + w_worse · max(0, max_j ln(J_j/J0_j) − ln(1 + tol)) + w_lost ·
+    (share of parts with the angle lost); the start's own figures score w_lost · its lost share.
+    """
     if not values:
         return math.nan
     logs = [
@@ -241,7 +304,8 @@ def score_parts(values: Sequence[dict], starts: Sequence[float], obj: RobustObje
         for m, j0 in zip(values, starts, strict=True)
     ]
     lost = sum(bool(m.get("lost_angle")) for m in values) / len(values)
-    return float(np.percentile(logs, obj.percentile)) + obj.lost_weight * lost
+    worse = obj.worse_weight * max(0.0, max(logs) - math.log1p(obj.worse_tol))
+    return float(np.percentile(logs, obj.percentile)) + worse + obj.lost_weight * lost
 
 
 def _failed() -> dict:
@@ -260,10 +324,10 @@ def evaluate_part(config: EstimatorConfig, part: Part, skip_s: float) -> dict:
     from mhe_qp.estimators.factory import build_estimator
 
     lg = part.log
-    if part.model_scale != (1.0, 1.0, 1.0):
-        m, (a, b, c) = config.motor, part.model_scale
+    if part.model_scale != (1.0, 1.0, 1.0) or part.inertia_scale != 1.0:
+        m, (a, b, c), j = config.motor, part.model_scale, part.inertia_scale
         config = config.model_copy(
-            update={"motor": replace(m, R=m.R * a, L=m.L * b, psi_f=m.psi_f * c)}
+            update={"motor": replace(m, R=m.R * a, L=m.L * b, psi_f=m.psi_f * c, J=m.J * j)}
         )
     try:
         # the C speed-state MHE: one build for every weight (the constants' results, bit
@@ -425,7 +489,7 @@ def tune_parts(
             raise InvalidParameterError(f"{name} must be a positive integer, got {v!r}")
     obj = objective or RobustObjective()
     start = start.resolved() if start.kind == "mhe" else start
-    space = search_space(start)
+    space = narrowed(search_space(start), obj.span)
     parts = list(parts)
     skip = obj.base.skip_s
     with ThreadPoolExecutor(max_workers=jobs) as pool:

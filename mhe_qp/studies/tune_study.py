@@ -30,6 +30,8 @@ def inputs_hash(start, parts, objective, seed: int) -> str:
     h.update(start.model_dump_json().encode())
     for p in parts:
         h.update(f"{p.role}{p.model_scale}".encode())
+        if p.inertia_scale != 1.0:  # (a study without the inertia stress keeps its hash)
+            h.update(f"J×{p.inertia_scale!r}".encode())
         lg = p.log
         for x in (lg.u, lg.i, lg.theta_e, lg.omega_e):
             h.update(np.ascontiguousarray(x, dtype=float).tobytes())

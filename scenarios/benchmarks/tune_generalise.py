@@ -2,12 +2,15 @@
 
     python -m scenarios.benchmarks.tune_generalise [--tune-case "500→700→500 rpm"]
         [--trials 50] [--jobs 2] [--estimators mhe,ekf] [--prior 0.005] [--quick]
+        [--stress all] [--model-margin 0]
 
 For each estimator (the default speed-state MHE on the C backend where a compiler is there,
 and the default EKF), the generalising tuning of :mod:`mhe_qp.studies.tune_parts` runs on the
 battery's log of ``--tune-case`` (seed 1 of the battery's drive), cut into two segments (the
-first tunes, the second validates), with its defaults (worst part, lost-angle share, prior
-λ = ``--prior``, seed 0). If the result is worse than the defaults on the validation segment,
+first tunes, the second validates), each with its stressed copies (``--stress``, as
+``mhe-qp tune``'s default: all), with :class:`~mhe_qp.studies.tune_parts.RobustObjective`'s
+defaults (the median part, the worse-part term, lost-angle share, prior λ = ``--prior``,
+seed 0). If the result is worse than the defaults on the validation segment,
 ``mhe-qp tune`` refuses to write it and the user keeps the defaults: both are printed. Then
 the defaults and the tuned configuration run on every other case of the battery (the case's
 own estimator model and T_s, 0.5 s logs from θ0 = 0, ω0 = 0), and the table prints θ rms
@@ -28,6 +31,7 @@ from mhe_qp.estimators.config import EstimatorConfig, apply_overrides
 from mhe_qp.logio.readers import LogData
 from mhe_qp.studies.tune import evaluate
 from mhe_qp.studies.tune_parts import RobustObjective, make_parts, tune_parts
+from mhe_qp.studies.tune_stress import mechanical_model, parse_stress
 
 
 def _logdata(case: bat.Case) -> LogData:
@@ -58,6 +62,7 @@ def run(
     quick: bool,
     prior: float,
     margin: float = 0.0,
+    stress: str = "all",
 ) -> dict:
     """Tune ``kind`` on ``tune_case``; θ rms of defaults and tuned on every other case."""
     cases = {c.name: bat.with_seed(c, 1) for c in bat.cases(quick=quick)}
@@ -65,7 +70,13 @@ def run(
         raise SystemExit(f"unknown case {tune_case!r}; one of: {', '.join(cases)}")
     start = bat.for_case(_start(kind), cases[tune_case])
     log = _logdata(cases[tune_case])
-    parts = make_parts([log], segments=2, model_margin=margin)
+    parts = make_parts(
+        [log],
+        segments=2,
+        model_margin=margin,
+        stress=parse_stress(stress),
+        mechanical=mechanical_model(start),
+    )
     res = tune_parts(
         start, parts, trials=trials, seed=0, objective=RobustObjective(prior=prior), jobs=jobs
     )
@@ -110,9 +121,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--prior", type=float, default=0.005, help="λ of the prior")
     ap.add_argument("--model-margin", type=float, default=0.0, help="m of make_parts")
     ap.add_argument("--quick", action="store_true", help="the battery's quick (shorter) logs")
+    ap.add_argument("--stress", default="all", help="stressed copies (all, none, or a list)")
     a = ap.parse_args(argv)
     for kind in a.estimators.split(","):
-        _print(kind, run(kind, a.tune_case, a.trials, a.jobs, a.quick, a.prior, a.model_margin))
+        out = run(kind, a.tune_case, a.trials, a.jobs, a.quick, a.prior, a.model_margin, a.stress)
+        _print(kind, out)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,9 @@
     python -m scenarios.benchmarks.tune_speed [--trials 50] [--jobs 2] [--repeats 1]
 
 The log: :func:`mhe_qp.logio.logsim.simulate_drive_log`, the default motor, 500 → 1000 rpm at
-0.5 s, 1 s at 10 kHz (seed 1), cut into 4 segments (2 tune, 2 validate). The estimator: the
+0.5 s, 1 s at 10 kHz (seed 1), cut into 4 segments (2 tune, 2 validate), each with its
+stressed copies (``mhe-qp tune``'s default, :mod:`mhe_qp.studies.tune_stress`: 8 parts per
+segment for the speed-state MHE). The estimator: the
 default speed-state MHE on the C backend, its run-time weights build (``runtime_weights``:
 Q and r set at run time, so the study compiles one library, not one per trial). The C cache
 is cleared before each repeat (a fresh ``MHE_QP_CACHE`` folder), so each repeat pays that
@@ -24,6 +26,7 @@ from mhe_qp.estimators.config import EstimatorConfig, apply_overrides
 from mhe_qp.logio.logsim import simulate_drive_log
 from mhe_qp.logio.readers import LogData
 from mhe_qp.studies.tune_parts import make_parts, tune_parts
+from mhe_qp.studies.tune_stress import DEFAULT_STRESS, mechanical_model
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -37,8 +40,8 @@ def main(argv: list[str] | None = None) -> None:
         EstimatorConfig().motor, [(0.0, 500.0), (0.5, 500.0), (0.55, 1000.0)], 1.0, seed=1
     )
     log = LogData(d.t, d.u, d.i, d.theta_e, d.omega_e, d.ts, Path("speed_step_1s.csv"))
-    parts = make_parts([log], segments=4)
     start = apply_overrides(EstimatorConfig(), {"backend": "c"})
+    parts = make_parts([log], segments=4, stress=DEFAULT_STRESS, mechanical=mechanical_model(start))
     times = []
     print(f"load average at the start: {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs)")
     for r in range(a.repeats):
