@@ -361,10 +361,12 @@ def check_c_backend(config: EstimatorConfig) -> None:
         For the EKF, the Kalman arrival cost, a solver other than the generated one, or a
         speed-state MHE with a state without process noise.
     SalientMotorError
-        For a salient motor (the generated C is the surface model).
+        For a salient motor and an option that holds only for surface motors (the C of a
+        salient motor is the active-flux EKF's, :func:`~.salient_factory.check_salient`).
     """
     if config.motor.salient:
         check_salient(config, "c")
+        return  # the active-flux EKF's C (mhe_qp.codegen.salient_ekf)
     if config.kind != "mhe":
         raise InvalidParameterError("kind = 'ekf' has only the python backend (no C yet)")
     info = formulation_info(config.mhe.formulation)
