@@ -164,6 +164,8 @@ def test_switching_battery_quick_form(capsys):
     out = capsys.readouterr().out
     for name in ("default, commanded", "default, exact", "EKF, commanded", "EKF, exact"):
         assert name in out
+    for name in ("default, commanded, commissioned", "default, duties, commissioned"):
+        assert name in out  # the case's inverter, commissioned at standstill
     case = sb.switching_case(1, quick=True)
     log, truth, motor, inverter, meta = case
     n = log["t"].size

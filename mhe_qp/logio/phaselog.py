@@ -294,8 +294,8 @@ class PhaseLogStream(LogStream):
             from mhe_qp.logio.period_voltage import PeriodVoltage
 
             ts = self.ts
-            if not math.isfinite(ts):
-                ts = float(np.median(np.diff(t))) if t.size > 1 else float("nan")
+            if not math.isfinite(ts) and t.size > 1:  # as LogStream infers it (9 digits)
+                ts = float(f"{float(np.median(np.diff(t))):.9g}")
             commanded = self._period_source == "alpha_beta"
             self._period = PeriodVoltage(self.inverter, ts, commanded=commanded)
         volts = payload[:, :2] if self._period.commanded else payload[:, :3]

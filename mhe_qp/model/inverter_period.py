@@ -140,13 +140,17 @@ def edge_currents(
     """
     vdc = np.broadcast_to(np.asarray(v_dc, dtype=float), (d_abc.shape[0],))[:, None]
     slope = (i_next - i_abc) / ts
-    d_mean = d_abc.mean(axis=1, keepdims=True)
+    # explicit sums, not reductions: the result of a row must not depend on the block it is in
+    d_mean = ((d_abc[:, 0] + d_abc[:, 1] + d_abc[:, 2]) / 3.0)[:, None]
     out = []
     for sign in (-1.0, 1.0):
         t_e = 0.5 * (1.0 + sign * d_abc) * ts  # (n, 3): each leg's edge time
-        g_all = _high_time(t_e[:, :, None], d_abc[:, None, :], ts)  # (n, x, y)
-        g_own = np.diagonal(g_all, axis1=1, axis2=2)
-        ripple = vdc / inductance * (g_own - g_all.mean(axis=2) - (d_abc - d_mean) * t_e)
+        cols = []
+        for x in range(3):
+            g = [_high_time(t_e[:, x], d_abc[:, y], ts) for y in range(3)]
+            g_mean = (g[0] + g[1] + g[2]) / 3.0
+            cols.append(g[x] - g_mean - (d_abc[:, x] - d_mean[:, 0]) * t_e[:, x])
+        ripple = vdc / inductance * np.column_stack(cols)
         out.append(i_abc + slope * t_e + ripple)
     return out[0], out[1]
 

@@ -40,6 +40,7 @@ from concurrent.futures import ProcessPoolExecutor
 from typing import NamedTuple
 
 import numpy as np
+from mhe_qp.scenarios.benchmarks.switching_commissioning import commission
 
 from mhe_qp.drive.inverter_params import FirmwareParams, SwitchingParams
 from mhe_qp.drive.sim import DriveConfig, profile_samples, simulate_drive
@@ -47,7 +48,9 @@ from mhe_qp.errors import EstimatorBackendError, InvalidParameterError
 from mhe_qp.estimators.config import EstimatorConfig, apply_overrides
 from mhe_qp.estimators.factory import build_estimator
 from mhe_qp.logio.atomic import write_text
+from mhe_qp.logio.period_voltage import PeriodVoltage
 from mhe_qp.model.angles import wrap_angle_array
+from mhe_qp.model.inverter import InverterParams
 from mhe_qp.model.motor import MotorParams
 
 __all__ = [
@@ -70,6 +73,8 @@ DURATION_S, QUICK_DURATION_S = 0.6, 0.25
 CONVERGENCE_S = 0.1
 #: A case loses the angle when more than LOST_SHARE of its samples are off by > LOST_DEG.
 LOST_DEG, LOST_SHARE = 5.0, 0.01
+#: A wrong-angle lock: more than LOCK_MS in a row off by more than LOCK_DEG (ms, °).
+LOCK_DEG, LOCK_MS = 90.0, 50.0
 #: Cases whose |speed reference| stays at or above this after the convergence time (rpm).
 FAST_RPM = 150.0
 #: Redraws of a case whose sensored drive loses control (a derived seed each time).
@@ -261,6 +266,8 @@ def switching_case(seed: int, quick: bool = False) -> SwitchingCase:
         "dead_time": cfg.dead_time,
         "v_dc": cfg.v_dc,
         "ts": cfg.ts,
+        "noise_std": cfg.noise_std,
+        "i_max": cfg.i_max,
         "nominal": {
             "dead_time": cfg.firmware.dead_time_nominal,
             "t_pwm": cfg.ts,
@@ -310,28 +317,65 @@ def _theta(est, i: np.ndarray, u: np.ndarray) -> np.ndarray:
     return th
 
 
-def evaluate(
-    case: SwitchingCase, configs: dict[str, EstimatorConfig], backend: str = "auto"
-) -> dict:
-    """Every estimator on the case's commanded and exact voltage: θ rms, max, lost."""
-    log, ts = case.log, case.inverter["ts"]
+def _voltages(case: SwitchingCase, commissioned: InverterParams | None) -> dict:
+    """The estimators' inputs per voltage: name → (i (n, 2) A, u (n, 2) V).
+
+    ``commanded`` and ``exact`` with the measured currents; with a commissioned inverter
+    file, ``commanded, commissioned`` and ``duties, commissioned``: the applied voltage the
+    drive-log reader reconstructs from the commanded voltage (with the phase currents the
+    firmware's compensation took) or from the duties, and the currents without the sensors'
+    zero (:class:`~mhe_qp.logio.period_voltage.PeriodVoltage`, as ``mhe-qp estimate
+    --inverter`` does).
+    """
+    log = case.log
     i = np.column_stack([log["i_alpha"], log["i_beta"]])
-    volts = {
-        "commanded": np.column_stack([log["u_alpha"], log["u_beta"]]),
-        "exact": np.column_stack([log["u_alpha_true"], log["u_beta_true"]]),
+    out = {
+        "commanded": (i, np.column_stack([log["u_alpha"], log["u_beta"]])),
+        "exact": (i, np.column_stack([log["u_alpha_true"], log["u_beta_true"]])),
     }
+    if commissioned is None:
+        return out
+    ts = case.inverter["ts"]
+    phase = np.column_stack([log["i_a"], log["i_b"], log["i_c"]])
+    cmd = PeriodVoltage(commissioned, ts, commanded=True)
+    u_cmd = np.column_stack([log["u_alpha"], log["u_beta"]])
+    out["commanded, commissioned"] = cmd.convert(u_cmd, log["v_dc"], i, phase)[::-1]
+    duty = PeriodVoltage(commissioned, ts, commanded=False)
+    d = np.column_stack([log["d_a"], log["d_b"], log["d_c"]])
+    out["duties, commissioned"] = duty.convert(d, log["v_dc"], i, phase)[::-1]
+    return out
+
+
+def _metrics(e: np.ndarray, ts: float) -> dict:
+    """θ rms, max (°), the share off by > LOST_DEG and the longest run > 90° off (ms)."""
+    far = np.abs(e) > LOCK_DEG
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], far.astype(np.int8), [0]])))
+    runs = edges[1::2] - edges[::2]
+    return {
+        "theta_rms": float(np.sqrt(np.mean(e**2))),
+        "theta_max": float(np.max(np.abs(e))),
+        "share_off": float(np.mean(np.abs(e) > LOST_DEG)),
+        "lock_ms": float(runs.max() * ts * 1e3) if runs.size else 0.0,
+    }
+
+
+def evaluate(
+    case: SwitchingCase,
+    configs: dict[str, EstimatorConfig],
+    backend: str = "auto",
+    commissioned: InverterParams | None = None,
+) -> dict:
+    """Every estimator on each voltage of :func:`_voltages`: θ rms, max, lost, lock."""
+    ts = case.inverter["ts"]
     k0 = round(CONVERGENCE_S / ts)
     out = {}
+    volts = _voltages(case, commissioned)
     for name, cfg in configs.items():
-        for kind, u in volts.items():
+        for kind, (i, u) in volts.items():
             th = _theta(_build(cfg, case.motor, ts, backend), i, u)
             e = np.degrees(wrap_angle_array(th - case.truth["theta_e"]))[k0:]
             e = np.where(np.isfinite(e), e, 180.0)
-            out[f"{name}, {kind}"] = {
-                "theta_rms": float(np.sqrt(np.mean(e**2))),
-                "theta_max": float(np.max(np.abs(e))),
-                "share_off": float(np.mean(np.abs(e) > LOST_DEG)),
-            }
+            out[f"{name}, {kind}"] = _metrics(e, ts)
     return out
 
 
@@ -351,6 +395,7 @@ def summarise(rows: Sequence[dict]) -> dict[str, dict]:
                 "median_theta_rms": float(np.median([v["theta_rms"] for v in vals])),
                 "max_theta_max": float(np.max([v["theta_max"] for v in vals])),
                 "lost": int(sum(v["share_off"] > LOST_SHARE for v in vals)),
+                "locks": int(sum(v["lock_ms"] > LOCK_MS for v in vals)),
             }
         out[nm] = res
     return out
@@ -399,7 +444,7 @@ def _case_row(job: tuple[int, bool, str]) -> dict:
     """One case's description and results (a process-pool task)."""
     seed, quick, backend = job
     case = switching_case(seed, quick)
-    res = evaluate(case, estimators(), backend)
+    res = evaluate(case, estimators(), backend, commission(case, quick))
     cfg = case.inverter
     return {
         "meta": case.meta,
@@ -417,8 +462,9 @@ def report_lines(result: dict) -> list[str]:
     """The summary table as text lines."""
     lines = [
         f"θ error after {CONVERGENCE_S:g} s (electrical °); lost: > {LOST_SHARE:.0%} of the "
-        f"samples off by > {LOST_DEG:g}°; fast: |speed reference| ≥ {FAST_RPM:g} rpm",
-        f"{'estimator, voltage':<22} {'median rms':>10} {'max':>8} {'lost':>9}  "
+        f"samples off by > {LOST_DEG:g}°; locks: > {LOCK_MS:g} ms in a row off by > "
+        f"{LOCK_DEG:g}°; fast: |speed reference| ≥ {FAST_RPM:g} rpm",
+        f"{'estimator, voltage':<34} {'median rms':>10} {'max':>8} {'lost':>9} {'locks':>5}  "
         f"{'fast: median rms':>16} {'lost':>9}",
     ]
     for nm, s in result["summary"].items():
@@ -427,8 +473,8 @@ def report_lines(result: dict) -> list[str]:
             f"{f['median_theta_rms']:>16.3f} {f['lost']:>4d} / {f['cases']:<3d}" if f else " " * 26
         )
         lines.append(
-            f"{nm:<22} {a['median_theta_rms']:>10.3f} {a['max_theta_max']:>8.1f} "
-            f"{a['lost']:>4d} / {a['cases']:<3d} {fast}"
+            f"{nm:<34} {a['median_theta_rms']:>10.3f} {a['max_theta_max']:>8.1f} "
+            f"{a['lost']:>4d} / {a['cases']:<3d} {a['locks']:>5d}  {fast}"
         )
     return lines
 
