@@ -30,6 +30,13 @@ except CompileError:
 pytestmark = pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
 
 
+@pytest.fixture(scope="module")
+def built(tmp_path_factory) -> dict[bool, CEstimator]:
+    """The double and the float package, each built strict and as a library."""
+    tmp = tmp_path_factory.mktemp("hfi")
+    return {f32: _load(tmp, f32) for f32 in (False, True)}
+
+
 def _load(tmp_path, float32: bool = False) -> CEstimator:
     gen = generate_hfi_c(IPM, 1e-4, tmp_path / f"hfi{int(float32)}", float32=float32)
     for flags in (STRICT, DEFAULT_CFLAGS):  # the strict build, then the library
@@ -40,7 +47,7 @@ def _load(tmp_path, float32: bool = False) -> CEstimator:
     return CEstimator(lib, "hfi", float32, gen.meta)
 
 
-def test_tracker_equals_python_at_standstill_under_load(tmp_path) -> None:
+def test_tracker_equals_python_at_standstill_under_load(built) -> None:
     r = simulate_salient(
         SalientCase(IPM, duration=0.1, speed_rpm=((0.0, 0.0),), load_nm=((0.0, 3.0),),
                     injection_v=20.0, theta0=0.7, seed=2)
@@ -50,18 +57,20 @@ def test_tracker_equals_python_at_standstill_under_load(tmp_path) -> None:
     u_prev = np.vstack([np.zeros((1, 2)), u[:-1]])
     py = HfiTracker(IPM, 1e-4)
     ref = np.array([py.step(i_ab[k], u_prev[k]) for k in range(len(i_ab))])
-    th, om, st = _load(tmp_path).run(i_ab, u_prev)
+    built[False].reset(0.0, 0.0)
+    th, om, st = built[False].run(i_ab, u_prev)
     assert np.array_equal(st, ref[:, 2].astype(int)) and st[0] == 1 and st[-1] == 0
     assert np.max(np.abs(th - ref[:, 0])) <= 1e-9 and np.max(np.abs(om - ref[:, 1])) <= 1e-6
     e = np.degrees(np.angle(np.exp(1j * (th - r["theta"]))))[r["t"] >= 0.05]
     assert np.sqrt(np.mean(e**2)) < 3.0  # it tracks (from 40° off)
-    thf = _load(tmp_path, float32=True).run(i_ab, u_prev)[0]
+    thf = built[True].run(i_ab, u_prev)[0]
     d = np.abs(np.angle(np.exp(1j * (thf - ref[:, 0]))))[r["t"] >= 0.05]
     assert d.max() < 1e-4, d.max()  # float: measured 8e-7 rad
 
 
-def test_injection_generator_and_feedback_equal_python(tmp_path) -> None:
-    est = _load(tmp_path)
+def test_injection_generator_and_feedback_equal_python(built) -> None:
+    est = built[False]
+    est.reset(0.0, 0.0)
     lib = ctypes.CDLL(str(est.library))
     real2 = ctypes.c_double * 2
     fb, inj = lib.hfi_feedback, lib.hfi_injection
