@@ -244,7 +244,7 @@ def test_estimate_command_on_a_salient_log(tmp_path, capsys) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["estimate", "-i", str(log), "-o", str(out), "--motor", motor, "--estimator", "ekf"])
     assert exc.value.code in (0, None) and out.exists()
-    # the estimate it writes tracks the rotor (0.07° rms measured after 0.1 s)
+    # the estimate it writes tracks the rotor (0.09° rms measured after 0.1 s, SALIENT_Q_DIAG)
     est = np.genfromtxt(out, delimiter=",", names=True)
     assert np.allclose(est["t"], r["t"])
     e = np.degrees(np.angle(np.exp(1j * (est["theta_hat"] - r["theta"]))))[r["t"] >= 0.1]

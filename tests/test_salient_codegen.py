@@ -132,6 +132,8 @@ def test_cli_codegen_salient_ekf(tmp_path, capsys) -> None:
     assert exc.value.code in (0, None)
     assert "active-flux EKF" in capsys.readouterr().out
     assert {"mhe.c", "mhe.h", "Makefile", "mhe_meta.json"} <= {p.name for p in out.iterdir()}
+    # --set makes every [ekf] field "given": the default section still means the active-flux Q
+    assert "Q = diag(0.3, 0.3, 5000.0, 1e-06)" in (out / "mhe.h").read_text()
     with pytest.raises(SystemExit) as exc:  # --raw: one line, exit 2, nothing written
         main(["codegen", "--motor", str(motor), "--out", str(tmp_path / "b"), "--set", "kind=ekf",
               "--raw"])  # fmt: skip

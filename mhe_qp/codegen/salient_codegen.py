@@ -23,8 +23,8 @@ def codegen_salient(
     Parameters
     ----------
     cfg : EstimatorConfig
-        ``kind = "ekf"`` with a salient motor; ``[ekf]`` gives Q, r, P₀
-        (:func:`mhe_qp.estimators.salient_factory.build_salient`'s rule), ``mhe.float32`` the
+        ``kind = "ekf"`` with a salient motor; ``[ekf]`` gives Q
+        (:func:`~mhe_qp.estimators.salient_factory.salient_q_diag`), r, P₀, ``mhe.float32`` the
         arithmetic, ``[limits]`` I_MAX and U_MAX, ``ts`` the sample time (s).
     out : Path
         Output directory.
@@ -46,8 +46,7 @@ def codegen_salient(
         For ``--raw``.
     """
     from mhe_qp.codegen.salient_ekf import SalientEkfOptions, generate_salient_c
-    from mhe_qp.estimators.ekf_salient import SALIENT_Q_DIAG
-    from mhe_qp.estimators.salient_factory import check_salient
+    from mhe_qp.estimators.salient_factory import check_salient, salient_q_diag
 
     check_salient(cfg, "c")
     if raw:
@@ -55,7 +54,7 @@ def codegen_salient(
             "--raw applies to the QP formulations (the active-flux EKF has no QP Function)"
         )
     e = cfg.ekf
-    q = e.q_diag if "q_diag" in e.model_fields_set else SALIENT_Q_DIAG
+    q = salient_q_diag(cfg)
     ts = cfg.resolved_ts(DEFAULT_TS)
     i_max, u_max = cfg.resolved_limits()
     gen = generate_salient_c(

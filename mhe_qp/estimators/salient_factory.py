@@ -13,11 +13,12 @@ from dataclasses import replace
 
 from mhe_qp.errors import SalientMotorError
 from mhe_qp.estimators.config import EstimatorConfig
+from mhe_qp.estimators.config_ekf import EkfConfig
 from mhe_qp.estimators.ekf_salient import SALIENT_Q_DIAG, EkfSalient
 from mhe_qp.estimators.multistart import MultiStart
 from mhe_qp.model.motor import MotorParams
 
-__all__ = ["build_salient", "check_salient", "motor_for", "salient_c"]
+__all__ = ["build_salient", "check_salient", "motor_for", "salient_c", "salient_q_diag"]
 
 
 def check_salient(config: EstimatorConfig, backend: str) -> None:
@@ -59,7 +60,8 @@ def build_salient(
     ----------
     config : EstimatorConfig
         ``kind = "ekf"`` with a salient ``[motor]``; ``[ekf]`` gives Q, R, P₀ (Q
-        :data:`~mhe_qp.estimators.ekf_salient.SALIENT_Q_DIAG` unless ``ekf.q_diag`` is given).
+        :data:`~mhe_qp.estimators.ekf_salient.SALIENT_Q_DIAG` unless ``ekf.q_diag`` is given,
+        :func:`salient_q_diag`).
     backend : str
         ``"python"`` (a :class:`~mhe_qp.estimators.multistart.MultiStart`) or ``"c"`` (the
         generated C of the same estimator, :func:`mhe_qp.codegen.salient_binding.
@@ -83,8 +85,7 @@ def build_salient(
             "set inverter_model.mode = 'off'"
         )
     e = config.ekf
-    # the [ekf] default q_diag is the surface EKF's; unless given, the active-flux one's
-    q = e.q_diag if "q_diag" in e.model_fields_set else SALIENT_Q_DIAG
+    q = salient_q_diag(config)
     if backend == "c":
         return salient_c(config, ts, q)
     # four starts 90° apart, the most consistent after 50 ms (a single start more than 90° off
@@ -137,3 +138,17 @@ def motor_for(config: EstimatorConfig, motor: MotorParams) -> MotorParams:
     except SalientMotorError:
         return replace(motor, L=0.5 * (motor.Ld + motor.Lq), L_d=None, L_q=None)
     return motor
+
+
+def salient_q_diag(config: EstimatorConfig) -> tuple[float, ...]:
+    """The active-flux EKF's Q: ``ekf.q_diag`` as given, else :data:`SALIENT_Q_DIAG`.
+
+    The ``[ekf]`` default is the surface EKF's Q. A configuration that went through a file or
+    ``--set`` carries every field of the section explicitly, so "not given" is: ``q_diag`` not
+    set, or the whole ``[ekf]`` section equal to its default (a section with any other field
+    changed keeps its ``q_diag`` as written).
+    """
+    e = config.ekf
+    if "q_diag" not in e.model_fields_set or e == EkfConfig():
+        return SALIENT_Q_DIAG
+    return tuple(float(v) for v in e.q_diag)
