@@ -2,6 +2,9 @@
 
 Precedence: the defaults (:mod:`mhe_qp.estimators.config`) < the estimator file (``--config``) < the
 named options (``--horizon``, ``--angle-output``, …) < ``--set TABLE.KEY=VALUE`` (any field).
+
+The named options are not listed here: each is a configuration field whose metadata names a
+flag (:func:`mhe_qp.estimators.config_base.meta`), collected by :func:`flags_of`.
 """
 
 from __future__ import annotations
