@@ -7,9 +7,9 @@ import sys
 
 import pytest
 import tomllib
+from _helpers import run_cli
 from pydantic import BaseModel, Field
 
-from mhe_qp.cli import main
 from mhe_qp.cli._config import ESTIMATOR_FLAGS, EstimatorFlags, field_help, flags_of
 from mhe_qp.estimators.config import EstimatorConfig
 from mhe_qp.estimators.config_base import meta
@@ -27,13 +27,6 @@ VALUES = {
     "--i-max": (["--i-max", "12.5"], 12.5),
     "--u-max": (["--u-max", "99"], 99.0),
 }
-
-
-def run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
 
 
 def test_every_flag_names_a_configuration_field():

@@ -4,16 +4,8 @@ import json
 
 import numpy as np
 import pytest
+from _helpers import run_cli as cli
 from mhe_qp.solvers_compare.harness import CompareConfig, run_compare
-
-from mhe_qp.cli import main
-
-
-def cli(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    out = capsys.readouterr()
-    return exc.value.code, out.out, out.err
 
 
 def test_small_sweep_json_and_plot(tmp_path, capsys):

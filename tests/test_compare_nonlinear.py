@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from _helpers import run_cli as cli
 from mhe_qp.solvers_compare.harness import (
     CompareConfig,
     compare_formulations,
@@ -12,18 +13,9 @@ from mhe_qp.solvers_compare.harness import (
 )
 
 import mhe_qp.estimators.speed_mhe as speed_mhe
-from mhe_qp.cli import main
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimators.config import NonlinearConfig
 from mhe_qp.solvers import SOLVERS, SolverSettings, solve
-
-
-def cli(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    out = capsys.readouterr()
-    return exc.value.code, out.out, out.err
-
 
 #: The 4-state random-walk model with the covariances the speed-state MHE had before ψ_f and
 #: T_L became its default (DAQP does not solve the default's QPs: weights up to 1/q_ψ = 1e11).

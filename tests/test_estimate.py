@@ -14,11 +14,12 @@ import os
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
+from _helpers import run_cli
 
-from mhe_qp.cli import main
 from mhe_qp.logio.fastcsv import load_fastcsv
 from mhe_qp.logio.logs import LogDataError, LogStream, format_fixed, write_estimate_rows
 from mhe_qp.logio.logsim import simulate_drive_log, write_log_csv
@@ -26,14 +27,6 @@ from mhe_qp.model.motor import MotorParams
 
 MOTOR = MotorParams()
 HEADER = "t,u_alpha,u_beta,i_alpha,i_beta\n"
-
-
-def run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    code = exc.value.code
-    cap = capsys.readouterr()
-    return (0 if code is None else int(code)), cap.out, cap.err
 
 
 def leftovers(folder) -> list[str]:
@@ -82,6 +75,20 @@ def _estimator_args(backend: str, formulation: str | None) -> list[str]:
     if backend == "ekf":
         return ["--estimator", "ekf"]
     return ["--backend", backend, *(["--formulation", formulation] if formulation else [])]
+
+
+def _spoil(path: Path, dest: Path, cells: dict[tuple[int, int], str]) -> Path:
+    """``path`` written to ``dest`` with the cell (data row, column) of each key set to its value.
+
+    Data row k is line k + 2 of the file (after the header); columns count from 0 (t).
+    """
+    lines = path.read_text().splitlines(keepends=True)
+    for (row, col), value in cells.items():
+        parts = lines[row + 1].split(",")
+        parts[col] = value
+        lines[row + 1] = ",".join(parts)
+    dest.write_text("".join(lines))
+    return dest
 
 
 @pytest.mark.parametrize(("backend", "formulation"), ESTIMATORS)
@@ -156,16 +163,8 @@ def test_columns_in_any_order_extra_columns_semicolons(tmp_path, capsys):
 
 def test_hold_keeps_last_estimate(log_1000, tmp_path, capsys):
     path, log = log_1000
-    lines = path.read_text().splitlines(keepends=True)
-    # data row k is lines[k + 1]; NaN current at row 1000, infinite voltage at row 2000
-    cells = lines[1001].split(",")
-    cells[3] = "nan"
-    lines[1001] = ",".join(cells)
-    cells = lines[2001].split(",")
-    cells[2] = "-inf"
-    lines[2001] = ",".join(cells)
-    bad = tmp_path / "bad.csv"
-    bad.write_text("".join(lines))
+    # NaN current at row 1000, infinite voltage at row 2000
+    bad = _spoil(path, tmp_path / "bad.csv", {(1000, 3): "nan", (2000, 2): "-inf"})
     out = tmp_path / "est.csv"
     code, _, err = run_cli(
         ["estimate", "-i", str(bad), "-o", str(out), "--on-bad-sample", "hold"], capsys
@@ -239,12 +238,7 @@ def test_hold_rows_after_the_refill_at_clean_level(
     args = _estimator_args(backend, formulation)
     if backend == "c":
         request.getfixturevalue("c_cache")
-    lines = path.read_text().splitlines(keepends=True)
-    cells = lines[2001].split(",")
-    cells[3] = "nan"
-    lines[2001] = ",".join(cells)
-    bad = tmp_path / "bad.csv"
-    bad.write_text("".join(lines))
+    bad = _spoil(path, tmp_path / "bad.csv", {(2000, 3): "nan"})
     errors = {}
     for name, src in (("clean", path), ("held", bad)):
         out = tmp_path / f"est_{name}.csv"
@@ -382,12 +376,7 @@ def test_bad_motor_toml(case, log_1000, tmp_path, capsys):
 def test_bad_sample_in_a_later_block_leaves_nothing(log_1000, tmp_path, capsys):
     """The error comes after rows were written: the temporary file must go too."""
     path, _log = log_1000
-    lines = path.read_text().splitlines(keepends=True)
-    cells = lines[2501].split(",")
-    cells[1] = "1.2.3"
-    lines[2501] = ",".join(cells)
-    bad = tmp_path / "late.csv"
-    bad.write_text("".join(lines))
+    bad = _spoil(path, tmp_path / "late.csv", {(2500, 1): "1.2.3"})
     out = tmp_path / "est.csv"
     code, _, err = run_cli(
         ["estimate", "-i", str(bad), "-o", str(out), "--block-bytes", "4096"], capsys
@@ -429,12 +418,7 @@ def test_bad_options(log_1000, tmp_path, capsys):
 @pytest.mark.parametrize("target", ["json missing folder", "json is a folder", "csv is a folder"])
 def test_outputs_checked_before_the_log_is_read(target, log_1000, tmp_path, capsys):
     """A bad output is reported before the log (whose line 2502 is bad) is processed."""
-    lines = log_1000[0].read_text().splitlines(keepends=True)
-    cells = lines[2501].split(",")
-    cells[1] = "1.2.3"
-    lines[2501] = ",".join(cells)
-    log = tmp_path / "late.csv"
-    log.write_text("".join(lines))
+    log = _spoil(log_1000[0], tmp_path / "late.csv", {(2500, 1): "1.2.3"})
     (tmp_path / "folder").mkdir()
     out, js = tmp_path / "est.csv", tmp_path / "est.json"
     if target == "json missing folder":

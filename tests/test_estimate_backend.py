@@ -3,17 +3,10 @@
 from __future__ import annotations
 
 import pytest
+from _helpers import run_cli
 
-from mhe_qp.cli import main
 from mhe_qp.logio.logsim import simulate_drive_log, write_log_csv
 from mhe_qp.model.motor import MotorParams
-
-
-def run_cli(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
 
 
 @pytest.fixture(scope="module")

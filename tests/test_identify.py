@@ -1,8 +1,8 @@
 """tune --identify: least-squares R, L, psi_f from sensored logs (two known motors, 1 %)."""
 
 import pytest
+from _helpers import run_cli
 
-from mhe_qp.cli import main
 from mhe_qp.estimators.config import EstimatorConfig
 from mhe_qp.logio.logsim import simulate_drive_log, write_log_csv
 from mhe_qp.model.motor import MotorParams
@@ -15,13 +15,6 @@ CASES = {
     "paper motor": MotorParams(),
     "bigger motor": MotorParams(R=0.6, L=8e-3, psi_f=0.25, pole_pairs=3, J=5e-4),
 }
-
-
-def run_cli(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
 
 
 @pytest.mark.parametrize("case", CASES)

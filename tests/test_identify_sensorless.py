@@ -4,8 +4,8 @@ import shutil
 
 import numpy as np
 import pytest
+from _helpers import run_cli
 
-from mhe_qp.cli import main
 from mhe_qp.drive.spinup import simulate_motor_plan
 from mhe_qp.drive.standstill import StandstillInverter
 from mhe_qp.logio.logsim import simulate_drive_log, write_log_csv
@@ -20,13 +20,6 @@ NOMINAL_TOML = "R = 1.9\nL = 3e-3\npsi_f = 0.1\npole_pairs = 3\nJ = 2e-4\nrated_
 HAVE_CC = shutil.which("cc") is not None
 #: Stated tolerances (mhe_qp/docs/tuning.md).
 TOL = {"R": 0.03, "L": 0.03, "psi_f": 0.03}
-
-
-def run_cli(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
 
 
 def _write_log(path, log, names=("t", "i_a", "i_b", "i_c", "d_a", "d_b", "d_c", "v_dc")):

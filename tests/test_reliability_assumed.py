@@ -17,8 +17,7 @@ import sys
 
 import numpy as np
 import pytest
-
-from mhe_qp.cli import main
+from _helpers import run_cli
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -27,13 +26,6 @@ else:  # pragma: no cover
 
 MOTOR = "R = 2.1\nL = 0.0031\npsi_f = 0.11\npole_pairs = 4\n"
 WARNING = "the paper's built-in motor is used"
-
-
-def run_cli(argv, capsys) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exc:
-        main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
 
 
 @pytest.fixture

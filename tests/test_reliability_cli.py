@@ -14,23 +14,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-
-from mhe_qp.cli import main
-
-
-def run_cli(argv, capsys) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
-
-
-def one_line_error(code: int, err: str) -> str:
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("mhe-qp: error: "), err
-    assert "╭" not in err and "Usage:" not in err
-    return lines[0]
+from _helpers import one_line_error, run_cli
 
 
 @pytest.mark.parametrize(

@@ -11,26 +11,18 @@ import sys
 
 import numpy as np
 import pytest
+from _helpers import one_line_error as _one_line_error
+from _helpers import run_cli
 
-from mhe_qp.cli import main
 from mhe_qp.logio.logsim import simulate_drive_log
 from mhe_qp.model.motor import MotorParams
 
-COLS = ["t", "u_alpha", "u_beta", "i_alpha", "i_beta", "theta_e", "omega_e"]
-
-
-def run_cli(argv, capsys) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
-
 
 def one_line_error(code: int, err: str) -> str:
-    assert code == 2, err
-    lines = [x for x in err.strip().splitlines() if not x.startswith("mhe-qp: warning")]
-    assert len(lines) == 1 and lines[0].startswith("mhe-qp: error: "), err
-    return lines[0]
+    return _one_line_error(code, err, warnings=True)
+
+
+COLS = ["t", "u_alpha", "u_beta", "i_alpha", "i_beta", "theta_e", "omega_e"]
 
 
 @pytest.fixture(scope="module")

@@ -15,28 +15,14 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from mhe_qp.cli import main
+from _helpers import run_cli, tiny_scenario
 
 # the marker and lock names of mhe_qp.logio.outputs (literal: the CLI cases run on any tree)
 MARKER, LOCK = ".mhe-qp-owner.json", ".mhe-qp-lock"
 
 MOTOR = "R = 2.1\nL = 0.0031\npsi_f = 0.11\npole_pairs = 4\n"
 ESTIMATOR = 'kind = "ekf"\n'
-SCENARIO = """\
-name = "tiny"
-[drive]
-duration = 0.05
-speed_profile = [[0.0, 500.0]]
-startup = "none"
-[run]
-closing = "true"
-[metrics]
-window = [0.02, 0.05]
-[[estimators]]
-name = "ekf"
-kind = "ekf"
-"""
+SCENARIO = tiny_scenario('name = "ekf"\nkind = "ekf"\n')
 SWEEP = """\
 mode = "grid"
 seed = 3
@@ -47,13 +33,6 @@ speed_rpm = [500.0, 1000.0]
 name = "EKF"
 kind = "ekf"
 """
-
-
-def run_cli(argv, capsys) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exc:
-        main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
 
 
 def refused(code: int, err: str, *fragments: str) -> str:

@@ -10,8 +10,8 @@ import tracemalloc
 
 import numpy as np
 import pytest
+from _helpers import one_line_error, run_cli
 
-from mhe_qp.cli import main
 from mhe_qp.errors import MotorFileError
 from mhe_qp.logio.logs import LogDataError, LogStream
 from mhe_qp.logio.logsim import simulate_drive_log, write_log_csv
@@ -19,21 +19,6 @@ from mhe_qp.model import bounds
 from mhe_qp.model.motor import MotorParams
 
 HEADER = "t,u_alpha,u_beta,i_alpha,i_beta\n"
-
-
-def run_cli(argv, capsys) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
-
-
-def one_line_error(code: int, err: str) -> str:
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("mhe-qp: error: "), err
-    assert "Traceback" not in err
-    return lines[0]
 
 
 @pytest.fixture(scope="module")

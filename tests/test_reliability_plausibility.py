@@ -12,20 +12,13 @@ import json
 
 import numpy as np
 import pytest
+from _helpers import run_cli
 
-from mhe_qp.cli import main
 from mhe_qp.logio.logsim import simulate_drive_log
 from mhe_qp.model.motor import MotorParams
 
 MOTOR_TOML = "R = 1.9\nL = 0.003\npsi_f = 0.1\npole_pairs = 4\n"
 COLS = ["t", "u_alpha", "u_beta", "i_alpha", "i_beta", "theta_e", "omega_e"]
-
-
-def run_cli(argv, capsys) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
 
 
 @pytest.fixture(scope="module")

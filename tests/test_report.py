@@ -6,17 +6,10 @@ import shutil
 import subprocess
 
 import pytest
+from _helpers import run_cli
 
-from mhe_qp.cli import main
 from mhe_qp.report import ReportError, build_report, load_inputs, render_report
 from mhe_qp.studies.sweep import _write_rows
-
-
-def run_cli(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
 
 
 def _combo(form, solver, n, median, correct=True, rate=1.0, dev=1e-12, note=""):

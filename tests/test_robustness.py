@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from _helpers import spec_refusal
 
 from mhe_qp.cli import main
 from mhe_qp.studies.robustness import (
@@ -132,11 +133,8 @@ def test_draws_come_from_the_seed_and_stay_in_their_ranges():
     ],
 )
 def test_bad_specs_are_one_line_naming_the_field(tmp_path, text, message):
-    p = tmp_path / "s.toml"
-    p.write_text(text)
-    with pytest.raises(RobustnessError) as exc:
-        load_spec(p)
-    assert message in str(exc.value) and "\n" not in str(exc.value), str(exc.value)
+    msg = spec_refusal(tmp_path, load_spec, text, RobustnessError)
+    assert message in msg, msg
 
 
 def _trace(e_deg: np.ndarray, status=None, sigma_deg=None, ts=1e-4):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from _helpers import tiny_scenario
 from mhe_qp.scenarios.runner import (
     available_scenarios,
     build_estimator,
@@ -17,24 +18,9 @@ from mhe_qp.cli import main
 from mhe_qp.errors import InvalidParameterError, ScenarioError
 from mhe_qp.estimators.config import EstimatorConfig
 
-GOOD = """
-name = "tiny"
-[drive]
-duration = 0.05
-speed_profile = [[0.0, 500.0]]
-startup = "none"
-[run]
-closing = "true"
-[metrics]
-window = [0.02, 0.05]
-[[estimators]]
-name = "mhe"
-kind = "mhe"
-mhe.horizon = 2
-[[estimators]]
-name = "ekf"
-kind = "ekf"
-"""
+GOOD = tiny_scenario(
+    'name = "mhe"\nkind = "mhe"\nmhe.horizon = 2\n', 'name = "ekf"\nkind = "ekf"\n'
+)
 
 
 def test_every_paper_scenario_parses():

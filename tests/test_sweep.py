@@ -3,8 +3,8 @@
 import json
 
 import pytest
+from _helpers import run_cli, spec_refusal
 
-from mhe_qp.cli import main
 from mhe_qp.studies.sweep import (
     SweepError,
     load_spec,
@@ -29,13 +29,6 @@ seed = [1, 2]
 name = "EKF"
 kind = "ekf"
 """
-
-
-def run_cli(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
 
 
 @pytest.fixture
@@ -127,11 +120,8 @@ def test_summary_per_estimator():
     ],
 )
 def test_bad_specs_are_one_line(tmp_path, text, message):
-    p = tmp_path / "s.toml"
-    p.write_text(text)
-    with pytest.raises(SweepError) as exc:
-        load_spec(p)
-    assert message in str(exc.value) and "\n" not in str(exc.value)
+    msg = spec_refusal(tmp_path, load_spec, text, SweepError)
+    assert message in msg, msg
 
 
 def test_cli_sweep_summary_plots_and_errors(tiny, tmp_path, capsys):

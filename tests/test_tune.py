@@ -4,20 +4,13 @@ import math
 
 import numpy as np
 import pytest
+from _helpers import run_cli
 
-from mhe_qp.cli import main
 from mhe_qp.estimators.config import EstimatorConfig, apply_overrides
 from mhe_qp.logio.logsim import simulate_drive_log, write_log_csv
 from mhe_qp.logio.readers import read_log
 from mhe_qp.model.motor import MotorParams
 from mhe_qp.studies.tune import FAILED_VALUE, Objective, evaluate, run_metrics, search_space, tune
-
-
-def run_cli(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    cap = capsys.readouterr()
-    return int(exc.value.code or 0), cap.out, cap.err
 
 
 @pytest.fixture(scope="module")
