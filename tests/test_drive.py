@@ -158,19 +158,22 @@ def test_ekf_rejects_bad_input_and_keeps_state():
 
 
 # ------------------------------------------------------------------ the paper's claims
+#: 170 rpm under 0.2 N·m with the two-vector FCS-MPC, 0.8 s (the paper's Fig. 8).
+DRIVE_170 = DriveConfig(
+    duration=0.8,
+    speed_profile=((0.0, 170.0),),
+    load_profile=((0.0, 0.2),),
+    current_controller="mpc",
+    startup="none",
+    noise_std=0.02,
+    adc_lsb=0.005,
+)
+
+
 @pytest.fixture(scope="module")
 def run_170():
     """170 rpm, FCS-MPC (two-vector), true angle closing, MHE N = 2 and the EKF in shadow."""
-    cfg = DriveConfig(
-        duration=0.8,
-        speed_profile=((0.0, 170.0),),
-        load_profile=((0.0, 0.2),),
-        current_controller="mpc",
-        startup="none",
-        noise_std=0.02,
-        adc_lsb=0.005,
-    )
-    return simulate_drive(cfg, {"mhe": mhe(2), "ekf": Ekf()}, "true")
+    return simulate_drive(DRIVE_170, {"mhe": mhe(2), "ekf": Ekf()}, "true")
 
 
 @pytest.fixture(scope="module")
@@ -181,18 +184,9 @@ def run_170_speed_mhe():
     from mhe_qp.estimators.config import EstimatorConfig
     from mhe_qp.estimators.factory import build_estimator
 
-    cfg = DriveConfig(
-        duration=0.8,
-        speed_profile=((0.0, 170.0),),
-        load_profile=((0.0, 0.2),),
-        current_controller="mpc",
-        startup="none",
-        noise_std=0.02,
-        adc_lsb=0.005,
-    )
     mh = build_estimator(EstimatorConfig())
     ekf = Ekf(q_diag=(3e-4, 3e-4, 5.0, 1e-8))  # P₀: its default, the MHE's
-    return simulate_drive(cfg, {"mhe": mh, "ekf": ekf}, "mhe")
+    return simulate_drive(DRIVE_170, {"mhe": mh, "ekf": ekf}, "mhe")
 
 
 @pytest.mark.xfail(

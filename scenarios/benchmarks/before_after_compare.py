@@ -51,7 +51,7 @@ def battery(before: Path, after: Path) -> list[str]:
     if set(bc) != set(ac):
         lines.append(f"cases only before: {sorted(set(bc) - set(ac))}; only after: "
                      f"{sorted(set(ac) - set(bc))}")  # fmt: skip
-    same, changed = 0, []
+    same, changed, best = 0, [], []
     for name in (n for n in bc if n in ac):
         eb, ea = bc[name]["estimators"], ac[name]["estimators"]
         for est in (e for e in eb if e in ea):
@@ -64,9 +64,9 @@ def battery(before: Path, after: Path) -> list[str]:
                 else:
                     changed.append(f"  {name} | {est} | {k}: {_num(x)} → {_num(y)}")
         if bc[name]["best"] != ac[name]["best"]:
-            changed.append(f"  {name} | best: {bc[name]['best']} → {ac[name]['best']}")
+            best.append(f"  {name} | best: {bc[name]['best']} → {ac[name]['best']}")
     lines.append(f"figures (case × estimator × metric): {same} identical, {len(changed)} changed")
-    lines += changed
+    lines += changed + best
     bv, av = {v["target"]: v for v in b["verdict"]}, {v["target"]: v for v in a["verdict"]}
     for t in (t for t in bv if t in av and bv[t] != av[t]):
         lines.append(f"  target {t!r}: {bv[t]['value']} (met {bv[t]['met']}) → "

@@ -283,9 +283,10 @@ PAGES: tuple[Page, ...] = (
     Page(
         "before-after",
         "Before and after the reorganisation: the same commands on two commits",
-        "The flat layout (commit 8a8f3ce) and this commit, each checked out in a git worktree and "
-        "installed in a virtual environment of its own that reads the same installed "
-        "dependencies, so a difference comes from the code. On both: the estimator battery "
+        "The flat layout (commit 8a8f3ce) and the checkout's HEAD when the page starts (both "
+        "named in the output), each checked out in a git worktree and installed in a virtual "
+        "environment of its own that reads the same installed dependencies, so a difference "
+        "comes from the code. On both: the estimator battery "
         "(`study estimators --quick --seeds 1`: every case × estimator × metric), the quality "
         "targets of `quality_estimate`, `estimate` on the sample log (θ rms and max, speed rms "
         "against its truth, θ̂ and ω̂ row by row, the rows with status 0, which now means "
