@@ -11,21 +11,10 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from mhe_qp.cli._lists import int_list
 from mhe_qp.errors import InvalidParameterError
 
 __all__ = ["bench_c", "make_table", "register", "write_json_atomic"]
-
-
-def _ints(spec: str, what: str) -> list[int]:
-    try:
-        out = [int(s) for s in spec.split(",") if s.strip()]
-    except ValueError:
-        raise InvalidParameterError(
-            f"{what} must be comma-separated integers, got {spec!r}"
-        ) from None
-    if not out:
-        raise InvalidParameterError(f"{what} is empty")
-    return out
 
 
 def _fmt(v: float | None, spec: str = ",.0f") -> str:
@@ -160,7 +149,7 @@ def _bench_target(builder, names, horizons, target, steps, rpm, keep, log):
     return run_target_bench(
         builder,
         names,
-        _ints(horizons, "--horizons"),
+        int_list(horizons, "--horizons"),
         target=target,
         steps=steps,
         rpm=rpm,
@@ -254,7 +243,7 @@ def bench_c(
         return
 
     cfg = BenchConfig(
-        horizons=tuple(_ints(horizons, "--horizons")),
+        horizons=tuple(int_list(horizons, "--horizons")),
         formulations=tuple(names),
         reals=tuple(s.strip() for s in reals.split(",") if s.strip()),
         calls=calls,

@@ -19,22 +19,11 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from mhe_qp.cli._lists import int_list
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.logio.atomic import check_output
 
 __all__ = ["compare", "register"]
-
-
-def _parse_horizons(spec: str) -> list[int]:
-    try:
-        values = [int(s) for s in spec.split(",") if s.strip()]
-    except ValueError:
-        raise InvalidParameterError(
-            f"--horizons must be comma-separated integers, got {spec!r}"
-        ) from None
-    if not values:
-        raise InvalidParameterError("--horizons is empty")
-    return values
 
 
 def _list_solvers(console: Console) -> None:
@@ -164,7 +153,7 @@ def compare(
     weights = _config_weights(est) if config_path is not None else {}
     rpm_used = 0.5 * est.motor.rated_rpm if rpm is None else rpm
     config = CompareConfig(
-        horizons=_parse_horizons(horizons),
+        horizons=int_list(horizons, "--horizons"),
         solvers=parse_names(solvers, available_solvers(), "solver"),
         formulations=parse_names(formulations, compare_formulations(), "formulation"),
         windows=windows,

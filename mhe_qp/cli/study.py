@@ -24,22 +24,22 @@ from mhe_qp.errors import InvalidParameterError
 __all__ = ["register"]
 
 
-def _ints(text: str) -> list[int]:
+def _numbers(text: str, kind: type, noun: str) -> list:
+    """``"1,2,5"`` → a list of ``kind``; the refusal names the ``noun`` it expected."""
     try:
-        return [int(v) for v in text.split(",") if v.strip()]
+        return [kind(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise InvalidParameterError(
-            f"expected a comma-separated list of integers, got {text!r}"
+            f"expected a comma-separated list of {noun}, got {text!r}"
         ) from None
+
+
+def _ints(text: str) -> list[int]:
+    return _numbers(text, int, "integers")
 
 
 def _floats(text: str) -> list[float]:
-    try:
-        return [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise InvalidParameterError(
-            f"expected a comma-separated list of numbers, got {text!r}"
-        ) from None
+    return _numbers(text, float, "numbers")
 
 
 _FORCE = typer.Option(
