@@ -1,12 +1,13 @@
 """The battery's picture: one small panel per case, every estimator's θ error on one scale.
 
 Each panel is one case of the battery. Its rows are the estimators, in the same order in every
-panel and coloured by family (EKF, φ-form MHE of the paper, speed-state MHE, peer observers, the
-files added with ``--config``). A bar is the θ rms after the first 0.1 s and a tick the θ max,
-in electrical degrees on a log scale shared by every panel (0.001° to 180°: the bound, a sub-0.1°
-estimate and a lost angle on one axis). A star marks the case's best estimator (the one its
-table prints in bold); the dashed line is the case's Cramér–Rao bound on θ rms; the shaded band
-is θ max ≥ :data:`~mhe_qp.scenarios.battery_report.LOCK_UP_DEG`, a lost angle.
+panel and coloured by family (EKF, φ-form MHE of the paper, speed-state MHE, peer observers; an
+estimator file added with ``--config`` takes its configuration's family). A bar is the θ rms
+after the first 0.1 s and a tick the θ max, in electrical degrees on a log scale shared by every
+panel (0.001° to 180°: the bound, a sub-0.1° estimate and a lost angle on one axis). A star
+marks the case's best estimator (the one its table prints in bold); the dashed line is the
+case's Cramér–Rao bound on θ rms; the shaded band is θ max ≥
+:data:`~mhe_qp.scenarios.battery_report.LOCK_UP_DEG`, a lost angle.
 """
 
 from __future__ import annotations
@@ -22,8 +23,9 @@ FAMILIES: dict[str, str] = {
     "φ-form MHE (paper)": "#ff7f0e",
     "speed-state MHE": "#2ca02c",
     "peer observer": "#7f7f7f",
-    "added (--config)": "#9467bd",
+    "other": "#9467bd",
 }
+_PHI, _SPEED = "φ-form MHE (paper)", "speed-state MHE"
 
 #: The shared θ axis (electrical degrees).
 _X_LIM = (0.001, 180.0)
@@ -35,17 +37,20 @@ def family(name: str, result: dict) -> str:
     """The family of estimator ``name`` in a battery ``result`` (a key of :data:`FAMILIES`).
 
     The peers are the observers of other authors; the estimators the battery defines are named
-    after their family; an estimator file added with ``--config`` is its own family.
+    after their family; any other (a file added with ``--config``, the salient set's) is of the
+    family its configuration in ``result["configs"]`` describes, else ``other``.
     """
     if name in result.get("peers", {}):
         return "peer observer"
-    if name.startswith("EKF"):
+    for prefix, fam in (("EKF", "EKF"), ("paper MHE", _PHI), ("speed MHE", _SPEED)):
+        if name.startswith(prefix):
+            return fam
+    cfg = result.get("configs", {}).get(name)
+    if not isinstance(cfg, dict):
+        return "other"
+    if cfg.get("kind") == "ekf":
         return "EKF"
-    if name.startswith("paper MHE"):
-        return "φ-form MHE (paper)"
-    if name.startswith("speed MHE"):
-        return "speed-state MHE"
-    return "added (--config)"
+    return _SPEED if (cfg.get("mhe") or {}).get("formulation") == "nonlinear" else _PHI
 
 
 def _value(m: dict | None, key: str) -> float:

@@ -14,16 +14,21 @@ _NAMES = [
     "speed MHE N=2 (default)",
     "flux observer (Hinkkanen 2018)",
     "mine",
+    "my file",
 ]
 #: case → θ rms per estimator (electrical °), its best, the bound.
 _CASES = {
-    "170 rpm": ([0.04, 0.09, 0.03, 9.1, 0.05], "speed MHE N=2 (default)", 0.002),
+    "170 rpm": ([0.04, 0.09, 0.03, 9.1, 0.05, 0.6], "speed MHE N=2 (default)", 0.002),
     "dead time 2 µs, 300 rpm": (
-        [18.5, 0.47, 3.4, 40.4, math.nan],
+        [18.5, 0.47, 3.4, 40.4, math.nan, 0.5],
         "paper MHE N=2, PLL angle",
         None,
     ),
-    "70 rpm, rotor 143° off": ([30.1, 0.24, 0.06, 30.3, 0.07], "speed MHE N=2 (default)", 0.03),
+    "70 rpm, rotor 143° off": (
+        [30.1, 0.24, 0.06, 30.3, 0.07, 7.0],
+        "speed MHE N=2 (default)",
+        0.03,
+    ),
 }
 
 
@@ -44,7 +49,14 @@ def _result() -> dict:
             }
         )
     peers = {"flux observer (Hinkkanen 2018)": "mhe_qp.estimators.peers.FluxObserver"}
-    return {"estimators": _NAMES, "cases": cases, "peers": peers, "seeds": [1, 2]}
+    configs = {"my file": {"kind": "mhe", "mhe": {"formulation": "condensed"}}}
+    return {
+        "estimators": _NAMES,
+        "cases": cases,
+        "peers": peers,
+        "configs": configs,
+        "seeds": [1, 2],
+    }
 
 
 def test_families_of_the_battery_estimators():
@@ -55,8 +67,13 @@ def test_families_of_the_battery_estimators():
         "φ-form MHE (paper)",
         "speed-state MHE",
         "peer observer",
-        "added (--config)",
+        "other",
+        "φ-form MHE (paper)",
     ]
+    res["configs"]["my file"] = {"kind": "ekf"}
+    assert family("my file", res) == "EKF"
+    res["configs"]["my file"] = {"kind": "mhe", "mhe": {"formulation": "nonlinear"}}
+    assert family("my file", res) == "speed-state MHE"
     assert len(set(FAMILIES.values())) == len(FAMILIES)  # one colour per family
 
 
