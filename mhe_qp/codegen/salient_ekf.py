@@ -90,7 +90,7 @@ class SalientEkfOptions:
         q_diag: Sequence[float] = SALIENT_Q_DIAG,
         r_var: float = 0.01,
         p0_diag: Sequence[float] = (0.1, 0.1, 200.0, 10.0),
-        substeps: int = 2,
+        substeps: int = 1,
         n_starts: int = 4,
         samples: int | None = None,
         skip: int | None = None,

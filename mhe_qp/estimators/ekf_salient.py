@@ -59,7 +59,10 @@ class EkfSalient:
     p0_diag : sequence of 4 floats
         Initial covariance.
     substeps : int
-        RK4 sub-steps per period (>= 1).
+        RK4 sub-steps per period (>= 1). One: at 10 kHz the step's error is far below the
+        current noise (ω T_s ≤ 0.1 rad at rated speed; 2 sub-steps move θ̂ by at most 4e-6° on
+        the log of ``scenarios/benchmarks/salient_codegen.py``) and it costs 37 % fewer
+        instructions in the generated C than 2.
     i_max, u_max : float, optional
         Largest plausible |i_α|, |i_β| (A) and |u_α|, |u_β| (V); a sample beyond them is
         refused like a NaN. Default :func:`mhe_qp.model.bounds.plausible_limits` of ``motor``.
@@ -79,7 +82,7 @@ class EkfSalient:
         q_diag: Sequence[float] = SALIENT_Q_DIAG,
         r_var: float = 0.01,
         p0_diag: Sequence[float] = (0.1, 0.1, 200.0, 10.0),
-        substeps: int = 2,
+        substeps: int = 1,
         i_max: float | None = None,
         u_max: float | None = None,
     ) -> None:
