@@ -25,20 +25,22 @@ from mhe_qp.model.inverter import InverterParams
 from mhe_qp.model.motor import MotorParams
 from mhe_qp.studies.commissioning import fit_standstill, make_plan
 
+
+def _mosfet(name: str, motor: MotorParams, device: tuple, vdc: float, dead: float, i_max: float):
+    """A case on a MOSFET stage: ``device`` is (r_on Ω, v_f V, c_node F, clock Hz).
+
+    Its true V_err is the dead time's average, dead·(V_dc + v_f)/T_s (V, T_s = 100 µs).
+    """
+    r_on, v_f, c_node, clock_hz = device
+    params = SwitchingParams(device="mosfet", r_on=r_on, v_f=v_f, c_node=c_node, clock_hz=clock_hz)
+    stage = SwitchingStage(params, vdc, dead)
+    nominal = InverterParams(device="mosfet", r_on=r_on)
+    return (name, motor, stage, nominal, dead * (vdc + v_f) / 1e-4, i_max)
+
+
 #: (name, motor, true stage, nominal inverter file, true V_err, largest current A)
 CASES = [
-    (
-        "mosfet 48 V, 1 µs",
-        MotorParams(),
-        SwitchingStage(
-            SwitchingParams(device="mosfet", r_on=0.05, v_f=0.8, c_node=1e-9, clock_hz=0.0),
-            48.0,
-            1e-6,
-        ),
-        InverterParams(device="mosfet", r_on=0.05),
-        1e-6 * (48.0 + 0.8) / 1e-4,
-        4.0,
-    ),
+    _mosfet("mosfet 48 V, 1 µs", MotorParams(), (0.05, 0.8, 1e-9, 0.0), 48.0, 1e-6, 4.0),
     (
         "igbt 300 V, 2 µs",
         MotorParams(R=0.8, L=4e-3),
@@ -53,16 +55,12 @@ CASES = [
         2e-6 * (300.0 + 0.8) / 1e-4 + 0.9,
         8.0,
     ),
-    (
+    _mosfet(
         "mosfet 24 V, 0.5 µs",
         MotorParams(R=0.3, L=5e-4, psi_f=0.01),
-        SwitchingStage(
-            SwitchingParams(device="mosfet", r_on=0.01, v_f=0.7, c_node=0.5e-9, clock_hz=1e8),
-            24.0,
-            0.5e-6,
-        ),
-        InverterParams(device="mosfet", r_on=0.01),
-        0.5e-6 * (24.0 + 0.7) / 1e-4,
+        (0.01, 0.7, 0.5e-9, 1e8),
+        24.0,
+        0.5e-6,
         10.0,
     ),
     (
