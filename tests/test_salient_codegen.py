@@ -12,10 +12,13 @@ import pytest
 from mhe_qp.cli import main
 from mhe_qp.codegen.binding import find_compiler
 from mhe_qp.codegen.errors import CompileError
-from mhe_qp.codegen.salient_ekf import generate_salient_c
+from mhe_qp.codegen.salient_binding import make_salient_c_estimator
+from mhe_qp.codegen.salient_ekf import SalientEkfOptions, generate_salient_c
 from mhe_qp.drive.salient_drive import SalientCase, simulate_salient
 from mhe_qp.estimators.config import EstimatorConfig
+from mhe_qp.estimators.ekf_salient import EkfSalient
 from mhe_qp.estimators.factory import build_estimator
+from mhe_qp.estimators.multistart import MultiStart
 from mhe_qp.model.motor import MotorParams
 
 IPM = MotorParams(
@@ -82,13 +85,27 @@ def test_double_equals_python_sample_by_sample(log) -> None:
 
 
 @needs_cc
+def test_forward_differences_variant_equals_python(log) -> None:
+    """``jacobian = "difference"`` (the other branch of the template): equal too, and close."""
+    i_ab, u_prev, _ = log
+    py = MultiStart(lambda: EkfSalient(IPM, 1e-4, jacobian="difference"), samples=500, skip=100)
+    py.reset(0.0, 0.0)
+    ref = np.array([py.step(i_ab[k], u_prev[k])[0] for k in range(len(i_ab))])
+    opts = SalientEkfOptions(jacobian="difference")
+    th = make_salient_c_estimator(IPM, 1e-4, options=opts).run(i_ab, u_prev)[0]
+    assert np.max(np.abs(np.angle(np.exp(1j * (th - ref))))) <= 1e-9
+    exact = _python(i_ab, u_prev)[:, 0]  # the default, exact Jacobian
+    assert np.max(np.abs(np.angle(np.exp(1j * (exact - ref))))[600:]) < 1e-7  # 1.3e-9 rad
+
+
+@needs_cc
 def test_float_within_its_bound_after_convergence(log) -> None:
     """The float build: within 1e-4 rad (0.006°) of the Python once the start is chosen."""
     i_ab, u_prev, _ = log
     py = _python(i_ab, u_prev)
     th, _, st, _, _ = _c(i_ab, u_prev, float32=True)
     d = np.abs(np.angle(np.exp(1j * (th - py[:, 0]))))[600:]
-    assert d.max() < 1e-4, d.max()  # measured 2e-5 rad
+    assert d.max() < 1e-4, d.max()  # measured 6e-7 rad
     assert np.array_equal(st, py[:, 2].astype(int))
 
 
@@ -110,9 +127,11 @@ def test_refused_samples_leave_the_state_untouched(log) -> None:
 
 
 @needs_cc
+@pytest.mark.parametrize("jacobian", ["forward", "difference"])
 @pytest.mark.parametrize("float32", [False, True])
-def test_package_builds_strict_c99_libm_only(tmp_path, float32: bool) -> None:
-    gen = generate_salient_c(IPM, 1e-4, tmp_path / "pkg", float32=float32)
+def test_package_builds_strict_c99_libm_only(tmp_path, float32: bool, jacobian: str) -> None:
+    opts = SalientEkfOptions(jacobian=jacobian)
+    gen = generate_salient_c(IPM, 1e-4, tmp_path / "pkg", float32=float32, options=opts)
     src = (gen.out_dir / "mhe.c").read_text() + (gen.out_dir / "mhe.h").read_text()
     assert set(re.findall(r"#include <([^>]+)>", src)) == {"math.h", "stddef.h"}
     assert "malloc(" not in src

@@ -7,18 +7,18 @@ What is generated, from a :class:`~mhe_qp.model.motor.MotorParams` and the EKF's
 
 ``<prefix>.h/.c``
     The EKF written out (templates ``salient_ekf.h.j2``, ``salient_ekf.c.j2``) in the order of
-    the Python's operations: the RK4 step of the active-flux model, its forward-difference
-    Jacobian (the current columns reuse the nominal angles' cos and sin: the angle does not
-    depend on the currents), the update, the starts and the choice among them. The API is
+    the Python's operations: the RK4 step of the active-flux model, its Jacobian (exact, in
+    forward mode, or by forward differences, whose current columns reuse the nominal angles'
+    cos and sin: the angle does not depend on the currents), the update, the starts and the
+    choice among them. The API is
     :mod:`mhe_qp.codegen.abi`'s plus ``<prefix>_trust`` and ``<prefix>_run_trust``, so
     :class:`mhe_qp.codegen.binding.CEstimator` loads it as it loads the other packages.
 ``Makefile``, ``README.md``, ``<prefix>_meta.json``
 
-No CasADi, no malloc, libm only. The float build takes a forward-difference step of
-√ε_float relative (the double's 1e-6 is below float resolution) and divides by the step the
-float state actually took; the double build computes the model and its Jacobian as the
-Python does (glibc's libm on both sides), its estimate then differs from the Python's only by
-the order of the 4×4 products.
+No CasADi, no malloc, libm only. The double build computes the model, its Jacobian and the
+update as the Python does (glibc's libm on both sides): the estimates are equal bit for bit.
+With forward differences the float build takes a step of √ε_float relative (the double's 1e-6
+is below float resolution) and divides by the step the float state actually took.
 """
 
 from __future__ import annotations
@@ -77,11 +77,14 @@ class SalientEkfOptions:
     samples, skip : int
         The choice after ``samples`` samples, the first ``skip`` left out of the sums; None:
         the factory's, 50 ms and 10 ms of samples.
+    jacobian : {"difference", "forward"}
+        As :class:`~mhe_qp.estimators.ekf_salient.EkfSalient`.
 
     Raises
     ------
     InvalidParameterError
-        On covariances that are not positive, substeps < 1, n_starts < 2 or skip >= samples.
+        On covariances that are not positive, substeps < 1, n_starts < 2, skip >= samples or
+        an unknown ``jacobian``.
     """
 
     def __init__(
@@ -94,6 +97,7 @@ class SalientEkfOptions:
         n_starts: int = 4,
         samples: int | None = None,
         skip: int | None = None,
+        jacobian: str = "forward",
     ) -> None:
         for name, v in (("q_diag", q_diag), ("p0_diag", p0_diag)):
             if len(v) != 4 or not all(math.isfinite(x) and x > 0 for x in v):
@@ -107,6 +111,11 @@ class SalientEkfOptions:
         self.p0_diag = tuple(float(x) for x in p0_diag)
         self.r_var, self.substeps, self.n_starts = float(r_var), int(substeps), int(n_starts)
         self.samples, self.skip = samples, skip
+        if jacobian not in ("difference", "forward"):
+            raise InvalidParameterError(
+                f"jacobian must be 'difference' or 'forward', got {jacobian!r}"
+            )
+        self.jacobian = jacobian
 
     def choice(self, ts: float) -> tuple[int, int]:
         """(samples, skip) at the sample time ``ts`` (s), as the factory sets them."""
@@ -129,6 +138,7 @@ class SalientEkfOptions:
             "n_starts": self.n_starts,
             "samples": samples,
             "skip": skip,
+            "jacobian": self.jacobian,
         }
 
 
@@ -194,6 +204,12 @@ def _subs(meta: dict, motor: MotorParams, command: str | None) -> dict:
         "f": "f" if meta["float32"] else "",
         "float32": meta["float32"],
         "substeps": sub,
+        "jacobian": meta["jacobian"],
+        "jacobian_text": (
+            "the exact derivative of that step (forward mode)"
+            if meta["jacobian"] == "forward"
+            else f"the Jacobian by forward differences (relative step {meta['fd_rel']:.3g})"
+        ),
         "n_starts": n,
         "samples": meta["samples"],
         "skip": meta["skip"],

@@ -13,7 +13,8 @@ with i_d + j i_q = e^{−jθ} i_αβ (d axis on the PM flux). With L_d = L_q it 
 model (ψ_a = ψ_f). The angle of the active flux is the rotor angle θ, whatever the load.
 
 Discretisation: the voltage held over T_s, the speed frozen, RK4 with ``substeps`` sub-steps
-on (i_α, i_β, θ); the Jacobian F of that step by forward differences. Timing (DESIGN §5):
+on (i_α, i_β, θ); the Jacobian F of that step exactly, propagated alongside it in forward mode
+(:func:`step_tangent`), or by forward differences (``jacobian = "difference"``). Timing (DESIGN §5):
 :meth:`EkfSalient.step` at t_k takes i_k and u_{k−1}. Status: 1 on the first call after
 :meth:`EkfSalient.reset` (the currents are taken from the measurement), 0 valid, −1 a
 non-finite or implausible input (a current component beyond ``i_max`` or a voltage beyond
@@ -33,7 +34,7 @@ from mhe_qp.model.angles import wrap_angle
 from mhe_qp.model.bounds import plausible_limits
 from mhe_qp.model.motor import MotorParams
 
-__all__ = ["SALIENT_Q_DIAG", "EkfSalient", "kalman_step"]
+__all__ = ["SALIENT_Q_DIAG", "EkfSalient", "kalman_step", "step_tangent"]
 
 #: Process noise of the active-flux EKF, [i_α, i_β, ω, θ] per step: the surface EKF's
 #: (0.3, 0.3, 500, 1e-4) with q_ω 10× larger and q_θ smaller, from the grid
@@ -66,12 +67,17 @@ class EkfSalient:
     i_max, u_max : float, optional
         Largest plausible |i_α|, |i_β| (A) and |u_α|, |u_β| (V); a sample beyond them is
         refused like a NaN. Default :func:`mhe_qp.model.bounds.plausible_limits` of ``motor``.
+    jacobian : {"forward", "difference"}
+        F as the exact derivative of the RK4 step propagated alongside it (forward mode,
+        :func:`step_tangent`: no sin/cos beyond the step's own), or by forward differences
+        (four more model steps). They move θ̂ by at most 1e-7° once converged (6e-5° in the
+        first 0.1 s) on the log of ``scenarios/benchmarks/salient_codegen.py``.
 
     Raises
     ------
     InvalidParameterError
-        On a covariance that is not four positive numbers, r_var <= 0, substeps < 1, or an
-        ``i_max``/``u_max`` that is not a positive number.
+        On a covariance that is not four positive numbers, r_var <= 0, substeps < 1, an
+        ``i_max``/``u_max`` that is not a positive number, or an unknown ``jacobian``.
     """
 
     def __init__(
@@ -85,6 +91,7 @@ class EkfSalient:
         substeps: int = 1,
         i_max: float | None = None,
         u_max: float | None = None,
+        jacobian: str = "forward",
     ) -> None:
         for name, v in (("q_diag", q_diag), ("p0_diag", p0_diag)):
             if len(v) != 4 or not all(math.isfinite(x) and x > 0 for x in v):
@@ -100,6 +107,11 @@ class EkfSalient:
             raise InvalidParameterError(
                 f"i_max (A) and u_max (V) must be positive, got {i_max!r}, {u_max!r}"
             )
+        if jacobian not in ("difference", "forward"):
+            raise InvalidParameterError(
+                f"jacobian must be 'difference' or 'forward', got {jacobian!r}"
+            )
+        self.jacobian = jacobian
         self.motor, self.ts, self.substeps = motor, float(ts), int(substeps)
         self.R, self.Ld, self.Lq, self.psi = motor.R, motor.Ld, motor.Lq, motor.psi_f
         self.Q = np.diag(np.asarray(q_diag, dtype=float))
@@ -183,9 +195,13 @@ class EkfSalient:
             self.started = True
             return self.theta_e, self.omega_e, 1
         x = self.x
-        fx = self._f(x, ua, ub)
-        F = self._jacobian(x, np.asarray(fx), ua, ub)
-        xn, P, self.nu2 = kalman_step(self.P.tolist(), F.tolist(), self.Q, self.r_var, fx, ia, ib)
+        if self.jacobian == "forward":
+            p = (self.R, self.Ld, self.Lq, self.psi)
+            fx, F = step_tangent(p, self.ts, self.substeps, x, ua, ub)
+        else:
+            fx = self._f(x, ua, ub)
+            F = self._jacobian(x, np.asarray(fx), ua, ub).tolist()
+        xn, P, self.nu2 = kalman_step(self.P.tolist(), F, self.Q, self.r_var, fx, ia, ib)
         self.P = np.array(P)
         self.x = [xn[0], xn[1], xn[2], wrap_angle(xn[3])]
         return self.theta_e, self.omega_e, 0
@@ -226,3 +242,80 @@ def sum_4(terms) -> float:
     """t0 + t1 + t2 + t3 added left to right (the C's order; ``sum`` starts from 0)."""
     a, b, c, d = terms
     return a + b + c + d
+
+
+def _didt_tangent(p, c, s, ia, ib, w, ua, ub, t):
+    """:meth:`EkfSalient._didt` at the angle (c, s) and its tangents.
+
+    ``t``: per direction (di_α, di_β, dω, dφ), dφ the stage angle's; returns the value
+    (A/s, computed as ``_didt`` does) and per direction its derivative.
+    """
+    R, Ld, Lq, psi = p
+    i_d, i_q = c * ia + s * ib, -s * ia + c * ib
+    u_d, u_q = c * ua + s * ub, -s * ua + c * ub
+    did = (u_d - R * i_d + w * Lq * i_q) / Ld
+    psi_a = psi + (Ld - Lq) * i_d
+    dpsi_a = (Ld - Lq) * did
+    ea, eb = c * dpsi_a - s * w * psi_a, s * dpsi_a + c * w * psi_a
+    out = []
+    for dia, dib, dw, dph in t:
+        di_d = c * dia + s * dib + dph * i_q
+        di_q = -s * dia + c * dib - dph * i_d
+        d_did = (dph * u_q - R * di_d + (dw * Lq * i_q + w * Lq * di_q)) / Ld
+        d_dpsi = (Ld - Lq) * d_did
+        dm = dw * psi_a + w * ((Ld - Lq) * di_d)
+        dea = c * d_dpsi - s * dm - dph * eb
+        deb = s * d_dpsi + c * dm + dph * ea
+        out.append(((-R * dia - dea) / Lq, (-R * dib - deb) / Lq))
+    return ((ua - R * ia - ea) / Lq, (ub - R * ib - eb) / Lq), out
+
+
+def step_tangent(
+    p: tuple[float, float, float, float],
+    ts: float,
+    substeps: int,
+    x: Sequence[float],
+    ua: float,
+    ub: float,
+) -> tuple[list[float], list[list[float]]]:
+    """One period of the active-flux model (RK4, frozen speed) and its exact Jacobian.
+
+    The value is :meth:`EkfSalient._f`'s, operation for operation; the Jacobian is the
+    derivative of that RK4 step, propagated alongside it in the four state directions
+    (forward mode: the stage angles' cos and sin serve the derivatives too). ``p`` is
+    (R Ω, L_d H, L_q H, ψ_f Wb); returns (f(x), F) with F[i][j] = ∂f_i/∂x_j.
+    """
+    ia, ib, w, th = x
+    h = ts / substeps
+    # tangents per direction j: (di_α, di_β, dω, dθ), the identity at the start
+    T = [[1.0 if i == j else 0.0 for i in range(4)] for j in range(4)]
+    for _ in range(substeps):
+        c0, s0 = math.cos(th), math.sin(th)
+        thm = th + 0.5 * h * w
+        cm, sm = math.cos(thm), math.sin(thm)
+        th1 = th + h * w
+        c1, s1 = math.cos(th1), math.sin(th1)
+        (a1, b1), k1 = _didt_tangent(p, c0, s0, ia, ib, w, ua, ub, T)
+        t2 = [(t[0] + 0.5 * h * k[0], t[1] + 0.5 * h * k[1], t[2], t[3] + 0.5 * h * t[2])
+              for t, k in zip(T, k1, strict=True)]  # fmt: skip
+        (a2, b2), k2 = _didt_tangent(p, cm, sm, ia + 0.5 * h * a1, ib + 0.5 * h * b1, w, ua, ub, t2)
+        t3 = [(t[0] + 0.5 * h * k[0], t[1] + 0.5 * h * k[1], t[2], t[3] + 0.5 * h * t[2])
+              for t, k in zip(T, k2, strict=True)]  # fmt: skip
+        (a3, b3), k3 = _didt_tangent(p, cm, sm, ia + 0.5 * h * a2, ib + 0.5 * h * b2, w, ua, ub, t3)
+        t4 = [(t[0] + h * k[0], t[1] + h * k[1], t[2], t[3] + h * t[2])
+              for t, k in zip(T, k3, strict=True)]  # fmt: skip
+        (a4, b4), k4 = _didt_tangent(p, c1, s1, ia + h * a3, ib + h * b3, w, ua, ub, t4)
+        ia += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        ib += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        th += h * w
+        T = [
+            [
+                t[0] + h / 6.0 * (q1[0] + 2.0 * q2[0] + 2.0 * q3[0] + q4[0]),
+                t[1] + h / 6.0 * (q1[1] + 2.0 * q2[1] + 2.0 * q3[1] + q4[1]),
+                t[2],
+                t[3] + h * t[2],
+            ]
+            for t, q1, q2, q3, q4 in zip(T, k1, k2, k3, k4, strict=True)
+        ]
+    F = [[T[j][i] for j in range(4)] for i in range(4)]
+    return [ia, ib, w, th], F
