@@ -50,6 +50,7 @@ def _f(v: float, d: int = 4) -> str:
 
 
 def _table(res, objective, kind: str):
+    from rich.markup import escape
     from rich.table import Table
 
     t = Table(title=f"mhe-qp tune ({kind}): {objective.describe()}", header_style="bold")
@@ -59,7 +60,7 @@ def _table(res, objective, kind: str):
         j0, j1 = objective.base.value(m0), objective.base.value(m1)
         lost = " (lost)" if m1.get("lost_angle") else ""
         t.add_row(
-            f"{p.role}: {p.name}",
+            escape(f"{p.role}: {p.name}"),  # "[stress: …]" is not markup
             _f(m0["theta_rms_deg"]),
             _f(m1["theta_rms_deg"]) + lost,
             _f(m1["theta_max_deg"], 3),

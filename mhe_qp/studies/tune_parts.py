@@ -89,6 +89,8 @@ class Part:
         Factors on the estimator's R, L, ψ_f for this part (1: the given motor).
     inertia_scale : float
         Factor on the estimator's J (1: the given motor's).
+    stressed : bool
+        A stressed copy (:mod:`mhe_qp.studies.tune_stress`).
     """
 
     name: str
@@ -96,6 +98,7 @@ class Part:
     role: str
     model_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
     inertia_scale: float = 1.0
+    stressed: bool = False
 
 
 def _segment(log: LogData, j: int, k: int) -> LogData:
@@ -295,7 +298,10 @@ def score_parts(values: Sequence[dict], starts: Sequence[float], obj: RobustObje
     """S of part metrics ``values`` (:func:`run_metrics` dicts) against start objectives.
 
     S = P_q(ln(J_j/J0_j)) + w_worse · max(0, max_j ln(J_j/J0_j) − ln(1 + tol)) + w_lost ·
-    (share of parts with the angle lost); the start's own figures score w_lost · its lost share.
+    (share of parts with the angle lost), over every part, the stressed copies among them (a
+    percentile over the clean parts alone tunes to what the log has: the EKF tuned on a steady
+    170 rpm log was then 17× worse on a slow reversal); the start scores w_lost · its lost
+    share.
     """
     if not values:
         return math.nan

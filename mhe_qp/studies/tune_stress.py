@@ -176,5 +176,5 @@ def stress_parts(
     out = []
     for j, p in enumerate(parts):
         out.append(p)
-        out.extend(_copies(p, kinds, seed + j, mechanical))
+        out.extend(replace(c, stressed=True) for c in _copies(p, kinds, seed + j, mechanical))
     return out

@@ -2,7 +2,8 @@
 
     python -m scenarios.benchmarks.tune_generalise [--tune-case "500→700→500 rpm"]
         [--trials 50] [--jobs 2] [--estimators mhe,ekf] [--prior 0.005] [--quick]
-        [--stress all] [--model-margin 0]
+        [--stress all] [--model-margin 0] [--percentile 50] [--worse-weight 10]
+        [--span 10] [--revert-tol 0.005] [--attribute 0]
 
 For each estimator (the default speed-state MHE on the C backend where a compiler is there,
 and the default EKF), the generalising tuning of :mod:`mhe_qp.studies.tune_parts` runs on the
@@ -16,6 +17,12 @@ the defaults and the tuned configuration run on every other case of the battery 
 own estimator model and T_s, 0.5 s logs from θ0 = 0, ω0 = 0), and the table prints θ rms
 after 0.1 s (electrical °) for both and their ratio; last, the largest and the median ratio
 over the unseen logs. Target: largest ratio ≤ 1.05, median < 1.
+
+The objective's options default to ``mhe-qp tune``'s; ``--stress none --percentile 100
+--worse-weight 0 --span 0 --revert-tol 0.02`` is the earlier default (the worst clean part,
+the whole ranges). ``--attribute K``: for the K unseen logs with the largest ratio, each tuned
+weight that moved, alone (the others at the defaults) and all but it (it at its default):
+which weight makes the loss.
 """
 
 from __future__ import annotations
@@ -29,7 +36,7 @@ from mhe_qp.scenarios import battery as bat
 
 from mhe_qp.estimators.config import EstimatorConfig, apply_overrides
 from mhe_qp.logio.readers import LogData
-from mhe_qp.studies.tune import evaluate
+from mhe_qp.studies.tune import config_of, evaluate, search_space
 from mhe_qp.studies.tune_parts import RobustObjective, make_parts, tune_parts
 from mhe_qp.studies.tune_stress import mechanical_model, parse_stress
 
@@ -63,6 +70,7 @@ def run(
     prior: float,
     margin: float = 0.0,
     stress: str = "all",
+    objective: RobustObjective | None = None,
 ) -> dict:
     """Tune ``kind`` on ``tune_case``; θ rms of defaults and tuned on every other case."""
     cases = {c.name: bat.with_seed(c, 1) for c in bat.cases(quick=quick)}
@@ -78,7 +86,12 @@ def run(
         mechanical=mechanical_model(start),
     )
     res = tune_parts(
-        start, parts, trials=trials, seed=0, objective=RobustObjective(prior=prior), jobs=jobs
+        start,
+        parts,
+        trials=trials,
+        seed=0,
+        objective=objective or RobustObjective(prior=prior),
+        jobs=jobs,
     )
     rows = []
     for name, case in cases.items():
@@ -88,7 +101,26 @@ def run(
         a = evaluate(bat.for_case(start, case), lg)["theta_rms_deg"]
         b = evaluate(bat.for_case(res.config, case), lg)["theta_rms_deg"]
         rows.append((name, a, b))
-    return {"result": res, "rows": rows}
+    return {"result": res, "rows": rows, "start": start, "cases": cases}
+
+
+def _attribute(out: dict, k: int) -> None:
+    """Per moved weight: the ratio with it alone and with all but it, on the k worst logs."""
+    res, start, cases = out["result"], out["start"], out["cases"]
+    space = {p.name: p.start for p in search_space(start.resolved())}
+    moved = [n for n, v in res.params.items() if v != space.get(n)]
+    worst = sorted(out["rows"], key=lambda r: -(r[2] / r[1]))[:k]
+    for name, a, b in worst:
+        case = cases[name]
+        lg = _logdata(case)
+        print(f"  {name}: tuned {b / a:.3f}")
+        for n in moved:
+            alone = config_of(start, {**space, n: res.params[n]})
+            but = config_of(start, {**res.params, n: space[n]})
+            r1 = evaluate(bat.for_case(alone, case), lg)["theta_rms_deg"] / a
+            r2 = evaluate(bat.for_case(but, case), lg)["theta_rms_deg"] / a
+            what = f"{n} {space[n]:.3g} -> {res.params[n]:.3g}"
+            print(f"    {what}: alone {r1:.3f}, all but it {r2:.3f}")
 
 
 def _print(kind: str, out: dict) -> None:
@@ -122,10 +154,26 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--model-margin", type=float, default=0.0, help="m of make_parts")
     ap.add_argument("--quick", action="store_true", help="the battery's quick (shorter) logs")
     ap.add_argument("--stress", default="all", help="stressed copies (all, none, or a list)")
+    d = RobustObjective()
+    ap.add_argument("--percentile", type=float, default=d.percentile)
+    ap.add_argument("--worse-weight", type=float, default=d.worse_weight)
+    ap.add_argument("--span", type=float, default=d.span, help="0: the whole ranges")
+    ap.add_argument("--revert-tol", type=float, default=d.revert_tol)
+    ap.add_argument("--attribute", type=int, default=0, help="weights' share on K worst logs")
     a = ap.parse_args(argv)
+    obj = RobustObjective(
+        prior=a.prior,
+        percentile=a.percentile,
+        worse_weight=a.worse_weight,
+        span=a.span or None,
+        revert_tol=a.revert_tol,
+    )
     for kind in a.estimators.split(","):
-        out = run(kind, a.tune_case, a.trials, a.jobs, a.quick, a.prior, a.model_margin, a.stress)
+        out = run(kind, a.tune_case, a.trials, a.jobs, a.quick, a.prior, a.model_margin, a.stress,
+                  obj)  # fmt: skip
         _print(kind, out)
+        if a.attribute:
+            _attribute(out, a.attribute)
 
 
 if __name__ == "__main__":
