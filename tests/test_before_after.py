@@ -56,3 +56,24 @@ def test_estimate_compares_the_metrics_and_every_row(tmp_path):
     lines = cmp.estimate(tmp_path / "b", tmp_path / "b", ("x", "y"))
     assert lines[1].endswith("| bit-identical | 2497 → 2497")
     assert lines[2] == "y | refused on both sides"
+
+
+def test_compare_names_the_rows_the_time_budget_cut(tmp_path):
+    def row(solver: str, dev: float, note: str, correct: bool = True) -> dict:
+        keys = {"formulation": "condensed", "solver": solver, "horizon": 2, "windows": 50}
+        return {**keys, "max_deviation": dev, "correct": correct, "success_rate": 1.0, "note": note}
+
+    sides = {
+        "b": [row("osqp", 1e-6, ""), row("daqp", 1e-9, ""), row("piqp", 2e-7, "")],
+        "a": [
+            row("osqp", 3e-6, "budget: 35 windows"),
+            row("daqp", 1e-9, ""),
+            row("piqp", 5e-7, ""),
+        ],
+    }
+    for side, rows in sides.items():
+        (tmp_path / side).mkdir()
+        (tmp_path / side / "compare.json").write_text(json.dumps({"results": rows}))
+    lines = cmp.compare(tmp_path / "b", tmp_path / "a")
+    assert lines[1] == "correct flag the same on 3 of 3 (3 correct after)"
+    assert lines[2].startswith("largest deviation identical on 1 of 3; of the 2 others, 1 ran on")

@@ -132,6 +132,12 @@ def estimate(before: Path, after: Path, runs: tuple[str, ...]) -> list[str]:
     return lines
 
 
+def _windows(row: dict) -> int:
+    """The windows a compare row was evaluated on: its count, or the time budget's ("budget: N")."""
+    m = re.search(r"budget: (\d+) windows", row.get("note") or "")
+    return int(m.group(1)) if m else int(row["windows"])
+
+
 def compare(before: Path, after: Path) -> list[str]:
     """``compare.json``: the same rows, their ``correct`` flag, success rate and deviation."""
 
@@ -144,9 +150,11 @@ def compare(before: Path, after: Path) -> list[str]:
     corr = sum(b[k]["correct"] == a[k]["correct"] for k in keys)
     lines.append(f"correct flag the same on {corr} of {len(keys)} "
                  f"({sum(a[k]['correct'] for k in keys)} correct after)")  # fmt: skip
-    dev = sum(b[k]["max_deviation"] == a[k]["max_deviation"] for k in keys)
-    lines.append(f"largest deviation identical on {dev} of {len(keys)} (the others ran on "
-                 "another number of windows: the time budget is wall-clock)")  # fmt: skip
+    moved = [k for k in keys if b[k]["max_deviation"] != a[k]["max_deviation"]]
+    other = sum(_windows(b[k]) != _windows(a[k]) for k in moved)
+    lines.append(f"largest deviation identical on {len(keys) - len(moved)} of {len(keys)}; of "
+                 f"the {len(moved)} others, {other} ran on another number of windows (the time "
+                 "budget is wall-clock)")  # fmt: skip
     for k in keys:
         x, y = b[k], a[k]
         if x["correct"] != y["correct"] or x["success_rate"] != y["success_rate"]:
