@@ -28,7 +28,7 @@ from mhe_qp.model.inverter_period import (
 from mhe_qp.model.motor import MotorParams
 from mhe_qp.studies.commissioning import fit_standstill, make_plan
 from mhe_qp.studies.commissioning import plan_csv as plan_text
-from mhe_qp.studies.commissioning_period import fit_period_inverter
+from mhe_qp.studies.commissioning_period import fit_period_inverter, sensor_zero_and_gains
 
 _SQ = math.sqrt(3.0) / 2.0
 
@@ -113,9 +113,11 @@ def _standstill_log(seed: int = 0):
         motor, 4.0, angles=6, levels=(0.06, 0.12, 0.25, 0.5, 1.0), settle_s=0.015,
         measure_s=0.005, off_s=0.01,
     )  # fmt: skip
-    offsets = (0.02, -0.01, 0.005)
-    log = simulate_standstill(plan, motor, stage, noise_std=0.003, offsets=offsets, seed=seed)
-    return motor, stage, plan, log, offsets
+    offsets, gains = (0.02, -0.01, 0.005), (1.02, 0.99, 1.0)
+    log = simulate_standstill(
+        plan, motor, stage, noise_std=0.003, offsets=offsets, gains=gains, seed=seed
+    )
+    return motor, stage, plan, log, (offsets, gains)
 
 
 def _error_voltage(model: PeriodInverter, v_dc: float = 100.0, ts: float = 1e-4) -> float:
@@ -152,6 +154,19 @@ def test_fit_recovers_the_dead_time_and_capacitance(standstill) -> None:
     # R takes the devices' resistance: between R and R + the larger device slope
     assert motor.R < fit.R < motor.R + 0.06
     assert fit.residual_rms_v < 0.1
+
+
+def test_sensor_zero_and_gains_from_the_zero_sum(standstill) -> None:
+    _, _, plan, log, (offsets, gains) = standstill
+    i = np.column_stack([log["i_a"], log["i_b"], log["i_c"]])
+    zero, rel = sensor_zero_and_gains(log["t"], i, plan)
+    np.testing.assert_allclose(zero, offsets, atol=3e-3)  # the noise over the off window
+    np.testing.assert_allclose(rel, np.array(gains) / np.mean(gains), atol=2e-3)
+    # two sensors (i_c computed) carry no gain information: the test finds equal gains
+    two = i.copy()
+    two[:, 2] = -two[:, 0] - two[:, 1]
+    _, rel2 = sensor_zero_and_gains(log["t"], two, plan)
+    assert np.ptp(rel2) < 1e-9
 
 
 def _write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
@@ -202,13 +217,17 @@ def test_identify_writes_the_model_and_the_reader_applies_it(tmp_path: Path, sta
     assert kind == "reconstructed"
     np.testing.assert_array_equal(u_big, u_small)
     np.testing.assert_array_equal(i_big, i_small)
-    # it is the model on the offset-free currents, and not the duties' voltage
-    i_ab = np.column_stack(clarke(log["i_a"], log["i_b"], log["i_c"]))
-    off_ab = np.array(clarke(*np.asarray(params.i_offset)))
-    i3 = _abc(*(i_ab - off_ab).T)
+    # it is the model on the currents without the sensors' zero and gains
+    assert params.i_gain is not None
+    raw = np.column_stack([log["i_a"], log["i_b"], log["i_c"]])
+    clean = (raw - np.asarray(params.i_offset)) / np.asarray(params.i_gain)
+    i_ab = np.column_stack(clarke(*clean.T))
+    i3 = _abc(*i_ab.T)
     d = np.column_stack([log["d_a"], log["d_b"], log["d_c"]])
     want = applied_voltage(d, i3, log["v_dc"], 1e-4, motor.L, params.period_model)
     np.testing.assert_allclose(u_big, want, rtol=1e-7, atol=1e-6)
-    np.testing.assert_allclose(i_big, i_ab - off_ab, atol=1e-9)
+    np.testing.assert_allclose(i_big, i_ab, atol=1e-9)
+    plain_i = np.column_stack(clarke(log["i_a"], log["i_b"], log["i_c"]))
+    assert np.max(np.abs(i_big - plain_i)) > 0.01  # the gains and zero were removed
     plain = np.column_stack(duties_to_alpha_beta(log["d_a"], log["d_b"], log["d_c"], log["v_dc"]))
     assert np.sqrt(np.mean((u_big - plain) ** 2)) > 1.0

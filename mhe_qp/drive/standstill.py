@@ -12,7 +12,7 @@ What is simulated, per PWM period T_s (one sample per period):
   start of the period; the motor sees the pole voltages with their mean removed;
 - PWM off: all switches open, the current decays to zero through the diodes (taken as
   immediate: L/R is far shorter than a plan step);
-- the firmware: per-phase current sensors with offset and seeded Gaussian noise, an αβ PI
+- the firmware: per-phase current sensors with gain, offset and seeded Gaussian noise, an αβ PI
   current controller (bandwidth ``bandwidth_hz``, gains from L and R, the integrator clamped
   at the voltage limit), duties d_x = ½ + (v_x + v_0)/V_dc with min-max injection, applied
   one period after the sample they are computed from. Row k of the log pairs the currents
@@ -169,6 +169,7 @@ def simulate_standstill(
     ts: float = 1e-4,
     noise_std: float = 0.005,
     offsets: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    gains: tuple[float, float, float] = (1.0, 1.0, 1.0),
     bandwidth_hz: float = 300.0,
     seed: int = 0,
 ) -> dict[str, np.ndarray]:
@@ -189,6 +190,8 @@ def simulate_standstill(
         Current-sensor noise per phase, standard deviation (A).
     offsets : 3 floats
         Current-sensor offsets per phase (A).
+    gains : 3 floats
+        Current-sensor gains per phase (-): a sensor reads gain · i + offset + noise.
     bandwidth_hz : float
         Current-loop bandwidth (Hz).
     seed : int
@@ -205,6 +208,7 @@ def simulate_standstill(
     ref, on = _refs(plan, t)
     rng = np.random.default_rng(seed)
     noise = rng.normal(0.0, noise_std, size=(n, 3)) + np.asarray(offsets, dtype=float)
+    g_a, g_b, g_c = (float(g) for g in gains)
     if isinstance(inverter, SwitchingStage):
         plant = _SwitchingPlant(motor, ts, inverter)
     else:
@@ -220,7 +224,11 @@ def simulate_standstill(
         d = d_next if on[k] else (0.0, 0.0, 0.0)
         i = plant.step(d, bool(on[k]))  # the current at t_k; the plant moves to t_k + T_s
         ph = (i.real, -0.5 * i.real + 0.5 * _SQRT3 * i.imag, -0.5 * i.real - 0.5 * _SQRT3 * i.imag)
-        meas = (ph[0] + noise[k, 0], ph[1] + noise[k, 1], ph[2] + noise[k, 2])
+        meas = (
+            g_a * ph[0] + noise[k, 0],
+            g_b * ph[1] + noise[k, 1],
+            g_c * ph[2] + noise[k, 2],
+        )
         for name, x in zip(("i_a", "i_b", "i_c"), meas, strict=True):
             cols[name][k] = x
         for name, x in zip(("d_a", "d_b", "d_c"), d, strict=True):

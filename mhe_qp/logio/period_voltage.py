@@ -10,8 +10,10 @@ loaded or commanded (:func:`mhe_qp.model.inverter_period.applied_voltage`):
   compensation as the file describes it (``dead_time`` nominal, ``compensated``,
   ``comp_threshold``, ``comp_lag``; :func:`~mhe_qp.model.inverter_period.duties_from_commanded`);
 - the phase currents: the sensors' offsets the commissioning measured with the PWM off
-  (``i_offset``) are removed, from the currents the estimator sees as well as from those that
-  decide the dead time's sign; the common mode is dropped (the three currents sum to zero).
+  (``i_offset``) are removed, and, where the log has the three sensors' currents and the file
+  their relative gains (``i_gain``), the gains divided out, from the currents the estimator
+  sees as well as from those that decide the dead time's sign; the common mode is dropped
+  (the three currents sum to zero).
 
 The state carried from one block of rows to the next is the last row's currents (the slope
 of the next period is extrapolated from it) and the last ``comp_lag`` sampled currents.
@@ -67,6 +69,7 @@ class PeriodVoltage:
         v_dc: np.ndarray | float,
         i_ab: np.ndarray,
         i_phase: np.ndarray | None = None,
+        three_sensors: bool = False,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(u_ab (m, 2) V, i_ab (m, 2) A) of one block of rows.
 
@@ -81,6 +84,9 @@ class PeriodVoltage:
         i_phase : ndarray (m, 3), optional
             The phase currents as the firmware sampled them (A), whose signs its
             compensation took (three sensors: with their common mode); default from ``i_ab``.
+        three_sensors : bool
+            ``i_phase`` are three sensors' readings: their offsets and gains (``i_gain``) are
+            removed per phase before the Clarke transform.
         """
         m = i_ab.shape[0]
         if i_phase is None:
@@ -105,7 +111,12 @@ class PeriodVoltage:
                 self._hist = np.vstack([self._hist, raw3])[-lag:]
         else:
             d = volts
-        i_cor = i_ab - self._off_ab
+        if three_sensors and i_phase is not None and self.inverter.i_gain is not None:
+            off = np.asarray(self.inverter.i_offset or (0.0, 0.0, 0.0), dtype=float)
+            clean = (raw3 - off) / np.asarray(self.inverter.i_gain, dtype=float)
+            i_cor = np.column_stack(clarke(clean[:, 0], clean[:, 1], clean[:, 2]))
+        else:
+            i_cor = i_ab - self._off_ab
         i3 = np.column_stack(inverse_clarke(i_cor[:, 0], i_cor[:, 1]))
         u = applied_voltage(d, i3, v_dc, self.ts, self.inductance, self.model, i_prev=self._i_prev)
         if m:

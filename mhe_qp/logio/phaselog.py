@@ -299,7 +299,8 @@ class PhaseLogStream(LogStream):
             commanded = self._period_source == "alpha_beta"
             self._period = PeriodVoltage(self.inverter, ts, commanded=commanded)
         volts = payload[:, :2] if self._period.commanded else payload[:, :3]
-        return self._period.convert(volts, payload[:, 3], i, raw3)
+        three = self.current_source == "abc"
+        return self._period.convert(volts, payload[:, 3], i, raw3, three_sensors=three)
 
     def _header_error(self, message: str, **where) -> LogDataError:
         return LogDataError(self.path, message, line=self._header_line, **where)

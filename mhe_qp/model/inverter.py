@@ -78,6 +78,8 @@ _Phase3 = Annotated[tuple[_Volt, _Volt, _Volt], BeforeValidator(_tuple)]
 _Phase3Ohm = Annotated[tuple[_SignedOhm, _SignedOhm, _SignedOhm], BeforeValidator(_tuple)]
 _Phase3Amp = Annotated[tuple[_Amp, _Amp, _Amp], BeforeValidator(_tuple)]
 _Phase3Off = Annotated[tuple[_SignedAmp, _SignedAmp, _SignedAmp], BeforeValidator(_tuple)]
+_Gain = Annotated[float, Field(gt=0.5, lt=2.0, allow_inf_nan=False)]
+_Phase3Gain = Annotated[tuple[_Gain, _Gain, _Gain], BeforeValidator(_tuple)]
 
 #: The class the error models report (V, Ω, A per phase a, b, c).
 InverterError = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, ...]]
@@ -121,6 +123,10 @@ class InverterParams(BaseModel):
     i_offset : 3 floats or None
         Current-sensor offsets per phase found with the PWM off (A). The reader removes them
         only with the per-period model (a firmware that removes its own offsets has ~0 here).
+    i_gain : 3 floats or None
+        Relative gains of three current sensors (-, mean 1), from the commissioning's
+        zero-sum test; the reader divides the three sampled phase currents by them (after
+        the offsets), with the per-period model only.
     comp_threshold : float
         The firmware compensation's sign threshold (A): sgn_th(i) = clamp(i / threshold, −1, 1);
         0 the plain sign. Used to recover the duties from a commanded voltage.
@@ -157,6 +163,7 @@ class InverterParams(BaseModel):
     r_inv: _Phase3Ohm | None = None
     i_smooth: _Phase3Amp | None = None
     i_offset: _Phase3Off | None = None
+    i_gain: _Phase3Gain | None = None
     comp_threshold: Annotated[float, Field(ge=0.0, le=MAX_CURRENT_A, allow_inf_nan=False)] = 0.0
     comp_lag: int = Field(1, ge=0, le=3)
     period_dead_time: (

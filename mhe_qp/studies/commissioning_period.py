@@ -35,6 +35,7 @@ __all__ = [
     "fit_period_inverter",
     "period_fields",
     "raw_drive_columns",
+    "sensor_zero_and_gains",
 ]
 
 _MIN_ROWS = 8
@@ -224,7 +225,7 @@ def raw_drive_columns(path, rename: dict[str, str] | None = None) -> dict[str, n
 
     For the per-period fit, after the log has passed the readers' checks: None when the log
     has no duties or no phase currents, or is not delimited text. ``i_c`` is −i_a − i_b when
-    the log has two phases.
+    the log has two phases; ``three_sensors`` says whether it had three.
     """
     import pyarrow.csv as pacsv
 
@@ -243,11 +244,11 @@ def raw_drive_columns(path, rename: dict[str, str] | None = None) -> dict[str, n
     if not all(c in cols for c in need):
         return None
     out = {c: table.column(cols[c]).to_numpy().astype(float) for c in need}
+    three = "i_c" in cols
     out["i_c"] = (
-        table.column(cols["i_c"]).to_numpy().astype(float)
-        if "i_c" in cols
-        else -out["i_a"] - out["i_b"]
+        table.column(cols["i_c"]).to_numpy().astype(float) if three else -out["i_a"] - out["i_b"]
     )
+    out["three_sensors"] = three
     if "v_dc" in cols:
         out["v_dc"] = table.column(cols["v_dc"]).to_numpy().astype(float)
     return out
@@ -294,6 +295,9 @@ def add_period_model(
     )
     r_motor = curve.R if motor_written else motor.R
     keys = period_fields(pf, r_total_device=r_dev, r_motor=r_motor, inductance=motor.L)
+    sensors = sensor_zero_and_gains(t, i, steps) if raw["three_sensors"] else None
+    if sensors is not None:
+        keys.update(i_offset=list(sensors[0]), i_gain=list(sensors[1]))
     se = pf.se
     note = [
         f"per-period model: t_d {pf.inverter.dead_time * 1e6:.4g} "
@@ -303,4 +307,54 @@ def add_period_model(
         f"residual {pf.residual_rms_v:.3g} V "
         f"over {pf.steps} steps; period_r against R = {r_motor:.6g} Ω"
     ]
+    if sensors is not None:
+        gains = ", ".join(f"{g:.4f}" for g in sensors[1])
+        note.append(f"three current sensors: relative gains {gains} (zero-sum test)")
     return fitted.replace(**keys), note
+
+
+def sensor_zero_and_gains(
+    t: np.ndarray, i_abc: np.ndarray, steps: list[PlanStep]
+) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
+    """Three current sensors' zero and relative gains, from a standstill commissioning log.
+
+    The zero is each phase's mean with the PWM off (the plan's ``off`` step). The gains
+    follow from the three currents summing to zero in a star-connected motor: with
+    m_x = g_x i_x + o_x, every dc step's means satisfy Σ_x (m_x − o_x) / g_x = 0, a
+    homogeneous linear system in c_x = 1 / g_x whose least-squares solution is the smallest
+    right singular vector. Only the ratios are determined; they are scaled to a mean gain
+    of 1 (a common gain error scales every current alike and is R's and L's to absorb).
+
+    Parameters
+    ----------
+    t : ndarray (n,)
+        Log times on the plan's clock (s).
+    i_abc : ndarray (n, 3)
+        The three phase currents as sampled (A).
+    steps : list of PlanStep
+
+    Returns
+    -------
+    ((o_a, o_b, o_c), (g_a, g_b, g_c)) or None
+        Offsets (A) and relative gains (-); None without an ``off`` step or with fewer than
+        three dc steps.
+    """
+    t = np.asarray(t, dtype=float)
+    i_abc = np.asarray(i_abc, dtype=float)
+    off = [s for s in steps if s.mode == "off"]
+    if not off:
+        return None
+    a, b = np.searchsorted(t, [off[0].t_start + off[0].settle_s, off[0].t_end - 1e-12])
+    if b - a < _MIN_ROWS:
+        return None
+    zero = i_abc[a:b].mean(axis=0)
+    rows = [i_abc[a0:b0].mean(axis=0) - zero for a0, b0, _ in _windows(t, steps)]
+    if len(rows) < 3:
+        return None
+    _, _, vt = np.linalg.svd(np.array(rows))
+    c = vt[-1] / np.mean(vt[-1])
+    if not np.all(c > 0.0):
+        return None
+    gains = 1.0 / c
+    gains = gains / np.mean(gains)
+    return tuple(float(x) for x in zero), tuple(float(x) for x in gains)

@@ -323,9 +323,9 @@ def _voltages(case: SwitchingCase, commissioned: InverterParams | None) -> dict:
     ``commanded`` and ``exact`` with the measured currents; with a commissioned inverter
     file, ``commanded, commissioned`` and ``duties, commissioned``: the applied voltage the
     drive-log reader reconstructs from the commanded voltage (with the phase currents the
-    firmware's compensation took) or from the duties, and the currents without the sensors'
-    zero (:class:`~mhe_qp.logio.period_voltage.PeriodVoltage`, as ``mhe-qp estimate
-    --inverter`` does).
+    firmware's compensation took) or from the duties, and the three sensors' currents without
+    their zero and relative gains (:class:`~mhe_qp.logio.period_voltage.PeriodVoltage`, as
+    ``mhe-qp estimate --inverter`` does with a log of i_a, i_b, i_c).
     """
     log = case.log
     i = np.column_stack([log["i_alpha"], log["i_beta"]])
@@ -339,10 +339,10 @@ def _voltages(case: SwitchingCase, commissioned: InverterParams | None) -> dict:
     phase = np.column_stack([log["i_a"], log["i_b"], log["i_c"]])
     cmd = PeriodVoltage(commissioned, ts, commanded=True)
     u_cmd = np.column_stack([log["u_alpha"], log["u_beta"]])
-    out["commanded, commissioned"] = cmd.convert(u_cmd, log["v_dc"], i, phase)[::-1]
+    out["commanded, commissioned"] = cmd.convert(u_cmd, log["v_dc"], i, phase, True)[::-1]
     duty = PeriodVoltage(commissioned, ts, commanded=False)
     d = np.column_stack([log["d_a"], log["d_b"], log["d_c"]])
-    out["duties, commissioned"] = duty.convert(d, log["v_dc"], i, phase)[::-1]
+    out["duties, commissioned"] = duty.convert(d, log["v_dc"], i, phase, True)[::-1]
     return out
 
 

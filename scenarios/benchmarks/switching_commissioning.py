@@ -3,14 +3,16 @@
 :func:`commission` runs the standstill plan (``mhe-qp identify inverter plan``: here 6
 directions, the default 6 levels up to the case's largest current) on the case's own power
 stage — the switching-level inverter with its dead time, node capacitance, drops and
-minimum pulse, the rotor locked — with the case's current-sensor offsets and noise
-(:func:`mhe_qp.drive.standstill.simulate_standstill`; its sensors have no gain error or
-quantisation), fits the V–I curve (:func:`~mhe_qp.studies.commissioning.fit_standstill`) and
-the per-period model (:func:`~mhe_qp.studies.commissioning_period.fit_period_inverter`), and
-returns the inverter file that ``mhe-qp identify inverter fit --motor`` would write: the
+minimum pulse, the rotor locked — with the case's current sensors (offsets, gains and noise,
+no quantisation; :func:`mhe_qp.drive.standstill.simulate_standstill`), fits the V–I curve
+(:func:`~mhe_qp.studies.commissioning.fit_standstill`), the per-period model
+(:func:`~mhe_qp.studies.commissioning_period.fit_period_inverter`) and the three sensors'
+zero and relative gains (:func:`~mhe_qp.studies.commissioning_period.sensor_zero_and_gains`),
+and returns the inverter file that ``mhe-qp identify inverter fit --motor`` would write: the
 firmware's nominal values (nominal dead time, compensated, its sign threshold, one period of
-computational delay) with the commissioned curve, the sensors' zero and the ``period_*``
-keys. Nothing of the case's true inverter reaches the estimator but through this test.
+computational delay) with the commissioned curve, the sensors' zero and gains and the
+``period_*`` keys. Nothing of the case's true inverter reaches the estimator but through
+this test.
 """
 
 from __future__ import annotations
@@ -21,7 +23,11 @@ from mhe_qp.drive.standstill import SwitchingStage, simulate_standstill
 from mhe_qp.logio.phases import clarke, duties_to_alpha_beta
 from mhe_qp.model.inverter import InverterParams
 from mhe_qp.studies.commissioning import fit_standstill, make_plan
-from mhe_qp.studies.commissioning_period import fit_period_inverter, period_fields
+from mhe_qp.studies.commissioning_period import (
+    fit_period_inverter,
+    period_fields,
+    sensor_zero_and_gains,
+)
 
 __all__ = ["commission"]
 
@@ -56,6 +62,7 @@ def commission(case, quick: bool = False) -> InverterParams:
         ts=ts,
         noise_std=inv["noise_std"],
         offsets=tuple(fw.adc_offset_a),
+        gains=tuple(fw.adc_gain),
         seed=case.meta["seed"],
     )
     t = log["t"]
@@ -75,4 +82,7 @@ def commission(case, quick: bool = False) -> InverterParams:
     i = np.column_stack([log["i_a"], log["i_b"], log["i_c"]])
     period = fit_period_inverter(t, d, i, log["v_dc"], plan, ts=ts, inductance=motor.L, curve=curve)
     keys = period_fields(period, r_total_device=0.0, r_motor=motor.R, inductance=motor.L)
+    sensors = sensor_zero_and_gains(t, i, plan)
+    if sensors is not None:
+        keys.update(i_offset=list(sensors[0]), i_gain=list(sensors[1]))
     return curve.inverter(nominal).replace(**keys)
