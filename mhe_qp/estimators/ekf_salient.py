@@ -62,8 +62,8 @@ class EkfSalient:
     substeps : int
         RK4 sub-steps per period (>= 1). One: at 10 kHz the step's error is far below the
         current noise (ω T_s ≤ 0.1 rad at rated speed; 2 sub-steps move θ̂ by at most 4e-6° on
-        the log of ``scenarios/benchmarks/salient_codegen.py``) and it costs 37 % fewer
-        instructions in the generated C than 2.
+        the log of ``scenarios/benchmarks/salient_codegen.py``) and, with forward differences,
+        cost 37 % fewer instructions in the generated C than 2 (mhe_qp/docs/salient.md).
     i_max, u_max : float, optional
         Largest plausible |i_α|, |i_β| (A) and |u_α|, |u_β| (V); a sample beyond them is
         refused like a NaN. Default :func:`mhe_qp.model.bounds.plausible_limits` of ``motor``.
