@@ -32,35 +32,27 @@ run is one Parquet file in OUT/runs, a rerun resumes. Then a table per estimator
 three PNG plots. --quick: 40 runs (CI)."""
 
 
-_SPEC = typer.Argument(None, metavar="[SPEC.toml]", help="Study spec.")
-_OUT = typer.Option(Path("robustness_study"), "--out", "-o", help="Results folder.")
-_QUICK = typer.Option(False, "--quick", help="40 short runs of one build (CI).")
-_WORKERS = typer.Option(
-    min(os.cpu_count() or 1, 2), "--workers", help="Local Dask workers (0: no Dask)."
-)
-_FORCE = typer.Option(
-    False, "--force", help="Move a foreign OUT's contents aside instead of refusing."
-)
-_FINISHED_ONLY = typer.Option(
-    False,
-    "--finished-only",
-    help="Run nothing: the summary, plots and tables of the runs OUT holds (of the spec "
-    "its spec.json records, SPEC and --quick ignored), with how many of that spec's "
-    "runs they are.",
-)
-
-
 def robustness(
-    spec_path: Path | None = _SPEC,
-    out: Path = _OUT,
-    quick: bool = _QUICK,
-    workers: int = _WORKERS,
+    spec_path: Path | None = typer.Argument(None, metavar="[SPEC.toml]", help="Study spec."),
+    out: Path = typer.Option(Path("robustness_study"), "--out", "-o", help="Results folder."),
+    quick: bool = typer.Option(False, "--quick", help="40 short runs of one build (CI)."),
+    workers: int = typer.Option(
+        min(os.cpu_count() or 1, 2), "--workers", help="Local Dask workers (0: no Dask)."
+    ),
     scheduler: str | None = SCHEDULER_OPTION,
     plots: bool = PLOTS_OPTION,
     show_spec: bool = SHOW_SPEC_OPTION,
-    force: bool = _FORCE,
+    force: bool = typer.Option(
+        False, "--force", help="Move a foreign OUT's contents aside instead of refusing."
+    ),
     progress: bool = PROGRESS_OPTION,
-    finished_only: bool = _FINISHED_ONLY,
+    finished_only: bool = typer.Option(
+        False,
+        "--finished-only",
+        help="Run nothing: the summary, plots and tables of the runs OUT holds (of the spec "
+        "its spec.json records, SPEC and --quick ignored), with how many of that spec's "
+        "runs they are.",
+    ),
 ) -> None:
     import time
 

@@ -32,31 +32,25 @@ finished runs, another spec (or a folder of other files) is refused unless --for
 a summary per estimator, OUT/summary.json and one PNG per swept condition."""
 
 
-_SPEC = typer.Argument(None, metavar="[SPEC.toml]", help="Sweep spec.")
-_OUT = typer.Option(None, "--out", "-o", help="Results folder.")
-_WORKERS = typer.Option(
-    min(os.cpu_count() or 1, 2),
-    "--workers",
-    help="Local Dask worker processes (0: no Dask, run in this process).",
-)
-_FORCE = typer.Option(
-    False,
-    "--force",
-    help="OUT holds files of another spec or not a sweep's: move them aside into "
-    "OUT.moved-<date> (nothing is deleted) instead of refusing.",
-)
-
-
 def sweep_cmd(
     ctx: typer.Context,
-    spec_path: Path | None = _SPEC,
-    out: Path | None = _OUT,
-    workers: int = _WORKERS,
+    spec_path: Path | None = typer.Argument(None, metavar="[SPEC.toml]", help="Sweep spec."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Results folder."),
+    workers: int = typer.Option(
+        min(os.cpu_count() or 1, 2),
+        "--workers",
+        help="Local Dask worker processes (0: no Dask, run in this process).",
+    ),
     scheduler: str | None = SCHEDULER_OPTION,
     plots: bool = PLOTS_OPTION,
     show_spec: bool = SHOW_SPEC_OPTION,
     progress: bool = PROGRESS_OPTION,
-    force: bool = _FORCE,
+    force: bool = typer.Option(
+        False,
+        "--force",
+        help="OUT holds files of another spec or not a sweep's: move them aside into "
+        "OUT.moved-<date> (nothing is deleted) instead of refusing.",
+    ),
 ) -> None:
     import time
 
