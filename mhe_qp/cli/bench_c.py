@@ -172,24 +172,12 @@ def _growth_lines(result: dict) -> list[str]:
     return lines
 
 
-_BC_HORIZONS = typer.Option("1,2,5,10,20", help="Comma-separated horizons N.")
 _BC_FORMULATIONS = typer.Option(
     "all", help="Formulations to time ('all': every one codegen accepts)."
 )
-_BC_REALS = typer.Option("double,float", help="double, float or both.")
-_BC_CALLS = typer.Option(1_000_000, help="Timed mhe_step calls per build.")
-_BC_CALLGRIND_STEPS = typer.Option(20_000, help="Steps under callgrind (0: skip).")
-_BC_OSQP_CALLS = typer.Option(20_000, help="Timed OSQP solves per horizon (0: skip).")
-_BC_OSQP_EPS = typer.Option(1e-6, help="OSQP eps_abs = eps_rel.")
-_BC_FLOAT_STEPS = typer.Option(1_000_000, help="Float-vs-double stream length (0: skip).")
-_BC_RPM = typer.Option(1000.0, help="Stream speed (mechanical rpm).")
-_BC_JSON_PATH = typer.Option(None, "--json", help="Write the results as JSON.")
-_BC_KEEP = typer.Option(None, help="Build here and keep it (default: temp dir).")
-_BC_PLOT = typer.Option(None, help="PNG of ns and instructions against N.")
 _BC_TARGET = typer.Option(
     "host", help="host (time + callgrind) or cortex-m4f (cross-compiled, emulated)."
 )
-_BC_STEPS = typer.Option(2000, help="cortex-m4f: samples of the emulated stream.")
 _BC_SETS = typer.Option(
     [],
     "--set",
@@ -199,20 +187,20 @@ _BC_SETS = typer.Option(
 
 
 def bench_c(
-    horizons: str = _BC_HORIZONS,
+    horizons: str = typer.Option("1,2,5,10,20", help="Comma-separated horizons N."),
     formulations: str = _BC_FORMULATIONS,
-    reals: str = _BC_REALS,
-    calls: int = _BC_CALLS,
-    callgrind_steps: int = _BC_CALLGRIND_STEPS,
-    osqp_calls: int = _BC_OSQP_CALLS,
-    osqp_eps: float = _BC_OSQP_EPS,
-    float_steps: int = _BC_FLOAT_STEPS,
-    rpm: float = _BC_RPM,
-    json_path: Path | None = _BC_JSON_PATH,
-    keep: Path | None = _BC_KEEP,
-    plot: Path | None = _BC_PLOT,
+    reals: str = typer.Option("double,float", help="double, float or both."),
+    calls: int = typer.Option(1_000_000, help="Timed mhe_step calls per build."),
+    callgrind_steps: int = typer.Option(20_000, help="Steps under callgrind (0: skip)."),
+    osqp_calls: int = typer.Option(20_000, help="Timed OSQP solves per horizon (0: skip)."),
+    osqp_eps: float = typer.Option(1e-6, help="OSQP eps_abs = eps_rel."),
+    float_steps: int = typer.Option(1_000_000, help="Float-vs-double stream length (0: skip)."),
+    rpm: float = typer.Option(1000.0, help="Stream speed (mechanical rpm)."),
+    json_path: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
+    keep: Path | None = typer.Option(None, help="Build here and keep it (default: temp dir)."),
+    plot: Path | None = typer.Option(None, help="PNG of ns and instructions against N."),
     target: str = _BC_TARGET,
-    steps: int = _BC_STEPS,
+    steps: int = typer.Option(2000, help="cortex-m4f: samples of the emulated stream."),
     sets: list[str] = _BC_SETS,
 ) -> None:
     """Time mhe_step (median, p99 ns), count instructions, compare with OSQP's generated C."""

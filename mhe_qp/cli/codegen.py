@@ -122,25 +122,16 @@ def _float32(reals: str | None, float32: bool) -> bool | None:
     return False if reals == "double" else None
 
 
-_CG_PREFIX = typer.Option("mhe", help="C prefix of files and symbols.")
-_CG_OUT = typer.Option(..., "--out", "-o", help="Output directory (created).")
 _CG_REALS = typer.Option(
     None,
     "--reals",
     help="The C real type: double or float (default: mhe.float32 in the estimator file, "
     "else double).",
 )
-_CG_FLOAT32 = typer.Option(False, "--float", hidden=True, help="Old name of --reals float.")
 _CG_DISCRETISATION = typer.Option(None, help="euler or exact (default: the estimator's, exact).")
-_CG_MOTOR = typer.Option(None, help="Motor TOML (default: the paper's motor).")
 _CG_TS = typer.Option(
     None, help="Sample time T_s (s); default the estimator file's, else 1e-4 (printed)."
 )
-_CG_ETA = typer.Option(None, help="Arrival weight η (paper).")
-_CG_ETA_I = typer.Option(None, help="Arrival weight on the currents.")
-_CG_ETA_PHI = typer.Option(None, help="Arrival weight on φ.")
-_CG_WEIGHT = typer.Option(None, help="Any other builder weight, NAME=VALUE.")
-_CG_RAW = typer.Option(False, help="Also emit the bare QP Functions (<prefix>_raw.c).")
 _CG_FORCE = typer.Option(
     False, help="Replace a package an earlier codegen wrote in --out (and nothing else)."
 )
@@ -153,18 +144,18 @@ def codegen(
     ctx: typer.Context,
     config: Path | None = CONFIG_OPTION,
     sets: list[str] = SET_OPTION,
-    prefix: str = _CG_PREFIX,
-    out: Path = _CG_OUT,
+    prefix: str = typer.Option("mhe", help="C prefix of files and symbols."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output directory (created)."),
     reals: str | None = _CG_REALS,
-    float32: bool = _CG_FLOAT32,
+    float32: bool = typer.Option(False, "--float", hidden=True, help="Old name of --reals float."),
     discretisation: str | None = _CG_DISCRETISATION,
-    motor: Path | None = _CG_MOTOR,
+    motor: Path | None = typer.Option(None, help="Motor TOML (default: the paper's motor)."),
     ts: float | None = _CG_TS,
-    eta: float | None = _CG_ETA,
-    eta_i: float | None = _CG_ETA_I,
-    eta_phi: float | None = _CG_ETA_PHI,
-    weight: list[str] = _CG_WEIGHT,
-    raw: bool = _CG_RAW,
+    eta: float | None = typer.Option(None, help="Arrival weight η (paper)."),
+    eta_i: float | None = typer.Option(None, help="Arrival weight on the currents."),
+    eta_phi: float | None = typer.Option(None, help="Arrival weight on φ."),
+    weight: list[str] = typer.Option(None, help="Any other builder weight, NAME=VALUE."),
+    raw: bool = typer.Option(False, help="Also emit the bare QP Functions (<prefix>_raw.c)."),
     force: bool = _CG_FORCE,
     *,
     flags: EstimatorFlags,
@@ -196,13 +187,20 @@ def codegen(
     from mhe_qp.estimators.registry import formulation_info
 
     speed = formulation_info(cfg.mhe.formulation).kind == "nonlinear"
+    lim_i, lim_u = cfg.resolved_limits()
+    common = {"prefix": prefix, "float32": cfg.mhe.float32, "overwrite": force}
+    common.update(i_max=lim_i, u_max=lim_u, command=_command_line(ctx))
     generate = _generate_speed if speed else _generate_qp
-    typer.echo(generate(cfg, form, out, prefix, force, raw, _command_line(ctx)))
+    typer.echo(generate(cfg, form, out, raw, common))
     warn_default_motor(motor_from, cfg.motor)
 
 
-def _generate_speed(cfg, form, out: Path, prefix: str, force: bool, raw: bool, command: str) -> str:
-    """The speed-state MHE's C package in ``out``; the line that says what was written."""
+def _generate_speed(cfg, form, out: Path, raw: bool, common: dict) -> str:
+    """The speed-state MHE's C package in ``out``; the line that says what was written.
+
+    ``common``: the generator's arguments both kinds of package take (prefix, float32,
+    overwrite, i_max, u_max, command).
+    """
     from mhe_qp.codegen.speed_mhe import generate_speed_c
     from mhe_qp.estimators.factory import speed_options
 
@@ -211,18 +209,8 @@ def _generate_speed(cfg, form, out: Path, prefix: str, force: bool, raw: bool, c
             "--raw applies to the QP formulations (the speed-state MHE has no single QP "
             "Function to emit)"
         )
-    lim_i, lim_u = cfg.resolved_limits()
-    gen = generate_speed_c(
-        form,
-        out,
-        prefix=prefix,
-        float32=cfg.mhe.float32,
-        overwrite=force,
-        i_max=lim_i,
-        u_max=lim_u,
-        options=speed_options(cfg.nonlinear, form.ts),
-        command=command,
-    )
+    options = speed_options(cfg.nonlinear, form.ts)
+    gen = generate_speed_c(form, out, options=options, **common)
     return (
         f"wrote {len(gen.files)} files to {gen.out_dir} (nonlinear, N = {form.horizon}, "
         f"{form.nx} states, T_s = {form.ts:g} s, "
@@ -231,23 +219,11 @@ def _generate_speed(cfg, form, out: Path, prefix: str, force: bool, raw: bool, c
     )
 
 
-def _generate_qp(cfg, form, out: Path, prefix: str, force: bool, raw: bool, command: str) -> str:
+def _generate_qp(cfg, form, out: Path, raw: bool, common: dict) -> str:
     """A QP formulation's C package in ``out``; the line that says what was written."""
     from mhe_qp.codegen import generate_c
 
-    lim_i, lim_u = cfg.resolved_limits()
-    gen = generate_c(
-        form,
-        out,
-        prefix=prefix,
-        float32=cfg.mhe.float32,
-        pll=cfg.pll,
-        raw=raw,
-        overwrite=force,
-        i_max=lim_i,
-        u_max=lim_u,
-        command=command,
-    )
+    gen = generate_c(form, out, pll=cfg.pll, raw=raw, **common)
     ts_note = "" if cfg.ts != "auto" else " (the default: set ts in the estimator file or --ts)"
     return (
         f"wrote {len(gen.files)} files to {gen.out_dir} ({form.name}, N = {form.horizon}, "

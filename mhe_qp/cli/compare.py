@@ -78,48 +78,38 @@ def _run_with_bar(config):
         )
 
 
-_CMP_HORIZONS = typer.Option("1,2,5,10,20", help="Comma-separated horizons N (1 … 500).")
-_CMP_SOLVERS = typer.Option("all", help="'all' or comma-separated solver names.")
-_CMP_FORMULATIONS = typer.Option("all", help="'all' or comma-separated formulations.")
-_CMP_WINDOWS = typer.Option(200, help="Distinct windows per horizon.")
 _CMP_RPM = typer.Option(
     None, help="Speed of the simulated run (mechanical rpm); default half the rated speed."
 )
 _CMP_MOTOR = typer.Option(
     None, "--motor", help="Motor TOML: simulated motor and estimator model (default: paper's)."
 )
-_CMP_TS = typer.Option(None, "--ts", help="Sample time (s); default 1e-4.")
 _CMP_CONFIG_PATH = typer.Option(
     None,
     "--config",
     help="Estimator file: its motor, ts and the weights of its formulation are used.",
 )
-_CMP_REPEATS = typer.Option(3, help="Timed solves per window.")
-_CMP_SEED = typer.Option(0, help="Seed of the simulation and the priors.")
 _CMP_BUDGET = typer.Option(0.4, help="Time budget of one (formulation, solver, horizon) sweep (s).")
-_CMP_JSON_PATH = typer.Option(None, "--json", help="Write the results as JSON.")
-_CMP_PLOT = typer.Option(None, help="Write solve time vs N as a PNG.")
-_CMP_LIST_SOLVERS = typer.Option(False, "--list", help="List solvers and formulations.")
 _CMP_SHOW_ALL = typer.Option(
     False, "--all", help="The full table (every formulation × solver × horizon)."
 )
 
 
 def compare(
-    horizons: str = _CMP_HORIZONS,
-    solvers: str = _CMP_SOLVERS,
-    formulations: str = _CMP_FORMULATIONS,
-    windows: int = _CMP_WINDOWS,
+    horizons: str = typer.Option("1,2,5,10,20", help="Comma-separated horizons N (1 … 500)."),
+    solvers: str = typer.Option("all", help="'all' or comma-separated solver names."),
+    formulations: str = typer.Option("all", help="'all' or comma-separated formulations."),
+    windows: int = typer.Option(200, help="Distinct windows per horizon."),
     rpm: float | None = _CMP_RPM,
     motor: Path | None = _CMP_MOTOR,
-    ts: float | None = _CMP_TS,
+    ts: float | None = typer.Option(None, "--ts", help="Sample time (s); default 1e-4."),
     config_path: Path | None = _CMP_CONFIG_PATH,
-    repeats: int = _CMP_REPEATS,
-    seed: int = _CMP_SEED,
+    repeats: int = typer.Option(3, help="Timed solves per window."),
+    seed: int = typer.Option(0, help="Seed of the simulation and the priors."),
     budget: float = _CMP_BUDGET,
-    json_path: Path | None = _CMP_JSON_PATH,
-    plot: Path | None = _CMP_PLOT,
-    list_solvers: bool = _CMP_LIST_SOLVERS,
+    json_path: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
+    plot: Path | None = typer.Option(None, help="Write solve time vs N as a PNG."),
+    list_solvers: bool = typer.Option(False, "--list", help="List solvers and formulations."),
     show_all: bool = _CMP_SHOW_ALL,
 ) -> None:
     """Compare QP solvers on every MHE formulation at each horizon: time, success, agreement."""

@@ -195,22 +195,15 @@ def _simulate_switching(
         typer.echo(f"wrote {out}: {r.t.size} rows, T_s = {kw['ts']:g} s", err=True)
 
 
-_SIM_OUT = typer.Option(..., "--out", "-o", help="CSV to write (- for stdout).")
 _SIM_SPEED = typer.Option(
     "1000",
     "--speed",
     help="Mechanical speed reference: rpm, or time:rpm points interpolated linearly "
     "(0:500,0.1:500,0.1001:1000).",
 )
-_SIM_DURATION = typer.Option(0.25, "--duration", help="Length of the log (s).")
-_SIM_LOAD = typer.Option(1.0, "--load", help="Constant load torque (N·m).")
-_SIM_NOISE = typer.Option(0.01, "--noise", help="Current-sensor noise, std (A).")
 _SIM_MOTOR = typer.Option(
     None, "--motor", help="Motor TOML of the simulated motor (default: the paper's)."
 )
-_SIM_TS = typer.Option(1e-4, "--ts", help="Sampling = switching period (s).")
-_SIM_SEED = typer.Option(0, "--seed", help="Seed of the sensor noise.")
-_SIM_VDC = typer.Option(311.0, "--vdc", help="DC-link voltage (V).")
 _SIM_PWM = typer.Option(
     True, "--pwm/--average", help="Switching SVPWM inverter, or the average voltage."
 )
@@ -220,7 +213,6 @@ _SIM_DELAY = typer.Option(
 _SIM_TRUTH = typer.Option(
     True, "--truth/--no-truth", help="Write the true theta_e, omega_e columns."
 )
-_SIM_THETA0 = typer.Option(0.0, "--theta0", help="Electrical angle at t = 0 (rad).")
 _SIM_SWITCHING = typer.Option(
     False,
     "--switching",
@@ -230,11 +222,9 @@ _SIM_SWITCHING = typer.Option(
 _SIM_SWITCHING_PARAMS = typer.Option(
     None, "--switching-params", help="TOML with [switching] and [firmware] (--switching)."
 )
-_SIM_DEAD_TIME = typer.Option(0.0, "--dead-time", help="Dead time (s; --switching).")
 _SIM_DEAD_TIME_NOMINAL = typer.Option(
     None, "--dead-time-nominal", help="Dead time the firmware compensates (s, --switching)."
 )
-_SIM_DEVICE = typer.Option(None, "--device", help="mosfet or igbt (--switching).")
 _SIM_EXACT = typer.Option(
     False,
     "--exact-voltage",
@@ -243,24 +233,24 @@ _SIM_EXACT = typer.Option(
 
 
 def simulate(
-    out: Path = _SIM_OUT,
+    out: Path = typer.Option(..., "--out", "-o", help="CSV to write (- for stdout)."),
     speed: str = _SIM_SPEED,
-    duration: float = _SIM_DURATION,
-    load: float = _SIM_LOAD,
-    noise: float = _SIM_NOISE,
+    duration: float = typer.Option(0.25, "--duration", help="Length of the log (s)."),
+    load: float = typer.Option(1.0, "--load", help="Constant load torque (N·m)."),
+    noise: float = typer.Option(0.01, "--noise", help="Current-sensor noise, std (A)."),
     motor: Path | None = _SIM_MOTOR,
-    ts: float = _SIM_TS,
-    seed: int = _SIM_SEED,
-    vdc: float = _SIM_VDC,
+    ts: float = typer.Option(1e-4, "--ts", help="Sampling = switching period (s)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
+    vdc: float = typer.Option(311.0, "--vdc", help="DC-link voltage (V)."),
     pwm: bool = _SIM_PWM,
     delay: bool = _SIM_DELAY,
     truth: bool = _SIM_TRUTH,
-    theta0: float = _SIM_THETA0,
+    theta0: float = typer.Option(0.0, "--theta0", help="Electrical angle at t = 0 (rad)."),
     switching: bool = _SIM_SWITCHING,
     switching_params: Path | None = _SIM_SWITCHING_PARAMS,
-    dead_time: float = _SIM_DEAD_TIME,
+    dead_time: float = typer.Option(0.0, "--dead-time", help="Dead time (s; --switching)."),
     dead_time_nominal: float | None = _SIM_DEAD_TIME_NOMINAL,
-    device: str | None = _SIM_DEVICE,
+    device: str | None = typer.Option(None, "--device", help="mosfet or igbt (--switching)."),
     exact: bool = _SIM_EXACT,
 ) -> None:
     """Simulate a speed-controlled drive and write its log (CSV, truth columns included).
