@@ -69,15 +69,15 @@ def _table(res, objective, kind: str):
     return t
 
 
-def run_parts(
-    cfg, logs, vlogs, out: Path, objective_base, opts: PartsOptions, progress, motor_from: str
-) -> int:
-    """Tune, print the table and both roles' scores, write (or refuse); the exit code."""
-    from rich.console import Console
+def _objective(opts: PartsOptions, base):
+    """The :class:`~mhe_qp.studies.tune_parts.RobustObjective` of the command line.
 
-    from mhe_qp.logio.atomic import write_text
-    from mhe_qp.studies.tune_parts import RobustObjective, make_parts, tune_parts
-    from mhe_qp.studies.tune_study import study_document
+    Raises
+    ------
+    InvalidParameterError
+        On a bad ``--revert-tol`` (or another option the objective refuses).
+    """
+    from mhe_qp.studies.tune_parts import RobustObjective
 
     try:
         revert = None if opts.revert_tol.strip().lower() == "none" else float(opts.revert_tol)
@@ -89,13 +89,27 @@ def run_parts(
         raise InvalidParameterError(f"--revert-tol must be a number >= 0 or none, got {revert}")
     obj = RobustObjective(
         revert_tol=revert,
-        base=objective_base,
+        base=base,
         percentile=opts.percentile,
         lost_weight=opts.lost_weight,
         prior=opts.prior,
         prune_ratio=opts.prune_ratio,
         span=opts.span,
     )
+    return obj
+
+
+def run_parts(
+    cfg, logs, vlogs, out: Path, objective_base, opts: PartsOptions, progress, motor_from: str
+) -> int:
+    """Tune, print the table and both roles' scores, write (or refuse); the exit code."""
+    from rich.console import Console
+
+    from mhe_qp.logio.atomic import write_text
+    from mhe_qp.studies.tune_parts import make_parts, tune_parts
+    from mhe_qp.studies.tune_study import study_document
+
+    obj = _objective(opts, objective_base)
     for name, v in (("--trials", opts.trials), ("--jobs", opts.jobs), ("--batch", opts.batch)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise InvalidParameterError(f"{name} must be a positive integer, got {v!r}")

@@ -406,6 +406,26 @@ def build_speed_library(
     return _cached_library(prefix, meta, populate, cflags, cache)
 
 
+def _speed_estimator(form, opts: dict, cache, runtime_weights: bool) -> CEstimator:
+    """The C speed-state MHE of ``form`` (``opts``: :func:`build_speed_library`'s keywords).
+
+    With ``runtime_weights`` its weights are set from the model's.
+    """
+    lib, meta = build_speed_library(
+        form,
+        cache=Path(cache) if cache is not None else None,
+        runtime_weights=runtime_weights,
+        **opts,
+    )
+    est = CEstimator(lib, opts["prefix"], opts["float32"], meta)
+    if runtime_weights:
+        from mhe_qp.estimators.trust import speed_trust_settings
+
+        gate = (opts["options"] or SpeedOptions()).gate
+        est.set_weights(form.q_diag, form.r_var, speed_trust_settings(form, gate).omega_low)
+    return est
+
+
 def make_c_estimator(
     formulation: QpFormulation | Callable[..., QpFormulation],
     horizon: int | None = None,
@@ -513,24 +533,9 @@ def make_c_estimator(
                 "pll and kkt do not apply to the speed-state MHE (it has no PLL and its own "
                 "window solver)"
             )
-        lib, meta = build_speed_library(
-            form,
-            prefix=prefix,
-            float32=float32,
-            cflags=cflags,
-            cache=Path(cache) if cache is not None else None,
-            i_max=i_max,
-            u_max=u_max,
-            options=speed,
-            runtime_weights=runtime_weights,
-        )
-        est = CEstimator(lib, prefix, float32, meta)
-        if runtime_weights:
-            from mhe_qp.estimators.trust import speed_trust_settings
-
-            w_low = speed_trust_settings(form, (speed or SpeedOptions()).gate).omega_low
-            est.set_weights(form.q_diag, form.r_var, w_low)
-        return est
+        opts = {"prefix": prefix, "float32": float32, "cflags": cflags, "i_max": i_max,
+                "u_max": u_max, "options": speed}  # fmt: skip
+        return _speed_estimator(form, opts, cache, runtime_weights)
     if runtime_weights:
         raise InvalidParameterError("runtime_weights applies to the speed-state MHE only")
     if speed is not None:
