@@ -29,6 +29,13 @@ class EkfConfig(Section):
     gate_max_skips : int
         Consecutive gated samples after which the next one is used anyway (≥ 1), so that a
         filter started from a wrong angle still converges.
+    starts : int
+        Copies started at θ0 + 2πj/starts (1 … 8; the multi-start of
+        ``mhe_qp/estimators/multistart.py``): after ``start_choice_s`` the copy whose
+        innovations fit its model best (the sum of d² against the model's own covariance,
+        ``trust.model_d2``) runs on alone. 1: the classical EKF from θ0.
+    start_choice_s : float
+        Time after a reset at which the copy is chosen (s); the first tenth is not scored.
     """
 
     q_diag: Diag4 = (0.3, 0.3, 500.0, 1e-4)
@@ -36,3 +43,5 @@ class EkfConfig(Section):
     p0_diag: PosDiag4 = (0.1, 0.1, 200.0, 10.0)
     gate: NonNegative = 0.0
     gate_max_skips: int = Field(5, ge=1, le=1_000_000)
+    starts: int = Field(1, ge=1, le=8)
+    start_choice_s: Positive = 0.1

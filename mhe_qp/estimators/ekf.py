@@ -176,6 +176,21 @@ class Ekf:
         self._G = (1.0 - self._E) / (self._a * m.L)
         self.reset()
 
+    @property
+    def nu2(self) -> float:
+        """d² of the last innovation against the model's covariance (the multi-start's score).
+
+        :func:`~mhe_qp.estimators.trust.model_d2` (S without the current process noise, which
+        hides a wrong angle); 0 before the first update, a large value where S₀ is singular.
+        """
+        from mhe_qp.estimators.trust import model_d2
+
+        nu = getattr(self, "last_nu", None)
+        if nu is None:
+            return 0.0
+        d2 = model_d2(nu, self.last_S, self.q_diag[:2])
+        return d2 if math.isfinite(d2) else 1e6
+
     def reset(self, theta0: float = 0.0, omega0: float = 0.0) -> None:
         """Forget the past; start from electrical angle θ0 (rad) and speed ω0 (rad/s)."""
         self.x = [0.0, 0.0, float(omega0), wrap_angle(float(theta0))]

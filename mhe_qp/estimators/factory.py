@@ -139,11 +139,28 @@ def _build_ekf(
     """The EKF of ``[ekf]`` (Python only), with the inverter model if it is on."""
     if backend != "python":
         raise InvalidParameterError("kind = 'ekf' has only the python backend")
+    e = config.ekf
+    if e.starts > 1:  # copies from spread angles, the most consistent one kept
+        from mhe_qp.estimators.multistart import MultiStart
+
+        if inverter is not None:
+            raise InvalidParameterError(
+                "[ekf] starts > 1 takes the EKF without the inverter model: set "
+                "inverter_model.mode = 'off' (or give the reconstructed voltage of a "
+                "commissioned inverter file), or ekf.starts = 1"
+            )
+
+        one = config.model_copy(update={"ekf": e.model_copy(update={"starts": 1})})
+        samples = max(2, round(e.start_choice_s / T))
+
+        def make() -> Estimator:
+            return _build_ekf(one, backend, T, i_max, u_max, inverter)
+
+        return MultiStart(make, n=e.starts, samples=samples, skip=samples // 10)
     if inverter is not None:
         return ekf_with_inverter(config, inverter, T, i_max, u_max)
     from mhe_qp.estimators.ekf import Ekf
 
-    e = config.ekf
     return Ekf(
         config.motor,
         T,

@@ -17,10 +17,13 @@ steady (30 rpm … 0.8 × rated, log-uniform) with a load step, a start from sta
 the exact average voltage of the same periods, the duties, the phase currents and the truth.
 
 Estimators: the default configuration (:class:`~mhe_qp.estimators.config.EstimatorConfig`,
-the speed-state MHE) and the EKF (``kind = "ekf"``), both with the true motor, each built by
+the speed-state MHE), the EKF (``kind = "ekf"``) and the EKF from four starts
+(``ekf.starts = 4``), all with the true motor, each built by
 :func:`mhe_qp.estimators.factory.build_estimator` (the MHE in its generated C when a
 compiler is there, else Python), each run from θ0 = 0, ω0 = 0 on the commanded and on the
-exact voltage. Metrics after :data:`CONVERGENCE_S`: θ rms and max (electrical °), and
+exact voltage, and on the voltage the reader reconstructs with the case's commissioned
+inverter file (:mod:`~mhe_qp.scenarios.benchmarks.switching_commissioning`). Metrics after
+:data:`CONVERGENCE_S`: θ rms and max (electrical °), and
 whether the case *lost the angle*: more than :data:`LOST_SHARE` of the samples with
 |e| > :data:`LOST_DEG`. Printed per estimator and voltage: the median θ rms, the largest θ
 max, the share of lost cases, and the same over the cases whose |speed reference| stays at
@@ -284,9 +287,11 @@ def switching_case(seed: int, quick: bool = False) -> SwitchingCase:
 
 # ---------------------------------------------------------------------------- estimators
 def estimators() -> dict[str, EstimatorConfig]:
-    """The estimators of the battery: the default configuration and the EKF."""
+    """The battery's estimators: the default configuration, the EKF, the EKF from 4 starts."""
     base = EstimatorConfig()
-    return {"default": base, "EKF": apply_overrides(base, {"kind": "ekf"}, source="battery")}
+    ekf = apply_overrides(base, {"kind": "ekf"}, source="battery")
+    ekf4 = apply_overrides(base, {"kind": "ekf", "ekf": {"starts": 4}}, source="battery")
+    return {"default": base, "EKF": ekf, "EKF, 4 starts": ekf4}
 
 
 def _build(cfg: EstimatorConfig, motor: MotorParams, ts: float, backend: str = "auto"):
