@@ -25,6 +25,7 @@ from mhe_qp.cli._config import (
     estimator_options,
     resolve_config_sourced,
 )
+from mhe_qp.cli._folders import PROGRESS_OPTION
 from mhe_qp.cli._inverter import ABC_OPTION, DEAD_TIME_OPTION, INVERTER_OPTION, VOLTAGE_OPTION
 from mhe_qp.errors import InvalidParameterError
 
@@ -75,7 +76,6 @@ _ON_BAD_SAMPLE = typer.Option(
     "after held rows the estimator restarts at the angle and speed the last estimate "
     "predicts, and its window refills (status > 0 rows).",
 )
-_PROGRESS = typer.Option(True, "--progress/--no-progress", help="Progress bar on stderr.")
 _NO_CHECK = typer.Option(
     False,
     "--no-check",
@@ -103,7 +103,7 @@ def register(app: typer.Typer) -> None:
         json_path: Path | None = _JSON,
         plot: Path | None = _PLOT,
         on_bad_sample: str = _ON_BAD_SAMPLE,
-        progress: bool = _PROGRESS,
+        progress: bool = PROGRESS_OPTION,
         no_check: bool = _NO_CHECK,
         vdc: float | None = _VDC,
         block_bytes: int = _BLOCK_BYTES,
