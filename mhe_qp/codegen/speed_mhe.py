@@ -34,7 +34,6 @@ import casadi as ca
 
 from mhe_qp import __version__
 from mhe_qp.codegen import abi, cortex_m
-from mhe_qp.codegen.arguments import omega_max
 from mhe_qp.codegen.generator import (
     GeneratedCode,
     UnsupportedFormulationError,
@@ -48,13 +47,13 @@ from mhe_qp.codegen.speed_kernels import kernel_c, kernel_functions, n_packed, p
 from mhe_qp.codegen.speed_subs import (
     command_of,
     inverter_meta,
-    inverter_subs,
+    model_subs,
+    options_subs,
     runtime_subs,
     trig_subs,
-    trust_subs,
 )
 from mhe_qp.errors import InvalidParameterError
-from mhe_qp.estimators.speed_mhe import PSI_HOLD_SCALE, NonlinearModel, SpeedOptions
+from mhe_qp.estimators.speed_mhe import NonlinearModel, SpeedOptions
 from mhe_qp.estimators.trust import speed_trust_settings
 from mhe_qp.model.bounds import plausible_limits
 from mhe_qp.model.motor import rpm_to_omega_e
@@ -252,6 +251,70 @@ def _generation_meta(
     return meta, su
 
 
+def _package_subs(model, meta, fns, fns_su, su_model, prefix, float32, command) -> dict:
+    """The template values of :func:`generate_speed_c`'s package."""
+    rt = bool(meta.get("runtime_weights"))
+    real = "float" if float32 else "double"
+    key = options_key(meta)
+    nx, N = model.nx, model.horizon
+    kern = [fns[k] for k in _CASADI_KERNELS]
+    kernels_c = _kernels_c(
+        fns, "f" if float32 else "", gate=meta["gate"] is not None, startup=fns_su
+    )
+    sets = [fns] if fns_su is None else [fns, fns_su]
+    fwd_w = max(
+        sum(fn.nnz_out(i) for i, n in enumerate(fn.name_out()) if n.startswith("w_"))
+        for fn in (k["fwd_c"] for k in sets)
+    )
+    m = model.motor
+    m4_own, m4_rows = cortex_m.m4f_readme_values("nonlinear", N)
+    rpm = 1000.0
+    subs = {
+        "prefix": prefix,
+        "PREFIX": prefix.upper(),
+        "version": __version__,
+        "casadi_version": ca.__version__,
+        "key": key,
+        "command": command or command_of(meta),
+        "formulation": "nonlinear",
+        "N": str(N),
+        "nx": nx,
+        "np": n_packed(nx),
+        "na": max(int(k["bwd"].numel_in(1)) for k in sets),
+        "iterations": meta["iterations"],
+        "discretisation": model.discretisation,
+        "rt": False,
+        "q_text": "" if rt else ", ".join(repr(q) for q in meta["q_diag"]),
+        "p0_text": ", ".join(repr(p) for p in meta["p0_diag"]),
+        "r_var": repr(meta["r_var"]),
+        "p0": [(packed_index(j, j, nx), _lit(p)) for j, p in enumerate(meta["p0_diag"])],
+        "q_lit": [(packed_index(j, j, nx), _lit(q)) for j, q in enumerate(meta["q_diag"] or ())],
+        "q_lit_su": [
+            (packed_index(j, j, nx), _lit(q))
+            for j, q in enumerate(su_model.q_diag if su_model is not None and not rt else ())
+        ],
+        **options_subs(meta, nx, runtime=rt),
+        **model_subs(meta, model, nx),
+        "real": real,
+        "f": "f" if float32 else "",
+        "sz_arg": str(max(_MIN_ARG, *(k.sz_arg() for k in kern))),
+        "sz_res": str(max(_MIN_RES, *(k.sz_res() for k in kern))),
+        "sz_iw": str(max(k.sz_iw() for k in kern)),
+        "sz_w": str(max(fwd_w, *(k.sz_w() for k in kern))),
+        "kernels_c": kernels_c,
+        "functions": [abi.prototype(fn, prefix) for fn in abi.FUNCTIONS],
+        "rpm": _lit(rpm),
+        "omega_e": _lit(rpm_to_omega_e(rpm, m.pole_pairs)),
+        "m4": m4_own,
+        "m4_table": m4_rows,
+        "solver": "kalman-rts",
+        **trig_subs(model.discretisation == "exact", float32),
+    }
+    if rt:
+        subs.update(runtime_subs(meta, nx))
+    return subs
+
+
 def generate_speed_c(
     model,
     out_dir: str | Path,
@@ -325,124 +388,8 @@ def generate_speed_c(
     fns_su = (
         None if su_model is None else kernel_functions(su_model, prefix, joseph=float32, runtime=rt)
     )
-    real = "float" if float32 else "double"
-    key = options_key(meta)
-    nx, N = model.nx, model.horizon
-    kern = [fns[k] for k in _CASADI_KERNELS]
-    gate_v = meta["gate"]
-    kernels_c = _kernels_c(
-        fns, "f" if float32 else "", gate=meta["gate"] is not None, startup=fns_su
-    )
-    sets = [fns] if fns_su is None else [fns, fns_su]
-    fwd_w = max(
-        sum(fn.nnz_out(i) for i, n in enumerate(fn.name_out()) if n.startswith("w_"))
-        for fn in (k["fwd_c"] for k in sets)
-    )
-    m = model.motor
-    m4_own, m4_rows = cortex_m.m4f_readme_values("nonlinear", N)
-    rpm = 1000.0
-    subs = {
-        "prefix": prefix,
-        "PREFIX": prefix.upper(),
-        "version": __version__,
-        "casadi_version": ca.__version__,
-        "key": key,
-        "command": command or command_of(meta),
-        "formulation": "nonlinear",
-        "N": str(N),
-        "nx": nx,
-        "np": n_packed(nx),
-        "na": max(int(k["bwd"].numel_in(1)) for k in sets),
-        "iterations": meta["iterations"],
-        "discretisation": model.discretisation,
-        "rt": False,
-        "q_text": "" if rt else ", ".join(repr(q) for q in meta["q_diag"]),
-        "p0_text": ", ".join(repr(p) for p in meta["p0_diag"]),
-        "r_var": repr(meta["r_var"]),
-        "p0": [(packed_index(j, j, nx), _lit(p)) for j, p in enumerate(meta["p0_diag"])],
-        "q_lit": [(packed_index(j, j, nx), _lit(q)) for j, q in enumerate(meta["q_diag"] or ())],
-        "q_lit_su": [
-            (packed_index(j, j, nx), _lit(q))
-            for j, q in enumerate(su_model.q_diag if su_model is not None and not rt else ())
-        ],
-        "startup": meta["startup"],
-        "startup_q_omega": repr(meta["startup_q_omega"]),
-        "startup_text": (
-            f"the first {meta['startup']} valid samples after init on the speed random walk, "
-            f"q_omega = {meta['startup_q_omega']!r} (rad/s)^2 per step, no torque coupling"
-            if meta["startup"]
-            else "none"
-        ),
-        "gate": gate_v is not None,
-        "gate2_lit": _lit(gate_v * gate_v) if gate_v is not None else "",
-        "gate_max_skips": meta["gate_max_skips"],
-        "psi_hold": meta["psi_hold"],
-        "mirror_start": meta["mirror_start"],
-        "mirror_margin_lit": _lit(meta["mirror_margin"]),
-        "mirror_margin": meta["mirror_margin"],
-        "psi_hold_scale": _lit(PSI_HOLD_SCALE),
-        **trust_subs(meta["trust"], nx, runtime=rt),
-        "trust_hold": str(max(int(meta["psi_hold"]), 2 * int(meta["trust"]["window"]))),
-        "gate_text": (
-            "none"
-            if gate_v is None
-            else f"innovation gate {gate_v!r} (Mahalanobis), at most "
-            f"{meta['gate_max_skips']} consecutive rejections"
-        ),
-        "R": _lit(m.R),
-        "L": _lit(m.L),
-        "psi_f": _lit(m.psi_f),
-        "J": repr(float(m.J)),
-        "flux_state": meta["flux_state"],
-        "load_state": meta["load_state"],
-        **inverter_subs(model, nx),
-        "psi_cross": [str(packed_index(min(4, b), max(4, b), nx)) for b in range(nx) if b != 4],
-        "state_text": "["
-        + ", ".join(
-            ["i_alpha", "i_beta", "theta", "omega"]
-            + ["psi_f"] * meta["flux_state"]
-            + ["T_L"] * meta["load_state"]
-            + ["V_err"] * (getattr(model, "v_err_index", None) is not None)
-        )
-        + "]",
-        "differs": "; ".join(
-            text
-            for text, on in (
-                ("it has no innovation gate", gate_v is None),
-                ("it has no psi_f state", not meta["flux_state"]),
-                ("it has no load-torque state", not meta["load_state"]),
-                ("it has no psi_f hold", meta["flux_state"] and not meta["psi_hold"]),
-                ("it has no mirror start", gate_v is not None and not meta["mirror_start"]),
-                ("it has no start-up model", not meta["startup"]),
-            )
-            if on
-        ),
-        "pole_pairs": str(m.pole_pairs),
-        "ts": repr(float(model.ts)),
-        "ts_lit": _lit(model.ts),
-        "ts_us": f"{model.ts * 1e6:g}",
-        "i_max": repr(meta["i_max"]),
-        "u_max": repr(meta["u_max"]),
-        "i_max_lit": _lit(meta["i_max"]),
-        "u_max_lit": _lit(meta["u_max"]),
-        "omega_max_lit": _lit(omega_max(m)),
-        "real": real,
-        "f": "f" if float32 else "",
-        "sz_arg": str(max(_MIN_ARG, *(k.sz_arg() for k in kern))),
-        "sz_res": str(max(_MIN_RES, *(k.sz_res() for k in kern))),
-        "sz_iw": str(max(k.sz_iw() for k in kern)),
-        "sz_w": str(max(fwd_w, *(k.sz_w() for k in kern))),
-        "kernels_c": kernels_c,
-        "functions": [abi.prototype(fn, prefix) for fn in abi.FUNCTIONS],
-        "rpm": _lit(rpm),
-        "omega_e": _lit(rpm_to_omega_e(rpm, m.pole_pairs)),
-        "m4": m4_own,
-        "m4_table": m4_rows,
-        "solver": "kalman-rts",
-        **trig_subs(model.discretisation == "exact", float32),
-    }
-    if rt:
-        subs.update(runtime_subs(meta, nx))
+    subs = _package_subs(model, meta, fns, fns_su, su_model, prefix, float32, command)
+    real, key, kern = subs["real"], subs["key"], [fns[k] for k in _CASADI_KERNELS]
 
     full_meta = write_package(
         out,

@@ -9,13 +9,24 @@ from __future__ import annotations
 import math
 import shlex
 
+from mhe_qp.codegen.arguments import omega_max
 from mhe_qp.codegen.fastmath import SMALL_ANGLE, horner, small_sin_cos
 from mhe_qp.codegen.generator import _lit
 from mhe_qp.codegen.speed_kernels import packed_index
 from mhe_qp.estimators.inverter_model import EXCITATION_FLOOR
+from mhe_qp.estimators.speed_mhe import PSI_HOLD_SCALE
 from mhe_qp.estimators.trust import MISFIT_CLIP, OMEGA_STILL
 
-__all__ = ["command_of", "inverter_meta", "inverter_subs", "trig_subs", "trust_subs"]
+__all__ = [
+    "command_of",
+    "inverter_meta",
+    "inverter_subs",
+    "model_subs",
+    "options_subs",
+    "runtime_subs",
+    "trig_subs",
+    "trust_subs",
+]
 
 
 def inverter_meta(model) -> dict | None:
@@ -202,4 +213,84 @@ def runtime_subs(meta: dict, nx: int) -> dict:
         "q_lit_su": [(k, f"s->prm_su[{j}]") for j, k in enumerate(diag)] if meta["startup"] else [],
         "trust_w_low": "s->w_low",
         "trust_w_low_hyst": "s->w_low_hyst",
+    }
+
+
+def options_subs(meta: dict, nx: int, *, runtime: bool = False) -> dict:
+    """The template's values of the options and the trust signal.
+
+    Start-up model, gate, ψ_f hold, mirror start; ``runtime``: the trust signal's low-speed
+    limit set at run time.
+    """
+    gate_v = meta["gate"]
+    return {
+        "startup": meta["startup"],
+        "startup_q_omega": repr(meta["startup_q_omega"]),
+        "startup_text": (
+            f"the first {meta['startup']} valid samples after init on the speed random walk, "
+            f"q_omega = {meta['startup_q_omega']!r} (rad/s)^2 per step, no torque coupling"
+            if meta["startup"]
+            else "none"
+        ),
+        "gate": gate_v is not None,
+        "gate2_lit": _lit(gate_v * gate_v) if gate_v is not None else "",
+        "gate_max_skips": meta["gate_max_skips"],
+        "psi_hold": meta["psi_hold"],
+        "mirror_start": meta["mirror_start"],
+        "mirror_margin_lit": _lit(meta["mirror_margin"]),
+        "mirror_margin": meta["mirror_margin"],
+        "psi_hold_scale": _lit(PSI_HOLD_SCALE),
+        **trust_subs(meta["trust"], nx, runtime=runtime),
+        "trust_hold": str(max(int(meta["psi_hold"]), 2 * int(meta["trust"]["window"]))),
+        "gate_text": (
+            "none"
+            if gate_v is None
+            else f"innovation gate {gate_v!r} (Mahalanobis), at most "
+            f"{meta['gate_max_skips']} consecutive rejections"
+        ),
+    }
+
+
+def model_subs(meta: dict, model, nx: int) -> dict:
+    """The template's values of the model: motor, states, inverter, T_s, plausibility limits."""
+    m = model.motor
+    gate_v = meta["gate"]
+    return {
+        "R": _lit(m.R),
+        "L": _lit(m.L),
+        "psi_f": _lit(m.psi_f),
+        "J": repr(float(m.J)),
+        "flux_state": meta["flux_state"],
+        "load_state": meta["load_state"],
+        **inverter_subs(model, nx),
+        "psi_cross": [str(packed_index(min(4, b), max(4, b), nx)) for b in range(nx) if b != 4],
+        "state_text": "["
+        + ", ".join(
+            ["i_alpha", "i_beta", "theta", "omega"]
+            + ["psi_f"] * meta["flux_state"]
+            + ["T_L"] * meta["load_state"]
+            + ["V_err"] * (getattr(model, "v_err_index", None) is not None)
+        )
+        + "]",
+        "differs": "; ".join(
+            text
+            for text, on in (
+                ("it has no innovation gate", gate_v is None),
+                ("it has no psi_f state", not meta["flux_state"]),
+                ("it has no load-torque state", not meta["load_state"]),
+                ("it has no psi_f hold", meta["flux_state"] and not meta["psi_hold"]),
+                ("it has no mirror start", gate_v is not None and not meta["mirror_start"]),
+                ("it has no start-up model", not meta["startup"]),
+            )
+            if on
+        ),
+        "pole_pairs": str(m.pole_pairs),
+        "ts": repr(float(model.ts)),
+        "ts_lit": _lit(model.ts),
+        "ts_us": f"{model.ts * 1e6:g}",
+        "i_max": repr(meta["i_max"]),
+        "u_max": repr(meta["u_max"]),
+        "i_max_lit": _lit(meta["i_max"]),
+        "u_max_lit": _lit(meta["u_max"]),
+        "omega_max_lit": _lit(omega_max(m)),
     }
