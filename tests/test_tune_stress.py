@@ -127,3 +127,19 @@ def test_the_weights_that_failed_on_load_steps_score_worse_than_the_start(log, t
         if "J×" in p.name
     )
     assert worst > 5.0  # the inertia copies show the load-step failure
+
+
+@pytest.mark.parametrize(
+    ("flag", "message"),
+    [(["--stress", "noise"], "--stress: 'noise' is not a stress"), (["--span", "1"], "--span")],
+)
+def test_cli_refuses_a_bad_stress_or_span_in_one_line(flag, message, tmp_path, capsys):
+    from mhe_qp.cli import main
+    from mhe_qp.logio.logsim import write_log_csv
+
+    d = simulate_drive_log(EstimatorConfig().motor, 500, 0.4, seed=2, theta0=1.0)
+    src, out = write_log_csv(tmp_path / "log.csv", d), tmp_path / "t.toml"
+    with pytest.raises(SystemExit) as exc:
+        main(["tune", "-i", str(src), "-o", str(out), "--estimator", "ekf", "--trials", "1", *flag])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and message in err and err.count("\n") == 1 and not out.exists()

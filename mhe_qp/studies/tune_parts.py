@@ -248,8 +248,8 @@ class RobustObjective:
             ("--prune-ratio", self.prune_ratio, self.prune_ratio > 1, "> 1"),
             ("worse_weight", self.worse_weight, self.worse_weight >= 0, ">= 0"),
             ("worse_tol", self.worse_tol, self.worse_tol >= 0, ">= 0"),
-            ("span", 2.0 if self.span is None else self.span, self.span is None or self.span > 1,
-             "> 1 (or None)"),
+            ("--span", 2.0 if self.span is None else self.span, self.span is None or self.span > 1,
+             "> 1"),
         )  # fmt: skip
         for name, v, ok, what in checks:
             if not (math.isfinite(v) and ok):
