@@ -32,7 +32,6 @@ from pathlib import Path
 
 import casadi as ca
 
-from mhe_qp import __version__
 from mhe_qp.codegen import abi, cortex_m
 from mhe_qp.codegen.generator import (
     GeneratedCode,
@@ -57,6 +56,7 @@ from mhe_qp.estimators.speed_mhe import NonlinearModel, SpeedOptions
 from mhe_qp.estimators.trust import speed_trust_settings
 from mhe_qp.model.bounds import plausible_limits
 from mhe_qp.model.motor import rpm_to_omega_e
+from mhe_qp.version import VERSION
 
 __all__ = ["generate_speed_c", "is_speed_model", "speed_generation_meta"]
 
@@ -243,7 +243,7 @@ def _generation_meta(
         **opt.as_dict(),
         # the trust signal's constants (DESIGN §9), from the model and the gate
         "trust": trust,
-        "mhe_qp_version": __version__,
+        "mhe_qp_version": VERSION,
         "functions_sha256": hashlib.sha256(steps.encode() + src).hexdigest(),
     }
     if rt:  # only then: the constant build's key and metadata are as they were
@@ -272,7 +272,7 @@ def _package_subs(model, meta, fns, fns_su, su_model, prefix, float32, command) 
     subs = {
         "prefix": prefix,
         "PREFIX": prefix.upper(),
-        "version": __version__,
+        "version": VERSION,
         "casadi_version": ca.__version__,
         "key": key,
         "command": command or command_of(meta),
