@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import json
 import shutil
 import subprocess
 from pathlib import Path
@@ -87,3 +88,27 @@ def test_float_text_has_no_double_literals() -> None:
 def test_refuses_a_file_without_the_model() -> None:
     with pytest.raises(InvalidParameterError, match="no per-period model"):
         inverter_c(InverterParams(), "mot", ts=1e-4)
+
+
+def test_codegen_writes_the_inverter_with_the_package(tmp_path: Path, capsys) -> None:
+    from _helpers import run_cli
+
+    inv = tmp_path / "inverter.toml"
+    inv.write_text(INV.to_toml(["test"]))
+    out = tmp_path / "pkg"
+    code, stdout, err = run_cli(
+        ["codegen", "-o", out, "--inverter", inv, "--reals", "float"], capsys
+    )
+    assert code == 0, err
+    assert "mhe_inverter_apply" in stdout
+    meta = json.loads((out / "mhe_meta.json").read_text())
+    assert {"mhe_inverter.c", "mhe_inverter.h"} <= set(meta["files"])  # --force replaces them
+    obj = tmp_path / "inv.o"
+    cmd = [CC, *FLAGS[:-2], "-c", str(out / "mhe_inverter.c"), "-o", str(obj)]
+    subprocess.run(cmd, check=True)
+    # a file without the per-period model: one line, nothing written
+    bare = tmp_path / "bare.toml"
+    bare.write_text('device = "mosfet"\n')
+    code, _, err = run_cli(["codegen", "-o", tmp_path / "p2", "--inverter", bare], capsys)
+    assert code == 2 and "no per-period model" in err
+    assert not (tmp_path / "p2").exists()

@@ -132,6 +132,12 @@ _CG_DISCRETISATION = typer.Option(None, help="euler or exact (default: the estim
 _CG_TS = typer.Option(
     None, help="Sample time T_s (s); default the estimator file's, else 1e-4 (printed)."
 )
+_CG_INVERTER = typer.Option(
+    None,
+    "--inverter",
+    help="Commissioned inverter TOML (its period_* keys): also write <prefix>_inverter.c/.h, "
+    "the applied voltage of each period from the duties, to call before each step.",
+)
 _CG_FORCE = typer.Option(
     False, help="Replace a package an earlier codegen wrote in --out (and nothing else)."
 )
@@ -157,6 +163,7 @@ def codegen(
     weight: list[str] = typer.Option(None, help="Any other builder weight, NAME=VALUE."),
     raw: bool = typer.Option(False, help="Also emit the bare QP Functions (<prefix>_raw.c)."),
     force: bool = _CG_FORCE,
+    inverter: Path | None = _CG_INVERTER,
     *,
     flags: EstimatorFlags,
 ) -> None:
@@ -165,7 +172,7 @@ def codegen(
     from mhe_qp.cli._config import resolve_config_sourced
     from mhe_qp.logio.outputs import check_distinct, sibling_lock
 
-    check_distinct({"--out": out}, {"--config": config, "--motor": motor})
+    check_distinct({"--out": out}, {"--config": config, "--motor": motor, "--inverter": inverter})
     lock = sibling_lock(out, command="codegen")  # a second codegen into --out refuses
     lock.__enter__()
     ctx.call_on_close(lambda: lock.__exit__(None, None, None))
@@ -182,6 +189,9 @@ def codegen(
     if cfg.motor.salient:  # the active-flux EKF's package, or a one-line refusal
         from mhe_qp.codegen.salient_codegen import codegen_salient
 
+        if inverter is not None:
+            raise InvalidParameterError("--inverter: not with a salient motor's package (yet)")
+
         return typer.echo(codegen_salient(cfg, out, prefix, force, raw, _command_line(ctx)))
     form = build_cli_formulation(cfg)
     from mhe_qp.estimators.registry import formulation_info
@@ -190,16 +200,33 @@ def codegen(
     lim_i, lim_u = cfg.resolved_limits()
     common = {"prefix": prefix, "float32": cfg.mhe.float32, "overwrite": force}
     common.update(i_max=lim_i, u_max=lim_u, command=_command_line(ctx))
+    common["extra_files"] = _inverter_files(inverter, prefix, form.ts, cfg.mhe.float32)
     generate = _generate_speed if speed else _generate_qp
     typer.echo(generate(cfg, form, out, raw, common))
+    if common["extra_files"]:
+        typer.echo(
+            f"with {', '.join(common['extra_files'])}: call {prefix}_inverter_apply before "
+            f"each {prefix}_step and compile {prefix}_inverter.c with the package"
+        )
     warn_default_motor(motor_from, cfg.motor)
+
+
+def _inverter_files(path: Path | None, prefix: str, ts: float, float32: bool) -> dict[str, str]:
+    """The per-period inverter model's C of ``--inverter`` (file name → text), or none."""
+    if path is None:
+        return {}
+    from mhe_qp.codegen.inverter_period_c import inverter_c
+    from mhe_qp.model.inverter import InverterParams
+
+    inv = InverterParams.from_toml(path)
+    return inverter_c(inv, prefix, ts=ts, reals="float" if float32 else "double")
 
 
 def _generate_speed(cfg, form, out: Path, raw: bool, common: dict) -> str:
     """The speed-state MHE's C package in ``out``; the line that says what was written.
 
     ``common``: the generator's arguments both kinds of package take (prefix, float32,
-    overwrite, i_max, u_max, command).
+    overwrite, i_max, u_max, command, extra_files).
     """
     from mhe_qp.codegen.speed_mhe import generate_speed_c
     from mhe_qp.estimators.factory import speed_options

@@ -487,6 +487,7 @@ def generate_c(
     i_max: float | None = None,
     u_max: float | None = None,
     kkt: str | None = None,
+    extra_files: dict[str, str] | None = None,
 ) -> GeneratedCode:
     """Write the C estimator of a built formulation into ``out_dir``.
 
@@ -521,6 +522,9 @@ def generate_c(
         ``paper``, ``noise``) or the banded LDLᵀ of the KKT matrix (the reference; needs the
         decision X = [x_{k−N}; …; x_k]). Default None: riccati where the structure allows,
         else banded. Unconstrained formulations (``condensed``) ignore it.
+    extra_files : dict of str → str, optional
+        More files of the package (name → text), e.g. the per-period inverter model's
+        ``<prefix>_inverter.c/.h`` (:mod:`mhe_qp.codegen.inverter_period_c`).
 
     Returns
     -------
@@ -567,6 +571,7 @@ def generate_c(
         functions=[F, model.propagate],
         templates=_package_templates(prefix),
         subs=subs,
+        extra_files=extra_files,
         meta={
             **meta,
             "solver": model.solver,

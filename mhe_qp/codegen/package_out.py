@@ -260,12 +260,14 @@ def write_package(
     meta: dict,
     raw_functions: list[ca.Function] | None = None,
     small_trig: bool = False,
+    extra_files: dict[str, str] | None = None,
 ) -> dict:
     """Write one generated package into ``out`` atomically; return its full meta.
 
     The CasADi part (``<prefix>_casadi.c/.h`` of ``functions``, NULL tests stripped, float
     libm in a float build), the rendered templates (file name → template name), the bare
-    ``<prefix>_raw.c/.h`` of ``raw_functions`` if given, and ``<prefix>_meta.json`` with the
+    ``<prefix>_raw.c/.h`` of ``raw_functions`` if given, ``extra_files`` (file name → text, e.g.
+    the per-period inverter model's C), and ``<prefix>_meta.json`` with the
     list of the files written (the only ones a later ``--force`` may replace) are written in a
     hidden sibling folder and swapped in (:func:`_swap_in`).
     """
@@ -297,6 +299,8 @@ def write_package(
             raw_src = tmp / f"{prefix}_raw.c"
             text = silence_unused(raw_src.read_text())
             raw_src.write_text(float_literals(float_math(text)) if float32 else text)
+        for name, text in (extra_files or {}).items():
+            (tmp / name).write_text(text)
         meta_name = f"{prefix}_meta.json"
         full_meta = {**meta, "files": sorted({p.name for p in tmp.iterdir()} | {meta_name})}
         umask = os.umask(0)

@@ -327,6 +327,7 @@ def generate_speed_c(
     u_max: float | None = None,
     options: SpeedOptions | None = None,
     runtime_weights: bool = False,
+    extra_files: dict[str, str] | None = None,
 ) -> GeneratedCode:
     """Write the C speed-state MHE of a built model into ``out_dir``.
 
@@ -358,6 +359,9 @@ def generate_speed_c(
         the first step), not compiled in: one build serves every weight (what ``tune`` varies);
         the model's own weights are not in the code. Default: compiled in as constants (the
         deployed package).
+    extra_files : dict of str → str, optional
+        More files of the package (name → text), e.g. the per-period inverter model's
+        ``<prefix>_inverter.c/.h`` (:mod:`mhe_qp.codegen.inverter_period_c`).
 
     Returns
     -------
@@ -406,6 +410,7 @@ def generate_speed_c(
             "README.md": "speed_README.md.j2",
         },
         subs=subs,
+        extra_files=extra_files,
         meta={
             **meta,
             "solver": "kalman-rts",
