@@ -220,7 +220,7 @@ _SIM_SWITCHING = typer.Option(
     "drops, 12-bit phase ADC; the log adds d_a, d_b, d_c, v_dc, i_a, i_b, i_c.",
 )
 _SIM_SWITCHING_PARAMS = typer.Option(
-    None, "--switching-params", help="TOML with [switching] and [firmware] (--switching)."
+    None, "--switching-params", help="TOML with \\[switching] and \\[firmware] (--switching)."
 )
 _SIM_DEAD_TIME_NOMINAL = typer.Option(
     None, "--dead-time-nominal", help="Dead time the firmware compensates (s, --switching)."
