@@ -231,3 +231,48 @@ def test_identify_writes_the_model_and_the_reader_applies_it(tmp_path: Path, sta
     assert np.max(np.abs(i_big - plain_i)) > 0.01  # the gains and zero were removed
     plain = np.column_stack(duties_to_alpha_beta(log["d_a"], log["d_b"], log["d_c"], log["v_dc"]))
     assert np.sqrt(np.mean((u_big - plain) ** 2)) > 1.0
+
+
+def test_the_commissioning_tried_without_a_drive(tmp_path: Path, capsys) -> None:
+    """plan → simulated commissioning log → fit → a running log read with the model."""
+    from _helpers import run_cli
+
+    from mhe_qp.logio.commissioning_log import COLUMNS
+
+    motor = tmp_path / "motor.toml"
+    motor.write_text("R = 1.0\nL = 0.005\npsi_f = 0.08\npole_pairs = 4\nJ = 0.0005\n")
+    stage = tmp_path / "stage.toml"
+    stage.write_text(
+        '[switching]\ndevice = "igbt"\nc_node = 2e-9\n'
+        "[firmware]\nadc_offset_a = [0.02, -0.01, 0.0]\nadc_gain = [1.02, 0.99, 1.0]\n"
+    )
+    plan = tmp_path / "plan.csv"
+    sim = ["log", "simulate", "--switching", "--switching-params", stage, "--dead-time", "2e-6",
+           "--vdc", "100", "--motor", motor]  # fmt: skip
+    steps = [
+        ["identify", "inverter", "plan", "--motor", motor, "--current", "4", "--angles", "6",
+         "--levels", "0.06,0.25,1", "--settle", "0.015", "--measure", "0.005", "--off", "0.01",
+         "-o", plan],
+        [*sim, "--plan", plan, "-o", tmp_path / "comm.csv"],
+        ["identify", "inverter", "fit", tmp_path / "comm.csv", "--plan", plan, "--motor", motor,
+         "-o", tmp_path / "inv.toml"],
+        [*sim, "--duration", "0.05", "--speed", "300", "-o", tmp_path / "run.csv"],
+    ]  # fmt: skip
+    for argv in steps:
+        code, _, err = run_cli(argv, capsys)
+        assert code == 0, err
+    header = (tmp_path / "comm.csv").read_text().splitlines()[0]
+    assert tuple(header.split(",")) == COLUMNS
+    inv = InverterParams.from_toml(tmp_path / "inv.toml")
+    assert inv.period_model is not None and inv.i_gain is not None
+    assert inv.i_gain[0] / inv.i_gain[1] == pytest.approx(1.02 / 0.99, rel=2e-3)
+    # the running log has u_alpha, u_beta and the duties: with the model the duties are read
+    with open_log(tmp_path / "run.csv", inverter=inv) as s:
+        assert (s.voltage_source, s.voltage_kind) == ("duties", "reconstructed")
+    with open_log(tmp_path / "run.csv") as s:  # without it, the logged u_alpha, u_beta
+        first = next(iter(s))
+    logged = np.loadtxt(tmp_path / "run.csv", delimiter=",", skiprows=1, max_rows=3)
+    np.testing.assert_allclose(first.u[:3], logged[:, 1:3])
+    # --plan without --switching: one line
+    code, _, err = run_cli(["log", "simulate", "--plan", plan, "-o", tmp_path / "x.csv"], capsys)
+    assert code == 2 and "--switching" in err and not (tmp_path / "x.csv").exists()

@@ -184,11 +184,22 @@ def _simulate_switching(
     from mhe_qp.logio import switchlog
     from mhe_qp.logio.atomic import write_bytes
 
-    switching_params, dead_time_nominal, device = params
+    switching_params, dead_time_nominal, device, plan = params
     truth, exact = cols
     over_sw = {"device": device} if device is not None else {}
     over_fw = {} if dead_time_nominal is None else {"dead_time_nominal": dead_time_nominal}
     sw, fw = switchlog.load_switching_params(switching_params, over_sw, over_fw)
+    if plan is not None:  # the commissioning run of the plan, rotor locked
+        from mhe_qp.logio.commissioning_log import commissioning_log_csv
+
+        text, rows = commissioning_log_csv(
+            plan, m, sw, fw, v_dc=kw["vdc"], ts=kw["ts"], dead_time=kw["dead_time"],
+            noise_std=kw["noise_std"], seed=kw["seed"],
+        )  # fmt: skip
+        write_bytes(out, text, allow_stdout=True)
+        if str(out) != "-":
+            typer.echo(f"wrote {out}: {rows} rows of the plan at standstill", err=True)
+        return
     r = switchlog.simulate_switching_log(m, profile, duration, **kw, switching=sw, firmware=fw)
     write_bytes(out, switchlog.switching_log_csv(r, truth, exact), allow_stdout=True)
     if str(out) != "-":
@@ -222,6 +233,12 @@ _SIM_SWITCHING = typer.Option(
 _SIM_SWITCHING_PARAMS = typer.Option(
     None, "--switching-params", help="TOML with \\[switching] and \\[firmware] (--switching)."
 )
+_SIM_PLAN = typer.Option(
+    None,
+    "--plan",
+    help="With --switching: the commissioning run of this plan (mhe-qp identify inverter "
+    "plan) at standstill, the log identify inverter fit reads; --speed, --load ignored.",
+)
 _SIM_DEAD_TIME_NOMINAL = typer.Option(
     None, "--dead-time-nominal", help="Dead time the firmware compensates (s, --switching)."
 )
@@ -252,6 +269,7 @@ def simulate(
     dead_time_nominal: float | None = _SIM_DEAD_TIME_NOMINAL,
     device: str | None = typer.Option(None, "--device", help="mosfet or igbt (--switching)."),
     exact: bool = _SIM_EXACT,
+    plan: Path | None = _SIM_PLAN,
 ) -> None:
     """Simulate a speed-controlled drive and write its log (CSV, truth columns included).
 
@@ -269,12 +287,12 @@ def simulate(
     check_output(out, allow_stdout=True, option="--out")
     from mhe_qp.logio.outputs import check_distinct
 
-    check_distinct({"--out": out}, {"--motor": motor})
+    check_distinct({"--out": out}, {"--motor": motor, "--plan": plan})
     _check_simulate(ts, duration, load, noise, vdc, theta0, seed)
     profile = parse_profile(speed)
     m = MotorParams.from_toml(motor) if motor is not None else MotorParams()
     only = {"--switching-params": switching_params, "--dead-time": dead_time or None}
-    only.update({"--dead-time-nominal": dead_time_nominal, "--device": device})
+    only.update({"--dead-time-nominal": dead_time_nominal, "--device": device, "--plan": plan})
     given = [k for k, v in only.items() if v is not None] + (["--exact-voltage"] * exact)
     if given and not switching:
         raise InvalidParameterError(f"{given[0]} applies to --switching only; add --switching")
@@ -287,7 +305,7 @@ def simulate(
             profile,
             duration,
             kw,
-            (switching_params, dead_time_nominal, device),
+            (switching_params, dead_time_nominal, device, plan),
             (truth, exact),
         )
         return

@@ -254,6 +254,14 @@ class PhaseLogStream(LogStream):
             )
         self._use_period_model()
 
+    def _period_wants_duties(self, index: dict[str, int], inv_vdc: bool) -> bool:
+        """With the per-period model, a log's duties come before its commanded u_α, u_β."""
+        inv = self.inverter
+        if inv is None or inv.period_model is None:
+            return False
+        duties = all(c in index for c in ("d_a", "d_b", "d_c"))
+        return duties and ("v_dc" in index or inv_vdc)
+
     def _use_period_model(self) -> None:
         """Reconstruct the applied voltage when the inverter file has the per-period model."""
         inv = self.inverter
@@ -338,6 +346,8 @@ class PhaseLogStream(LogStream):
             if self._voltage_choice == "auto"
             else {self._voltage_choice: phases.VOLTAGE_SOURCES[self._voltage_choice]}
         )
+        if self._voltage_choice == "auto" and self._period_wants_duties(index, inv_vdc):
+            choices = {"duties": phases.VOLTAGE_SOURCES["duties"]}
         for name, cols in choices.items():
             if name == "duties" and "v_dc" not in index and inv_vdc:
                 cols = cols[:3]
