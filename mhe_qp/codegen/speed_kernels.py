@@ -127,18 +127,10 @@ def _exact_step_and_jacobian(
     motor, ts = model.motor, model.ts
     flux, load = model.flux_state, bool(getattr(model, "load_state", False))
     mech = load and bool(getattr(model, "mechanical", True))  # ω from the torque
-    nx = model.nx
     ia, ib, th, w = x[0], x[1], x[2], x[3]
     psi = x[4] if flux else motor.psi_f
-    R, L = motor.R, motor.L
-    inv = getattr(model, "inverter", None)
-    iv = getattr(model, "v_err_index", None)
-    ua, ub, jd = u[0], u[1], None
-    if inv is not None:  # the applied voltage u − Δu(i) and the series resistance r_inv
-        v_err = x[iv] if iv is not None else inv.v_err
-        du_a, du_b, jd = _inverter_terms(ia, ib, v_err, inv.i_smooth)
-        ua, ub = ua - du_a, ub - du_b
-        R = R + inv.r_inv
+    ua, ub, R, jd, iv, v_err = _applied_voltage(model, x, ia, ib, u)
+    L = motor.L
     a = R / L
     b = psi / L
     if trig is None:
@@ -147,19 +139,71 @@ def _exact_step_and_jacobian(
         ct, st, cw, sw = trig[0], trig[1], trig[2], trig[3]
     E = math.exp(-a * ts)
     G = (1.0 - E) / R
+    p_re, p_im, r_re, r_im = _rotated_response(a, w, ts, E, (ct, st, cw, sw))
+    ia_n = E * ia + G * ua + b * w * p_im
+    ib_n = E * ib + G * ub - b * w * p_re
+    A = _current_jacobian(model, E, b, w, (p_re, p_im, r_re, r_im))
+    if jd is not None:
+        _inverter_jacobian(A, jd, E, G, iv)
+    t_load = x[5 if flux else 4] if load else None
+    w_n = _mechanical_step(A, model, ia, ib, w, psi, ct, st, t_load) if mech else w
+    out = [ia_n, ib_n, th + w * ts, w_n]
+    if flux:
+        out.append(psi)
+    if load:
+        out.append(t_load)
+    if iv is not None:
+        out.append(v_err)
+    return ca.vertcat(*out), A
+
+
+def _applied_voltage(model, x: ca.SX, ia: ca.SX, ib: ca.SX, u: ca.SX):
+    """The applied voltage u − Δu(i) and the series resistance R (+ r_inv) of the step.
+
+    Returns (u_α, u_β, R (Ω), the derivatives of Δu from :func:`_inverter_terms` or None,
+    the index of the V_err state or None, V_err (V; None without the inverter model)).
+    """
+    R = model.motor.R
+    inv = getattr(model, "inverter", None)
+    iv = getattr(model, "v_err_index", None)
+    ua, ub, jd, v_err = u[0], u[1], None, None
+    if inv is not None:  # the applied voltage u − Δu(i) and the series resistance r_inv
+        v_err = x[iv] if iv is not None else inv.v_err
+        du_a, du_b, jd = _inverter_terms(ia, ib, v_err, inv.i_smooth)
+        ua, ub = ua - du_a, ub - du_b
+        R = R + inv.r_inv
+    return ua, ub, R, jd, iv, v_err
+
+
+def _rotated_response(a: float, w: ca.SX, ts: float, E: float, cs: tuple):
+    """The rotated responses p = e^{jθ} M, r = e^{jθ} q: M = (e^{jωT_s} − E)/(a + jω), M' = j q.
+
+    ``a`` = R/L (1/s), ``w`` = ω (rad/s), ``ts`` = T_s (s), ``E`` = e^{−aT_s}, ``cs`` =
+    (cos θ, sin θ, cos ωT_s, sin ωT_s). Returns (Re p, Im p, Re r, Im r) (s).
+    """
+    ct, st, cw, sw = cs
     den = a * a + w * w
     m_re = ((cw - E) * a + sw * w) / den
     m_im = (sw * a - (cw - E) * w) / den
     p_re = ct * m_re - st * m_im
     p_im = st * m_re + ct * m_im
-    ia_n = E * ia + G * ua + b * w * p_im
-    ib_n = E * ib + G * ub - b * w * p_re
     # ∂M/∂ω = j q, q = (T_s e^{jωT_s} − M)/(a + jω); e^{jθ} ∂M/∂ω = j e^{jθ} q = r
     d_re, d_im = ts * cw - m_re, ts * sw - m_im
     q_re = (d_re * a + d_im * w) / den
     q_im = (d_im * a - d_re * w) / den
     r_re = -(ct * q_im + st * q_re)
     r_im = ct * q_re - st * q_im
+    return p_re, p_im, r_re, r_im
+
+
+def _current_jacobian(model, E: float, b: ca.SX, w: ca.SX, pr: tuple) -> ca.SX:
+    """A = ∂f/∂x without the inverter's and the torque's terms (nx × nx, structurally sparse).
+
+    ``E`` = e^{−aT_s}, ``b`` = ψ/L (Wb/H), ``w`` = ω (rad/s), ``pr`` = (Re p, Im p, Re r,
+    Im r) of :func:`_rotated_response`. The current rows, θ's, and 1 on the other diagonal.
+    """
+    nx, ts, L = model.nx, model.ts, model.motor.L
+    p_re, p_im, r_re, r_im = pr
     bw = b * w
     A = ca.SX(nx, nx)
     A[0, 0] = E
@@ -173,40 +217,48 @@ def _exact_step_and_jacobian(
     A[3, 3] = 1.0
     for k in range(4, nx):
         A[k, k] = 1.0
-    if flux:
+    if model.flux_state:
         A[0, 4] = w * p_im / L
         A[1, 4] = -(w * p_re / L)
-    if jd is not None:  # −G ∂Δu/∂(i_α, i_β, V_err): Δu depends on nothing else
-        (j_aa, j_ab, j_bb), (c_a, c_b) = jd
-        A[0, 0] = E - G * j_aa
-        A[1, 1] = E - G * j_bb
-        A[0, 1] = A[1, 0] = -(G * j_ab)
-        if iv is not None:
-            A[0, iv] = -(G * c_a)
-            A[1, iv] = -(G * c_b)
-    t_load = x[5 if flux else 4] if load else None
-    if mech:
-        p = motor.pole_pairs
-        iq = -ia * st + ib * ct
-        w_n = w + ts * p * (1.5 * p * psi * iq - t_load) / motor.J
-        c = ts * p * 1.5 * p / motor.J
-        cpsi = c * psi
-        A[3, 0] = -(cpsi * st)
-        A[3, 1] = cpsi * ct
-        A[3, 2] = -(cpsi * (ia * ct + ib * st))
-        if flux:
-            A[3, 4] = c * iq
-        A[3, 5 if flux else 4] = -(ts * p / motor.J)
-    else:
-        w_n = w
-    out = [ia_n, ib_n, th + w * ts, w_n]
-    if flux:
-        out.append(psi)
-    if load:
-        out.append(t_load)
+    return A
+
+
+def _inverter_jacobian(A: ca.SX, jd: tuple, E: float, G: float, iv: int | None) -> None:
+    """Add −G ∂Δu/∂(i_α, i_β, V_err) to the current rows of A (in place).
+
+    ``jd`` = ((j_αα, j_αβ, j_ββ), ∂Δu/∂V) of :func:`_inverter_terms`, ``G`` = (1 − E)/R
+    (1/Ω), ``iv`` the V_err state's index (None: V_err fixed). Δu depends on nothing else.
+    """
+    (j_aa, j_ab, j_bb), (c_a, c_b) = jd
+    A[0, 0] = E - G * j_aa
+    A[1, 1] = E - G * j_bb
+    A[0, 1] = A[1, 0] = -(G * j_ab)
     if iv is not None:
-        out.append(v_err)
-    return ca.vertcat(*out), A
+        A[0, iv] = -(G * c_a)
+        A[1, iv] = -(G * c_b)
+
+
+def _mechanical_step(
+    A: ca.SX, model, ia: ca.SX, ib: ca.SX, w: ca.SX, psi, ct: ca.SX, st: ca.SX, t_load: ca.SX
+) -> ca.SX:
+    """ω after one step of the torque balance, its row of A written in place.
+
+    ω_next = ω + T_s p (1.5 p ψ i_q − T_L)/J with i_q = −i_α sin θ + i_β cos θ (``ct``, ``st``
+    = cos θ, sin θ; ``psi`` the ψ_f state or the motor's ψ_f (Wb), ``t_load`` T_L (N m)).
+    """
+    motor, ts, flux = model.motor, model.ts, model.flux_state
+    p = motor.pole_pairs
+    iq = -ia * st + ib * ct
+    w_n = w + ts * p * (1.5 * p * psi * iq - t_load) / motor.J
+    c = ts * p * 1.5 * p / motor.J
+    cpsi = c * psi
+    A[3, 0] = -(cpsi * st)
+    A[3, 1] = cpsi * ct
+    A[3, 2] = -(cpsi * (ia * ct + ib * st))
+    if flux:
+        A[3, 4] = c * iq
+    A[3, 5 if flux else 4] = -(ts * p / motor.J)
+    return w_n
 
 
 def _inverter_terms(ia: ca.SX, ib: ca.SX, v: ca.SX | float, i0: float):
