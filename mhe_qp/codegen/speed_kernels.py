@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import re
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -333,52 +334,90 @@ def kernel_functions(
         e_{i+1}, K_{i+1}, P_{i+1|i+1}, (S₀₀, det S), x_{i+1|i+1});
         ``bwd`` (λ_{i+1}, A_i's entries, P_i|i, x_i|i, K_i, e_i) → (x̂_i, λ_i).
     """
-    nx, npk = model.nx, n_packed(model.nx)
+    nx = model.nx
+    Q, r, prm = _weights(model, runtime)
+    x, xl = ca.SX.sym("x", nx), ca.SX.sym("x_lin", nx)
+    u, y, m = ca.SX.sym("u", 2), ca.SX.sym("y", 2), ca.SX.sym("m")
+    Pp = ca.SX.sym("P", n_packed(nx))
+    exact = model.discretisation == "exact"
+    if exact:
+        zs = ca.SX.sym("z", nx)
+        fz, Az = _exact_step_and_jacobian(model, zs, u)
+        _check_step(model, ca.Function("step", [zs, u], [fz, Az]))
+    # with ``exact``, cos and sin of θ and ωT_s at x (X_lin,i in fwd) are an input
+    trig = ca.SX.sym("trig", 4)
+    s = _Symbols(
+        nx, x, xl, u, y, m, Pp, _unpack(Pp, nx), Q, r,
+        ([prm], [RUNTIME_INPUT]) if prm is not None else ([], []),
+        ([trig], ["trig"]) if exact else ([], []),
+    )  # fmt: skip
+
+    def f_and_A(z: ca.SX) -> tuple[ca.SX, ca.SX]:
+        if exact:
+            return _exact_step_and_jacobian(model, z, u, trig)
+        fz, Az = model.step_function(z, u)  # the model's own step and Jacobian, inlined
+        return fz, Az
+
+    out = _arrival_kernels(s, f_and_A(x), prefix, joseph)
+    Al = f_and_A(xl)
+    out.update(_forward_kernels(s, Al, prefix))
+    out.update(_backward_kernels(s, Al[1], prefix))
+    return out
+
+
+class _Symbols(NamedTuple):
+    """The kernels' symbolic inputs and weights (``p_in``, ``tr_in``: (symbols, names))."""
+
+    nx: int
+    x: ca.SX
+    xl: ca.SX
+    u: ca.SX
+    y: ca.SX
+    m: ca.SX
+    Pp: ca.SX
+    P: ca.SX
+    Q: list
+    r: ca.SX | float
+    p_in: tuple[list, list]
+    tr_in: tuple[list, list]
+
+
+def _weights(model, runtime: bool) -> tuple[list, ca.SX | float, ca.SX | None]:
+    """(Q's diagonal, r, the run-time input ``prm`` or None): constants, or entries of ``prm``."""
+    nx = model.nx
     prm = ca.SX.sym(RUNTIME_INPUT, nx + 1) if runtime else None
     if prm is None:
         Q: list = [float(q) for q in model.q_diag]
         r = float(model.r_var)
     else:
         Q, r = [prm[j] for j in range(nx)], prm[nx]
-    p_in, p_name = ([prm], [RUNTIME_INPUT]) if prm is not None else ([], [])
-    x, xl = ca.SX.sym("x", nx), ca.SX.sym("x_lin", nx)
-    u, y, m = ca.SX.sym("u", 2), ca.SX.sym("y", 2), ca.SX.sym("m")
-    Pp = ca.SX.sym("P", npk)
-    P = _unpack(Pp, nx)
+    return Q, r, prm
 
-    if model.discretisation == "exact":
-        zs = ca.SX.sym("z", nx)
-        fz, Az = _exact_step_and_jacobian(model, zs, u)
-        _check_step(model, ca.Function("step", [zs, u], [fz, Az]))
 
-        def f_and_A(z):
-            return _exact_step_and_jacobian(model, z, u)
-    else:
+def _propagate(A: ca.SX, Pm: ca.SX, Q: list, nx: int) -> ca.SX:
+    """A Pm Aᵀ + Q: the upper triangle formed once, mirrored (a symmetric expression)."""
+    G = ca.mtimes(Pm, A.T)
+    Pn = ca.SX(nx, nx)
+    for a in range(nx):
+        for b in range(a, nx):
+            Pn[a, b] = ca.mtimes(A[a, :], G[:, b]) + (Q[a] if a == b else 0.0)
+            Pn[b, a] = Pn[a, b]
+    return Pn
 
-        def f_and_A(z):
-            fz, Az = model.step_function(z, u)  # the model's own step and Jacobian, inlined
-            return fz, Az
 
-    def propagate(A, Pm):
-        """A Pm Aᵀ + Q: the upper triangle formed once, mirrored (a symmetric expression)."""
-        G = ca.mtimes(Pm, A.T)
-        Pn = ca.SX(nx, nx)
-        for a in range(nx):
-            for b in range(a, nx):
-                Pn[a, b] = ca.mtimes(A[a, :], G[:, b]) + (Q[a] if a == b else 0.0)
-                Pn[b, a] = Pn[a, b]
-        return Pn
+def _arrival_kernels(s: _Symbols, fA: tuple, prefix: str, joseph: bool) -> dict[str, ca.Function]:
+    """The arrival EKF's and the gate's kernels: ``model``, ``predict``, ``update``, ``gate``.
 
+    ``fA``: the step f and its Jacobian A at ``s.x``.
+    """
+    nx, x, Pp, P, u, y, m, r = s.nx, s.x, s.Pp, s.P, s.u, s.y, s.m, s.r
+    (tr_in, tr_name), (p_in, p_name) = s.tr_in, s.p_in
+    fx, Ax = fA
     out = {}
-    # with ``exact``, cos and sin of θ and ωT_s at x (X_lin,i in fwd) are an input
-    trig = ca.SX.sym("trig", 4)
-    exact = model.discretisation == "exact"
-    tr_in, tr_name = ([trig], ["trig"]) if exact else ([], [])
-    fx, Ax = _exact_step_and_jacobian(model, x, u, trig) if exact else f_and_A(x)
     out["model"] = ca.Function(
         f"{prefix}_kmodel", [x, u, *tr_in], ca.cse([fx]), ["x", "u", *tr_name], ["f"]
     )
-    Pn = propagate(Ax, P)
+    Pn = _propagate(Ax, P, s.Q, nx)
     out["predict"] = ca.Function(
         f"{prefix}_kpredict",
         [x, Pp, u, *tr_in, *p_in],
@@ -407,16 +446,30 @@ def kernel_functions(
         ["y", "x", "P", *p_name],
         ["d2", "P_upd"],
     )
-    # one forward stage of the window; the entries of A_i that are not constants go out for
-    # the backward pass. With ``exact``, cos and sin of θ and ωT_s at X_lin,i are an input.
-    fl, Al = _exact_step_and_jacobian(model, xl, u, trig) if exact else f_and_A(xl)
-    fwd_in = [x, Pp, xl, u, y, m, *tr_in, *p_in]
+    return out
+
+
+def _varying(Al: ca.SX, nx: int) -> list[tuple[int, int]]:
+    """The (row, column) of the entries of A_i that are not constants, column by column."""
+    return [(a, b) for b in range(nx) for a in range(nx) if not Al[a, b].is_constant()]
+
+
+def _forward_kernels(s: _Symbols, fA: tuple, prefix: str) -> dict[str, ca.Function]:
+    """One forward stage of the window: ``fwd`` and ``fwd_c`` (``fA``: f, A at ``s.xl``).
+
+    The entries of A_i that are not constants go out for the backward pass. With ``exact``,
+    cos and sin of θ and ωT_s at X_lin,i are an input.
+    """
+    nx, x, xl, P = s.nx, s.x, s.xl, s.P
+    (tr_in, tr_name), (p_in, p_name) = s.tr_in, s.p_in
+    fl, Al = fA
+    fwd_in = [x, s.Pp, xl, s.u, s.y, s.m, *tr_in, *p_in]
     fwd_names = ["x", "P", "x_lin", "u", "y", "m", *tr_name, *p_name]
-    Pm = propagate(Al, P)
+    Pm = _propagate(Al, P, s.Q, nx)
     xm = fl + ca.mtimes(Al, x - xl)
-    xn, Pn2, Kn, en, pn = _measurement_update(xm, Pm, y, m, r, nx)
-    varying = [(a, b) for b in range(nx) for a in range(nx) if not Al[a, b].is_constant()]
-    a_nz = ca.vertcat(*[Al[a, b] for a, b in varying])
+    xn, Pn2, Kn, en, pn = _measurement_update(xm, Pm, s.y, s.m, s.r, nx)
+    a_nz = ca.vertcat(*[Al[a, b] for a, b in _varying(Al, nx)])
+    out = {}
     # the outputs in this order (CasADi computes them in it): gcc -O3 then spills less in
     # this, the largest kernel (-10 % of its instructions on x86-64 against x_next first).
     # live_variables stays on: off, it schedules a little better but declares a work array of
@@ -439,8 +492,17 @@ def kernel_functions(
         fwd_names,
         ["e_next", "x_next", "A", "K_next", "P_next", "s_piv", "w_P_pred", "w_x_pred"],
     )
-    # one backward stage (modified Bryson–Frazier): μ = A_iᵀ λ_{i+1}, x̂_i = x_i|i + P_i|i μ,
-    # λ_i = μ − Cᵀ(K_iᵀ μ − e_i)
+    return out
+
+
+def _backward_kernels(s: _Symbols, Al: ca.SX, prefix: str) -> dict[str, ca.Function]:
+    """One backward stage (modified Bryson–Frazier): ``bwd`` and ``bwd_c``.
+
+    μ = A_iᵀ λ_{i+1}, x̂_i = x_i|i + P_i|i μ, λ_i = μ − Cᵀ(K_iᵀ μ − e_i); ``Al``: A_i with
+    the structure (and constants) of the window's stages, its other entries an input.
+    """
+    nx, x, P = s.nx, s.x, s.P
+    varying = _varying(Al, nx)
     lam = ca.SX.sym("lam_next", nx)
     a_s = ca.SX.sym("A", len(varying))
     Ab = ca.SX(nx, nx)
@@ -455,7 +517,8 @@ def kernel_functions(
     Km = ca.reshape(Ks, nx, 2)
     c = ca.mtimes(Km.T, mu) - es
     lam_i = ca.vertcat(mu[0] - c[0], mu[1] - c[1], mu[2:])
-    bwd_in = ([lam, a_s, Pp, x, Ks, es], ["lam_next", "A", "P", "x", "K", "e"])
+    bwd_in = ([lam, a_s, s.Pp, x, Ks, es], ["lam_next", "A", "P", "x", "K", "e"])
+    out = {}
     out["bwd"] = ca.Function(
         f"{prefix}_kbwd", bwd_in[0], ca.cse([xb, lam_i]), bwd_in[1], ["xs", "lam"]
     )
