@@ -21,13 +21,16 @@ of the next period is extrapolated from it) and the last ``comp_lag`` sampled cu
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from mhe_qp.logio import phases
 from mhe_qp.logio.phases import clarke, inverse_clarke
 from mhe_qp.model.inverter import InverterParams
 from mhe_qp.model.inverter_period import applied_voltage, duties_from_commanded
 
-__all__ = ["PeriodVoltage"]
+__all__ = ["PeriodReading", "PeriodVoltage"]
 
 
 class PeriodVoltage:
@@ -123,3 +126,70 @@ class PeriodVoltage:
             last = i3[-1]
             self._i_prev = last.copy() if np.isfinite(last).all() else None
         return u, i_cor
+
+
+class PeriodReading:
+    """The drive-log reader's part for the per-period model.
+
+    A mixin of :class:`~mhe_qp.logio.phaselog.PhaseLogStream`: which source it reconstructs,
+    its payload through the reader's delay shift, and the conversion block by block.
+    """
+
+    #: The voltage source the per-period model reconstructs ("duties", "alpha_beta"), if any,
+    #: and its converter (:class:`PeriodVoltage`, made at the first block).
+    _period_source: str | None = None
+    _period: PeriodVoltage | None = None
+
+    def _period_wants_duties(self, index: dict[str, int], inv_vdc: bool) -> bool:
+        """With the per-period model, a log's duties come before its commanded u_α, u_β."""
+        inv = self.inverter
+        if inv is None or inv.period_model is None:
+            return False
+        duties = all(c in index for c in ("d_a", "d_b", "d_c"))
+        return duties and ("v_dc" in index or inv_vdc)
+
+    def _use_period_model(self) -> None:
+        """Reconstruct the applied voltage when the inverter file has the per-period model."""
+        inv = self.inverter
+        if inv is None or inv.period_model is None or self.voltage_kind != "commanded":
+            return
+        if self.voltage_source not in ("duties", "alpha_beta"):
+            return
+        if self.voltage_source == "alpha_beta" and inv.v_dc is None:
+            raise self._header_error(
+                "the inverter file's per-period model needs the DC-link voltage to recover the "
+                "duties from u_alpha, u_beta: give v_dc in the inverter file, or log the duties"
+            )
+        self._period_source = self.voltage_source
+        self.voltage_kind = "reconstructed"
+
+    def _period_payload(self, arr: np.ndarray) -> np.ndarray:
+        """(m, 4): the duties (or u_α, u_β, NaN) and V_dc of the rows, as the shift moves them."""
+        nc = len(self._cur)
+        vol = arr[:, 1 + nc : 1 + nc + len(self._vol)]
+        m = arr.shape[0]
+        vdc = vol[:, 3] if vol.shape[1] == 4 else np.full(m, float(self.inverter.v_dc))
+        if self._period_source == "duties":
+            return np.column_stack([vol[:, :3], vdc])
+        return np.column_stack([vol[:, :2], np.full(m, np.nan), vdc])
+
+    def _phase_currents(self, arr: np.ndarray) -> np.ndarray:
+        """(m, 3) phase currents as the firmware sampled them (A), for its compensation."""
+        cur = arr[:, 1 : 1 + len(self._cur)]
+        if self.current_source == "abc":
+            return cur[:, :3].copy()
+        if self.current_source == "alpha_beta":
+            return np.column_stack(phases.inverse_clarke(cur[:, 0], cur[:, 1]))
+        return np.column_stack([cur[:, 0], cur[:, 1], -cur[:, 0] - cur[:, 1]])
+
+    def _period_convert(self, payload: np.ndarray, i: np.ndarray, raw3: np.ndarray, t):
+        """(u (m, 2), i (m, 2)): the applied voltage and the offset-free currents."""
+        if self._period is None:
+            ts = self.ts
+            if not math.isfinite(ts) and t.size > 1:  # as LogStream infers it (9 digits)
+                ts = float(f"{float(np.median(np.diff(t))):.9g}")
+            commanded = self._period_source == "alpha_beta"
+            self._period = PeriodVoltage(self.inverter, ts, commanded=commanded)
+        volts = payload[:, :2] if self._period.commanded else payload[:, :3]
+        three = self.current_source == "abc"
+        return self._period.convert(volts, payload[:, 3], i, raw3, three_sensors=three)

@@ -20,7 +20,6 @@ the log does not hold, are left out (``dropped_rows``).
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +34,7 @@ from mhe_qp.logio.logs import (
     LogStream,
     refuse_shared_columns,
 )
+from mhe_qp.logio.period_voltage import PeriodReading
 from mhe_qp.model import bounds
 from mhe_qp.model.inverter import InverterParams
 
@@ -116,7 +116,7 @@ def use_phase_reader(
     return names is not None and is_drive_header(names, rename)
 
 
-class PhaseLogStream(LogStream):
+class PhaseLogStream(PeriodReading, LogStream):
     """A drive log of phase currents and duties (or dq / measured voltages), as αβ chunks.
 
     Parameters
@@ -154,12 +154,6 @@ class PhaseLogStream(LogStream):
     InvalidParameterError
         On an unknown ``voltage`` choice.
     """
-
-    #: The voltage source the per-period model reconstructs ("duties", "alpha_beta"), if any,
-    #: and its converter (:class:`~mhe_qp.logio.period_voltage.PeriodVoltage`, made at the
-    #: first block).
-    _period_source: str | None = None
-    _period = None
 
     def __init__(
         self,
@@ -253,62 +247,6 @@ class PhaseLogStream(LogStream):
                 "unspecified" if self.voltage_source == "alpha_beta" else "commanded"
             )
         self._use_period_model()
-
-    def _period_wants_duties(self, index: dict[str, int], inv_vdc: bool) -> bool:
-        """With the per-period model, a log's duties come before its commanded u_α, u_β."""
-        inv = self.inverter
-        if inv is None or inv.period_model is None:
-            return False
-        duties = all(c in index for c in ("d_a", "d_b", "d_c"))
-        return duties and ("v_dc" in index or inv_vdc)
-
-    def _use_period_model(self) -> None:
-        """Reconstruct the applied voltage when the inverter file has the per-period model."""
-        inv = self.inverter
-        if inv is None or inv.period_model is None or self.voltage_kind != "commanded":
-            return
-        if self.voltage_source not in ("duties", "alpha_beta"):
-            return
-        if self.voltage_source == "alpha_beta" and inv.v_dc is None:
-            raise self._header_error(
-                "the inverter file's per-period model needs the DC-link voltage to recover the "
-                "duties from u_alpha, u_beta: give v_dc in the inverter file, or log the duties"
-            )
-        self._period_source = self.voltage_source
-        self.voltage_kind = "reconstructed"
-
-    def _period_payload(self, arr: np.ndarray) -> np.ndarray:
-        """(m, 4): the duties (or u_α, u_β, NaN) and V_dc of the rows, as the shift moves them."""
-        nc = len(self._cur)
-        vol = arr[:, 1 + nc : 1 + nc + len(self._vol)]
-        m = arr.shape[0]
-        vdc = vol[:, 3] if vol.shape[1] == 4 else np.full(m, float(self.inverter.v_dc))
-        if self._period_source == "duties":
-            return np.column_stack([vol[:, :3], vdc])
-        return np.column_stack([vol[:, :2], np.full(m, np.nan), vdc])
-
-    def _phase_currents(self, arr: np.ndarray) -> np.ndarray:
-        """(m, 3) phase currents as the firmware sampled them (A), for its compensation."""
-        cur = arr[:, 1 : 1 + len(self._cur)]
-        if self.current_source == "abc":
-            return cur[:, :3].copy()
-        if self.current_source == "alpha_beta":
-            return np.column_stack(phases.inverse_clarke(cur[:, 0], cur[:, 1]))
-        return np.column_stack([cur[:, 0], cur[:, 1], -cur[:, 0] - cur[:, 1]])
-
-    def _period_convert(self, payload: np.ndarray, i: np.ndarray, raw3: np.ndarray, t):
-        """(u (m, 2), i (m, 2)): the applied voltage and the offset-free currents."""
-        if self._period is None:
-            from mhe_qp.logio.period_voltage import PeriodVoltage
-
-            ts = self.ts
-            if not math.isfinite(ts) and t.size > 1:  # as LogStream infers it (9 digits)
-                ts = float(f"{float(np.median(np.diff(t))):.9g}")
-            commanded = self._period_source == "alpha_beta"
-            self._period = PeriodVoltage(self.inverter, ts, commanded=commanded)
-        volts = payload[:, :2] if self._period.commanded else payload[:, :3]
-        three = self.current_source == "abc"
-        return self._period.convert(volts, payload[:, 3], i, raw3, three_sensors=three)
 
     def _header_error(self, message: str, **where) -> LogDataError:
         return LogDataError(self.path, message, line=self._header_line, **where)
