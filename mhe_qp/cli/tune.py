@@ -62,7 +62,7 @@ _OUT = typer.Option(
 _MOTOR = typer.Option(
     None,
     "--motor",
-    help="Motor TOML: R, L, psi_f, pole_pairs (default: --config's [motor], else the "
+    help="Motor TOML: R, L, psi_f, pole_pairs (default: --config's \\[motor], else the "
     "paper's motor); written into the result.",
 )
 _TRIALS = typer.Option(50, "--trials", help="Finished trials wanted in the study.")
