@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mhe_qp.scenarios.benchmarks.bench_inverter_period_c import INVERTER
 
 from mhe_qp.codegen.inverter_period_c import inverter_c, write_inverter_c
 from mhe_qp.errors import InvalidParameterError
@@ -21,14 +22,7 @@ pytestmark = pytest.mark.skipif(CC is None, reason="no C compiler")
 FLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion",
          "-Wconversion", "-fPIC", "-shared"]  # fmt: skip
 
-INV = InverterParams(
-    period_dead_time=2.1e-6,
-    period_c_node=1.8e-9,
-    period_v_drop=0.9,
-    period_r=0.03,
-    period_inductance=4e-3,
-    i_offset=(0.03, -0.02, 0.01),
-)
+INV = INVERTER  # a commissioned file (an IGBT stage at 300 V)
 
 
 def _sequence(n: int = 600, seed: int = 5):
