@@ -267,8 +267,12 @@ def test_the_commissioning_tried_without_a_drive(tmp_path: Path, capsys) -> None
     assert inv.period_model is not None and inv.i_gain is not None
     assert inv.i_gain[0] / inv.i_gain[1] == pytest.approx(1.02 / 0.99, rel=2e-3)
     # the running log has u_alpha, u_beta and the duties: with the model the duties are read
+    # and its three sensors' currents (their gains known) before its i_alpha, i_beta
     with open_log(tmp_path / "run.csv", inverter=inv) as s:
         assert (s.voltage_source, s.voltage_kind) == ("duties", "reconstructed")
+        assert s.current_source == "abc"
+        list(s)
+        assert s.abc_sum.corrected and s.abc_sum.rms < 0.2 * s.abc_sum.phase_rms
     with open_log(tmp_path / "run.csv") as s:  # without it, the logged u_alpha, u_beta
         first = next(iter(s))
     logged = np.loadtxt(tmp_path / "run.csv", delimiter=",", skiprows=1, max_rows=3)

@@ -343,10 +343,11 @@ def abc_sum_findings(stats: AbcSum | None) -> list[Finding]:
         )
     else:
         cause = "a sensor's gain or offset is off, or a column is not a phase current"
+    after = " (after the inverter file's i_offset and i_gain)" if stats.corrected else ""
     return [
         Finding(
             "phase-currents",
-            f"i_a + i_b + i_c has rms {stats.rms:.3g} A, {100 * ratio:.3g} % of a phase's "
+            f"i_a + i_b + i_c{after} has rms {stats.rms:.3g} A, {100 * ratio:.3g} % of a phase's "
             f"(worst {stats.worst:.3g} A at line {stats.worst_row}): {cause}; the Clarke "
             "transform drops the sum without a trace: fix the sensor before estimating",
         )

@@ -140,6 +140,28 @@ class PeriodReading:
     _period_source: str | None = None
     _period: PeriodVoltage | None = None
 
+    def _sensor_corrected(self, cur: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Three sensors' currents without the file's zero and gains, where the model is used.
+
+        What the phase-current check sums: with the per-period model the reader removes
+        ``i_offset`` and ``i_gain``, so the check sees the currents the estimator gets
+        (``abc_sum.corrected`` says so); otherwise the raw columns.
+        """
+        inv = self.inverter
+        if self._period_source is None or inv is None or inv.i_gain is None:
+            return cur[:, 0], cur[:, 1], cur[:, 2]
+        self.abc_sum.corrected = True
+        off = np.asarray(inv.i_offset or (0.0, 0.0, 0.0), dtype=float)
+        clean = (cur - off) / np.asarray(inv.i_gain, dtype=float)
+        return clean[:, 0], clean[:, 1], clean[:, 2]
+
+    def _period_wants_abc(self, index: dict[str, int]) -> bool:
+        """With the per-period model and the sensors' gains, a log's i_a, i_b, i_c come first."""
+        inv = self.inverter
+        if inv is None or inv.period_model is None or inv.i_gain is None:
+            return False
+        return all(c in index for c in ("i_a", "i_b", "i_c"))
+
     def _period_wants_duties(self, index: dict[str, int], inv_vdc: bool) -> bool:
         """With the per-period model, a log's duties come before its commanded u_α, u_β."""
         inv = self.inverter

@@ -268,6 +268,9 @@ class PhaseLogStream(PeriodReading, LogStream):
                 )
             self.current_source = "abc"
             return phases.CURRENT_SOURCES["abc"]
+        if self._period_wants_abc(index):  # three sensors whose gains the file knows
+            self.current_source = "abc"
+            return phases.CURRENT_SOURCES["abc"]
         for name, cols in phases.CURRENT_SOURCES.items():
             if all(c in index for c in cols):
                 self.current_source = name
@@ -362,7 +365,7 @@ class PhaseLogStream(PeriodReading, LogStream):
         if self.current_source == "alpha_beta":
             i_al, i_be = cur[:, 0], cur[:, 1]
         elif self.current_source == "abc":
-            self.abc_sum.add(cur[:, 0], cur[:, 1], cur[:, 2], lines)
+            self.abc_sum.add(*self._sensor_corrected(cur[:, :3]), lines)
             i_al, i_be = phases.clarke(cur[:, 0], cur[:, 1], cur[:, 2])
         else:
             i_al, i_be = phases.clarke_two(cur[:, 0], cur[:, 1])

@@ -179,6 +179,7 @@ class AbcSum:
     worst: float = 0.0  # max |i_a + i_b + i_c|
     worst_row: int = 0  # its line (text) or row
     flipped_sq: tuple[float, float, float] = (0.0, 0.0, 0.0)  # Σ with one phase's sign flipped
+    corrected: bool = False  # the currents summed had the inverter file's zero and gains removed
 
     def add(self, i_a: np.ndarray, i_b: np.ndarray, i_c: np.ndarray, lines: np.ndarray) -> None:
         """Accumulate a chunk (``lines``: the line number of each row)."""
