@@ -33,7 +33,7 @@ from dataclasses import fields
 from pathlib import Path
 
 from mhe_qp.codegen import abi
-from mhe_qp.codegen.arguments import omega_max
+from mhe_qp.codegen.arguments import omega_max, sample_limits
 from mhe_qp.codegen.c_names import check_prefix
 from mhe_qp.codegen.c_text import c_double_literal
 from mhe_qp.codegen.floatlit import float_literals
@@ -46,7 +46,6 @@ from mhe_qp.codegen.package_out import (
 )
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimators.ekf_salient import SALIENT_Q_DIAG
-from mhe_qp.model.bounds import plausible_limits
 from mhe_qp.model.motor import MotorParams
 from mhe_qp.version import VERSION
 
@@ -162,13 +161,7 @@ def salient_generation_meta(
     if not (math.isfinite(ts) and ts > 0):
         raise InvalidParameterError(f"ts must be a positive number of seconds, got {ts!r}")
     opts = options or SalientEkfOptions()
-    i_def, u_def = plausible_limits(motor.R, motor.psi_f, motor.pole_pairs, motor.rated_rpm)
-    limits = {}
-    for name, value, default in (("i_max", i_max, i_def), ("u_max", u_max, u_def)):
-        v = float(default if value is None else value)
-        if not (math.isfinite(v) and v > 0):
-            raise InvalidParameterError(f"{name} must be a positive finite number, got {value!r}")
-        limits[name] = v
+    limits = sample_limits(motor, i_max, u_max)
     return {
         "formulation": "ekf-salient",
         "horizon": 0,

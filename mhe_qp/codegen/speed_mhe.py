@@ -26,13 +26,13 @@ build calls only float libm functions (:func:`~mhe_qp.codegen.generator.float_ma
 from __future__ import annotations
 
 import hashlib
-import math
 from dataclasses import asdict
 from pathlib import Path
 
 import casadi as ca
 
 from mhe_qp.codegen import abi, cortex_m
+from mhe_qp.codegen.arguments import sample_limits
 from mhe_qp.codegen.generator import (
     GeneratedCode,
     UnsupportedFormulationError,
@@ -54,7 +54,6 @@ from mhe_qp.codegen.speed_subs import (
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimators.speed_mhe import NonlinearModel, SpeedOptions
 from mhe_qp.estimators.trust import speed_trust_settings
-from mhe_qp.model.bounds import plausible_limits
 from mhe_qp.model.motor import rpm_to_omega_e
 from mhe_qp.version import VERSION
 
@@ -202,13 +201,7 @@ def _generation_meta(
     """
     _check_model(model)
     m = model.motor
-    i_def, u_def = plausible_limits(m.R, m.psi_f, m.pole_pairs, m.rated_rpm)
-    limits = {}
-    for name, value, default in (("i_max", i_max, i_def), ("u_max", u_max, u_def)):
-        v = float(default if value is None else value)
-        if not (math.isfinite(v) and v > 0):
-            raise InvalidParameterError(f"{name} must be a positive finite number, got {value!r}")
-        limits[name] = v
+    limits = sample_limits(m, i_max, u_max)
     opt = SpeedOptions() if options is None else options
     if not isinstance(opt, SpeedOptions):
         raise InvalidParameterError(f"options must be a SpeedOptions, got {options!r}")
