@@ -11,13 +11,11 @@ inverter fit`` reads, so that the whole commissioning can be tried without a dri
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
-
-import numpy as np
 
 from mhe_qp.drive.inverter_params import FirmwareParams, SwitchingParams
 from mhe_qp.drive.standstill import SwitchingStage, simulate_standstill
+from mhe_qp.logio.firmware_sample import firmware_log_csv
 from mhe_qp.model.motor import MotorParams
 from mhe_qp.studies.commissioning import read_plan
 
@@ -71,7 +69,4 @@ def commissioning_log_csv(
         gains=tuple(firmware.adc_gain),
         seed=seed,
     )
-    buf = io.BytesIO()
-    data = np.column_stack([log[c] for c in COLUMNS])
-    np.savetxt(buf, data, fmt="%.10g", delimiter=",", header=",".join(COLUMNS), comments="")
-    return buf.getvalue(), int(data.shape[0])
+    return firmware_log_csv({c: log[c] for c in COLUMNS}), int(log["t"].size)

@@ -95,7 +95,10 @@ def firmware_log(
 
 
 def firmware_log_csv(cols: dict[str, np.ndarray]) -> bytes:
-    """CSV bytes of :func:`firmware_log`'s columns (10 significant digits)."""
+    """CSV bytes of a log's columns (name → array; a header line, 10 significant digits).
+
+    :func:`firmware_log`'s, and the switching-level and commissioning logs' writers'.
+    """
     buf = io.BytesIO()
     np.savetxt(
         buf,

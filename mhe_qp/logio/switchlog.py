@@ -25,7 +25,6 @@ voltage; the duties are there for the readers of duty logs.
 
 from __future__ import annotations
 
-import io
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -36,6 +35,7 @@ from pydantic import ValidationError
 from mhe_qp.drive.inverter_params import FirmwareParams, SwitchingParams
 from mhe_qp.drive.sim import DriveConfig, DriveResult, simulate_drive
 from mhe_qp.errors import InvalidParameterError
+from mhe_qp.logio.firmware_sample import firmware_log_csv
 from mhe_qp.model.motor import MotorParams
 
 if sys.version_info >= (3, 11):
@@ -215,14 +215,4 @@ def switching_columns(r: DriveResult, truth: bool = True, exact: bool = False) -
 
 def switching_log_csv(r: DriveResult, truth: bool = True, exact: bool = False) -> bytes:
     """The log as CSV bytes (a header line, ``%.10g`` numbers)."""
-    cols = switching_columns(r, truth, exact)
-    buf = io.BytesIO()
-    np.savetxt(
-        buf,
-        np.column_stack(list(cols.values())),
-        fmt="%.10g",
-        delimiter=",",
-        header=",".join(cols),
-        comments="",
-    )
-    return buf.getvalue()
+    return firmware_log_csv(switching_columns(r, truth, exact))
