@@ -94,6 +94,18 @@ def test_example_isr_compiles_against_a_generated_package(real, tmp_path, capsys
         main(["codegen", "--out", str(out), *(["--float"] if real == "float" else [])])
     assert exc.value.code in (0, None)
     _compile(cc, out, [])
+    # with the commissioned inverter's C (codegen --inverter): -DMHE_WITH_INVERTER
+    inv = tmp_path / "inverter.toml"
+    inv.write_text(
+        "period_dead_time = 2e-6\nperiod_c_node = 1e-9\nperiod_v_drop = 0.5\n"
+        "period_r = 0.0\nperiod_inductance = 0.004\ni_gain = [1.01, 0.99, 1.0]\n"
+    )
+    with_inv = tmp_path / "mhe_inv"
+    args = ["codegen", "--out", str(with_inv), "--inverter", str(inv)]
+    with pytest.raises(SystemExit) as exc:
+        main([*args, *(["--float"] if real == "float" else [])])
+    assert exc.value.code in (0, None)
+    _compile(cc, with_inv, ["-DMHE_WITH_INVERTER"])
     arm = shutil.which("arm-none-eabi-gcc")
     if arm is not None:
         _compile(arm, out, ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"])

@@ -74,6 +74,42 @@ def test_c_equals_python(tmp_path: Path, reals: str, rtol: float) -> None:
     assert np.max(np.abs(got_u - 310.0 * plain)) > 1.0
 
 
+def test_c_from_three_sensors_equals_the_reader(tmp_path: Path) -> None:
+    """apply3: each sensor's zero and gain removed, as the reader does with i_a, i_b, i_c."""
+    inv = INV.replace(i_offset=(0.03, -0.02, 0.01), i_gain=(1.02, 0.99, 0.99))
+    paths = write_inverter_c(tmp_path, inv, "mot", ts=1e-4, reals="double")
+    lib_path = tmp_path / "libinv3.so"
+    subprocess.run([CC, *FLAGS, "-o", str(lib_path), str(paths[1]), "-lm"], check=True)
+    lib = ctypes.CDLL(str(lib_path))
+    ct = ctypes.c_double
+
+    class State(ctypes.Structure):
+        _fields_ = [("i_prev", ct * 3), ("have_prev", ctypes.c_int)]
+
+    d, vdc, i = _sequence()
+    rng = np.random.default_rng(9)
+    raw = np.column_stack([i[:, 0], -0.5 * i[:, 0] + 0.75**0.5 * i[:, 1],
+                           -0.5 * i[:, 0] - 0.75**0.5 * i[:, 1]])  # fmt: skip
+    raw = raw * np.array(inv.i_gain) + np.array(inv.i_offset) + rng.normal(0, 1e-3, raw.shape)
+    pv = PeriodVoltage(inv, 1e-4, commanded=False)
+    want_u, want_i = pv.convert(d, vdc, i, raw, three_sensors=True)
+    s = State()
+    lib.mot_inverter_reset(ctypes.byref(s))
+    lib.mot_inverter_apply3.argtypes = [ctypes.POINTER(State), ct * 3, ct, ct * 3, ct * 2, ct * 2]
+    u_out, i_out = (ct * 2)(), (ct * 2)()
+    got_u, got_i = np.empty_like(want_u), np.empty_like(want_i)
+    for k in range(d.shape[0]):
+        lib.mot_inverter_apply3(
+            ctypes.byref(s), (ct * 3)(*d[k]), ct(vdc[k]), (ct * 3)(*raw[k]), u_out, i_out
+        )
+        got_u[k], got_i[k] = list(u_out), list(i_out)
+    np.testing.assert_allclose(got_u, want_u, rtol=0, atol=1e-12 * np.max(np.abs(want_u)))
+    np.testing.assert_allclose(got_i, want_i, rtol=0, atol=1e-12)
+    # the gains matter: the αβ path (offsets only) differs from it
+    alpha = PeriodVoltage(inv, 1e-4, commanded=False).convert(d, vdc, i)[1]
+    assert np.max(np.abs(alpha - want_i)) > 1e-3
+
+
 def test_float_text_has_no_double_literals() -> None:
     text = inverter_c(INV, "mot", ts=1e-4, reals="float")["mot_inverter.c"]
     assert "fabsf(" in text and "0.5f" in text and " 0.5 " not in text

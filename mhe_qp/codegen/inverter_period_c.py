@@ -5,7 +5,9 @@ commissioned inverter file (its ``period_*`` keys, the sensors' zero ``i_offset`
 period): one call per sample, ``<prefix>_inverter_apply``, turns the duties of the period just
 ended, V_dc and the sampled αβ currents into the voltage the motor received and the currents
 without the sensors' offsets — what the drive-log reader does to a log
-(:class:`mhe_qp.logio.period_voltage.PeriodVoltage` on duties). The firmware calls it before
+(:class:`mhe_qp.logio.period_voltage.PeriodVoltage` on duties); ``<prefix>_inverter_apply3``
+takes three sensors' phase currents and removes each one's zero and relative gain
+(``i_offset``, ``i_gain``) as the reader does with a log of i_a, i_b, i_c. The firmware calls it before
 the estimator's step. C99, no allocation, libm's ``fabs`` alone; ``float`` or ``double``;
 equal to the Python model to rounding (``tests/test_inverter_period_c.py``).
 """
@@ -80,6 +82,8 @@ def inverter_c(
         "d_min": _lit(model.t_min / t_pwm),
         "off_a": _lit(off_a),
         "off_b": _lit(off_b),
+        "zero": [_lit(x) for x in off],
+        "inv_gain": [_lit(1.0 / g) for g in (inverter.i_gain or (1.0, 1.0, 1.0))],
     }
     env = template_environment()
     out = {}

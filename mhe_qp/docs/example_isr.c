@@ -16,6 +16,12 @@
  *     voltage computed two ISRs ago. Passing the voltage computed in the last ISR instead
  *     is the "voltage one row off" mistake `mhe-qp log check` warns about in logs.
  *
+ * With a commissioned inverter (mhe-qp identify inverter fit --motor), generate with
+ *     mhe-qp codegen ... --inverter commissioned.toml
+ * and compile with -DMHE_WITH_INVERTER (and firmware/mhe/mhe_inverter.c): the estimator then
+ * gets the voltage the inverter applied over the last period, from the duties that ran over
+ * it, and the currents without the sensors' zero and gains (mhe_qp/docs/inverter_model.md).
+ *
  * Conventions (mhe_qp/docs/DESIGN.md §5): peak amplitude-invariant Clarke transform,
  * alpha on phase a; theta electrical with the d axis on the PM flux; SI units.
  * The board functions (adc_*, pwm_*) are declarations only: implement them for your MCU.
@@ -23,9 +29,13 @@
 #include <math.h>
 
 #include "mhe.h"
+#ifdef MHE_WITH_INVERTER
+#include "mhe_inverter.h"
+#endif
 
 /* ---- board support: implement these for your MCU -------------------------------- */
-/* Phase currents sampled at the carrier valley (A, after offset and gain). */
+/* Phase currents sampled at the carrier valley (A; with MHE_WITH_INVERTER as the sensors read
+ * them: the commissioning's zero and gains are removed by mhe_inverter_apply3). */
 void adc_read_phase_currents(float *i_a, float *i_b, float *i_c);
 /* DC-link voltage (V). */
 float adc_read_vdc(void);
@@ -49,6 +59,11 @@ typedef struct {
     float theta, omega;            /* last estimate (electrical rad, rad/s) */
     int valid;                     /* the estimate can close the loop (trust: tracking) */
     int lost;                      /* consecutive periods the trust signal said lost */
+#ifdef MHE_WITH_INVERTER
+    mhe_inverter_state inv;        /* the per-period inverter model's history */
+    mhe_inv_real d_written[3];     /* duties written in the last ISR: running now */
+    mhe_inv_real d_ran[3];         /* duties that ran over [t_(k-1), t_k) */
+#endif
 } drive_state;
 
 static drive_state drive;
@@ -63,6 +78,10 @@ void drive_init(void)
     drive.theta = drive.omega = 0.0f;
     drive.valid = 0;
     drive.lost = 0;
+#ifdef MHE_WITH_INVERTER
+    mhe_inverter_reset(&drive.inv);
+    for (int leg = 0; leg < 3; ++leg) drive.d_written[leg] = drive.d_ran[leg] = 0.5f;
+#endif
     mhe_init(&drive.est, 0, 0);
 }
 
@@ -88,6 +107,21 @@ void pwm_period_isr(void)
     /* 2. the estimator: i_k and the voltage applied over the last period; then its trust
      *    signal (mhe_qp/docs/robustness.md): the loop is closed on the estimate only while
      *    it says tracking */
+#ifdef MHE_WITH_INVERTER
+    {   /* the voltage the inverter applied over the last period, and each sensor's zero and
+         * gain removed (the model's float or double: mhe_inv_real; two sensors: pass the
+         * alpha-beta currents to mhe_inverter_apply instead) */
+        mhe_inv_real i_in[3], u_inv[2], i_out[2];
+        i_in[0] = (mhe_inv_real)i_a;
+        i_in[1] = (mhe_inv_real)i_b;
+        i_in[2] = (mhe_inv_real)i_c;
+        mhe_inverter_apply3(&drive.inv, drive.d_ran, (mhe_inv_real)vdc, i_in, u_inv, i_out);
+        i_ab[0] = (mhe_real)i_out[0];
+        i_ab[1] = (mhe_real)i_out[1];
+        drive.u_ab_prev[0] = (mhe_real)u_inv[0];
+        drive.u_ab_prev[1] = (mhe_real)u_inv[1];
+    }
+#endif
     status = mhe_step(&drive.est, i_ab, drive.u_ab_prev, &theta_e, &omega_e);
 #ifdef MHE_STATUS_LOST /* the speed-state MHE's package (the default) has the trust signal */
     trust = status == MHE_STATUS_INVALID_INPUT ? status : mhe_trust(&drive.est, &sigma_theta, 0);
@@ -149,6 +183,12 @@ void pwm_period_isr(void)
         v_x[leg] = clampf(0.5f + (v_x[leg] + v0) / vdc, 0.0f, 1.0f);
     }
     pwm_write_duties(v_x[0], v_x[1], v_x[2]);
+#ifdef MHE_WITH_INVERTER
+    for (leg = 0; leg < 3; ++leg) {
+        drive.d_ran[leg] = drive.d_written[leg];  /* runs over [t_k, t_(k+1)): the next ISR's */
+        drive.d_written[leg] = (mhe_inv_real)v_x[leg];
+    }
+#endif
 
     /* 5. voltage history for the next mhe_step: the one applied now becomes "previous",
      *    the one just computed is applied from the next period start */
