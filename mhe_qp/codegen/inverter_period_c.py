@@ -8,8 +8,8 @@ without the sensors' offsets — what the drive-log reader does to a log
 (:class:`mhe_qp.logio.period_voltage.PeriodVoltage` on duties); ``<prefix>_inverter_apply3``
 takes three sensors' phase currents and removes each one's zero and relative gain
 (``i_offset``, ``i_gain``) as the reader does with a log of i_a, i_b, i_c. The firmware calls
-one of them before the estimator's step. C99, no allocation, libm's ``fabs`` alone; ``float`` or ``double``;
-equal to the Python model to rounding (``tests/test_inverter_period_c.py``).
+one of them before the estimator's step. C99, no allocation, libm's ``fabs`` alone; ``float``
+or ``double``; equal to the Python model to rounding (``tests/test_inverter_period_c.py``).
 """
 
 from __future__ import annotations
