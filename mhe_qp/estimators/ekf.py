@@ -52,6 +52,7 @@ from typing import TYPE_CHECKING
 
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimators.config import DEFAULT_DISCRETISATION, DEFAULT_TS, EkfConfig
+from mhe_qp.estimators.trust import model_d2
 from mhe_qp.model.angles import wrap_angle
 from mhe_qp.model.bounds import plausible_limits
 from mhe_qp.model.motor import MotorParams, require_surface
@@ -183,8 +184,6 @@ class Ekf:
         :func:`~mhe_qp.estimators.trust.model_d2` (S without the current process noise, which
         hides a wrong angle); 0 before the first update, a large value where S₀ is singular.
         """
-        from mhe_qp.estimators.trust import model_d2
-
         nu = getattr(self, "last_nu", None)
         if nu is None:
             return 0.0

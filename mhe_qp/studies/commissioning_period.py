@@ -32,6 +32,7 @@ from mhe_qp.studies.commissioning import CommissioningFit, PlanStep
 __all__ = [
     "PeriodFit",
     "add_period_model",
+    "commissioned_keys",
     "fit_period_inverter",
     "period_fields",
     "raw_drive_columns",
@@ -254,6 +255,37 @@ def raw_drive_columns(path, rename: dict[str, str] | None = None) -> dict[str, n
     return out
 
 
+def commissioned_keys(
+    t: np.ndarray,
+    d_abc: np.ndarray,
+    i_abc: np.ndarray,
+    v_dc: np.ndarray | float,
+    steps: list[PlanStep],
+    *,
+    ts: float,
+    motor,
+    curve: CommissioningFit,
+    r_device: float,
+    r_motor: float,
+    three_sensors: bool,
+) -> tuple[dict, PeriodFit, tuple | None]:
+    """The inverter file's keys a standstill log gives beyond the V–I curve.
+
+    The per-period model (:func:`fit_period_inverter` with the motor's L, ``period_*``
+    through :func:`period_fields`, ``period_r`` against ``r_motor``) and, from three sensors,
+    their zero and relative gains (:func:`sensor_zero_and_gains`, ``i_offset`` and
+    ``i_gain``). Returns the keys, the fit and the sensors' (zero, gains) or None.
+    """
+    pf = fit_period_inverter(
+        t, d_abc, i_abc, v_dc, steps, ts=ts, inductance=motor.L, curve=curve, r_device=r_device
+    )
+    keys = period_fields(pf, r_total_device=r_device, r_motor=r_motor, inductance=motor.L)
+    sensors = sensor_zero_and_gains(t, i_abc, steps) if three_sensors else None
+    if sensors is not None:
+        keys.update(i_offset=list(sensors[0]), i_gain=list(sensors[1]))
+    return keys, pf, sensors
+
+
 def add_period_model(
     fitted,
     log_path,
@@ -289,15 +321,11 @@ def add_period_model(
         ]
     d = np.column_stack([raw["d_a"], raw["d_b"], raw["d_c"]])
     i = np.column_stack([raw["i_a"], raw["i_b"], raw["i_c"]])
-    r_dev = fitted.device_drop()[1]
-    pf = fit_period_inverter(
-        t, d, i, vdc, steps, ts=ts, inductance=motor.L, curve=curve, r_device=r_dev
-    )
     r_motor = curve.R if motor_written else motor.R
-    keys = period_fields(pf, r_total_device=r_dev, r_motor=r_motor, inductance=motor.L)
-    sensors = sensor_zero_and_gains(t, i, steps) if raw["three_sensors"] else None
-    if sensors is not None:
-        keys.update(i_offset=list(sensors[0]), i_gain=list(sensors[1]))
+    keys, pf, sensors = commissioned_keys(
+        t, d, i, vdc, steps, ts=ts, motor=motor, curve=curve,
+        r_device=fitted.device_drop()[1], r_motor=r_motor, three_sensors=raw["three_sensors"],
+    )  # fmt: skip
     se = pf.se
     note = [
         f"per-period model: t_d {pf.inverter.dead_time * 1e6:.4g} "

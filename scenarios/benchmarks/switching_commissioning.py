@@ -23,11 +23,7 @@ from mhe_qp.drive.standstill import SwitchingStage, simulate_standstill
 from mhe_qp.logio.phases import clarke, duties_to_alpha_beta
 from mhe_qp.model.inverter import InverterParams
 from mhe_qp.studies.commissioning import fit_standstill, make_plan
-from mhe_qp.studies.commissioning_period import (
-    fit_period_inverter,
-    period_fields,
-    sensor_zero_and_gains,
-)
+from mhe_qp.studies.commissioning_period import commissioned_keys
 
 __all__ = ["commission"]
 
@@ -80,9 +76,8 @@ def commission(case, quick: bool = False) -> InverterParams:
     curve = fit_standstill(t, u, i_ab, np.arange(t.size) + 2, plan, nominal)
     d = np.column_stack([log["d_a"], log["d_b"], log["d_c"]])
     i = np.column_stack([log["i_a"], log["i_b"], log["i_c"]])
-    period = fit_period_inverter(t, d, i, log["v_dc"], plan, ts=ts, inductance=motor.L, curve=curve)
-    keys = period_fields(period, r_total_device=0.0, r_motor=motor.R, inductance=motor.L)
-    sensors = sensor_zero_and_gains(t, i, plan)
-    if sensors is not None:
-        keys.update(i_offset=list(sensors[0]), i_gain=list(sensors[1]))
+    keys, _, _ = commissioned_keys(
+        t, d, i, log["v_dc"], plan, ts=ts, motor=motor, curve=curve, r_device=0.0,
+        r_motor=motor.R, three_sensors=True,
+    )  # fmt: skip
     return curve.inverter(nominal).replace(**keys)
