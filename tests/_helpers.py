@@ -5,6 +5,25 @@ from __future__ import annotations
 import pytest
 
 from mhe_qp.cli import main
+from mhe_qp.codegen.binding import find_compiler
+from mhe_qp.codegen.errors import CompileError
+from mhe_qp.model.motor import MotorParams
+
+#: The salient tests' interior PM motor (L_q / L_d = 2.5).
+IPM = MotorParams(
+    R=0.5, L=3.5e-3, L_d=2e-3, L_q=5e-3, psi_f=0.08, pole_pairs=3, J=5e-4, rated_rpm=3000.0
+)
+#: The generated C's strict flags.
+STRICT = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion")
+
+
+def have_compiler() -> bool:
+    """Whether the C compiler the bindings use is there."""
+    try:
+        find_compiler()
+    except CompileError:
+        return False
+    return True
 
 
 def run_cli(argv, capsys) -> tuple[int, str, str]:

@@ -8,10 +8,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from _helpers import IPM, STRICT, have_compiler
 
 from mhe_qp.cli import main
 from mhe_qp.codegen.binding import find_compiler
-from mhe_qp.codegen.errors import CompileError
 from mhe_qp.codegen.salient_binding import make_salient_c_estimator
 from mhe_qp.codegen.salient_ekf import SalientEkfOptions, generate_salient_c
 from mhe_qp.drive.salient_drive import SalientCase, simulate_salient
@@ -19,18 +19,8 @@ from mhe_qp.estimators.config import EstimatorConfig
 from mhe_qp.estimators.ekf_salient import EkfSalient
 from mhe_qp.estimators.factory import build_estimator
 from mhe_qp.estimators.multistart import MultiStart
-from mhe_qp.model.motor import MotorParams
 
-IPM = MotorParams(
-    R=0.5, L=3.5e-3, L_d=2e-3, L_q=5e-3, psi_f=0.08, pole_pairs=3, J=5e-4, rated_rpm=3000.0
-)
-STRICT = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion")
-
-try:
-    find_compiler()
-    HAVE_CC = True
-except CompileError:
-    HAVE_CC = False
+HAVE_CC = have_compiler()
 needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
 
 

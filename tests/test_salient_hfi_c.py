@@ -7,26 +7,17 @@ import subprocess
 
 import numpy as np
 import pytest
+from _helpers import IPM, STRICT, have_compiler
 
 from mhe_qp.codegen.binding import DEFAULT_CFLAGS, CEstimator, find_compiler
 from mhe_qp.codegen.build import compile_shared
-from mhe_qp.codegen.errors import CompileError
 from mhe_qp.codegen.salient_hfi import generate_hfi_c
 from mhe_qp.drive.salient_drive import SalientCase, simulate_salient
 from mhe_qp.errors import InvalidParameterError
 from mhe_qp.estimators.hfi import HfiTracker, SquareWaveInjection
 from mhe_qp.model.motor import MotorParams
 
-IPM = MotorParams(
-    R=0.5, L=3.5e-3, L_d=2e-3, L_q=5e-3, psi_f=0.08, pole_pairs=3, J=5e-4, rated_rpm=3000.0
-)
-STRICT = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion")
-
-try:
-    find_compiler()
-    HAVE_CC = True
-except CompileError:
-    HAVE_CC = False
+HAVE_CC = have_compiler()
 pytestmark = pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
 
 
